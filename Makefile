@@ -1,0 +1,47 @@
+# facadebot: the two commands a newcomer needs are `make test` and `make demo`.
+# Both create .venv from nothing when it is missing and reinstall only when pyproject.toml
+# changed (the stamp file is older than it).
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+DEMO   := out/demo
+FACADEBOT_DATA ?= $(abspath ../shared/data)
+export FACADEBOT_DATA
+
+.PHONY: test demo bench lint format clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+	@touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+# The most complete main job the project has today: generate the sample campus, describe it,
+# draw it, and export the repaired world back to WGS84.
+demo: $(STAMP)
+	@mkdir -p $(DEMO)
+	$(BIN)/facadebot world sample -o $(DEMO)/sample_world.geojson
+	$(BIN)/facadebot world info $(DEMO)/sample_world.geojson --target "Hall A" | tee $(DEMO)/world_info.txt
+	$(BIN)/facadebot world info $(DEMO)/sample_world.geojson --target "Hall A" --json > $(DEMO)/world_info.json
+	$(BIN)/facadebot world show $(DEMO)/sample_world.geojson --target "Hall A" -o $(DEMO)/world.png
+	$(BIN)/facadebot world export $(DEMO)/sample_world.geojson --target "Hall A" -o $(DEMO)/world_wgs84.geojson
+	@echo "demo output in $(DEMO)/: sample_world.geojson world_info.txt world_info.json world.png world_wgs84.geojson"
+
+bench: $(STAMP)
+	$(BIN)/python bench/world.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests bench
+	$(BIN)/ruff format --check src tests bench
+	$(BIN)/mypy
+
+format: $(STAMP)
+	$(BIN)/ruff format src tests bench
+	$(BIN)/ruff check --fix src tests bench
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache .hypothesis

@@ -1,0 +1,392 @@
+"""Typed schema of every facadebot config file (pydantic v2).
+
+One top-level model per process: :class:`RobotConfig` (the onboard daemon), :class:`SimConfig`
+(the simulator), :class:`WorkerConfig` (the offboard mosaic worker) and :class:`ToolsConfig`
+(the command-line tools). They share sections. Rules:
+
+- every field has a default or is required; units are in the names (``d_max_m``,
+  ``fov_h_deg``, ``timeout_s``); angles are degrees in files;
+- unknown keys are errors, so a typo cannot pass silently;
+- cross-field rules raise :func:`rule` errors that name the offending key, so messages read
+  ``robot.toml: planning.d_max_m: must be greater than planning.d_min_m (got 0.5 <= 1.0)``;
+- models are frozen: code receives a validated config and never patches it afterwards.
+
+Relative paths in a file are resolved against the folder of that file by the loader.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic_core import PydanticCustomError
+
+CROSS_FIELD = "cross_field"
+"""Error type of cross-field rules; its context names the key the rule is about."""
+
+
+def rule(field: str, message: str) -> PydanticCustomError:
+    """An error about ``field`` (a key of the model being validated) breaking ``message``."""
+    return PydanticCustomError(CROSS_FIELD, "{field}: {rule}", {"field": field, "rule": message})
+
+
+class Section(BaseModel):
+    """Base of every config section: unknown keys forbidden, values frozen after validation."""
+
+    # strict: TOML has real types, so "yes" is not a bool and "50" is not a number.
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, strict=True)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _relative_to_file(cls, value: Any, info: ValidationInfo) -> Any:
+        """Resolve relative paths against the folder of the file they were read from."""
+        base_dir = (info.context or {}).get("base_dir")
+        if isinstance(value, Path) and base_dir is not None and not value.is_absolute():
+            return Path(base_dir) / value
+        return value
+
+
+Latitude = Annotated[float, Field(ge=-90.0, le=90.0)]
+Longitude = Annotated[float, Field(ge=-180.0, le=180.0)]
+PositiveFloat = Annotated[float, Field(gt=0.0)]
+FilePath = Annotated[Path, Field(strict=False)]
+"""A path: TOML writes it as a string, which strict mode would otherwise refuse."""
+Port = Annotated[int, Field(ge=1, le=65535)]
+STANDARD_BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+
+
+# --------------------------------------------------------------------------- shared sections
+
+
+class WorldSection(Section):
+    """Where the building footprints come from and how the local metric frame is placed."""
+
+    footprints: FilePath | None = None
+    """GeoJSON, OSM XML (.osm, .osm.bz2) or local-frame JSON; none: the generated sample world."""
+    target: str | None = None
+    """Target selector: OSM id (``29716669`` or ``way/29716669``), ``#index`` or name."""
+    origin_lat_deg: Latitude | None = None
+    """Origin of the local ENU frame; unset: the target's centroid."""
+    origin_lon_deg: Longitude | None = None
+    default_height_m: PositiveFloat = 15.0
+    """Height of buildings with neither a ``height`` nor a ``building:levels`` tag."""
+    level_height_m: PositiveFloat = 3.0
+    """Metres per storey when only ``building:levels`` is tagged."""
+
+    @model_validator(mode="after")
+    def _origin_complete(self) -> Self:
+        if (self.origin_lat_deg is None) != (self.origin_lon_deg is None):
+            missing = "origin_lon_deg" if self.origin_lon_deg is None else "origin_lat_deg"
+            raise rule(missing, "origin_lat_deg and origin_lon_deg must be set together")
+        return self
+
+
+class CameraSection(Section):
+    """The capture camera as the planner and the mosaic see it (at the zoom used to scan)."""
+
+    fov_h_deg: Annotated[float, Field(gt=0.0, lt=180.0)] = 60.0
+    """Horizontal field of view θ; the incidence limit is τ = θ/2."""
+    fov_v_deg: Annotated[float, Field(gt=0.0, lt=180.0)] = 30.0
+    """Vertical field of view φ (full angle)."""
+    width_px: Annotated[int, Field(ge=16)] = 640
+    height_px: Annotated[int, Field(ge=16)] = 480
+
+
+class PlanningSection(Section):
+    """View planning (paper, section II): goodness, coverage buckets, guard sampling."""
+
+    d_min_m: Annotated[float, Field(ge=0.0)] = 1.0
+    d_max_m: PositiveFloat = 50.0
+    rays_per_position: Annotated[int, Field(ge=8, le=36000)] = 360
+    bucket_width_m: PositiveFloat = 2.0
+    sample_spacing_m: PositiveFloat = 5.0
+    """One candidate viewing position per ``sample_spacing_m``² cell of free space."""
+    coverage_target: Annotated[float, Field(gt=0.0, le=1.0)] = 0.99
+    clearance_m: Annotated[float, Field(ge=0.0)] = 0.5
+    """How far the robot's centre must stay from every building."""
+
+    @model_validator(mode="after")
+    def _ranges(self) -> Self:
+        if self.d_max_m <= self.d_min_m:
+            raise rule(
+                "d_max_m",
+                f"must be greater than planning.d_min_m (got {self.d_max_m} <= {self.d_min_m})",
+            )
+        if self.clearance_m >= self.d_max_m:
+            raise rule(
+                "clearance_m",
+                f"must be less than planning.d_max_m (got {self.clearance_m} >= {self.d_max_m})",
+            )
+        return self
+
+
+class VehicleSection(Section):
+    """The 1/10-scale truck: Ackermann geometry and speed limits."""
+
+    wheelbase_m: PositiveFloat = 0.32
+    max_steer_deg: Annotated[float, Field(gt=0.0, lt=60.0)] = 30.0
+    max_speed_mps: PositiveFloat = 2.0
+    cruise_speed_mps: PositiveFloat = 1.0
+
+    @model_validator(mode="after")
+    def _speeds(self) -> Self:
+        if self.cruise_speed_mps > self.max_speed_mps:
+            raise rule(
+                "cruise_speed_mps",
+                "must not exceed vehicle.max_speed_mps "
+                f"(got {self.cruise_speed_mps} > {self.max_speed_mps})",
+            )
+        return self
+
+
+_KEY_CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
+
+
+class ZenohSection(Section):
+    """The zenoh session that carries the capture stream."""
+
+    mode: Literal["peer", "client"] = "peer"
+    connect: list[str] = Field(default_factory=list)
+    """Endpoints to connect to, e.g. ``tcp/192.0.2.10:7447``."""
+    listen: list[str] = Field(default_factory=list)
+    key_prefix: str = "facadebot"
+    """Prefix of every key expression we publish; plain chunks, no wildcards."""
+
+    @model_validator(mode="after")
+    def _keys(self) -> Self:
+        chunks = self.key_prefix.split("/")
+        if not all(_KEY_CHUNK.match(c) for c in chunks):
+            raise rule(
+                "key_prefix",
+                "must be '/'-separated chunks of letters, digits, '_', '-' or '.' "
+                f"(got {self.key_prefix!r})",
+            )
+        for name, endpoints in (("connect", self.connect), ("listen", self.listen)):
+            for endpoint in endpoints:
+                if "/" not in endpoint:
+                    raise rule(name, f"endpoints are '<proto>/<address>' (got {endpoint!r})")
+        if self.mode == "client" and not self.connect:
+            raise rule("connect", "client mode needs at least one endpoint to connect to")
+        return self
+
+
+class LoggingSection(Section):
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    json_lines: bool = False
+    """JSON lines instead of text (what ``--log-json`` selects on the command line)."""
+
+
+class MosaicSection(Section):
+    """Mosaicing and occlusion removal (paper, section III)."""
+
+    registration: Literal["auto", "klt", "sift"] = "auto"
+    """``auto`` tracks with KLT and falls back to SIFT matching where tracking fails."""
+    ecc_refine: bool = True
+    patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11
+    search_radius_px: Annotated[int, Field(ge=1)] = 150
+    tile_px: Annotated[int, Field(ge=64)] = 512
+    max_memory_mb: Annotated[int, Field(ge=64)] = 2048
+
+    @model_validator(mode="after")
+    def _patch(self) -> Self:
+        if self.patch_size_px % 2 == 0:
+            raise rule("patch_size_px", f"must be odd (got {self.patch_size_px})")
+        if self.search_radius_px <= self.patch_size_px:
+            raise rule(
+                "search_radius_px",
+                "must be greater than mosaic.patch_size_px "
+                f"(got {self.search_radius_px} <= {self.patch_size_px})",
+            )
+        return self
+
+
+# --------------------------------------------------------------------------- robot devices
+
+
+class SerialDevice(Section):
+    port: str
+    baud: int = 9600
+    timeout_s: PositiveFloat = 2.0
+    """Silence longer than this marks the device lost."""
+
+    @model_validator(mode="after")
+    def _baud(self) -> Self:
+        if self.baud not in STANDARD_BAUDS:
+            listed = ", ".join(map(str, STANDARD_BAUDS))
+            raise rule("baud", f"must be one of {listed} (got {self.baud})")
+        return self
+
+
+class GpsDevice(SerialDevice):
+    port: str = "/dev/ttyACM0"
+
+
+class PtzDevice(SerialDevice):
+    port: str = "/dev/ttyUSB0"
+    address: Annotated[int, Field(ge=1, le=7)] = 1
+    """VISCA camera address on the daisy chain."""
+
+
+class CanBusDevice(Section):
+    interface: Literal["socketcan", "slcan", "virtual", "udp_multicast"] = "socketcan"
+    channel: str = "can0"
+    bitrate: Literal[125_000, 250_000, 500_000, 1_000_000] = 1_000_000
+    node_id: Annotated[int, Field(ge=1, le=127)] = 100
+    esc_index: Annotated[int, Field(ge=0, le=19)] = 0
+    """Index of the drive ESC in ``uavcan.equipment.esc.RawCommand.cmd``."""
+    servo_actuator_id: Annotated[int, Field(ge=0, le=255)] = 0
+    command_rate_hz: Annotated[float, Field(ge=10.0, le=400.0)] = 50.0
+    node_timeout_s: PositiveFloat = 3.0
+    """A node whose NodeStatus is older than this is lost."""
+
+
+class MavlinkDevice(Section):
+    url: str = "udpin:0.0.0.0:14552"
+    """pymavlink connection string of the orientation sensor board."""
+    timeout_s: PositiveFloat = 1.0
+
+
+class VideoDevice(Section):
+    source: str = "/dev/video0"
+    """V4L2 device or stream URL."""
+
+
+class DevicesSection(Section):
+    gps: GpsDevice = GpsDevice()
+    ptz: PtzDevice = PtzDevice()
+    can: CanBusDevice = CanBusDevice()
+    imu: MavlinkDevice = MavlinkDevice()
+    video: VideoDevice = VideoDevice()
+
+    @model_validator(mode="after")
+    def _distinct_ports(self) -> Self:
+        if self.gps.port == self.ptz.port:
+            raise rule("ptz.port", f"must differ from devices.gps.port (both {self.ptz.port!r})")
+        return self
+
+
+class GcsSection(Section):
+    """MAVLink link to the ground station; the robot shows up as a rover."""
+
+    url: str = "udpout:127.0.0.1:14550"
+    system_id: Annotated[int, Field(ge=1, le=255)] = 1
+    component_id: Annotated[int, Field(ge=1, le=255)] = 1
+    heartbeat_hz: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    link_timeout_s: PositiveFloat = 5.0
+    """No GCS heartbeat for this long is a lost link (failsafe)."""
+
+
+class SpoolSection(Section):
+    """Onboard capture spool: every frame is written here before it is published."""
+
+    dir: FilePath = Path("/var/lib/facadebot/spool")
+    max_bytes: Annotated[int, Field(gt=0)] = 20 * 1024**3
+    min_free_bytes: Annotated[int, Field(ge=0)] = 1024**3
+
+
+class StoreSection(Section):
+    """The worker's durable frame store."""
+
+    dir: FilePath = Path("/var/lib/facadebot/frames")
+
+
+class ShardSection(Section):
+    """Which walls this worker builds when several share the load."""
+
+    index: Annotated[int, Field(ge=0)] = 0
+    count: Annotated[int, Field(ge=1)] = 1
+
+    @model_validator(mode="after")
+    def _in_range(self) -> Self:
+        if self.index >= self.count:
+            raise rule("index", f"must be less than shard.count (got {self.index} >= {self.count})")
+        return self
+
+
+class SimSection(Section):
+    """The simulated world's sensor models and clock."""
+
+    seed: int = 0
+    dt_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.02
+    gps_rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 5.0
+    gps_noise_m: Annotated[float, Field(ge=0.0)] = 1.5
+    imu_rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 50.0
+    compass_noise_deg: Annotated[float, Field(ge=0.0)] = 2.0
+    realtime_factor: Annotated[float, Field(gt=0.0)] = 1.0
+
+    @model_validator(mode="after")
+    def _rates(self) -> Self:
+        for name, rate in (("gps_rate_hz", self.gps_rate_hz), ("imu_rate_hz", self.imu_rate_hz)):
+            if rate * self.dt_s > 1.0 + 1e-9:
+                raise rule(
+                    name,
+                    f"must be at most 1 / sim.dt_s = {1.0 / self.dt_s:g} Hz (got {rate:g})",
+                )
+        return self
+
+
+# --------------------------------------------------------------------------- processes
+
+
+class RobotWorldSection(WorldSection):
+    """On the robot the footprint file is required: it must scan a real building."""
+
+    footprints: FilePath
+
+
+class RobotConfig(Section):
+    """``robot.toml``: the onboard daemon."""
+
+    world: RobotWorldSection
+    planning: PlanningSection = PlanningSection()
+    camera: CameraSection = CameraSection()
+    vehicle: VehicleSection = VehicleSection()
+    devices: DevicesSection = DevicesSection()
+    gcs: GcsSection = GcsSection()
+    zenoh: ZenohSection = ZenohSection()
+    spool: SpoolSection = SpoolSection()
+    logging: LoggingSection = LoggingSection()
+
+
+class SimConfig(Section):
+    """``sim.toml``: the simulator standing in for the robot and its world."""
+
+    world: WorldSection = WorldSection()
+    planning: PlanningSection = PlanningSection()
+    camera: CameraSection = CameraSection()
+    vehicle: VehicleSection = VehicleSection()
+    sim: SimSection = SimSection()
+    zenoh: ZenohSection = ZenohSection()
+    logging: LoggingSection = LoggingSection()
+
+
+class WorkerConfig(Section):
+    """``worker.toml``: the offboard mosaic worker."""
+
+    zenoh: ZenohSection = ZenohSection()
+    store: StoreSection = StoreSection()
+    shard: ShardSection = ShardSection()
+    mosaic: MosaicSection = MosaicSection()
+    logging: LoggingSection = LoggingSection()
+
+
+class ToolsConfig(Section):
+    """``tools.toml``: settings of ``facadebot plan``, ``mosaic`` and ``world``."""
+
+    world: WorldSection = WorldSection()
+    planning: PlanningSection = PlanningSection()
+    camera: CameraSection = CameraSection()
+    mosaic: MosaicSection = MosaicSection()
+
+
+AnyConfig = RobotConfig | SimConfig | WorkerConfig | ToolsConfig
+
+KINDS: dict[str, type[Section]] = {
+    "robot": RobotConfig,
+    "sim": SimConfig,
+    "worker": WorkerConfig,
+    "tools": ToolsConfig,
+}
+"""Config kind → top-level model. A file's kind is its name's first word unless given."""
