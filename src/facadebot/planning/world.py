@@ -282,34 +282,38 @@ def repair_footprint(raw: RawFootprint, to_local: Transformer, issues: list[Issu
     for k, poly in enumerate(raw.polygons):
         where = f"polygon {k}: " if len(raw.polygons) > 1 else ""
         exterior = _project(_clean_ring(poly.exterior), to_local)
-        problem = _ring_problem(exterior)
+        problem = _count_problem(exterior)
         if problem:
             issues.append(Issue(raw.ident, f"{where}exterior ring {problem}; dropped"))
             continue
         holes = []
         for h, hole in enumerate(poly.holes):
             ring = _project(_clean_ring(hole), to_local)
-            hole_problem = _ring_problem(ring)
+            hole_problem = _count_problem(ring) or _area_problem(Polygon(ring))
             if hole_problem:
                 issues.append(Issue(raw.ident, f"{where}hole {h} {hole_problem}; dropped"))
             else:
                 holes.append(ring)
         shape = Polygon(exterior, holes)
-        if not shape.is_valid:
-            reason = shapely.is_valid_reason(shape)
-            fixed = _polygonal_parts(shapely.make_valid(shape))
-            if not fixed:
-                issues.append(Issue(raw.ident, f"{where}invalid ({reason}) and make_valid left no area; dropped"))
-                continue
-            issues.append(Issue(raw.ident, f"{where}invalid ({reason}); repaired with make_valid "
-                                           f"into {len(fixed)} polygon(s)"))
-            parts.extend(fixed)
-        else:
-            parts.append(shape)
+        if shape.is_valid:
+            problem = _area_problem(shape)
+            if problem:
+                issues.append(Issue(raw.ident, f"{where}exterior ring {problem}; dropped"))
+            else:
+                parts.append(shape)
+            continue
+        reason = shapely.is_valid_reason(shape)
+        fixed = [p for p in _polygonal_parts(shapely.make_valid(shape)) if _area_problem(p) is None]
+        if not fixed:
+            issues.append(Issue(raw.ident, f"{where}invalid ({reason}) with no area once repaired; dropped"))
+            continue
+        issues.append(Issue(raw.ident, f"{where}invalid ({reason}); repaired with make_valid "
+                                       f"into {len(fixed)} polygon(s)"))
+        parts.extend(fixed)
     if not parts:
         return None
     merged = _polygonal_parts(shapely.set_precision(shapely.unary_union(parts), GRID_M))
-    merged = [p for p in merged if p.area >= MIN_AREA_M2]
+    merged = [p for p in merged if _area_problem(p) is None]
     if not merged:
         issues.append(Issue(raw.ident, f"no area left on a {GRID_M * 1000:g} mm grid; dropped"))
         return None
@@ -483,15 +487,18 @@ def _clean_ring(ring: FloatArray) -> FloatArray:
     return ring
 
 
-def _ring_problem(ring: FloatArray) -> str | None:
-    """Why a closed ring (in metres) cannot bound a building, or ``None``."""
+def _count_problem(ring: FloatArray) -> str | None:
+    """Why a closed ring has too few coordinates to bound anything, or ``None``."""
     if len(ring) < 4:
         distinct = len(ring) - 1 if len(ring) > 1 else len(ring)
         return f"has {distinct} distinct coordinate(s), fewer than the 3 a ring needs"
-    x, y = ring[:, 0], ring[:, 1]
-    area = 0.5 * abs(float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1])))
-    perimeter = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
-    if area < MIN_AREA_M2 or 2.0 * area / perimeter < MIN_MEAN_WIDTH_M:
+    return None
+
+
+def _area_problem(poly: Polygon) -> str | None:
+    """``has zero area`` for polygons under 1 cm² or thinner than 1 cm on average, else ``None``."""
+    area, perimeter = float(poly.area), float(poly.exterior.length)
+    if area < MIN_AREA_M2 or 2.0 * area / max(perimeter, 1e-12) < MIN_MEAN_WIDTH_M:
         return f"has zero area ({area:.2g} m² over a {perimeter:.1f} m outline)"
     return None
 
