@@ -28,8 +28,10 @@ def require_data(*parts: str) -> Path:
     path = root.joinpath(*parts) if root else None
     if path is not None and path.exists():
         return path
-    reason = (f"real data {'/'.join(parts)} not found: set FACADEBOT_DATA to the shared data "
-              f"folder (now {os.environ.get('FACADEBOT_DATA', 'unset')!r})")
+    reason = (
+        f"real data {'/'.join(parts)} not found: set FACADEBOT_DATA to the shared data "
+        f"folder (now {os.environ.get('FACADEBOT_DATA', 'unset')!r})"
+    )
     if os.environ.get("CI"):
         pytest.fail(f"in CI no real-data test may skip: {reason}")
     pytest.skip(reason)

@@ -16,14 +16,26 @@ REPO = Path(__file__).resolve().parents[1]
 Cli = Callable[..., "object"]
 
 
-@pytest.mark.parametrize("command", [
-    [], ["config"], ["config", "check"], ["config", "show"], ["config", "schema"],
-    ["world"], ["world", "info"], ["world", "show"], ["world", "export"], ["world", "sample"],
-])
+@pytest.mark.parametrize(
+    "command",
+    [
+        [],
+        ["config"],
+        ["config", "check"],
+        ["config", "show"],
+        ["config", "schema"],
+        ["world"],
+        ["world", "info"],
+        ["world", "show"],
+        ["world", "export"],
+        ["world", "sample"],
+    ],
+)
 def test_every_command_has_help_with_an_example(cli, command: list[str]) -> None:
     result = cli(*command, "--help")
     assert result.code == 0
-    assert "example" in result.out and "usage: facadebot" in result.out
+    assert "example" in result.out
+    assert "usage: facadebot" in result.out
 
 
 def test_usage_errors_exit_2(cli) -> None:
@@ -36,22 +48,33 @@ def test_usage_errors_exit_2(cli) -> None:
 
 def test_config_check_ok_and_json(cli) -> None:
     result = cli("config", "check", REPO / "config" / "robot.toml")
-    assert result.code == 0 and "ok (robot config)" in result.out
+    assert result.code == 0
+    assert "ok (robot config)" in result.out
     result = cli("config", "check", REPO / "config" / "worker.toml", "--json")
-    assert json.loads(result.out) == {"file": str(REPO / "config" / "worker.toml"), "kind": "worker",
-                                      "ok": True, "problems": []}
+    assert json.loads(result.out) == {
+        "file": str(REPO / "config" / "worker.toml"),
+        "kind": "worker",
+        "ok": True,
+        "problems": [],
+    }
 
 
 def test_config_check_reports_every_problem_and_exits_2(cli, tmp_path: Path) -> None:
     path = tmp_path / "robot.toml"
-    path.write_text('[world]\nfootprints = "a.geojson"\n[planning]\nd_min_m = 1.0\nd_max_m = 0.5\n'
-                    "[devices.can]\nbitrat = 5\n")
+    path.write_text(
+        '[world]\nfootprints = "a.geojson"\n[planning]\nd_min_m = 1.0\nd_max_m = 0.5\n'
+        "[devices.can]\nbitrat = 5\n"
+    )
     result = cli("config", "check", path)
     assert result.code == 2
-    assert f"{path}: planning.d_max_m: must be greater than planning.d_min_m (got 0.5 <= 1.0)" in result.err
+    assert (
+        f"{path}: planning.d_max_m: must be greater than planning.d_min_m (got 0.5 <= 1.0)"
+        in result.err
+    )
     assert f"{path}: devices.can.bitrat: unknown key (did you mean 'bitrate'?)" in result.err
     result = cli("config", "check", path, "--json")
-    assert result.code == 2 and len(json.loads(result.out)["problems"]) == 2
+    assert result.code == 2
+    assert len(json.loads(result.out)["problems"]) == 2
 
 
 def test_config_check_needs_a_kind_for_odd_names(cli, tmp_path: Path) -> None:
@@ -74,7 +97,8 @@ def test_config_show_prints_the_effective_config(cli) -> None:
 
 def test_config_schema(cli) -> None:
     schema = json.loads(cli("config", "schema", "sim").out)
-    assert schema["title"] == "SimConfig" and "sim" in schema["properties"]
+    assert schema["title"] == "SimConfig"
+    assert "sim" in schema["properties"]
 
 
 # --------------------------------------------------------------------------- world
@@ -84,7 +108,8 @@ def test_config_schema(cli) -> None:
 def campus(cli, tmp_path: Path) -> Path:
     path = tmp_path / "campus.geojson"
     result = cli("world", "sample", "-o", path)
-    assert result.code == 0 and path.exists()
+    assert result.code == 0
+    assert path.exists()
     return path
 
 
@@ -95,32 +120,50 @@ def test_world_info_table(cli, campus: Path) -> None:
     assert "8 buildings in 7 blocks" in lines[0]
     assert lines[1].split()[:4] == ["id", "#", "name", "perimeter"]
     target_row = next(line for line in lines if line.startswith("*"))
-    assert "sample/hall-a" in target_row and "18 (height tag)" in target_row
+    assert "sample/hall-a" in target_row
+    assert "18 (height tag)" in target_row
     assert any("shared with touching buildings" in line for line in lines)
 
 
 def test_world_info_json(cli, campus: Path) -> None:
-    info = json.loads(cli("world", "info", campus, "-t", "sample/hall-a", "--json", "--d-max-m", "10").out)
-    assert info["target"]["id"] == "sample/hall-a" and info["d_max_m"] == 10.0
-    assert len(info["buildings"]) == 8 and info["blocks"] == 7
+    info = json.loads(
+        cli("world", "info", campus, "-t", "sample/hall-a", "--json", "--d-max-m", "10").out
+    )
+    assert info["target"]["id"] == "sample/hall-a"
+    assert info["d_max_m"] == 10.0
+    assert len(info["buildings"]) == 8
+    assert info["blocks"] == 7
     hall = next(b for b in info["buildings"] if b["target"])
-    assert set(hall) >= {"id", "name", "perimeter_m", "area_m2", "vertices", "height_m",
-                         "neighbours_within_d_max"}
+    assert set(hall) >= {
+        "id",
+        "name",
+        "perimeter_m",
+        "area_m2",
+        "vertices",
+        "height_m",
+        "neighbours_within_d_max",
+    }
     assert info["frame"]["proj"].startswith("+proj=tmerc")
-    near50 = json.loads(cli("world", "info", campus, "--json").out)["buildings"][0]["neighbours_within_d_max"]
+    near50 = json.loads(cli("world", "info", campus, "--json").out)["buildings"][0][
+        "neighbours_within_d_max"
+    ]
     assert hall["neighbours_within_d_max"] < near50
 
 
 def test_world_info_without_a_file_uses_the_sample_campus(cli) -> None:
     info = json.loads(cli("world", "info", "--json").out)
-    assert info["file"] == "sample campus (seed 0)" and len(info["buildings"]) == 8
+    assert info["file"] == "sample campus (seed 0)"
+    assert len(info["buildings"]) == 8
 
 
 def test_world_info_takes_settings_from_a_config(cli, campus: Path, tmp_path: Path) -> None:
     cfg = tmp_path / "tools.toml"
-    cfg.write_text(f'[world]\nfootprints = "{campus.name}"\ntarget = "Lab C"\n[planning]\nd_max_m = 20.0\n')
+    cfg.write_text(
+        f'[world]\nfootprints = "{campus.name}"\ntarget = "Lab C"\n[planning]\nd_max_m = 20.0\n'
+    )
     info = json.loads(cli("world", "info", "--config", cfg, "--json").out)
-    assert info["target"]["name"] == "Lab C" and info["d_max_m"] == 20.0
+    assert info["target"]["name"] == "Lab C"
+    assert info["d_max_m"] == 20.0
     info = json.loads(cli("world", "info", "--config", cfg, "--target", "Library", "--json").out)
     assert info["target"]["name"] == "Library"
 
@@ -128,9 +171,11 @@ def test_world_info_takes_settings_from_a_config(cli, campus: Path, tmp_path: Pa
 def test_world_show_writes_a_png(cli, campus: Path, tmp_path: Path) -> None:
     out = tmp_path / "fig" / "world.png"
     result = cli("world", "show", campus, "--target", "Hall A", "-o", out)
-    assert result.code == 0 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert result.code == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     image = matplotlib.image.imread(out)
-    assert image.shape[0] > 500 and image.shape[1] > 500
+    assert image.shape[0] > 500
+    assert image.shape[1] > 500
     assert image[..., :3].std() > 0.05  # not a blank canvas
 
 
@@ -141,28 +186,41 @@ def test_world_export_round_trips(cli, campus: Path, tmp_path: Path) -> None:
     assert [f["properties"]["role"] for f in doc["features"]].count("target") == 1
     again = json.loads(cli("world", "info", out, "-t", "sample/hall-a", "--json").out)
     first = json.loads(cli("world", "info", campus, "-t", "sample/hall-a", "--json").out)
-    assert again["target"]["facade_length_m"] == pytest.approx(first["target"]["facade_length_m"], abs=0.01)
+    assert again["target"]["facade_length_m"] == pytest.approx(
+        first["target"]["facade_length_m"], abs=0.01
+    )
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["world", "info", "missing.osm"], "missing.osm: cannot read"),
-    (["world", "info", "{campus}", "-t", "l"], "matches 4 buildings"),
-    (["world", "info", "{campus}", "-t", "Nowhere"], "candidates:"),
-    (["world", "info", "{campus}", "--origin", "47.4"], "--origin: expected LAT,LON"),
-    (["world", "info", "{campus}", "--d-max-m", "0.5"],
-     "command line: planning.d_max_m: must be greater than planning.d_min_m (got 0.5 <= 1.0)"),
-    (["world", "show", "{campus}", "--config", "tools-nope.toml"], "tools-nope.toml: cannot read"),
-])
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["world", "info", "missing.osm"], "missing.osm: cannot read"),
+        (["world", "info", "{campus}", "-t", "l"], "matches 4 buildings"),
+        (["world", "info", "{campus}", "-t", "Nowhere"], "candidates:"),
+        (["world", "info", "{campus}", "--origin", "47.4"], "--origin: expected LAT,LON"),
+        (
+            ["world", "info", "{campus}", "--d-max-m", "0.5"],
+            "command line: planning.d_max_m: must be greater than planning.d_min_m (got 0.5 <= 1.0)",
+        ),
+        (
+            ["world", "show", "{campus}", "--config", "tools-nope.toml"],
+            "tools-nope.toml: cannot read",
+        ),
+    ],
+)
 def test_world_input_errors_exit_2(cli, campus: Path, args: list[str], message: str) -> None:
     result = cli(*[a.replace("{campus}", str(campus)) for a in args])
     assert result.code == 2
-    assert message in result.err and result.err.startswith("facadebot: error: ")
+    assert message in result.err
+    assert result.err.startswith("facadebot: error: ")
 
 
 def test_log_json_gives_json_lines(cli, campus: Path, tmp_path: Path) -> None:
     bad = tmp_path / "bad.geojson"
     doc = json.loads(campus.read_text())
-    doc["features"].append({"type": "Feature", "properties": {}, "geometry": {"type": "Point", "coordinates": [8, 47]}})
+    doc["features"].append(
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Point", "coordinates": [8, 47]}}
+    )
     bad.write_text(json.dumps(doc))
     result = cli("--log-json", "-v", "world", "info", bad, "--json")
     assert result.code == 0

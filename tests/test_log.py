@@ -17,8 +17,11 @@ def test_json_lines_carry_extras() -> None:
     lines = stream.getvalue().splitlines()
     assert len(lines) == 1
     record = json.loads(lines[0])
-    assert record["msg"] == "fix 3" and record["level"] == "INFO" and record["hdop"] == 0.9
-    assert record["logger"] == "facadebot.test" and record["ts"].endswith("Z")
+    assert record["msg"] == "fix 3"
+    assert record["level"] == "INFO"
+    assert record["hdop"] == 0.9
+    assert record["logger"] == "facadebot.test"
+    assert record["ts"].endswith("Z")
 
 
 def test_text_lines() -> None:

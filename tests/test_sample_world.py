@@ -25,12 +25,16 @@ def test_sample_is_deterministic_per_seed() -> None:
 def test_sample_campus_has_what_a_real_site_has(seed: int) -> None:
     world = campus(seed)
     target = world.target
-    assert target.name == "Hall A" and target.height_source == "height tag"
+    assert target.name == "Hall A"
+    assert target.height_source == "height tag"
     assert 250.0 < target.perimeter_m < 400.0
     assert target.area_m2 / target.footprint.convex_hull.area < 0.85  # strongly concave (a U)
     # exactly one building touches the target, so part of its wall is not facade
-    same_block = [b for b in world.buildings if b.index != target.index
-                  and world.block_of[b.index] == world.block_of[target.index]]
+    same_block = [
+        b
+        for b in world.buildings
+        if b.index != target.index and world.block_of[b.index] == world.block_of[target.index]
+    ]
     assert [b.name for b in same_block] == ["Annex B"]
     shared = target.perimeter_m - world.target_facade().length_m.sum()
     assert 10.0 < shared < 30.0
@@ -48,4 +52,5 @@ def test_sample_sits_where_it_says(tmp_path: Path) -> None:
     path.write_text(json.dumps(sample_world()))
     world = load_world(path, target="Hall A")
     lat, lon = SAMPLE_ORIGIN
-    assert abs(world.frame.origin_lat_deg - lat) < 5e-4 and abs(world.frame.origin_lon_deg - lon) < 5e-4
+    assert abs(world.frame.origin_lat_deg - lat) < 5e-4
+    assert abs(world.frame.origin_lon_deg - lon) < 5e-4

@@ -36,17 +36,21 @@ def test_every_footprint_file_loads(footprints_dir: Path, name: str) -> None:
     assert len(world.buildings) >= 30
     for b in world.buildings:
         for poly in getattr(b.footprint, "geoms", [b.footprint]):
-            assert poly.is_valid and poly.exterior.is_ccw
+            assert poly.is_valid
+            assert poly.exterior.is_ccw
             assert all(not ring.is_ccw for ring in poly.interiors)
 
 
 def test_mit_extract(mit_osm: Path) -> None:
     world = load_world(mit_osm, target=DRAPER)
-    assert len(world.buildings) == 32 and world.issues == ()
+    assert len(world.buildings) == 32
+    assert world.issues == ()
     assert len(world.blocks) == 32  # no two footprints touch; the smallest gap is 0.6 m
     draper = world.target
-    assert draper.name == "Draper Lab" and draper.n_vertices == 38
-    assert draper.height_source == "default" and draper.height_m == 15.0
+    assert draper.name == "Draper Lab"
+    assert draper.n_vertices == 38
+    assert draper.height_source == "default"
+    assert draper.height_m == 15.0
     assert world.target_facade().length_m.sum() == pytest.approx(draper.perimeter_m)
     convexity = draper.area_m2 / draper.footprint.convex_hull.area
     assert convexity == pytest.approx(0.69, abs=0.01)
@@ -58,7 +62,9 @@ def test_draper_perimeter_matches_utm_19n(mit_osm: Path) -> None:
     nodes = {n.get("id"): (float(n.get("lon")), float(n.get("lat"))) for n in root.iter("node")}
     way = next(w for w in root.iter("way") if w.get("id") == "29716669")
     lonlat = np.array([nodes[nd.get("ref")] for nd in way.iter("nd")])
-    e, n = Transformer.from_crs("EPSG:4326", "EPSG:32619", always_xy=True).transform(lonlat[:, 0], lonlat[:, 1])
+    e, n = Transformer.from_crs("EPSG:4326", "EPSG:32619", always_xy=True).transform(
+        lonlat[:, 0], lonlat[:, 1]
+    )
     utm_perimeter = Polygon(np.column_stack([e, n])).length
     ours = load_world(mit_osm, target="29716669").target.perimeter_m
     assert ours == pytest.approx(utm_perimeter, rel=0.005)
@@ -70,8 +76,14 @@ def test_draper_perimeter_matches_utm_19n(mit_osm: Path) -> None:
 def test_three_encodings_of_mit_agree(footprints_dir: Path) -> None:
     """OSM XML, the derived GeoJSON and the derived local-frame JSON give the same world."""
     origin = (42.36425, -71.0915)  # the local JSON's own origin
-    worlds = [load_world(footprints_dir / name, origin=origin) for name in
-              ("mit_kendall_tech_square.osm", "mit_kendall_buildings.geojson", "mit_kendall_buildings_local.json")]
+    worlds = [
+        load_world(footprints_dir / name, origin=origin)
+        for name in (
+            "mit_kendall_tech_square.osm",
+            "mit_kendall_buildings.geojson",
+            "mit_kendall_buildings_local.json",
+        )
+    ]
     idents = [sorted(b.ident for b in w.buildings) for w in worlds]
     assert idents[0] == idents[1] == idents[2]
     by_ident = [{b.ident: b for b in w.buildings} for w in worlds]
@@ -84,13 +96,20 @@ def test_three_encodings_of_mit_agree(footprints_dir: Path) -> None:
 
 def test_local_json_coordinates_match_our_projection(footprints_dir: Path) -> None:
     doc = json.loads((footprints_dir / "mit_kendall_buildings_local.json").read_text())
-    world = load_world(footprints_dir / "mit_kendall_tech_square.osm", origin=(doc["origin_lat"], doc["origin_lon"]))
+    world = load_world(
+        footprints_dir / "mit_kendall_tech_square.osm",
+        origin=(doc["origin_lat"], doc["origin_lon"]),
+    )
     ours = {b.ident: b for b in world.buildings}
     worst = 0.0
     for entry in doc["buildings"]:
         theirs = Polygon(entry["exterior_ccw_open"])
-        worst = max(worst, shapely.hausdorff_distance(ours[f"way/{entry['osm_way_id']}"].footprint, theirs))
-        assert ours[f"way/{entry['osm_way_id']}"].perimeter_m == pytest.approx(entry["perimeter_m"], abs=0.02)
+        worst = max(
+            worst, shapely.hausdorff_distance(ours[f"way/{entry['osm_way_id']}"].footprint, theirs)
+        )
+        assert ours[f"way/{entry['osm_way_id']}"].perimeter_m == pytest.approx(
+            entry["perimeter_m"], abs=0.02
+        )
     assert worst < 0.02
 
 
@@ -100,7 +119,8 @@ def test_compressed_osm_loads_the_same(mit_osm: Path, tmp_path: Path) -> None:
     a, b = read_footprints(mit_osm), read_footprints(packed)
     assert [f.ident for f in a.footprints] == [f.ident for f in b.footprints]
     assert load_world(packed, target=DRAPER).target.perimeter_m == pytest.approx(
-        load_world(mit_osm, target=DRAPER).target.perimeter_m)
+        load_world(mit_osm, target=DRAPER).target.perimeter_m
+    )
 
 
 def test_messy_bavarian_file_reports_its_bad_features(bavaria_osm: Path) -> None:
@@ -111,20 +131,25 @@ def test_messy_bavarian_file_reports_its_bad_features(bavaria_osm: Path) -> None
     assert issues["way/514007867"].startswith("exterior ring has zero area")
     assert issues["way/275490781"].startswith("invalid (Self-intersection")
     assert "repaired with make_valid" in issues["way/275490781"]
-    assert "outer way/43326015" in issues["relation/318560"] and "dropped" in issues["relation/318560"]
+    assert "outer way/43326015" in issues["relation/318560"]
+    assert "dropped" in issues["relation/318560"]
     # 33 building ways + 1 relation; two ways and the relation dropped, the bow-tie kept.
     assert len(world.buildings) == 31
     # terraced houses share walls: far fewer blocks than buildings, and each block is valid
     assert len(world.blocks) < len(world.buildings) - 5
     assert all(block.is_valid for block in world.blocks)
     assert sum(b.area for b in world.blocks) == pytest.approx(
-        shapely.unary_union([b.footprint for b in world.buildings]).area, rel=1e-6)
+        shapely.unary_union([b.footprint for b in world.buildings]).area, rel=1e-6
+    )
 
 
 def test_terraced_house_target_keeps_identity_and_loses_shared_walls(bavaria_osm: Path) -> None:
     world = load_world(bavaria_osm)
-    shared = [b for b in world.buildings
-              if sum(1 for o in world.buildings if world.block_of[o.index] == world.block_of[b.index]) > 1]
+    shared = [
+        b
+        for b in world.buildings
+        if sum(1 for o in world.buildings if world.block_of[o.index] == world.block_of[b.index]) > 1
+    ]
     assert shared, "expected touching houses in the Bavarian file"
     target = load_world(bavaria_osm, target=shared[0].ident)
     t = target.target

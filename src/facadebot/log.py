@@ -54,8 +54,9 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(obj, default=str)
 
 
-def setup_logging(level: int = logging.INFO, *, json_lines: bool = False,
-                  stream: TextIO | None = None) -> None:
+def setup_logging(
+    level: int = logging.INFO, *, json_lines: bool = False, stream: TextIO | None = None
+) -> None:
     """Install one handler on the root logger, replacing any that were there."""
     handler = logging.StreamHandler(stream if stream is not None else sys.stderr)
     handler.setFormatter(JsonFormatter() if json_lines else TextFormatter())

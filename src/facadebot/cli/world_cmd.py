@@ -7,7 +7,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-from facadebot.config import PlanningSection, ToolsConfig, WorldSection, load_config, validate_config
+from facadebot.config import (
+    PlanningSection,
+    ToolsConfig,
+    WorldSection,
+    load_config,
+    validate_config,
+)
 from facadebot.errors import InputError
 from facadebot.planning.footprints import read_footprints
 from facadebot.planning.world import World, build_world
@@ -19,30 +25,36 @@ FORMATS = "GeoJSON (WGS84 or a named projected CRS), OSM XML (.osm, .osm.bz2) or
 
 def register(commands: Any) -> None:
     world = commands.add_parser(
-        "world", help="inspect, draw and generate building worlds", formatter_class=HelpFormatter,
+        "world",
+        help="inspect, draw and generate building worlds",
+        formatter_class=HelpFormatter,
         description=f"Load building footprints ({FORMATS}), repair them, and show the world "
-                    "the planner will see.",
+        "the planner will see.",
         epilog="examples:\n  facadebot world sample -o campus.geojson\n"
-               "  facadebot world info campus.geojson --target 'Hall A'\n"
-               "  facadebot world show map.osm.bz2 --target way/29716669 -o world.png",
+        "  facadebot world info campus.geojson --target 'Hall A'\n"
+        "  facadebot world show map.osm.bz2 --target way/29716669 -o world.png",
     )
     sub = world.add_subparsers(dest="world_command", metavar="SUBCOMMAND", required=True)
 
     info = sub.add_parser(
-        "info", help="table of the buildings in a footprint file", formatter_class=HelpFormatter,
+        "info",
+        help="table of the buildings in a footprint file",
+        formatter_class=HelpFormatter,
         description="List every building (id, name, perimeter, area, vertices, height, "
-                    "neighbours within d_max) and every feature the loader skipped or repaired.",
+        "neighbours within d_max) and every feature the loader skipped or repaired.",
         epilog="examples:\n  facadebot world info map.osm --target 29716669\n"
-               "  facadebot world info campus.geojson --json | jq '.buildings[0]'",
+        "  facadebot world info campus.geojson --json | jq '.buildings[0]'",
     )
     _world_args(info)
     info.add_argument("--json", action="store_true", help="machine-readable output")
     info.set_defaults(run=_info)
 
     show = sub.add_parser(
-        "show", help="draw the footprints, the target and its d_max band", formatter_class=HelpFormatter,
+        "show",
+        help="draw the footprints, the target and its d_max band",
+        formatter_class=HelpFormatter,
         description="Draw the footprints, merged blocks, the target with its walls' outward "
-                    "normals, its neighbours within d_max and the d_max band, to a PNG.",
+        "normals, its neighbours within d_max and the d_max band, to a PNG.",
         epilog="example:\n  facadebot world show map.osm --target 'Draper Lab' -o world.png",
     )
     _world_args(show)
@@ -50,9 +62,11 @@ def register(commands: Any) -> None:
     show.set_defaults(run=_show)
 
     export = sub.add_parser(
-        "export", help="write the repaired world as WGS84 GeoJSON", formatter_class=HelpFormatter,
+        "export",
+        help="write the repaired world as WGS84 GeoJSON",
+        formatter_class=HelpFormatter,
         description="Write the repaired, oriented footprints back in WGS84 lon/lat as GeoJSON, "
-                    "with each building's height, role and block.",
+        "with each building's height, role and block.",
         epilog="example:\n  facadebot world export map.osm --target 29716669 -o world.geojson",
     )
     _world_args(export)
@@ -60,9 +74,11 @@ def register(commands: Any) -> None:
     export.set_defaults(run=_export)
 
     sample = sub.add_parser(
-        "sample", help="generate the sample campus as GeoJSON", formatter_class=HelpFormatter,
+        "sample",
+        help="generate the sample campus as GeoJSON",
+        formatter_class=HelpFormatter,
         description="Generate a campus block (a courtyard target with a touching annex and "
-                    "occluding neighbours) as WGS84 GeoJSON, like a user's footprint file.",
+        "occluding neighbours) as WGS84 GeoJSON, like a user's footprint file.",
         epilog="example:\n  facadebot world sample -o campus.geojson --seed 3",
     )
     sample.add_argument("-o", "--output", type=Path, default=Path("sample_world.geojson"))
@@ -71,13 +87,29 @@ def register(commands: Any) -> None:
 
 
 def _world_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", type=Path, nargs="?",
-                   help="footprint file; default: world.footprints of --config, else the sample campus")
-    p.add_argument("--config", type=Path, help="a tools, sim or robot config to take [world] and [planning] from")
+    p.add_argument(
+        "file",
+        type=Path,
+        nargs="?",
+        help="footprint file; default: world.footprints of --config, else the sample campus",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="a tools, sim or robot config to take [world] and [planning] from",
+    )
     p.add_argument("-t", "--target", help="OSM id (29716669, way/29716669), #index, or name")
-    p.add_argument("--origin", metavar="LAT,LON", help="local frame origin in degrees; default: target centroid")
-    p.add_argument("--d-max-m", type=float, help="neighbour and band distance (default 50, or the config's)")
-    p.add_argument("--default-height-m", type=float, help="height of untagged buildings (default 15)")
+    p.add_argument(
+        "--origin",
+        metavar="LAT,LON",
+        help="local frame origin in degrees; default: target centroid",
+    )
+    p.add_argument(
+        "--d-max-m", type=float, help="neighbour and band distance (default 50, or the config's)"
+    )
+    p.add_argument(
+        "--default-height-m", type=float, help="height of untagged buildings (default 15)"
+    )
 
 
 def settings(args: argparse.Namespace) -> tuple[Path | None, WorldSection, PlanningSection]:
@@ -94,15 +126,19 @@ def settings(args: argparse.Namespace) -> tuple[Path | None, WorldSection, Plann
         try:
             lat, lon = (float(v) for v in args.origin.split(","))
         except ValueError as err:
-            raise InputError(f"--origin: expected LAT,LON in degrees (got {args.origin!r})") from err
+            raise InputError(
+                f"--origin: expected LAT,LON in degrees (got {args.origin!r})"
+            ) from err
         overrides["world"].update(origin_lat_deg=lat, origin_lon_deg=lon)
     if args.default_height_m is not None:
         overrides["world"]["default_height_m"] = args.default_height_m
     if args.d_max_m is not None:
         overrides["planning"]["d_max_m"] = args.d_max_m
     if overrides["world"] or overrides["planning"]:
-        data = {"world": {**world.model_dump(exclude_none=True), **overrides["world"]},
-                "planning": {**planning.model_dump(), **overrides["planning"]}}
+        data = {
+            "world": {**world.model_dump(exclude_none=True), **overrides["world"]},
+            "planning": {**planning.model_dump(), **overrides["planning"]},
+        }
         merged = validate_config(ToolsConfig, data, source="command line")
         world, planning = merged.world, merged.planning
     path = args.file or world.footprints
@@ -111,8 +147,11 @@ def settings(args: argparse.Namespace) -> tuple[Path | None, WorldSection, Plann
 
 def open_world(args: argparse.Namespace) -> tuple[World, PlanningSection]:
     path, world_cfg, planning = settings(args)
-    origin = (None if world_cfg.origin_lat_deg is None or world_cfg.origin_lon_deg is None
-              else (world_cfg.origin_lat_deg, world_cfg.origin_lon_deg))
+    origin = (
+        None
+        if world_cfg.origin_lat_deg is None or world_cfg.origin_lon_deg is None
+        else (world_cfg.origin_lat_deg, world_cfg.origin_lon_deg)
+    )
     if path is None:  # no file anywhere: the generated sample campus, as the schema documents
         from facadebot.planning.footprints import geojson_footprints
         from facadebot.planning.sample_world import sample_world
@@ -120,9 +159,13 @@ def open_world(args: argparse.Namespace) -> tuple[World, PlanningSection]:
         footprints = geojson_footprints(sample_world(), "sample campus (seed 0)")
     else:
         footprints = read_footprints(path)
-    world = build_world(footprints, target=world_cfg.target, origin=origin,
-                        default_height_m=world_cfg.default_height_m,
-                        level_height_m=world_cfg.level_height_m)
+    world = build_world(
+        footprints,
+        target=world_cfg.target,
+        origin=origin,
+        default_height_m=world_cfg.default_height_m,
+        level_height_m=world_cfg.level_height_m,
+    )
     return world, planning
 
 
@@ -130,23 +173,36 @@ def world_summary(world: World, d_max_m: float) -> dict[str, Any]:
     counts = world.neighbour_counts(d_max_m)
     buildings = []
     for b, n in zip(world.buildings, counts, strict=True):
-        buildings.append({
-            "id": b.ident, "file_index": b.file_index, "name": b.name,
-            "perimeter_m": round(b.perimeter_m, 3), "area_m2": round(b.area_m2, 2),
-            "vertices": b.n_vertices, "height_m": round(b.height_m, 2),
-            "height_source": b.height_source, "block": world.block_of[b.index],
-            "neighbours_within_d_max": n, "target": b.index == world.target_index,
-        })
+        buildings.append(
+            {
+                "id": b.ident,
+                "file_index": b.file_index,
+                "name": b.name,
+                "perimeter_m": round(b.perimeter_m, 3),
+                "area_m2": round(b.area_m2, 2),
+                "vertices": b.n_vertices,
+                "height_m": round(b.height_m, 2),
+                "height_source": b.height_source,
+                "block": world.block_of[b.index],
+                "neighbours_within_d_max": n,
+                "target": b.index == world.target_index,
+            }
+        )
     summary: dict[str, Any] = {
-        "file": str(world.source), "format": world.format, "frame": world.frame.describe(),
-        "d_max_m": d_max_m, "buildings": buildings, "blocks": len(world.blocks),
+        "file": str(world.source),
+        "format": world.format,
+        "frame": world.frame.describe(),
+        "d_max_m": d_max_m,
+        "buildings": buildings,
+        "blocks": len(world.blocks),
         "issues": [{"id": i.ident, "message": i.message} for i in world.issues],
         "target": None,
     }
     if world.target_index is not None:
         facade = world.target_facade()
         summary["target"] = {
-            "id": world.target.ident, "name": world.target.name,
+            "id": world.target.ident,
+            "name": world.target.name,
             "facade_length_m": round(float(facade.length_m.sum()), 3),
             "shared_wall_m": round(world.target.perimeter_m - float(facade.length_m.sum()), 3),
             "walls": len(facade),
@@ -161,22 +217,43 @@ def _info(args: argparse.Namespace) -> int:
         print_json(summary)
         return EXIT_OK
     lat0, lon0 = world.frame.origin_lat_deg, world.frame.origin_lon_deg
-    print(f"{world.source} ({world.format}): {len(world.buildings)} buildings in "
-          f"{len(world.blocks)} blocks; local frame origin {lat0:.7f}°, {lon0:.7f}°")
+    print(
+        f"{world.source} ({world.format}): {len(world.buildings)} buildings in "
+        f"{len(world.blocks)} blocks; local frame origin {lat0:.7f}°, {lon0:.7f}°"
+    )
     rows = []
     for b in summary["buildings"]:
-        rows.append([
-            "*" if b["target"] else "", b["id"], f"#{b['file_index']}", (b["name"] or "")[:28],
-            f"{b['perimeter_m']:.1f}", f"{b['area_m2']:.1f}", str(b["vertices"]),
-            f"{b['height_m']:g} ({b['height_source']})", str(b["neighbours_within_d_max"]),
-        ])
-    header = ["", "id", "#", "name", "perimeter m", "area m²", "vertices", "height m",
-              f"neighbours ≤{planning.d_max_m:g} m"]
+        rows.append(
+            [
+                "*" if b["target"] else "",
+                b["id"],
+                f"#{b['file_index']}",
+                (b["name"] or "")[:28],
+                f"{b['perimeter_m']:.1f}",
+                f"{b['area_m2']:.1f}",
+                str(b["vertices"]),
+                f"{b['height_m']:g} ({b['height_source']})",
+                str(b["neighbours_within_d_max"]),
+            ]
+        )
+    header = [
+        "",
+        "id",
+        "#",
+        "name",
+        "perimeter m",
+        "area m²",
+        "vertices",
+        "height m",
+        f"neighbours ≤{planning.d_max_m:g} m",
+    ]
     print(table(rows, header, right={4, 5, 6, 8}))
     if summary["target"]:
         t = summary["target"]
-        print(f"\ntarget {t['id']} ({t['name'] or 'no name'}): {t['facade_length_m']:.1f} m of facade "
-              f"in {t['walls']} walls, {t['shared_wall_m']:.1f} m shared with touching buildings")
+        print(
+            f"\ntarget {t['id']} ({t['name'] or 'no name'}): {t['facade_length_m']:.1f} m of facade "
+            f"in {t['walls']} walls, {t['shared_wall_m']:.1f} m shared with touching buildings"
+        )
     if world.issues:
         print(f"\n{len(world.issues)} feature(s) skipped or repaired:")
         for issue in world.issues:

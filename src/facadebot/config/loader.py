@@ -55,8 +55,10 @@ def kind_of(path: Path) -> str:
     if word not in KINDS:
         kinds = ", ".join(KINDS)
         raise ConfigError(
-            [f"{path}: cannot tell which config this is from its name; "
-             f"name it <kind>.toml or pass --kind ({kinds})"]
+            [
+                f"{path}: cannot tell which config this is from its name; "
+                f"name it <kind>.toml or pass --kind ({kinds})"
+            ]
         )
     return word
 
@@ -84,8 +86,9 @@ def load_config(path: str | Path, kind: str | None = None) -> Section:
     return validate_config(KINDS[kind], read_toml(path), source=str(path), base_dir=path.parent)
 
 
-def validate_config(model: type[M], data: dict[str, Any], *, source: str,
-                    base_dir: Path | None = None) -> M:
+def validate_config(
+    model: type[M], data: dict[str, Any], *, source: str, base_dir: Path | None = None
+) -> M:
     """Validate parsed TOML ``data`` as ``model``; relative paths are taken from ``base_dir``."""
     try:
         return model.model_validate(data, context={"base_dir": base_dir})

@@ -10,7 +10,9 @@ import numpy as np
 from .world import Building, World, polygon_walls
 
 
-def draw_world(world: World, out: str | Path, *, d_max_m: float = 50.0, title: str | None = None) -> Path:
+def draw_world(
+    world: World, out: str | Path, *, d_max_m: float = 50.0, title: str | None = None
+) -> Path:
     """Draw footprints, blocks, the target with outward normals, its neighbours and the d_max band."""
     import matplotlib
 
@@ -26,17 +28,26 @@ def draw_world(world: World, out: str | Path, *, d_max_m: float = 50.0, title: s
 
     def patch(geom: Any, **kw: Any) -> None:
         for poly in getattr(geom, "geoms", [geom]):
-            verts, codes = [], []
+            verts: list[Any] = []
+            codes: list[Any] = []
             for ring in (poly.exterior, *poly.interiors):
                 xy = np.asarray(ring.coords)
                 verts.extend(xy)
-                codes.extend([MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY])
+                codes.extend(
+                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY]
+                )
             ax.add_patch(PathPatch(MplPath(np.asarray(verts), codes), **kw))
 
     if has_target:
         band = world.target.footprint.buffer(d_max_m)
-        patch(band, facecolor="#dbe9f6", edgecolor="#4a7fb0", linestyle="--", linewidth=1.0,
-              label=f"within d_max = {d_max_m:g} m")
+        patch(
+            band,
+            facecolor="#dbe9f6",
+            edgecolor="#4a7fb0",
+            linestyle="--",
+            linewidth=1.0,
+            label=f"within d_max = {d_max_m:g} m",
+        )
     for b in world.buildings:
         if b.index == world.target_index:
             continue
@@ -48,12 +59,26 @@ def draw_world(world: World, out: str | Path, *, d_max_m: float = 50.0, title: s
         facade = world.target_facade()
         mid = (facade.start + facade.end) / 2.0
         arrow = min(6.0, max(2.0, target.perimeter_m / 80.0))
-        ax.quiver(mid[:, 0], mid[:, 1], facade.normal[:, 0], facade.normal[:, 1], color="#7a1512",
-                  angles="xy", scale_units="xy", scale=1.0 / arrow, width=0.002, headwidth=4)
+        ax.quiver(
+            mid[:, 0],
+            mid[:, 1],
+            facade.normal[:, 0],
+            facade.normal[:, 1],
+            color="#7a1512",
+            angles="xy",
+            scale_units="xy",
+            scale=1.0 / arrow,
+            width=0.002,
+            headwidth=4,
+        )
         shared = polygon_walls(target.footprint).length_m.sum() - facade.length_m.sum()
-        _label(ax, target, f"{target.name or target.ident}\n(target, {target.height_m:g} m)", bold=True)
+        _label(
+            ax, target, f"{target.name or target.ident}\n(target, {target.height_m:g} m)", bold=True
+        )
         if shared > 0.05:
-            ax.plot([], [], color="#7a1512", label=f"outward normals ({shared:.1f} m of wall shared)")
+            ax.plot(
+                [], [], color="#7a1512", label=f"outward normals ({shared:.1f} m of wall shared)"
+            )
     members_per_block = np.bincount(world.block_of, minlength=len(world.blocks))
     for k, block in enumerate(world.blocks):
         if members_per_block[k] > 1:
@@ -76,8 +101,12 @@ def draw_world(world: World, out: str | Path, *, d_max_m: float = 50.0, title: s
     ax.set_ylabel("y north [m]")
     ax.grid(True, linewidth=0.3, alpha=0.5)
     lat0, lon0 = world.frame.origin_lat_deg, world.frame.origin_lon_deg
-    ax.set_title(title or f"{world.source.name}: {len(world.buildings)} buildings, "
-                          f"{len(world.blocks)} blocks\norigin {lat0:.6f}°, {lon0:.6f}°", fontsize=10)
+    ax.set_title(
+        title
+        or f"{world.source.name}: {len(world.buildings)} buildings, "
+        f"{len(world.blocks)} blocks\norigin {lat0:.6f}°, {lon0:.6f}°",
+        fontsize=10,
+    )
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     _scale_bar(ax, bounds)
     fig.tight_layout()
@@ -89,15 +118,26 @@ def draw_world(world: World, out: str | Path, *, d_max_m: float = 50.0, title: s
 
 def _label(ax: Any, b: Building, text: str, bold: bool = False) -> None:
     p = b.footprint.representative_point()
-    ax.annotate(text, (p.x, p.y), ha="center", va="center", fontsize=7 if not bold else 8,
-                fontweight="bold" if bold else "normal", color="#111111")
+    ax.annotate(
+        text,
+        (p.x, p.y),
+        ha="center",
+        va="center",
+        fontsize=7 if not bold else 8,
+        fontweight="bold" if bold else "normal",
+        color="#111111",
+    )
 
 
 def _all_bounds(world: World) -> tuple[float, float, float, float]:
     xs = np.array([b.footprint.bounds for b in world.buildings])
     pad = 10.0
-    return (float(xs[:, 0].min() - pad), float(xs[:, 1].min() - pad),
-            float(xs[:, 2].max() + pad), float(xs[:, 3].max() + pad))
+    return (
+        float(xs[:, 0].min() - pad),
+        float(xs[:, 1].min() - pad),
+        float(xs[:, 2].max() + pad),
+        float(xs[:, 3].max() + pad),
+    )
 
 
 def _scale_bar(ax: Any, bounds: tuple[float, float, float, float]) -> None:
@@ -108,5 +148,11 @@ def _scale_bar(ax: Any, bounds: tuple[float, float, float, float]) -> None:
     x0 = bounds[0] + 0.05 * span
     y0 = bounds[1] + 0.05 * (bounds[3] - bounds[1])
     ax.plot([x0, x0 + length], [y0, y0], color="black", linewidth=3)
-    ax.annotate(f"{length:g} m", (x0 + length / 2, y0), textcoords="offset points", xytext=(0, 5),
-                ha="center", fontsize=8)
+    ax.annotate(
+        f"{length:g} m",
+        (x0 + length / 2, y0),
+        textcoords="offset points",
+        xytext=(0, 5),
+        ha="center",
+        fontsize=8,
+    )

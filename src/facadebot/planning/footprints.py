@@ -147,7 +147,9 @@ def _read_osm(path: Path, raw: bytes) -> FootprintFile:
             elem.clear()
     except ET.ParseError as err:
         line, col = err.position
-        raise WorldError(f"{path}: malformed OSM XML at line {line}, column {col}: {err.msg}") from err
+        raise WorldError(
+            f"{path}: malformed OSM XML at line {line}, column {col}: {err.msg}"
+        ) from err
     except (KeyError, ValueError) as err:
         raise WorldError(f"{path}: malformed OSM element: {err!r}") from err
 
@@ -160,14 +162,23 @@ def _read_osm(path: Path, raw: bytes) -> FootprintFile:
                 continue
             ident = f"way/{ident_num}"
             if len(refs) < 4:
-                issues.append(Issue(ident, f"has {len(refs)} node ref(s), fewer than the 4 a closed ring needs; dropped"))
+                issues.append(
+                    Issue(
+                        ident,
+                        f"has {len(refs)} node ref(s), fewer than the 4 a closed ring needs; dropped",
+                    )
+                )
                 continue
             if refs[0] != refs[-1]:
-                issues.append(Issue(ident, "building way is not closed (first and last node differ); dropped"))
+                issues.append(
+                    Issue(ident, "building way is not closed (first and last node differ); dropped")
+                )
                 continue
             missing = [r for r in refs if r not in nodes]
             if missing:
-                issues.append(Issue(ident, f"refers to {len(missing)} node(s) missing from the file; dropped"))
+                issues.append(
+                    Issue(ident, f"refers to {len(missing)} node(s) missing from the file; dropped")
+                )
                 continue
             ring = np.array([nodes[r] for r in refs], dtype=float)
             footprints.append(_footprint(ident, len(footprints), tags, (RawPolygon(ring),)))
@@ -196,8 +207,9 @@ def _is_building(tags: Mapping[str, str]) -> bool:
     return value is not None and value.strip().lower() not in ("", "no")
 
 
-def _footprint(ident: str, index: int, tags: Mapping[str, str],
-               polygons: tuple[RawPolygon, ...]) -> RawFootprint:
+def _footprint(
+    ident: str, index: int, tags: Mapping[str, str], polygons: tuple[RawPolygon, ...]
+) -> RawFootprint:
     name = tags.get("name") or None
     return RawFootprint(ident, index, name, dict(tags), polygons)
 
@@ -224,7 +236,9 @@ def _assemble_multipolygon(
             by_role[role].append(ways[ref][0])
     if missing["outer"] or missing["inner"]:
         listed = "; ".join(
-            f"{role} " + ", ".join(f"way/{r}" for r in refs) for role, refs in missing.items() if refs
+            f"{role} " + ", ".join(f"way/{r}" for r in refs)
+            for role, refs in missing.items()
+            if refs
         )
         consequence = "dropped" if missing["outer"] else "assembled without those holes"
         issues.append(Issue(ident, f"member ways missing from the file ({listed}); {consequence}"))
@@ -233,7 +247,12 @@ def _assemble_multipolygon(
     outers, bad_outer = _join_rings(by_role["outer"])
     inners, bad_inner = _join_rings(by_role["inner"])
     if bad_outer or bad_inner:
-        issues.append(Issue(ident, f"{bad_outer + bad_inner} member way chain(s) do not close into rings; ignored"))
+        issues.append(
+            Issue(
+                ident,
+                f"{bad_outer + bad_inner} member way chain(s) do not close into rings; ignored",
+            )
+        )
     if not outers:
         issues.append(Issue(ident, "no closed outer ring; dropped"))
         return ()
@@ -286,7 +305,9 @@ def _read_json(path: Path, raw: bytes) -> FootprintFile:
     except UnicodeDecodeError as err:
         raise WorldError(f"{path}: not UTF-8 text (byte offset {err.start})") from err
     except json.JSONDecodeError as err:
-        raise WorldError(f"{path}: malformed JSON at line {err.lineno}, column {err.colno}: {err.msg}") from err
+        raise WorldError(
+            f"{path}: malformed JSON at line {err.lineno}, column {err.colno}: {err.msg}"
+        ) from err
     if isinstance(doc, dict) and doc.get("type") in ("FeatureCollection", "Feature"):
         return _read_geojson(path, doc)
     if isinstance(doc, dict) and "buildings" in doc and "origin_lat" in doc:
@@ -321,7 +342,9 @@ def _read_geojson(path: Path, doc: dict[str, Any]) -> FootprintFile:
         geometry = feature.get("geometry")
         gtype = geometry.get("type") if isinstance(geometry, dict) else None
         if gtype not in ("Polygon", "MultiPolygon"):
-            issues.append(Issue(ident, f"geometry is {gtype or 'missing'}, not a footprint; skipped"))
+            issues.append(
+                Issue(ident, f"geometry is {gtype or 'missing'}, not a footprint; skipped")
+            )
             continue
         if "building" in tags and not _is_building(tags):
             continue
@@ -341,13 +364,17 @@ def _geojson_crs(path: Path, member: Any) -> CRS:
         return CRS84
     name = member.get("properties", {}).get("name") if isinstance(member, dict) else None
     if not isinstance(name, str):
-        raise WorldError(f"{path}: crs: expected {{\"type\": \"name\", \"properties\": {{\"name\": ...}}}}")
+        raise WorldError(f'{path}: crs: expected {{"type": "name", "properties": {{"name": ...}}}}')
     try:
         crs = CRS.from_user_input(name)
     except CRSError as err:
         raise WorldError(f"{path}: crs: unknown coordinate reference system {name!r}") from err
     # EPSG:4326 declares lat/lon axis order, but GeoJSON coordinates are always x/lon first.
-    return CRS84 if crs.is_geographic and crs.equals(CRS.from_epsg(4326), ignore_axis_order=True) else crs
+    return (
+        CRS84
+        if crs.is_geographic and crs.equals(CRS.from_epsg(4326), ignore_axis_order=True)
+        else crs
+    )
 
 
 def _geojson_ident(feature: dict[str, Any], props: dict[str, Any], index: int) -> str:
@@ -406,7 +433,9 @@ def _read_local_json(path: Path, doc: dict[str, Any]) -> FootprintFile:
         if ring is None:
             raise WorldError(f"{where}: has no 'exterior' ring")
         exterior = _ring_array(f"{where}.exterior", ring)
-        holes = tuple(_ring_array(f"{where}.holes[{k}]", h) for k, h in enumerate(entry.get("holes", [])))
+        holes = tuple(
+            _ring_array(f"{where}.holes[{k}]", h) for k, h in enumerate(entry.get("holes", []))
+        )
         tags = {
             str(k): _tag_text(v)
             for k, v in entry.items()
@@ -418,5 +447,7 @@ def _read_local_json(path: Path, doc: dict[str, Any]) -> FootprintFile:
             ident = str(entry["id"])
         else:
             ident = f"feature/{bi}"
-        footprints.append(RawFootprint(ident, bi, tags.get("name") or None, tags, (RawPolygon(exterior, holes),)))
+        footprints.append(
+            RawFootprint(ident, bi, tags.get("name") or None, tags, (RawPolygon(exterior, holes),))
+        )
     return FootprintFile(path, "local-json", frame.crs, footprints, [])

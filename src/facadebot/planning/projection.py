@@ -48,10 +48,14 @@ class LocalFrame:
     @property
     def proj(self) -> str:
         """The frame as a PROJ string (transverse Mercator, scale 1, tangent at the origin)."""
-        return (f"+proj=tmerc +lat_0={self.origin_lat_deg!r} +lon_0={self.origin_lon_deg!r} "
-                "+k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +towgs84=0,0,0 +units=m +no_defs")
+        return (
+            f"+proj=tmerc +lat_0={self.origin_lat_deg:.12f} +lon_0={self.origin_lon_deg:.12f} "
+            "+k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +towgs84=0,0,0 +units=m +no_defs"
+        )
 
-    def from_wgs84(self, lon_deg: npt.ArrayLike, lat_deg: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    def from_wgs84(
+        self, lon_deg: npt.ArrayLike, lat_deg: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray]:
         """WGS84 longitude/latitude in degrees → local x (east), y (north) in metres."""
         x, y = self._to_local.transform(np.asarray(lon_deg, float), np.asarray(lat_deg, float))
         return np.asarray(x, float), np.asarray(y, float)

@@ -41,37 +41,67 @@ def sample_world(seed: int = 0) -> dict[str, Any]:
     def jitter(value: float, rel: float = 0.08) -> float:
         return round(float(value * rng.uniform(1.0 - rel, 1.0 + rel)), 2)
 
-    w, h = jitter(72.0), jitter(54.0)            # outer width (east-west) and depth of Hall A
-    cw, cd = jitter(30.0), jitter(32.0)          # courtyard width and depth, open to the north
+    w, h = jitter(72.0), jitter(54.0)  # outer width (east-west) and depth of Hall A
+    cw, cd = jitter(30.0), jitter(32.0)  # courtyard width and depth, open to the north
     ay0, ay1 = -h / 2 + jitter(6.0), -h / 2 + jitter(26.0)  # where Annex B meets the east wall
     hall_a = [
-        (-w / 2, -h / 2), (w / 2, -h / 2),
-        (w / 2, ay0), (w / 2, ay1),              # shared nodes with Annex B
-        (w / 2, h / 2), (cw / 2, h / 2), (cw / 2, h / 2 - cd),
-        (-cw / 2, h / 2 - cd), (-cw / 2, h / 2), (-w / 2, h / 2),
+        (-w / 2, -h / 2),
+        (w / 2, -h / 2),
+        (w / 2, ay0),
+        (w / 2, ay1),  # shared nodes with Annex B
+        (w / 2, h / 2),
+        (cw / 2, h / 2),
+        (cw / 2, h / 2 - cd),
+        (-cw / 2, h / 2 - cd),
+        (-cw / 2, h / 2),
+        (-w / 2, h / 2),
     ]
     annex_w = jitter(16.0)
     lab_cx, lab_cy = -w / 2 - jitter(15.0) - 9.0, jitter(4.0, 0.5)
-    lab = shapely.affinity.rotate(Polygon(_rect(lab_cx - 9, lab_cy - 20, lab_cx + 9, lab_cy + 20)),
-                                  jitter(8.0, 0.5), origin="centroid")
+    lab = shapely.affinity.rotate(
+        Polygon(_rect(lab_cx - 9, lab_cy - 20, lab_cx + 9, lab_cy + 20)),
+        jitter(8.0, 0.5),
+        origin="centroid",
+    )
     pav_y = h / 2 - cd + jitter(10.0, 0.2)
     gap_lib = jitter(12.0)
     buildings: list[tuple[str, list[tuple[float, float]], dict[str, Any]]] = [
         ("sample/hall-a", hall_a, {"name": "Hall A", "building": "university", "height": "18"}),
-        ("sample/annex-b", _rect(w / 2, ay0, w / 2 + annex_w, ay1),
-         {"name": "Annex B", "building": "university", "building:levels": "3"}),
-        ("sample/library", _rect(-30.0, -h / 2 - gap_lib - 18.0, 25.0, -h / 2 - gap_lib),
-         {"name": "Library", "building": "library", "height": "24 m"}),
-        ("sample/lab", [tuple(c) for c in np.asarray(lab.exterior.coords)[:-1]],
-         {"name": "Lab C", "building": "university", "building:levels": "5"}),
-        ("sample/pavilion", _rect(-4.0, pav_y, 4.0, pav_y + 6.0),
-         {"name": "Pavilion", "building": "pavilion", "height": "4"}),
-        ("sample/bike-shed", _rect(-w / 2 - 0.8 - 3.0, -10.0, -w / 2 - 0.8, 6.0),
-         {"name": "Bike shed", "building": "shed", "height": "2.5"}),
-        ("sample/tower", _rect(-w / 2 - 16.0, h / 2 + 9.0, -w / 2 - 6.0, h / 2 + 19.0),
-         {"name": "Tower", "building": "yes"}),
-        ("sample/gym", _rect(w / 2 + 60.0, h / 2 + 50.0, w / 2 + 90.0, h / 2 + 70.0),
-         {"name": "Gym", "building": "sports_hall", "building:levels": "2"}),
+        (
+            "sample/annex-b",
+            _rect(w / 2, ay0, w / 2 + annex_w, ay1),
+            {"name": "Annex B", "building": "university", "building:levels": "3"},
+        ),
+        (
+            "sample/library",
+            _rect(-30.0, -h / 2 - gap_lib - 18.0, 25.0, -h / 2 - gap_lib),
+            {"name": "Library", "building": "library", "height": "24 m"},
+        ),
+        (
+            "sample/lab",
+            [tuple(c) for c in np.asarray(lab.exterior.coords)[:-1]],
+            {"name": "Lab C", "building": "university", "building:levels": "5"},
+        ),
+        (
+            "sample/pavilion",
+            _rect(-4.0, pav_y, 4.0, pav_y + 6.0),
+            {"name": "Pavilion", "building": "pavilion", "height": "4"},
+        ),
+        (
+            "sample/bike-shed",
+            _rect(-w / 2 - 0.8 - 3.0, -10.0, -w / 2 - 0.8, 6.0),
+            {"name": "Bike shed", "building": "shed", "height": "2.5"},
+        ),
+        (
+            "sample/tower",
+            _rect(-w / 2 - 16.0, h / 2 + 9.0, -w / 2 - 6.0, h / 2 + 19.0),
+            {"name": "Tower", "building": "yes"},
+        ),
+        (
+            "sample/gym",
+            _rect(w / 2 + 60.0, h / 2 + 50.0, w / 2 + 90.0, h / 2 + 70.0),
+            {"name": "Gym", "building": "sports_hall", "building:levels": "2"},
+        ),
     ]
     angle_deg = 17.0 + float(rng.uniform(-5.0, 5.0))
     c, s = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))

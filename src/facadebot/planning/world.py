@@ -18,7 +18,7 @@
    shared with a neighbour in its block (a wall nobody can see).
 
 Heights come from the ``height`` tag (metres, or feet as ``40'`` / ``40 ft``), else
-``building:levels`` × ``level_height_m``, else ``default_height_m``.
+``building:levels`` times ``level_height_m``, else ``default_height_m``.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -46,7 +46,7 @@ from .projection import WGS84, LocalFrame
 log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
-Footprint = Polygon | MultiPolygon
+Footprint: TypeAlias = Polygon | MultiPolygon
 
 GRID_M = 1e-3
 """Snapping grid of repaired footprints: shared walls must union exactly."""
@@ -152,8 +152,9 @@ class World:
     def neighbour_counts(self, within_m: float) -> list[int]:
         """For every building, how many others lie within ``within_m`` of it."""
         tree = self._tree()
-        left, _right = tree.query([b.footprint for b in self.buildings], predicate="dwithin",
-                                  distance=within_m)
+        left, _right = tree.query(
+            [b.footprint for b in self.buildings], predicate="dwithin", distance=within_m
+        )
         counts = np.bincount(left, minlength=len(self.buildings)) - 1  # each hits itself
         return [int(c) for c in counts]
 
@@ -194,8 +195,12 @@ class World:
         features = []
         for b in self.buildings:
             role = "target" if b.index == self.target_index else "building"
-            props = {"name": b.name, "height": b.height_m, "role": role,
-                     "block": self.block_of[b.index]}
+            props = {
+                "name": b.name,
+                "height": b.height_m,
+                "role": role,
+                "block": self.block_of[b.index],
+            }
             features.append(feature_to_geojson(self.frame, b.footprint, b.ident, props))
         return {
             "type": "FeatureCollection",
@@ -223,8 +228,13 @@ def load_world(
     ``origin`` is (lat_deg, lon_deg) of the local frame; ``None`` puts it at the target's
     centroid, or at the centre of all footprints when no target is given.
     """
-    return build_world(read_footprints(path), target=target, origin=origin,
-                       default_height_m=default_height_m, level_height_m=level_height_m)
+    return build_world(
+        read_footprints(path),
+        target=target,
+        origin=origin,
+        default_height_m=default_height_m,
+        level_height_m=level_height_m,
+    )
 
 
 def build_world(
@@ -237,7 +247,9 @@ def build_world(
 ) -> World:
     """Build a :class:`World` from footprints already read; see :func:`load_world`."""
     if not file.footprints:
-        detail = f" ({len(file.issues)} feature(s) skipped: {file.issues[0]} …)" if file.issues else ""
+        detail = (
+            f" ({len(file.issues)} feature(s) skipped: {file.issues[0]} …)" if file.issues else ""
+        )
         raise WorldError(f"{file.path}: no buildings in the file{detail}")
     chosen = select_target(file.footprints, target, source=file.path) if target else None
     to_wgs84 = Transformer.from_crs(file.crs, WGS84, always_xy=True)
@@ -257,26 +269,43 @@ def build_world(
         if geom is None:
             if chosen is not None and raw.ident == chosen.ident:
                 reasons = "; ".join(i.message for i in issues if i.ident == raw.ident)
-                raise WorldError(f"{file.path}: target {raw.ident} has unrepairable geometry: {reasons}")
+                raise WorldError(
+                    f"{file.path}: target {raw.ident} has unrepairable geometry: {reasons}"
+                )
             continue
         height, source, problem = building_height(raw.tags, default_height_m, level_height_m)
         if problem:
             issues.append(Issue(raw.ident, problem))
         if chosen is not None and raw.ident == chosen.ident:
             target_index = len(buildings)
-        buildings.append(Building(raw.ident, len(buildings), raw.file_index, raw.name, raw.tags, geom,
-                                  height, source))
+        buildings.append(
+            Building(
+                raw.ident, len(buildings), raw.file_index, raw.name, raw.tags, geom, height, source
+            )
+        )
     if not buildings:
-        raise WorldError(f"{file.path}: no usable buildings: every footprint was dropped "
-                         f"({'; '.join(map(str, issues[:5]))})")
+        raise WorldError(
+            f"{file.path}: no usable buildings: every footprint was dropped "
+            f"({'; '.join(map(str, issues[:5]))})"
+        )
     blocks, block_of = merge_blocks([b.footprint for b in buildings])
     for issue in issues:
         log.info("%s: %s", file.path.name, issue)
-    return World(file.path, file.format, frame, tuple(buildings), blocks, block_of,
-                 target_index, tuple(issues))
+    return World(
+        file.path,
+        file.format,
+        frame,
+        tuple(buildings),
+        blocks,
+        block_of,
+        target_index,
+        tuple(issues),
+    )
 
 
-def repair_footprint(raw: RawFootprint, to_local: Transformer, issues: list[Issue]) -> Footprint | None:
+def repair_footprint(
+    raw: RawFootprint, to_local: Transformer, issues: list[Issue]
+) -> Footprint | None:
     """Project, validate and orient one footprint; ``None`` (with issues) when nothing is left."""
     parts: list[Polygon] = []
     for k, poly in enumerate(raw.polygons):
@@ -305,10 +334,16 @@ def repair_footprint(raw: RawFootprint, to_local: Transformer, issues: list[Issu
         reason = shapely.is_valid_reason(shape)
         fixed = [p for p in _polygonal_parts(shapely.make_valid(shape)) if _area_problem(p) is None]
         if not fixed:
-            issues.append(Issue(raw.ident, f"{where}invalid ({reason}) with no area once repaired; dropped"))
+            issues.append(
+                Issue(raw.ident, f"{where}invalid ({reason}) with no area once repaired; dropped")
+            )
             continue
-        issues.append(Issue(raw.ident, f"{where}invalid ({reason}); repaired with make_valid "
-                                       f"into {len(fixed)} polygon(s)"))
+        issues.append(
+            Issue(
+                raw.ident,
+                f"{where}invalid ({reason}); repaired with make_valid into {len(fixed)} polygon(s)",
+            )
+        )
         parts.extend(fixed)
     if not parts:
         return None
@@ -330,7 +365,9 @@ def merge_blocks(footprints: Sequence[Footprint]) -> tuple[tuple[Polygon, ...], 
     half = MERGE_GAP_M / 2.0
     grown = shapely.buffer(list(footprints), half, join_style="mitre")
     union = shapely.unary_union(grown).buffer(-half, join_style="mitre")
-    union = shapely.set_precision(shapely.union(union, shapely.unary_union(list(footprints))), GRID_M)
+    union = shapely.set_precision(
+        shapely.union(union, shapely.unary_union(list(footprints))), GRID_M
+    )
     blocks = tuple(orient(p, 1.0) for p in _polygonal_parts(union))
     tree = shapely.STRtree(blocks)
     block_of = []
@@ -362,7 +399,9 @@ def polygon_walls(geom: Footprint, owner: int = 0) -> Walls:
 # --------------------------------------------------------------------------- target selection
 
 
-def select_target(footprints: Sequence[RawFootprint], selector: str, *, source: Path | str = "") -> RawFootprint:
+def select_target(
+    footprints: Sequence[RawFootprint], selector: str, *, source: Path | str = ""
+) -> RawFootprint:
     """The footprint ``selector`` names.
 
     ``way/123`` or ``relation/123`` (or any exact feature id) selects by id; ``123`` by OSM id;
@@ -386,10 +425,14 @@ def select_target(footprints: Sequence[RawFootprint], selector: str, *, source: 
         if len(matches) == 1:
             return matches[0]
         if matches:
-            raise TargetSelectionError(f"{prefix}OSM id {sel} is ambiguous; name it as way/{sel} or relation/{sel}",
-                                       candidate_lines(matches))
-        raise TargetSelectionError(f"{prefix}no building with OSM id {sel} (#{sel} selects by position)",
-                                   candidate_lines(footprints))
+            raise TargetSelectionError(
+                f"{prefix}OSM id {sel} is ambiguous; name it as way/{sel} or relation/{sel}",
+                candidate_lines(matches),
+            )
+        raise TargetSelectionError(
+            f"{prefix}no building with OSM id {sel} (#{sel} selects by position)",
+            candidate_lines(footprints),
+        )
     key = sel.casefold()
     exact = [f for f in footprints if f.name and f.name.casefold() == key]
     if len(exact) == 1:
@@ -399,14 +442,21 @@ def select_target(footprints: Sequence[RawFootprint], selector: str, *, source: 
         log.info("target %r matched %s by name", sel, partial[0].ident)
         return partial[0]
     if partial:
-        raise TargetSelectionError(f"{prefix}target {sel!r} matches {len(partial)} buildings; "
-                                   "select one by its id", candidate_lines(partial))
-    raise TargetSelectionError(f"{prefix}no building named or identified {sel!r}", candidate_lines(footprints))
+        raise TargetSelectionError(
+            f"{prefix}target {sel!r} matches {len(partial)} buildings; select one by its id",
+            candidate_lines(partial),
+        )
+    raise TargetSelectionError(
+        f"{prefix}no building named or identified {sel!r}", candidate_lines(footprints)
+    )
 
 
 def candidate_lines(items: Sequence[RawFootprint] | Sequence[Building]) -> list[str]:
     """``ident  #index  name`` per building, shortened to a readable length."""
-    lines = [f"{f.ident:<22} #{f.file_index:<4} {f.name or '(no name)'}" for f in items[:MAX_CANDIDATES_SHOWN]]
+    lines = [
+        f"{f.ident:<22} #{f.file_index:<4} {f.name or '(no name)'}"
+        for f in items[:MAX_CANDIDATES_SHOWN]
+    ]
     if len(items) > MAX_CANDIDATES_SHOWN:
         lines.append(f"... and {len(items) - MAX_CANDIDATES_SHOWN} more")
     return lines
@@ -415,12 +465,15 @@ def candidate_lines(items: Sequence[RawFootprint] | Sequence[Building]) -> list[
 # --------------------------------------------------------------------------- heights
 
 _METRES = re.compile(r"^\s*(\d+(?:\.\d+)?|\.\d+)\s*(?:m|meters?|metres?)?\s*$", re.IGNORECASE)
-_FEET = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(?:'|ft|feet)\s*(?:(\d+(?:\.\d+)?)\s*(?:\"|in))?\s*$", re.IGNORECASE)
+_FEET = re.compile(
+    r"^\s*(\d+(?:\.\d+)?)\s*(?:'|ft|feet)\s*(?:(\d+(?:\.\d+)?)\s*(?:\"|in))?\s*$", re.IGNORECASE
+)
 FOOT_M = 0.3048
 
 
-def building_height(tags: Mapping[str, str], default_height_m: float,
-                    level_height_m: float) -> tuple[float, str, str | None]:
+def building_height(
+    tags: Mapping[str, str], default_height_m: float, level_height_m: float
+) -> tuple[float, str, str | None]:
     """(height in metres, where it came from, a problem with the tags or ``None``)."""
     problems = []
     text = tags.get("height")
@@ -455,8 +508,9 @@ def parse_height(text: str) -> float | None:
 # --------------------------------------------------------------------------- GeoJSON output
 
 
-def feature_to_geojson(frame: LocalFrame, geom: Footprint, ident: str,
-                       properties: Mapping[str, Any]) -> dict[str, Any]:
+def feature_to_geojson(
+    frame: LocalFrame, geom: Footprint, ident: str, properties: Mapping[str, Any]
+) -> dict[str, Any]:
     """One local-frame footprint as a WGS84 GeoJSON Feature (exteriors CCW, RFC 7946)."""
     polys = []
     for poly in _polygonal_parts(geom):
@@ -464,10 +518,15 @@ def feature_to_geojson(frame: LocalFrame, geom: Footprint, ident: str,
         for ring in (poly.exterior, *poly.interiors):
             xy = np.asarray(ring.coords, dtype=float)
             lon, lat = frame.to_wgs84(xy[:, 0], xy[:, 1])
-            rings.append([[round(float(a), 9), round(float(b), 9)] for a, b in zip(lon, lat, strict=True)])
+            rings.append(
+                [[round(float(a), 9), round(float(b), 9)] for a, b in zip(lon, lat, strict=True)]
+            )
         polys.append(rings)
-    geometry = ({"type": "Polygon", "coordinates": polys[0]} if len(polys) == 1
-                else {"type": "MultiPolygon", "coordinates": polys})
+    geometry = (
+        {"type": "Polygon", "coordinates": polys[0]}
+        if len(polys) == 1
+        else {"type": "MultiPolygon", "coordinates": polys}
+    )
     props = {k: v for k, v in properties.items() if v is not None}
     return {"type": "Feature", "id": ident, "properties": props, "geometry": geometry}
 
@@ -569,8 +628,8 @@ __all__ = [
     "RawPolygon",
     "Walls",
     "World",
-    "building_height",
     "build_world",
+    "building_height",
     "candidate_lines",
     "feature_to_geojson",
     "load_world",
