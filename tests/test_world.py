@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from pyproj import Geod
 from shapely.geometry import Point, Polygon
 
-from facadebot.errors import TargetSelectionError, WorldError
+from facadebot.errors import InputError, TargetSelectionError, WorldError
 from facadebot.planning.footprints import Issue, RawFootprint, RawPolygon, read_footprints
 from facadebot.planning.projection import LocalFrame
 from facadebot.planning.world import (
@@ -102,7 +102,7 @@ def test_local_frame_is_metric_east_north(
 
 
 def test_frame_origin_is_checked() -> None:
-    with pytest.raises(WorldError.__mro__[1], match="origin"):
+    with pytest.raises(InputError, match="origin"):
         LocalFrame(95.0, 0.0)
 
 
