@@ -160,13 +160,18 @@ class World:
 
     def target_facade(self) -> Walls:
         """The target's walls that face free space: its outline less walls shared in its block."""
-        target = self.target
-        walls = polygon_walls(target.footprint, owner=target.index)
-        others = [
-            b.footprint
-            for b in self.buildings
-            if b.index != target.index and self.block_of[b.index] == self.block_of[target.index]
-        ]
+        return self.exposed_walls(self.target)
+
+    def exposed_walls(self, building: Building) -> Walls:
+        """``building``'s walls less the stretches it shares with buildings of its block.
+
+        Walls keep their direction and outward normal; a wall partly shared is cut to the
+        pieces that face free space (pieces under 10 cm are dropped).
+        """
+        walls = polygon_walls(building.footprint, owner=building.index)
+        block = self.block_of[building.index]
+        others = [b.footprint for b in self.buildings
+                  if b.index != building.index and self.block_of[b.index] == block]
         if not others:
             return walls
         shared = shapely.unary_union(others).buffer(SHARED_WALL_TOL_M)
@@ -187,7 +192,7 @@ class World:
             np.array(starts, float).reshape(n, 2),
             np.array(ends, float).reshape(n, 2),
             np.array(normals, float).reshape(n, 2),
-            np.full(n, target.index, dtype=np.int64),
+            np.full(n, building.index, dtype=np.int64),
         )
 
     def to_geojson(self) -> dict[str, Any]:
