@@ -15,7 +15,7 @@ from facadebot import __version__
 from facadebot.errors import FacadebotError, InputError
 from facadebot.log import setup_logging
 
-from . import config_cmd, world_cmd
+from . import config_cmd, plan_cmd, world_cmd
 from .common import EXIT_FAILURE, EXIT_INPUT, EXIT_OK, HelpFormatter
 
 log = logging.getLogger("facadebot")
@@ -25,6 +25,7 @@ examples:
   facadebot world sample -o campus.geojson
   facadebot world info campus.geojson --target "Hall A"
   facadebot world show map.osm --target 29716669 -o world.png
+  facadebot plan campus.geojson --target "Hall A" -o out/plan
   facadebot config check config/robot.toml
 
 exit codes: 0 ok, 1 failure, 2 bad input or config
@@ -47,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     config_cmd.register(commands)
     world_cmd.register(commands)
+    plan_cmd.register(commands)
     return parser
 
 

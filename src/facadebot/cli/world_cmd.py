@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from facadebot.config import (
+    CameraSection,
     PlanningSection,
     ToolsConfig,
     WorldSection,
@@ -45,7 +46,7 @@ def register(commands: Any) -> None:
         epilog="examples:\n  facadebot world info map.osm --target 29716669\n"
         "  facadebot world info campus.geojson --json | jq '.buildings[0]'",
     )
-    _world_args(info)
+    world_args(info)
     info.add_argument("--json", action="store_true", help="machine-readable output")
     info.set_defaults(run=_info)
 
@@ -57,7 +58,7 @@ def register(commands: Any) -> None:
         "normals, its neighbours within d_max and the d_max band, to a PNG.",
         epilog="example:\n  facadebot world show map.osm --target 'Draper Lab' -o world.png",
     )
-    _world_args(show)
+    world_args(show)
     show.add_argument("-o", "--output", type=Path, default=Path("world.png"), help="PNG to write")
     show.set_defaults(run=_show)
 
@@ -69,7 +70,7 @@ def register(commands: Any) -> None:
         "with each building's height, role and block.",
         epilog="example:\n  facadebot world export map.osm --target 29716669 -o world.geojson",
     )
-    _world_args(export)
+    world_args(export)
     export.add_argument("-o", "--output", type=Path, required=True, help="GeoJSON file to write")
     export.set_defaults(run=_export)
 
@@ -86,7 +87,7 @@ def register(commands: Any) -> None:
     sample.set_defaults(run=_sample)
 
 
-def _world_args(p: argparse.ArgumentParser) -> None:
+def world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "file",
         type=Path,
@@ -112,46 +113,48 @@ def _world_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def settings(args: argparse.Namespace) -> tuple[Path | None, WorldSection, PlanningSection]:
-    """Footprint file, world and planning settings: the config's, overridden by flags."""
-    world, planning = WorldSection(), PlanningSection()
+def settings(args: argparse.Namespace) -> tuple[Path | None, ToolsConfig]:
+    """Footprint file and settings: the config's [world], [planning] and [camera], then flags."""
+    world, planning, camera = WorldSection(), PlanningSection(), CameraSection()
     if args.config is not None:
         config = load_config(args.config)
         world = getattr(config, "world", world)
         planning = getattr(config, "planning", planning)
-    overrides: dict[str, dict[str, Any]] = {"world": {}, "planning": {}}
+        camera = getattr(config, "camera", camera)
+    overrides: dict[str, dict[str, Any]] = {"world": {}, "planning": {}, "camera": {}}
     if args.target is not None:
         overrides["world"]["target"] = args.target
     if args.origin is not None:
         try:
             lat, lon = (float(v) for v in args.origin.split(","))
         except ValueError as err:
-            raise InputError(
-                f"--origin: expected LAT,LON in degrees (got {args.origin!r})"
-            ) from err
+            raise InputError(f"--origin: expected LAT,LON in degrees (got {args.origin!r})") from err
         overrides["world"].update(origin_lat_deg=lat, origin_lon_deg=lon)
     if args.default_height_m is not None:
         overrides["world"]["default_height_m"] = args.default_height_m
-    if args.d_max_m is not None:
-        overrides["planning"]["d_max_m"] = args.d_max_m
-    if overrides["world"] or overrides["planning"]:
-        data = {
-            "world": {**world.model_dump(exclude_none=True), **overrides["world"]},
+    for section, key in FLAG_KEYS:
+        value = getattr(args, key, None)
+        if value is not None:
+            overrides[section][key] = value
+    data = {"world": {**world.model_dump(exclude_none=True), **overrides["world"]},
             "planning": {**planning.model_dump(), **overrides["planning"]},
-        }
-        merged = validate_config(ToolsConfig, data, source="command line")
-        world, planning = merged.world, merged.planning
-    path = args.file or world.footprints
-    return (None if path is None else Path(path)), world, planning
+            "camera": {**camera.model_dump(), **overrides["camera"]}}
+    merged = validate_config(ToolsConfig, data, source="command line")
+    path = args.file or merged.world.footprints
+    return (None if path is None else Path(path)), merged
 
 
-def open_world(args: argparse.Namespace) -> tuple[World, PlanningSection]:
-    path, world_cfg, planning = settings(args)
-    origin = (
-        None
-        if world_cfg.origin_lat_deg is None or world_cfg.origin_lon_deg is None
-        else (world_cfg.origin_lat_deg, world_cfg.origin_lon_deg)
-    )
+FLAG_KEYS = [("planning", "d_max_m"), ("planning", "d_min_m"), ("planning", "method"),
+             ("planning", "seed"), ("planning", "bucket_width_m"), ("planning", "sample_spacing_m"),
+             ("camera", "fov_h_deg"), ("camera", "fov_v_deg")]
+"""Flags that override a config key of the same name (``--d-max-m`` → planning.d_max_m)."""
+
+
+def open_world(args: argparse.Namespace) -> tuple[World, ToolsConfig]:
+    path, config = settings(args)
+    world_cfg = config.world
+    origin = (None if world_cfg.origin_lat_deg is None or world_cfg.origin_lon_deg is None
+              else (world_cfg.origin_lat_deg, world_cfg.origin_lon_deg))
     if path is None:  # no file anywhere: the generated sample campus, as the schema documents
         from facadebot.planning.footprints import geojson_footprints
         from facadebot.planning.sample_world import sample_world
@@ -159,14 +162,10 @@ def open_world(args: argparse.Namespace) -> tuple[World, PlanningSection]:
         footprints = geojson_footprints(sample_world(), "sample campus (seed 0)")
     else:
         footprints = read_footprints(path)
-    world = build_world(
-        footprints,
-        target=world_cfg.target,
-        origin=origin,
-        default_height_m=world_cfg.default_height_m,
-        level_height_m=world_cfg.level_height_m,
-    )
-    return world, planning
+    world = build_world(footprints, target=world_cfg.target, origin=origin,
+                        default_height_m=world_cfg.default_height_m,
+                        level_height_m=world_cfg.level_height_m)
+    return world, config
 
 
 def world_summary(world: World, d_max_m: float) -> dict[str, Any]:
@@ -211,7 +210,8 @@ def world_summary(world: World, d_max_m: float) -> dict[str, Any]:
 
 
 def _info(args: argparse.Namespace) -> int:
-    world, planning = open_world(args)
+    world, config = open_world(args)
+    planning = config.planning
     summary = world_summary(world, planning.d_max_m)
     if args.json:
         print_json(summary)
@@ -264,15 +264,15 @@ def _info(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     from facadebot.planning.figures import draw_world
 
-    world, planning = open_world(args)
-    out = draw_world(world, args.output, d_max_m=planning.d_max_m)
+    world, config = open_world(args)
+    out = draw_world(world, args.output, d_max_m=config.planning.d_max_m)
     print(f"wrote {out}")
     return EXIT_OK
 
 
 def _export(args: argparse.Namespace) -> int:
-    world, _planning = open_world(args)
-    _write_json(args.output, world.to_geojson())
+    world, _config = open_world(args)
+    write_json(args.output, world.to_geojson())
     print(f"wrote {args.output} ({len(world.buildings)} buildings)")
     return EXIT_OK
 
@@ -280,12 +280,12 @@ def _export(args: argparse.Namespace) -> int:
 def _sample(args: argparse.Namespace) -> int:
     from facadebot.planning.sample_world import sample_world
 
-    _write_json(args.output, sample_world(args.seed))
+    write_json(args.output, sample_world(args.seed))
     print(f"wrote {args.output}")
     return EXIT_OK
 
 
-def _write_json(path: Path, obj: Any) -> None:
+def write_json(path: Path, obj: Any) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(obj, indent=1) + "\n", encoding="utf-8")

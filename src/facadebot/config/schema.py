@@ -106,6 +106,19 @@ class PlanningSection(Section):
     coverage_target: Annotated[float, Field(gt=0.0, le=1.0)] = 0.99
     clearance_m: Annotated[float, Field(ge=0.0)] = 0.5
     """How far the robot's centre must stay from every building."""
+    bucket_goodness: PositiveFloat = 1.0
+    """Total goodness each bucket must collect: 1.0 is one head-on, well-framed view of the
+    whole bucket (capped per bucket at what the best candidate position gives)."""
+    method: Literal["greedy", "particle"] = "greedy"
+    """GOODNESSGREEDY with a roadmap tour, or the online particle planner."""
+    tour: Literal["2opt", "mst"] = "2opt"
+    """Visiting order of greedy guards: the MST walk, or the MST walk improved by 2-opt."""
+    particles: Annotated[int, Field(ge=1, le=100_000)] = 300
+    particle_variance_m2: PositiveFloat = 150.0
+    particle_min_gain: PositiveFloat = 0.05
+    """A particle round adding less than this is a stall (bucket-goodness units)."""
+    particle_max_widen: Annotated[int, Field(ge=0, le=20)] = 4
+    seed: int = 0
 
     @model_validator(mode="after")
     def _ranges(self) -> Self:

@@ -156,3 +156,126 @@ def _scale_bar(ax: Any, bounds: tuple[float, float, float, float]) -> None:
         ha="center",
         fontsize=8,
     )
+
+
+def _footprint_patches(ax: Any, world: World, target_color: str = "#d64541") -> None:
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+
+    for b in world.buildings:
+        color = target_color if b.index == world.target_index else "#b8b8b8"
+        for poly in getattr(b.footprint, "geoms", [b.footprint]):
+            verts: list[Any] = []
+            codes: list[Any] = []
+            for ring in (poly.exterior, *poly.interiors):
+                xy = np.asarray(ring.coords)
+                verts.extend(xy)
+                codes.extend([MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY])
+            ax.add_patch(PathPatch(MplPath(np.asarray(verts), codes), facecolor=color,
+                                   edgecolor="#555555", linewidth=0.5, zorder=2))
+
+
+def draw_plan(plan: Any, out: str | Path) -> Path:
+    """Footprints, candidates shaded by Γ(q), buckets by fill, guards and the path (cf. the paper's Fig. 4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    out = Path(out)
+    world, scene, cov = plan.world, plan.scene, plan.coverage
+    fig, ax = plt.subplots(figsize=(10, 9), dpi=120)
+    _footprint_patches(ax, world)
+    sc = ax.scatter(plan.samples[:, 0], plan.samples[:, 1], c=plan.sample_goodness, s=6, cmap="viridis",
+                    zorder=1, label=f"candidates ({len(plan.samples)}), shaded by Γ(q)")
+    fig.colorbar(sc, ax=ax, shrink=0.6, label="Γ(q), mean goodness over the rays")
+    segments, colors = [], []
+    for b in range(len(scene.buckets)):
+        w = scene.walls[int(scene.buckets.wall[b])]
+        direction = (w.end - w.start) / w.length_m
+        offset = w.normal * 0.6
+        segments.append([w.start + direction * scene.buckets.s0_m[b] + offset,
+                         w.start + direction * scene.buckets.s1_m[b] + offset])
+        if not cov.coverable[b]:
+            colors.append((0.5, 0.5, 0.5, 1.0))
+        else:
+            f = float(min(1.0, cov.total[b] / cov.threshold[b]))
+            colors.append((min(1.0, 2 * (1 - f)), min(1.0, 2 * f), 0.2, 1.0))
+    ax.add_collection(LineCollection(segments, colors=colors, linewidths=3.5, zorder=3))
+    ax.plot(plan.path[:, 0], plan.path[:, 1], color="#1f5fbf", linewidth=1.4, zorder=4,
+            label=f"path {plan.path_length_m:.0f} m")
+    gx = np.array([g.x_m for g in plan.guards])
+    gy = np.array([g.y_m for g in plan.guards])
+    ax.scatter(gx, gy, s=28, color="#1f5fbf", edgecolor="white", linewidth=0.8, zorder=5,
+               label=f"guards ({len(plan.guards)})")
+    for i, (x, y) in enumerate(zip(gx, gy, strict=True)):
+        ax.annotate(str(i), (x, y), textcoords="offset points", xytext=(3, 3), fontsize=6, zorder=6)
+    if plan.start is not None:
+        ax.scatter([plan.start[0]], [plan.start[1]], marker="*", s=120, color="#111111", zorder=6,
+                   label="start")
+    ax.plot([], [], color=(0.2, 1.0, 0.2), linewidth=3.5, label="bucket full")
+    ax.plot([], [], color=(1.0, 0.2, 0.2), linewidth=3.5, label="bucket empty")
+    ax.plot([], [], color=(0.5, 0.5, 0.5), linewidth=3.5, label="uncoverable")
+    x0, y0, x1, y1 = scene.free.bounds
+    ax.set_xlim(x0 - 5, x1 + 5)
+    ax.set_ylim(y0 - 5, y1 + 5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.grid(True, linewidth=0.3, alpha=0.5)
+    target = world.target
+    ax.set_title(f"{plan.method} plan for {target.name or target.ident}: coverage "
+                 f"{100 * cov.fraction:.1f} % of {scene.facade_length_m - cov.uncoverable_length_m:.0f} m "
+                 f"coverable ({cov.uncoverable_length_m:.1f} m uncoverable)", fontsize=10)
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def draw_goodness_terms(scene: Any, params: Any, out_dir: str | Path, resolution_m: float = 1.0) -> list[Path]:
+    """Γ(q) on a grid, with only visibility, only foreshortening, only framing, and all (cf. Fig. 2 c–e)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .goodness import evaluate_rays
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    x0, y0, x1, y1 = scene.free.bounds
+    xs = np.arange(x0 + resolution_m / 2, x1, resolution_m)
+    ys = np.arange(y0 + resolution_m / 2, y1, resolution_m)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    free = scene.in_free_space(pts)
+    rays = evaluate_rays(scene, pts[free], params)
+    scoring = (rays.bucket >= 0).astype(float)
+    terms = {
+        "visibility": ("line of sight × range × incidence", scoring.mean(axis=1)),
+        "foreshortening": ("foreshortening −r·n only", rays.foreshortening.mean(axis=1)),
+        "framing": ("vertical framing only", rays.framing.mean(axis=1)),
+        "combined": ("combined goodness Γ(q) (product)", rays.goodness.mean(axis=1)),
+    }
+    written = []
+    for name, (title, values) in terms.items():
+        grid = np.full(len(pts), np.nan)
+        grid[free] = values
+        fig, ax = plt.subplots(figsize=(8, 7), dpi=110)
+        im = ax.imshow(grid.reshape(gx.shape), origin="lower", extent=(x0, x1, y0, y1), cmap="magma")
+        fig.colorbar(im, ax=ax, shrink=0.7, label="mean over rays")
+        _footprint_patches(ax, scene.world, target_color="#4a7fb0")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x east [m]")
+        ax.set_ylabel("y north [m]")
+        ax.set_title(f"{title}, {resolution_m:g} m grid", fontsize=10)
+        fig.tight_layout()
+        path = out_dir / f"goodness_{name}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        written.append(path)
+    return written
