@@ -226,3 +226,120 @@ def test_log_json_gives_json_lines(cli, campus: Path, tmp_path: Path) -> None:
     assert result.code == 0
     records = [json.loads(line) for line in result.err.splitlines()]
     assert any("geometry is Point" in r["msg"] for r in records)
+
+
+# --------------------------------------------------------------------------- plan
+
+
+def test_plan_writes_every_output(cli, campus: Path, tmp_path: Path) -> None:
+    out = tmp_path / "plan"
+    result = cli("plan", campus, "--target", "Hall A", "-o", out, "--figures")
+    assert result.code == 0, result.err
+    assert "greedy plan for Hall A" in result.out
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["coverage"]["fraction"] >= 0.99
+    assert plan["method"] == "greedy"
+    assert plan["world"]["frame"]["origin_lat_deg"] == pytest.approx(47.408, abs=0.01)
+    guard = plan["guards"][0]
+    assert {"x_m", "y_m", "lat", "lon", "spans", "tilt_deg", "goodness"} <= set(guard)
+    assert {"wall_id", "s0_m", "s1_m", "yaw_deg", "bearing_deg", "width_deg"} <= set(
+        guard["spans"][0]
+    )
+    assert len(plan["path"]["local_m"]) == len(plan["path"]["lonlat"]) > 10
+    bucket = plan["buckets"][0]
+    assert {"perimeter_start_m", "perimeter_end_m", "wall", "goodness", "threshold"} <= set(bucket)
+    assert plan["tour"]["two_opt_m"] <= plan["tour"]["mst_walk_m"]
+
+    geo = json.loads((out / "plan.geojson").read_text())
+    roles = [f["properties"]["role"] for f in geo["features"]]
+    assert roles.count("guard") == len(plan["guards"])
+    assert roles.count("path") == 1
+    assert roles.count("bucket") == len(plan["buckets"])
+    assert roles.count("target") == 1
+
+    qgc = json.loads((out / "plan.plan").read_text())
+    assert qgc["fileType"] == "Plan"
+    assert qgc["version"] == 1
+    assert qgc["groundStation"] == "QGroundControl"
+    mission = qgc["mission"]
+    assert mission["version"] == 2
+    assert mission["vehicleType"] == 10
+    assert mission["firmwareType"] == 3
+    items = mission["items"]
+    assert [it["doJumpId"] for it in items] == list(range(1, len(items) + 1))
+    assert all(
+        it["type"] == "SimpleItem" and it["command"] == 16 and len(it["params"]) == 7
+        for it in items
+    )
+    holds = [it for it in items if it["params"][0] > 0]
+    assert len(holds) == len(plan["guards"])
+    assert holds[0]["params"][4] == pytest.approx(plan["guards"][0]["lat"], abs=1e-8)
+    assert holds[0]["params"][5] == pytest.approx(plan["guards"][0]["lon"], abs=1e-8)
+    assert mission["plannedHomePosition"][:2] == pytest.approx(plan["path"]["lonlat"][0][::-1])
+
+    for name in (
+        "plan.png",
+        "goodness_visibility.png",
+        "goodness_foreshortening.png",
+        "goodness_framing.png",
+        "goodness_combined.png",
+    ):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_plan_particle_json(cli, campus: Path, tmp_path: Path) -> None:
+    result = cli(
+        "plan",
+        campus,
+        "-t",
+        "Hall A",
+        "--method",
+        "particle",
+        "--start",
+        "0,60",
+        "-o",
+        tmp_path / "p",
+        "--json",
+    )
+    assert result.code == 0, result.err
+    brief = json.loads(result.out)
+    assert brief["method"] == "particle"
+    assert brief["coverage"]["fraction"] >= 0.97
+    plan = json.loads((tmp_path / "p" / "plan.json").read_text())
+    assert plan["start_m"] == [0.0, 60.0]
+    assert plan["particle_step_ms"]["steps"] > 5
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["-t", "Nowhere"], "no building named or identified 'Nowhere'"),
+        (
+            ["-t", "Hall A", "--d-min-m", "60"],
+            "command line: planning.d_max_m: must be greater than planning.d_min_m (got 50.0 <= 60.0)",
+        ),
+        (
+            ["-t", "Hall A", "--fov-h-deg", "200"],
+            "command line: camera.fov_h_deg: must be less than 180.0 (got 200.0)",
+        ),
+        (
+            ["-t", "Hall A", "--fov-v-deg", "0"],
+            "command line: camera.fov_v_deg: must be greater than 0.0 (got 0.0)",
+        ),
+        (
+            ["-t", "Hall A", "--d-min-m", "0.1", "--d-max-m", "0.51"],
+            "no free candidate position within d_max = 0.51 m",
+        ),
+        (
+            ["-t", "Hall A", "--method", "particle", "--start", "0,0"],
+            "start position (0.0, 0.0) m is not in free space",
+        ),
+        (["-t", "Hall A", "--start", "here"], "--start: expected X,Y in local metres"),
+    ],
+)
+def test_plan_input_errors_exit_2(
+    cli, campus: Path, tmp_path: Path, args: list[str], message: str
+) -> None:
+    result = cli("plan", campus, "-o", tmp_path / "out", *args)
+    assert result.code == 2
+    assert message in result.err

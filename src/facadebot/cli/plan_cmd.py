@@ -28,24 +28,33 @@ outputs in OUT/: plan.json (everything), plan.geojson (QGIS, geojson.io), plan.p
 
 def register(commands: Any) -> None:
     plan = commands.add_parser(
-        "plan", help="plan guards and a path to scan the target's facade", formatter_class=HelpFormatter,
+        "plan",
+        help="plan guards and a path to scan the target's facade",
+        formatter_class=HelpFormatter,
         description="Choose viewing positions (guards) that see every wall of the target well, "
-                    "and a collision-free path through them: GOODNESSGREEDY with a roadmap "
-                    "tour, or the online particle planner.",
+        "and a collision-free path through them: GOODNESSGREEDY with a roadmap "
+        "tour, or the online particle planner.",
         epilog=EPILOG,
     )
     world_args(plan)
-    plan.add_argument("--method", choices=["greedy", "particle"], help="default: the config's (greedy)")
+    plan.add_argument(
+        "--method", choices=["greedy", "particle"], help="default: the config's (greedy)"
+    )
     plan.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    plan.add_argument("--start", metavar="X,Y", help="particle planner start, local metres "
-                      "(default: the best candidate)")
+    plan.add_argument(
+        "--start",
+        metavar="X,Y",
+        help="particle planner start, local metres (default: the best candidate)",
+    )
     plan.add_argument("--seed", type=int, help="random seed (default: the config's, 0)")
     plan.add_argument("--d-min-m", type=float)
     plan.add_argument("--fov-h-deg", type=float, help="horizontal field of view θ")
     plan.add_argument("--fov-v-deg", type=float, help="vertical field of view φ")
     plan.add_argument("--bucket-width-m", type=float)
     plan.add_argument("--sample-spacing-m", type=float)
-    plan.add_argument("--figures", action="store_true", help="also draw the goodness terms on a 1 m grid")
+    plan.add_argument(
+        "--figures", action="store_true", help="also draw the goodness terms on a 1 m grid"
+    )
     plan.add_argument("--json", action="store_true", help="print the plan's summary as JSON")
     plan.set_defaults(run=_plan)
 
@@ -56,8 +65,15 @@ class _Progress:
     def __init__(self) -> None:
         from tqdm import tqdm
 
-        self.bar = tqdm(total=1000, desc="plan", unit="‰", file=sys.stderr, disable=None, leave=False,
-                        bar_format="{desc:>18} |{bar}| {percentage:3.0f}%")
+        self.bar = tqdm(
+            total=1000,
+            desc="plan",
+            unit="‰",
+            file=sys.stderr,
+            disable=None,
+            leave=False,
+            bar_format="{desc:>18} |{bar}| {percentage:3.0f}%",
+        )
         self.stage = ""
 
     def __call__(self, stage: str, done: int, total: int) -> None:
@@ -98,29 +114,47 @@ def _plan(args: argparse.Namespace) -> int:
     write_json(out / "plan.geojson", plan_to_geojson(plan))
     write_json(out / "plan.plan", plan_to_qgc(plan))
     t0 = time.perf_counter()
-    written = [out / "plan.json", out / "plan.geojson", out / "plan.plan", draw_plan(plan, out / "plan.png")]
+    written = [
+        out / "plan.json",
+        out / "plan.geojson",
+        out / "plan.plan",
+        draw_plan(plan, out / "plan.png"),
+    ]
     if args.figures:
         written += draw_goodness_terms(plan.scene, plan.params, out)
     figures_s = time.perf_counter() - t0
     brief = {
-        "method": plan.method, "target": world.target.ident, "guards": len(plan.guards),
-        "coverage": summary["coverage"], "path_length_m": summary["path"]["length_m"],
-        "tour": summary["tour"], "timings_s": summary["timings_s"], "figures_s": round(figures_s, 3),
+        "method": plan.method,
+        "target": world.target.ident,
+        "guards": len(plan.guards),
+        "coverage": summary["coverage"],
+        "path_length_m": summary["path"]["length_m"],
+        "tour": summary["tour"],
+        "timings_s": summary["timings_s"],
+        "figures_s": round(figures_s, 3),
         "outputs": [str(p) for p in written],
     }
     if args.json:
         print_json(brief)
         return EXIT_OK
     cov = summary["coverage"]
-    print(f"{plan.method} plan for {world.target.label}: {len(plan.guards)} guards, coverage "
-          f"{100 * cov['fraction']:.1f} % of {cov['coverable_length_m']:.1f} m coverable facade "
-          f"({cov['uncoverable_length_m']:.1f} m uncoverable), path {plan.path_length_m:.1f} m")
+    print(
+        f"{plan.method} plan for {world.target.label}: {len(plan.guards)} guards, coverage "
+        f"{100 * cov['fraction']:.1f} % of {cov['coverable_length_m']:.1f} m coverable facade "
+        f"({cov['uncoverable_length_m']:.1f} m uncoverable), path {plan.path_length_m:.1f} m"
+    )
     if "mst_walk_m" in plan.tour_lengths_m:
-        print(f"tour: MST walk {plan.tour_lengths_m['mst_walk_m']:.1f} m, "
-              f"2-opt {plan.tour_lengths_m['two_opt_m']:.1f} m (using {config.planning.tour})")
+        print(
+            f"tour: MST walk {plan.tour_lengths_m['mst_walk_m']:.1f} m, "
+            f"2-opt {plan.tour_lengths_m['two_opt_m']:.1f} m (using {config.planning.tour})"
+        )
     if plan.baseline:
         b = plan.baseline
-        print(f"baseline GREEDY: {b['guards']} guards, {100 * b['goodness_coverage']:.1f} % coverage by "
-              f"goodness (mean guard goodness {b['mean_guard_goodness']:.3f} vs {b['plan_mean_guard_goodness']:.3f})")
-    print(f"planned in {plan.timings_s['total']:.2f} s; wrote " + ", ".join(str(p) for p in written))
+        print(
+            f"baseline GREEDY: {b['guards']} guards, {100 * b['goodness_coverage']:.1f} % coverage by "
+            f"goodness (mean guard goodness {b['mean_guard_goodness']:.3f} vs {b['plan_mean_guard_goodness']:.3f})"
+        )
+    print(
+        f"planned in {plan.timings_s['total']:.2f} s; wrote " + ", ".join(str(p) for p in written)
+    )
     return EXIT_OK

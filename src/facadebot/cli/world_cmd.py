@@ -128,7 +128,9 @@ def settings(args: argparse.Namespace) -> tuple[Path | None, ToolsConfig]:
         try:
             lat, lon = (float(v) for v in args.origin.split(","))
         except ValueError as err:
-            raise InputError(f"--origin: expected LAT,LON in degrees (got {args.origin!r})") from err
+            raise InputError(
+                f"--origin: expected LAT,LON in degrees (got {args.origin!r})"
+            ) from err
         overrides["world"].update(origin_lat_deg=lat, origin_lon_deg=lon)
     if args.default_height_m is not None:
         overrides["world"]["default_height_m"] = args.default_height_m
@@ -136,25 +138,37 @@ def settings(args: argparse.Namespace) -> tuple[Path | None, ToolsConfig]:
         value = getattr(args, key, None)
         if value is not None:
             overrides[section][key] = value
-    data = {"world": {**world.model_dump(exclude_none=True), **overrides["world"]},
-            "planning": {**planning.model_dump(), **overrides["planning"]},
-            "camera": {**camera.model_dump(), **overrides["camera"]}}
+    data = {
+        "world": {**world.model_dump(exclude_none=True), **overrides["world"]},
+        "planning": {**planning.model_dump(), **overrides["planning"]},
+        "camera": {**camera.model_dump(), **overrides["camera"]},
+    }
     merged = validate_config(ToolsConfig, data, source="command line")
     path = args.file or merged.world.footprints
     return (None if path is None else Path(path)), merged
 
 
-FLAG_KEYS = [("planning", "d_max_m"), ("planning", "d_min_m"), ("planning", "method"),
-             ("planning", "seed"), ("planning", "bucket_width_m"), ("planning", "sample_spacing_m"),
-             ("camera", "fov_h_deg"), ("camera", "fov_v_deg")]
+FLAG_KEYS = [
+    ("planning", "d_max_m"),
+    ("planning", "d_min_m"),
+    ("planning", "method"),
+    ("planning", "seed"),
+    ("planning", "bucket_width_m"),
+    ("planning", "sample_spacing_m"),
+    ("camera", "fov_h_deg"),
+    ("camera", "fov_v_deg"),
+]
 """Flags that override a config key of the same name (``--d-max-m`` → planning.d_max_m)."""
 
 
 def open_world(args: argparse.Namespace) -> tuple[World, ToolsConfig]:
     path, config = settings(args)
     world_cfg = config.world
-    origin = (None if world_cfg.origin_lat_deg is None or world_cfg.origin_lon_deg is None
-              else (world_cfg.origin_lat_deg, world_cfg.origin_lon_deg))
+    origin = (
+        None
+        if world_cfg.origin_lat_deg is None or world_cfg.origin_lon_deg is None
+        else (world_cfg.origin_lat_deg, world_cfg.origin_lon_deg)
+    )
     if path is None:  # no file anywhere: the generated sample campus, as the schema documents
         from facadebot.planning.footprints import geojson_footprints
         from facadebot.planning.sample_world import sample_world
@@ -162,9 +176,13 @@ def open_world(args: argparse.Namespace) -> tuple[World, ToolsConfig]:
         footprints = geojson_footprints(sample_world(), "sample campus (seed 0)")
     else:
         footprints = read_footprints(path)
-    world = build_world(footprints, target=world_cfg.target, origin=origin,
-                        default_height_m=world_cfg.default_height_m,
-                        level_height_m=world_cfg.level_height_m)
+    world = build_world(
+        footprints,
+        target=world_cfg.target,
+        origin=origin,
+        default_height_m=world_cfg.default_height_m,
+        level_height_m=world_cfg.level_height_m,
+    )
     return world, config
 
 

@@ -34,8 +34,9 @@ FULL_REL = 1e-6
 
 def buckets_fingerprint(buckets: Buckets) -> str:
     """A short hash of the bucket layout, so coverage is never restored onto other buckets."""
-    data = np.concatenate([buckets.wall.astype(float), buckets.s0_m, buckets.s1_m,
-                           buckets.center.ravel()]).round(4)
+    data = np.concatenate(
+        [buckets.wall.astype(float), buckets.s0_m, buckets.s1_m, buckets.center.ravel()]
+    ).round(4)
     return hashlib.sha256(data.tobytes()).hexdigest()[:16]
 
 
@@ -50,17 +51,26 @@ class Coverage:
     fingerprint: str
 
     @classmethod
-    def for_candidates(cls, buckets: Buckets, contributions: npt.NDArray[np.float32],
-                       bucket_goodness: float) -> Coverage:
+    def for_candidates(
+        cls, buckets: Buckets, contributions: npt.NDArray[np.float32], bucket_goodness: float
+    ) -> Coverage:
         """Thresholds from the candidates' (n × B) contributions (see the module docstring)."""
         if bucket_goodness <= 0:
             raise InputError(f"bucket_goodness must be positive (got {bucket_goodness})")
-        best = (contributions.max(axis=0) if len(contributions)
-                else np.zeros(len(buckets), dtype=np.float32)).astype(float)
+        best = (
+            contributions.max(axis=0)
+            if len(contributions)
+            else np.zeros(len(buckets), dtype=np.float32)
+        ).astype(float)
         coverable = best > SEEN_EPS
         threshold = np.where(coverable, np.minimum(bucket_goodness, best), 0.0)
-        return cls(threshold, np.zeros(len(buckets)), buckets.width_m.copy(), coverable,
-                   buckets_fingerprint(buckets))
+        return cls(
+            threshold,
+            np.zeros(len(buckets)),
+            buckets.width_m.copy(),
+            coverable,
+            buckets_fingerprint(buckets),
+        )
 
     @property
     def remaining(self) -> FloatArray:
@@ -95,9 +105,13 @@ class Coverage:
         return float(self.width_m[~self.coverable].sum())
 
     def to_dict(self) -> dict[str, Any]:
-        return {"fingerprint": self.fingerprint, "threshold": self.threshold.tolist(),
-                "total": self.total.tolist(), "coverable": self.coverable.tolist(),
-                "width_m": self.width_m.tolist()}
+        return {
+            "fingerprint": self.fingerprint,
+            "threshold": self.threshold.tolist(),
+            "total": self.total.tolist(),
+            "coverable": self.coverable.tolist(),
+            "width_m": self.width_m.tolist(),
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], buckets: Buckets) -> Coverage:
@@ -109,5 +123,10 @@ class Coverage:
                 f"{data.get('fingerprint')!r}, this scene has {expected!r}): the world, "
                 "target or bucket width changed"
             )
-        return cls(np.array(data["threshold"], float), np.array(data["total"], float),
-                   np.array(data["width_m"], float), np.array(data["coverable"], bool), expected)
+        return cls(
+            np.array(data["threshold"], float),
+            np.array(data["total"], float),
+            np.array(data["width_m"], float),
+            np.array(data["coverable"], bool),
+            expected,
+        )

@@ -170,9 +170,18 @@ def _footprint_patches(ax: Any, world: World, target_color: str = "#d64541") -> 
             for ring in (poly.exterior, *poly.interiors):
                 xy = np.asarray(ring.coords)
                 verts.extend(xy)
-                codes.extend([MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY])
-            ax.add_patch(PathPatch(MplPath(np.asarray(verts), codes), facecolor=color,
-                                   edgecolor="#555555", linewidth=0.5, zorder=2))
+                codes.extend(
+                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY]
+                )
+            ax.add_patch(
+                PathPatch(
+                    MplPath(np.asarray(verts), codes),
+                    facecolor=color,
+                    edgecolor="#555555",
+                    linewidth=0.5,
+                    zorder=2,
+                )
+            )
 
 
 def draw_plan(plan: Any, out: str | Path) -> Path:
@@ -187,33 +196,65 @@ def draw_plan(plan: Any, out: str | Path) -> Path:
     world, scene, cov = plan.world, plan.scene, plan.coverage
     fig, ax = plt.subplots(figsize=(10, 9), dpi=120)
     _footprint_patches(ax, world)
-    sc = ax.scatter(plan.samples[:, 0], plan.samples[:, 1], c=plan.sample_goodness, s=6, cmap="viridis",
-                    zorder=1, label=f"candidates ({len(plan.samples)}), shaded by Γ(q)")
+    sc = ax.scatter(
+        plan.samples[:, 0],
+        plan.samples[:, 1],
+        c=plan.sample_goodness,
+        s=6,
+        cmap="viridis",
+        zorder=1,
+        label=f"candidates ({len(plan.samples)}), shaded by Γ(q)",
+    )
     fig.colorbar(sc, ax=ax, shrink=0.6, label="Γ(q), mean goodness over the rays")
     segments, colors = [], []
     for b in range(len(scene.buckets)):
         w = scene.walls[int(scene.buckets.wall[b])]
         direction = (w.end - w.start) / w.length_m
         offset = w.normal * 0.6
-        segments.append([w.start + direction * scene.buckets.s0_m[b] + offset,
-                         w.start + direction * scene.buckets.s1_m[b] + offset])
+        segments.append(
+            [
+                w.start + direction * scene.buckets.s0_m[b] + offset,
+                w.start + direction * scene.buckets.s1_m[b] + offset,
+            ]
+        )
         if not cov.coverable[b]:
             colors.append((0.5, 0.5, 0.5, 1.0))
         else:
             f = float(min(1.0, cov.total[b] / cov.threshold[b]))
             colors.append((min(1.0, 2 * (1 - f)), min(1.0, 2 * f), 0.2, 1.0))
     ax.add_collection(LineCollection(segments, colors=colors, linewidths=3.5, zorder=3))
-    ax.plot(plan.path[:, 0], plan.path[:, 1], color="#1f5fbf", linewidth=1.4, zorder=4,
-            label=f"path {plan.path_length_m:.0f} m")
+    ax.plot(
+        plan.path[:, 0],
+        plan.path[:, 1],
+        color="#1f5fbf",
+        linewidth=1.4,
+        zorder=4,
+        label=f"path {plan.path_length_m:.0f} m",
+    )
     gx = np.array([g.x_m for g in plan.guards])
     gy = np.array([g.y_m for g in plan.guards])
-    ax.scatter(gx, gy, s=28, color="#1f5fbf", edgecolor="white", linewidth=0.8, zorder=5,
-               label=f"guards ({len(plan.guards)})")
+    ax.scatter(
+        gx,
+        gy,
+        s=28,
+        color="#1f5fbf",
+        edgecolor="white",
+        linewidth=0.8,
+        zorder=5,
+        label=f"guards ({len(plan.guards)})",
+    )
     for i, (x, y) in enumerate(zip(gx, gy, strict=True)):
         ax.annotate(str(i), (x, y), textcoords="offset points", xytext=(3, 3), fontsize=6, zorder=6)
     if plan.start is not None:
-        ax.scatter([plan.start[0]], [plan.start[1]], marker="*", s=120, color="#111111", zorder=6,
-                   label="start")
+        ax.scatter(
+            [plan.start[0]],
+            [plan.start[1]],
+            marker="*",
+            s=120,
+            color="#111111",
+            zorder=6,
+            label="start",
+        )
     ax.plot([], [], color=(0.2, 1.0, 0.2), linewidth=3.5, label="bucket full")
     ax.plot([], [], color=(1.0, 0.2, 0.2), linewidth=3.5, label="bucket empty")
     ax.plot([], [], color=(0.5, 0.5, 0.5), linewidth=3.5, label="uncoverable")
@@ -225,9 +266,12 @@ def draw_plan(plan: Any, out: str | Path) -> Path:
     ax.set_ylabel("y north [m]")
     ax.grid(True, linewidth=0.3, alpha=0.5)
     target = world.target
-    ax.set_title(f"{plan.method} plan for {target.name or target.ident}: coverage "
-                 f"{100 * cov.fraction:.1f} % of {scene.facade_length_m - cov.uncoverable_length_m:.0f} m "
-                 f"coverable ({cov.uncoverable_length_m:.1f} m uncoverable)", fontsize=10)
+    ax.set_title(
+        f"{plan.method} plan for {target.name or target.ident}: coverage "
+        f"{100 * cov.fraction:.1f} % of {scene.facade_length_m - cov.uncoverable_length_m:.0f} m "
+        f"coverable ({cov.uncoverable_length_m:.1f} m uncoverable)",
+        fontsize=10,
+    )
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -236,7 +280,9 @@ def draw_plan(plan: Any, out: str | Path) -> Path:
     return out
 
 
-def draw_goodness_terms(scene: Any, params: Any, out_dir: str | Path, resolution_m: float = 1.0) -> list[Path]:
+def draw_goodness_terms(
+    scene: Any, params: Any, out_dir: str | Path, resolution_m: float = 1.0
+) -> list[Path]:
     """Γ(q) on a grid, with only visibility, only foreshortening, only framing, and all (cf. Fig. 2 c–e)."""
     import matplotlib
 
@@ -266,7 +312,9 @@ def draw_goodness_terms(scene: Any, params: Any, out_dir: str | Path, resolution
         grid = np.full(len(pts), np.nan)
         grid[free] = values
         fig, ax = plt.subplots(figsize=(8, 7), dpi=110)
-        im = ax.imshow(grid.reshape(gx.shape), origin="lower", extent=(x0, x1, y0, y1), cmap="magma")
+        im = ax.imshow(
+            grid.reshape(gx.shape), origin="lower", extent=(x0, x1, y0, y1), cmap="magma"
+        )
         fig.colorbar(im, ax=ax, shrink=0.7, label="mean over rays")
         _footprint_patches(ax, scene.world, target_color="#4a7fb0")
         ax.set_aspect("equal")

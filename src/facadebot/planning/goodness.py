@@ -63,8 +63,10 @@ class GoodnessParams:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.d_min_m < self.d_max_m:
-            raise InputError(f"d_min_m must be at least 0 and less than d_max_m "
-                             f"(got {self.d_min_m} and {self.d_max_m})")
+            raise InputError(
+                f"d_min_m must be at least 0 and less than d_max_m "
+                f"(got {self.d_min_m} and {self.d_max_m})"
+            )
         for name, value in (("fov_h_deg", self.fov_h_deg), ("fov_v_deg", self.fov_v_deg)):
             if not 0.0 < value < 180.0:
                 raise InputError(f"{name} must be in (0, 180) degrees (got {value})")
@@ -122,8 +124,12 @@ def score_hits(scene: Scene, hits: RayHits, params: GoodnessParams) -> RayGoodne
     safe = np.where(hit, wall, 0)
     on_target = hit & (scene.edge_wall[safe] >= 0)
     cos_inc = -np.einsum("ij,ij->i", r, scene.edge_normal[safe])
-    ok = (on_target & (t >= params.d_min_m) & (t <= params.d_max_m)
-          & (cos_inc >= params.cos_tau - INCIDENCE_TOL))
+    ok = (
+        on_target
+        & (t >= params.d_min_m)
+        & (t <= params.d_max_m)
+        & (cos_inc >= params.cos_tau - INCIDENCE_TOL)
+    )
     fore = np.where(ok, np.clip(cos_inc, 0.0, 1.0), 0.0)
     h_top = np.where(ok, t, 0.0) * params.tan_phi
     h_b = scene.target_height_m

@@ -40,8 +40,10 @@ def stratified_samples(scene: Scene, spacing_m: float, rng: np.random.Generator)
     inside = scene.in_free_space(pts)
     samples = pts[inside]
     if len(samples) == 0:
-        raise InputError(f"{scene.world.target.label}: no free candidate position within "
-                         f"d_max = {scene.d_max_m:g} m (spacing {spacing_m:g} m)")
+        raise InputError(
+            f"{scene.world.target.label}: no free candidate position within "
+            f"d_max = {scene.d_max_m:g} m (spacing {spacing_m:g} m)"
+        )
     return samples
 
 
@@ -53,8 +55,12 @@ class GreedyResult:
     coverage_after: list[float] = field(default_factory=list)
 
 
-def goodness_greedy(contributions: npt.NDArray[np.float32], coverage: Coverage,
-                    coverage_target: float, max_guards: int | None = None) -> GreedyResult:
+def goodness_greedy(
+    contributions: npt.NDArray[np.float32],
+    coverage: Coverage,
+    coverage_target: float,
+    max_guards: int | None = None,
+) -> GreedyResult:
     """Choose guards among candidates until ``coverage_target`` or nothing adds more.
 
     ``coverage`` is updated in place with each guard's deposit.

@@ -59,23 +59,40 @@ class Guard:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "x_m": round(self.x_m, 3), "y_m": round(self.y_m, 3),
-            "lat": round(self.lat_deg, 9), "lon": round(self.lon_deg, 9),
-            "gain": round(self.gain, 4), "goodness": round(self.goodness, 4),
-            "tilt_deg": round(self.tilt_deg, 3), "spans": [s.to_dict() for s in self.spans],
+            "x_m": round(self.x_m, 3),
+            "y_m": round(self.y_m, 3),
+            "lat": round(self.lat_deg, 9),
+            "lon": round(self.lon_deg, 9),
+            "gain": round(self.gain, 4),
+            "goodness": round(self.goodness, 4),
+            "tilt_deg": round(self.tilt_deg, 3),
+            "spans": [s.to_dict() for s in self.spans],
         }
 
 
-def make_guard(scene: Scene, params: GoodnessParams, xy: npt.ArrayLike, gain: float,
-               rays: RayGoodness | None = None) -> Guard:
+def make_guard(
+    scene: Scene,
+    params: GoodnessParams,
+    xy: npt.ArrayLike,
+    gain: float,
+    rays: RayGoodness | None = None,
+) -> Guard:
     """A :class:`Guard` at ``xy`` with its spans (rays are cast unless given for that one position)."""
     q = np.asarray(xy, dtype=float).reshape(2)
     if rays is None:
         rays = evaluate_rays(scene, q[None, :], params)
     lon, lat = scene.world.frame.to_wgs84(q[0], q[1])
     spans = _spans(scene, rays, params.n_rays)
-    return Guard(float(q[0]), float(q[1]), float(lat), float(lon), float(gain),
-                 float(rays.position_goodness[0]), params.tilt_deg, spans)
+    return Guard(
+        float(q[0]),
+        float(q[1]),
+        float(lat),
+        float(lon),
+        float(gain),
+        float(rays.position_goodness[0]),
+        params.tilt_deg,
+        spans,
+    )
 
 
 def _spans(scene: Scene, rays: RayGoodness, n_rays: int) -> tuple[Span, ...]:
@@ -99,9 +116,15 @@ def _spans(scene: Scene, rays: RayGoodness, n_rays: int) -> tuple[Span, ...]:
         s = scene.edge_offset_m[e] + rays.hits.u[0][k] * length
         angles = np.radians(k * dphi)
         yaw = math.degrees(math.atan2(float(np.sin(angles).sum()), float(np.cos(angles).sum())))
-        spans.append(Span(
-            wall_id=int(wall[run[0]]), s0_m=float(s.min()), s1_m=float(s.max()),
-            yaw_deg=yaw % 360.0, bearing_deg=(90.0 - yaw) % 360.0,
-            width_deg=len(k) * dphi, goodness=float(rays.goodness[0][k].mean()),
-        ))
+        spans.append(
+            Span(
+                wall_id=int(wall[run[0]]),
+                s0_m=float(s.min()),
+                s1_m=float(s.max()),
+                yaw_deg=yaw % 360.0,
+                bearing_deg=(90.0 - yaw) % 360.0,
+                width_deg=len(k) * dphi,
+                goodness=float(rays.goodness[0][k].mean()),
+            )
+        )
     return tuple(spans)

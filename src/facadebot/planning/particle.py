@@ -66,9 +66,16 @@ class StepInfo:
 class ParticlePlanner:
     """Chooses guards one at a time around the robot (see the module docstring)."""
 
-    def __init__(self, scene: Scene, params: GoodnessParams, coverage: Coverage,
-                 candidates: FloatArray, candidate_contributions: npt.NDArray[np.float32],
-                 particle: ParticleParams | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        params: GoodnessParams,
+        coverage: Coverage,
+        candidates: FloatArray,
+        candidate_contributions: npt.NDArray[np.float32],
+        particle: ParticleParams | None = None,
+        seed: int = 0,
+    ) -> None:
         self.scene = scene
         self.params = params
         self.coverage = coverage
@@ -122,7 +129,9 @@ class ParticlePlanner:
             column = np.where(gains > 1e-9, self.candidate_contributions[:, b], -1.0)
             best = int(np.argmax(column))
             if column[best] > 0:
-                return make_guard(self.scene, self.params, self.candidates[best], float(gains[best]))
+                return make_guard(
+                    self.scene, self.params, self.candidates[best], float(gains[best])
+                )
         best = int(np.argmax(gains))
         return make_guard(self.scene, self.params, self.candidates[best], float(gains[best]))
 
@@ -147,4 +156,6 @@ class ParticlePlanner:
         """Resume from :meth:`save` output (for the same scene and parameters)."""
         self.coverage = Coverage.from_dict(state["coverage"], self.scene.buckets)
         self.rng.bit_generator.state = state["rng"]
-        self.guards = [make_guard(self.scene, self.params, (x, y), gain) for x, y, gain in state["guards"]]
+        self.guards = [
+            make_guard(self.scene, self.params, (x, y), gain) for x, y, gain in state["guards"]
+        ]

@@ -25,17 +25,32 @@ from .greedy import goodness_greedy, stratified_samples
 from .guards import Guard, make_guard
 from .particle import ParticleParams, ParticlePlanner
 from .scene import Scene, build_scene
-from .tour import build_roadmap, mst_order, order_length, polyline_length, smooth_path, tour_polyline, two_opt
+from .tour import (
+    build_roadmap,
+    mst_order,
+    order_length,
+    polyline_length,
+    smooth_path,
+    tour_polyline,
+    two_opt,
+)
 from .world import World
 
 FloatArray = npt.NDArray[np.float64]
 Progress = Callable[[str, int, int], None]
 
 
-def goodness_params(planning: PlanningSection, camera: CameraSection, *, binary: bool = False) -> GoodnessParams:
-    return GoodnessParams(d_min_m=planning.d_min_m, d_max_m=planning.d_max_m,
-                          fov_h_deg=camera.fov_h_deg, fov_v_deg=camera.fov_v_deg,
-                          n_rays=planning.rays_per_position, binary=binary)
+def goodness_params(
+    planning: PlanningSection, camera: CameraSection, *, binary: bool = False
+) -> GoodnessParams:
+    return GoodnessParams(
+        d_min_m=planning.d_min_m,
+        d_max_m=planning.d_max_m,
+        fov_h_deg=camera.fov_h_deg,
+        fov_v_deg=camera.fov_v_deg,
+        n_rays=planning.rays_per_position,
+        binary=binary,
+    )
 
 
 @dataclass
@@ -87,8 +102,12 @@ def plan_scan(
     t0 = clock()
     report("scene", 0, 1)
     params = goodness_params(planning, camera)
-    scene = build_scene(world, d_max_m=planning.d_max_m, clearance_m=planning.clearance_m,
-                        bucket_width_m=planning.bucket_width_m)
+    scene = build_scene(
+        world,
+        d_max_m=planning.d_max_m,
+        clearance_m=planning.clearance_m,
+        bucket_width_m=planning.bucket_width_m,
+    )
     timings["scene"] = clock() - t0
 
     t0 = clock()
@@ -105,26 +124,43 @@ def plan_scan(
         t0 = clock()
         report("guards", 0, 1)
         chosen = goodness_greedy(contributions, coverage, planning.coverage_target)
-        guards = [make_guard(scene, params, samples[i], gain)
-                  for i, gain in zip(chosen.chosen, chosen.gains, strict=True)]
+        guards = [
+            make_guard(scene, params, samples[i], gain)
+            for i, gain in zip(chosen.chosen, chosen.gains, strict=True)
+        ]
         timings["guards"] = clock() - t0
         start_xy = None
     else:
         t0 = clock()
-        start_xy = (np.asarray(start, float).reshape(2) if start is not None
-                    else samples[int(np.argmax(rays.position_goodness))])
+        start_xy = (
+            np.asarray(start, float).reshape(2)
+            if start is not None
+            else samples[int(np.argmax(rays.position_goodness))]
+        )
         if not scene.in_free_space(start_xy)[0]:
-            raise InputError(f"start position ({start_xy[0]:.1f}, {start_xy[1]:.1f}) m is not in "
-                             "free space within d_max of the target")
+            raise InputError(
+                f"start position ({start_xy[0]:.1f}, {start_xy[1]:.1f}) m is not in "
+                "free space within d_max of the target"
+            )
         planner = ParticlePlanner(
-            scene, params, coverage, samples, contributions,
-            ParticleParams(n_particles=planning.particles, variance_m2=planning.particle_variance_m2,
-                           min_gain=planning.particle_min_gain, max_widen=planning.particle_max_widen,
-                           coverage_target=planning.coverage_target),
+            scene,
+            params,
+            coverage,
+            samples,
+            contributions,
+            ParticleParams(
+                n_particles=planning.particles,
+                variance_m2=planning.particle_variance_m2,
+                min_gain=planning.particle_min_gain,
+                max_widen=planning.particle_max_widen,
+                coverage_target=planning.coverage_target,
+            ),
             seed=planning.seed,
         )
         pose = start_xy
-        limit = 4 * len(scene.buckets)  # a guard fills at least min_gain; this bound is never the stop
+        limit = 4 * len(
+            scene.buckets
+        )  # a guard fills at least min_gain; this bound is never the stop
         while len(planner.guards) < limit:
             ts = clock()
             guard = planner.next_guard(pose)
@@ -147,7 +183,10 @@ def plan_scan(
         distances = roadmap.guard_distances()
         walk = mst_order(distances)
         improved = two_opt(walk, distances)
-        tour_lengths = {"mst_walk_m": order_length(walk, distances), "two_opt_m": order_length(improved, distances)}
+        tour_lengths = {
+            "mst_walk_m": order_length(walk, distances),
+            "two_opt_m": order_length(improved, distances),
+        }
         order = improved if planning.tour == "2opt" else walk
         guards = [guards[i] for i in order]
         raw = tour_polyline(roadmap, order)
@@ -165,12 +204,31 @@ def plan_scan(
     if baseline:
         t0 = clock()
         report("baseline", 0, 1)
-        base = binary_greedy_baseline(scene, planning, camera, samples, contributions,
-                                      rays.position_goodness, guards)
+        base = binary_greedy_baseline(
+            scene, planning, camera, samples, contributions, rays.position_goodness, guards
+        )
         timings["baseline"] = clock() - t0
     timings["total"] = clock() - t_all
-    return Plan(world, scene, method, planning, camera, params, samples, rays.position_goodness,
-                guards, path, raw, coverage, start_xy, tour_lengths, fallbacks, base, timings, steps)
+    return Plan(
+        world,
+        scene,
+        method,
+        planning,
+        camera,
+        params,
+        samples,
+        rays.position_goodness,
+        guards,
+        path,
+        raw,
+        coverage,
+        start_xy,
+        tour_lengths,
+        fallbacks,
+        base,
+        timings,
+        steps,
+    )
 
 
 def binary_greedy_baseline(
@@ -199,6 +257,7 @@ def binary_greedy_baseline(
         "binary_coverage": round(cov_bin.fraction, 4),
         "goodness_coverage": round(cov_good.fraction, 4),
         "mean_guard_goodness": round(float(np.mean(sample_goodness[chosen.chosen])), 4)
-        if chosen.chosen else 0.0,
+        if chosen.chosen
+        else 0.0,
         "plan_mean_guard_goodness": round(float(np.mean([g.goodness for g in guards])), 4),
     }

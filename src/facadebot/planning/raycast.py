@@ -88,8 +88,16 @@ def cast_rays(
     lo = 0
     while lo < n:
         hi = min(n, lo + chunk)
-        done = _cast_chunk(q[lo:hi], wall_start, wall_end, dirs, max_range_m,
-                           wall[lo:hi], t_out[lo:hi], u_out[lo:hi])
+        done = _cast_chunk(
+            q[lo:hi],
+            wall_start,
+            wall_end,
+            dirs,
+            max_range_m,
+            wall[lo:hi],
+            t_out[lo:hi],
+            u_out[lo:hi],
+        )
         if not done:  # too many pairs for one chunk: halve it and retry
             chunk = max(1, (hi - lo) // 2)
             continue
@@ -169,5 +177,7 @@ def _cast_chunk(
     flat_t[idx] = ht
     px = q[hp, 0] + ht * dirs[hk, 0] - a[he, 0]
     py = q[hp, 1] + ht * dirs[hk, 1] - a[he, 1]
-    flat_u[idx] = np.clip((px * sx[he] + py * sy[he]) / np.where(seg2[he] > 0, seg2[he], 1.0), 0.0, 1.0)
+    flat_u[idx] = np.clip(
+        (px * sx[he] + py * sy[he]) / np.where(seg2[he] > 0, seg2[he], 1.0), 0.0, 1.0
+    )
     return True

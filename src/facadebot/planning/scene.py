@@ -126,17 +126,29 @@ class Scene:
         return np.asarray(shapely.contains_xy(self.free, pts[:, 0], pts[:, 1]), dtype=bool)
 
 
-def build_scene(world: World, *, d_max_m: float, clearance_m: float, bucket_width_m: float) -> Scene:
+def build_scene(
+    world: World, *, d_max_m: float, clearance_m: float, bucket_width_m: float
+) -> Scene:
     """The planner's view of ``world``'s target (see the module docstring)."""
     target = world.target
     facade = world.target_facade()
     if len(facade) == 0:
-        raise InputError(f"{target.label}: has no wall facing free space (it is enclosed by its block)")
-    walls, piece_wall, piece_offset = _join_walls(facade.start, facade.end, facade.normal, bucket_width_m)
+        raise InputError(
+            f"{target.label}: has no wall facing free space (it is enclosed by its block)"
+        )
+    walls, piece_wall, piece_offset = _join_walls(
+        facade.start, facade.end, facade.normal, bucket_width_m
+    )
     buckets = _buckets(walls)
 
     reach = target.footprint.buffer(2.0 * d_max_m)
-    starts, ends, normals, wall_ids, offsets = [facade.start], [facade.end], [facade.normal], [piece_wall], [piece_offset]
+    starts, ends, normals, wall_ids, offsets = (
+        [facade.start],
+        [facade.end],
+        [facade.normal],
+        [piece_wall],
+        [piece_offset],
+    )
     for b in world.buildings:
         if b.index == target.index or not b.footprint.intersects(reach):
             continue
@@ -152,8 +164,10 @@ def build_scene(world: World, *, d_max_m: float, clearance_m: float, bucket_widt
     parts = [free_all] if isinstance(free_all, Polygon) else list(getattr(free_all, "geoms", []))
     parts = [p for p in parts if isinstance(p, Polygon) and not p.is_empty]
     if not parts:
-        raise InputError(f"{target.label}: no free space within d_max = {d_max_m:g} m "
-                         f"with a clearance of {clearance_m:g} m")
+        raise InputError(
+            f"{target.label}: no free space within d_max = {d_max_m:g} m "
+            f"with a clearance of {clearance_m:g} m"
+        )
     free = max(parts, key=lambda p: p.area)
     shapely.prepare(free)
     return Scene(
@@ -182,8 +196,10 @@ def _join_walls(
     for i in range(n):
         if groups:
             j = groups[-1][-1]
-            if (np.hypot(*(start[i] - end[j])) < JOIN_TOL_M
-                    and float(normal[i] @ normal[groups[-1][0]]) > COLLINEAR_COS):
+            if (
+                np.hypot(*(start[i] - end[j])) < JOIN_TOL_M
+                and float(normal[i] @ normal[groups[-1][0]]) > COLLINEAR_COS
+            ):
                 groups[-1].append(i)
                 continue
         groups.append([i])
@@ -197,8 +213,10 @@ def _join_walls(
                 if gj == gi:
                     continue
                 head = other[0]
-                if (np.hypot(*(start[head] - end[last])) < JOIN_TOL_M
-                        and float(normal[head] @ normal[group[0]]) > COLLINEAR_COS):
+                if (
+                    np.hypot(*(start[head] - end[last])) < JOIN_TOL_M
+                    and float(normal[head] @ normal[group[0]]) > COLLINEAR_COS
+                ):
                     groups[gi] = group + other
                     del groups[gj]
                     merged = True
@@ -238,8 +256,15 @@ def _buckets(walls: tuple[FacadeWall, ...]) -> Buckets:
             centers.append(w.start + direction * (k + 0.5) * width)
             normals.append(w.normal)
         along += w.length_m
-    return Buckets(np.array(wall, dtype=np.int64), np.array(s0), np.array(s1), np.array(p0),
-                   np.array(p1), np.array(centers).reshape(-1, 2), np.array(normals).reshape(-1, 2))
+    return Buckets(
+        np.array(wall, dtype=np.int64),
+        np.array(s0),
+        np.array(s1),
+        np.array(p0),
+        np.array(p1),
+        np.array(centers).reshape(-1, 2),
+        np.array(normals).reshape(-1, 2),
+    )
 
 
 __all__ = ["Buckets", "FacadeWall", "Scene", "build_scene"]

@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,9 +98,10 @@ def build_roadmap(scene: Scene, guards: FloatArray) -> Roadmap:
     graph[i, j] = weight
     graph[j, i] = weight
     n_guards = len(guards)
-    dist, pred = shortest_path(graph, method="D", directed=False, indices=np.arange(n_guards),
-                               return_predecessors=True)
-    return Roadmap(nodes, n_guards, np.asarray(dist, float), pred.astype(np.int32), int(len(i)))
+    dist, pred = shortest_path(
+        graph, method="D", directed=False, indices=np.arange(n_guards), return_predecessors=True
+    )
+    return Roadmap(nodes, n_guards, np.asarray(dist, float), pred.astype(np.int32), len(i))
 
 
 # --------------------------------------------------------------------------- ordering
@@ -172,7 +174,7 @@ def two_opt(order: list[int], distances: FloatArray) -> list[int]:
 
 
 def order_length(order: list[int], distances: FloatArray) -> float:
-    return float(sum(distances[a, b] for a, b in zip(order, order[1:], strict=False)))
+    return float(sum(distances[a, b] for a, b in itertools.pairwise(order)))
 
 
 # --------------------------------------------------------------------------- the path
@@ -183,12 +185,14 @@ def tour_polyline(roadmap: Roadmap, order: list[int]) -> FloatArray:
     if not order:
         return np.zeros((0, 2))
     parts = [roadmap.nodes[[order[0]]]]
-    for a, b in zip(order, order[1:], strict=False):
+    for a, b in itertools.pairwise(order):
         parts.append(roadmap.path(a, b)[1:])
     return np.concatenate(parts)
 
 
-def smooth_path(points: FloatArray, free: object, samples: int = SPLINE_SAMPLES) -> tuple[FloatArray, int]:
+def smooth_path(
+    points: FloatArray, free: object, samples: int = SPLINE_SAMPLES
+) -> tuple[FloatArray, int]:
     """Centripetal Catmull–Rom through ``points``; pieces that leave ``free`` stay straight.
 
     Returns the smoothed polyline and how many pieces fell back to straight segments.
@@ -236,4 +240,4 @@ def _dedupe(pts: FloatArray) -> FloatArray:
     if len(pts) < 2:
         return pts
     keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-6])
-    return pts[keep]
+    return np.asarray(pts[keep], dtype=float)

@@ -170,8 +170,11 @@ class World:
         """
         walls = polygon_walls(building.footprint, owner=building.index)
         block = self.block_of[building.index]
-        others = [b.footprint for b in self.buildings
-                  if b.index != building.index and self.block_of[b.index] == block]
+        others = [
+            b.footprint
+            for b in self.buildings
+            if b.index != building.index and self.block_of[b.index] == block
+        ]
         if not others:
             return walls
         shared = shapely.unary_union(others).buffer(SHARED_WALL_TOL_M)
