@@ -20,8 +20,8 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
-# The most complete main job the project has today: generate the sample campus, describe it,
-# draw it, and export the repaired world back to WGS84.
+# The most complete main job the project has today: generate the sample campus, describe and
+# draw its building world, then plan the scan of its target (guards, path, mission, figures).
 demo: $(STAMP)
 	@mkdir -p $(DEMO)
 	$(BIN)/facadebot world sample -o $(DEMO)/sample_world.geojson
@@ -29,10 +29,15 @@ demo: $(STAMP)
 	$(BIN)/facadebot world info $(DEMO)/sample_world.geojson --target "Hall A" --json > $(DEMO)/world_info.json
 	$(BIN)/facadebot world show $(DEMO)/sample_world.geojson --target "Hall A" -o $(DEMO)/world.png
 	$(BIN)/facadebot world export $(DEMO)/sample_world.geojson --target "Hall A" -o $(DEMO)/world_wgs84.geojson
-	@echo "demo output in $(DEMO)/: sample_world.geojson world_info.txt world_info.json world.png world_wgs84.geojson"
+	$(BIN)/facadebot plan $(DEMO)/sample_world.geojson --target "Hall A" --figures -o $(DEMO)/plan
+	$(BIN)/facadebot plan $(DEMO)/sample_world.geojson --target "Hall A" --method particle -o $(DEMO)/plan_particle
+	@echo "demo output in $(DEMO)/: the world (sample_world.geojson, world_info.txt/.json, world.png,"
+	@echo "  world_wgs84.geojson) and two scan plans, plan/ (GOODNESSGREEDY + tour, with goodness figures)"
+	@echo "  and plan_particle/ (online planner): plan.json, plan.geojson, plan.plan (QGroundControl), plan.png"
 
 bench: $(STAMP)
 	$(BIN)/python bench/world.py
+	$(BIN)/python bench/planning.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench

@@ -40,3 +40,24 @@ def reference_cast(
             out_wall[i, k] = best_e
             out_t[i, k] = best_t
     return out_wall, out_t
+
+
+def bruteforce_cast(positions: np.ndarray, starts: np.ndarray, ends: np.ndarray, n_rays: int,
+                    max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The obvious vectorised method: every ray against every wall (n × rays × walls)."""
+    phi = 2.0 * np.pi * np.arange(n_rays) / n_rays
+    r = np.column_stack([np.cos(phi), np.sin(phi)])
+    s = ends - starts
+    out_wall = np.full((len(positions), n_rays), -1, dtype=np.int64)
+    out_t = np.full((len(positions), n_rays), np.inf)
+    denom = r[:, None, 0] * s[None, :, 1] - r[:, None, 1] * s[None, :, 0]  # (rays, walls)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i, q in enumerate(positions):
+            aq = starts - q
+            t = (aq[None, :, 0] * s[None, :, 1] - aq[None, :, 1] * s[None, :, 0]) / denom
+            u = (aq[None, :, 0] * r[:, None, 1] - aq[None, :, 1] * r[:, None, 0]) / denom
+            t = np.where((t > T_EPS_M) & (t <= max_range_m) & (u >= 0) & (u <= 1), t, np.inf)
+            best = np.argmin(t, axis=1)
+            out_t[i] = t[np.arange(n_rays), best]
+            out_wall[i] = np.where(np.isfinite(out_t[i]), best, -1)
+    return out_wall, out_t
