@@ -29,15 +29,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.reference
 
-from facadebot.config import CameraSection, PlanningSection  # noqa: E402
-from facadebot.planning.footprints import geojson_footprints  # noqa: E402
-from facadebot.planning.greedy import stratified_samples  # noqa: E402
-from facadebot.planning.plan import plan_scan  # noqa: E402
-from facadebot.planning.raycast import cast_rays  # noqa: E402
-from facadebot.planning.sample_world import sample_world  # noqa: E402
-from facadebot.planning.scene import build_scene  # noqa: E402
-from facadebot.planning.world import World, build_world, load_world  # noqa: E402
-from tests.reference import bruteforce_cast, reference_cast  # noqa: E402
+from tests.reference import bruteforce_cast, reference_cast
+
+from facadebot.config import CameraSection, PlanningSection
+from facadebot.planning.footprints import geojson_footprints
+from facadebot.planning.greedy import stratified_samples
+from facadebot.planning.plan import plan_scan
+from facadebot.planning.raycast import cast_rays
+from facadebot.planning.sample_world import sample_world
+from facadebot.planning.scene import build_scene
+from facadebot.planning.world import World, build_world, load_world
 
 N_RAYS = 360
 D_MAX = 50.0
@@ -54,14 +55,19 @@ def median_time(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
 
 def scenes() -> list[tuple[str, Callable[[], World]]]:
     out: list[tuple[str, Callable[[], World]]] = [
-        ("sample campus: Hall A",
-         lambda: build_world(geojson_footprints(sample_world(0), "sample"), target="Hall A")),
+        (
+            "sample campus: Hall A",
+            lambda: build_world(geojson_footprints(sample_world(0), "sample"), target="Hall A"),
+        ),
     ]
     root = os.environ.get("FACADEBOT_DATA")
     mit = Path(root, "footprints", "mit_kendall_tech_square.osm") if root else None
     if mit is not None and mit.exists():
-        for name, ident in (("Draper Lab", "way/29716669"), ("Novartis", "way/29552462"),
-                            ("NE49", "way/29740162")):
+        for name, ident in (
+            ("Draper Lab", "way/29716669"),
+            ("Novartis", "way/29552462"),
+            ("NE49", "way/29740162"),
+        ):
             out.append((f"MIT: {name}", lambda ident=ident: load_world(mit, target=ident)))
     return out
 
@@ -69,8 +75,12 @@ def scenes() -> list[tuple[str, Callable[[], World]]]:
 def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
     load_s, world = median_time(make_world, 3)
     planning, camera = PlanningSection(), CameraSection()
-    scene = build_scene(world, d_max_m=D_MAX, clearance_m=planning.clearance_m,
-                        bucket_width_m=planning.bucket_width_m)
+    scene = build_scene(
+        world,
+        d_max_m=D_MAX,
+        clearance_m=planning.clearance_m,
+        bucket_width_m=planning.bucket_width_m,
+    )
     samples = stratified_samples(scene, planning.sample_spacing_m, np.random.default_rng(0))
     edges = len(scene.edge_start)
     a, b = scene.edge_start, scene.edge_end
@@ -84,7 +94,8 @@ def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
     ref_rate = len(one) * N_RAYS * edges / ref_s
 
     greedy_s, greedy = median_time(
-        lambda: plan_scan(world, planning, camera, method="greedy", baseline=False), 5)
+        lambda: plan_scan(world, planning, camera, method="greedy", baseline=False), 5
+    )
     tracemalloc.start()
     plan_scan(world, planning, camera, method="greedy", baseline=False)
     _, peak = tracemalloc.get_traced_memory()
@@ -92,14 +103,25 @@ def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
     particle = plan_scan(world, planning, camera, method="particle", baseline=False)
     steps = np.array(particle.particle_steps_s) * 1000.0
     return {
-        "scene": name, "candidates": len(samples), "edges": edges, "buckets": len(scene.buckets),
-        "fast": fast_rate, "brute": brute_rate, "ref": ref_rate,
-        "load_s": load_s, "greedy_s": greedy_s,
-        "step_median_ms": float(np.median(steps)), "step_p95_ms": float(np.percentile(steps, 95)),
-        "greedy_cov": greedy.coverage.fraction, "particle_cov": particle.coverage.fraction,
-        "greedy_guards": len(greedy.guards), "particle_guards": len(particle.guards),
-        "mst_m": greedy.tour_lengths_m["mst_walk_m"], "two_opt_m": greedy.tour_lengths_m["two_opt_m"],
-        "path_m": greedy.path_length_m, "particle_path_m": particle.path_length_m,
+        "scene": name,
+        "candidates": len(samples),
+        "edges": edges,
+        "buckets": len(scene.buckets),
+        "fast": fast_rate,
+        "brute": brute_rate,
+        "ref": ref_rate,
+        "load_s": load_s,
+        "greedy_s": greedy_s,
+        "step_median_ms": float(np.median(steps)),
+        "step_p95_ms": float(np.percentile(steps, 95)),
+        "greedy_cov": greedy.coverage.fraction,
+        "particle_cov": particle.coverage.fraction,
+        "greedy_guards": len(greedy.guards),
+        "particle_guards": len(particle.guards),
+        "mst_m": greedy.tour_lengths_m["mst_walk_m"],
+        "two_opt_m": greedy.tour_lengths_m["two_opt_m"],
+        "path_m": greedy.path_length_m,
+        "particle_path_m": particle.path_length_m,
         "peak_mib": peak / 2**20,
     }
 
@@ -107,21 +129,29 @@ def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
 def main() -> None:
     rows = [bench_scene(name, make) for name, make in scenes()]
     print("## View planning, paper setup (360 rays, 2 m buckets, 5 m candidates, d 1–50 m)\n")
-    print("| scene | candidates | edges | fast caster Mtests/s | brute NumPy Mtests/s | shapely ref Mtests/s "
-          "| fast / shapely | fast / brute |")
+    print(
+        "| scene | candidates | edges | fast caster Mtests/s | brute NumPy Mtests/s | shapely ref Mtests/s "
+        "| fast / shapely | fast / brute |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['scene']} | {r['candidates']} | {r['edges']} | {r['fast'] / 1e6:.0f} | "
-              f"{r['brute'] / 1e6:.1f} | {r['ref'] / 1e6:.3f} | {r['fast'] / r['ref']:.0f}× | "
-              f"{r['fast'] / r['brute']:.0f}× |")
-    print("\n| scene | world load s | greedy plan s | particle step ms (median / p95) | coverage greedy / particle "
-          "| guards greedy / particle | tour MST walk m | tour 2-opt m | path m (greedy / particle) | peak MiB |")
+        print(
+            f"| {r['scene']} | {r['candidates']} | {r['edges']} | {r['fast'] / 1e6:.0f} | "
+            f"{r['brute'] / 1e6:.1f} | {r['ref'] / 1e6:.3f} | {r['fast'] / r['ref']:.0f}× | "
+            f"{r['fast'] / r['brute']:.0f}× |"
+        )
+    print(
+        "\n| scene | world load s | greedy plan s | particle step ms (median / p95) | coverage greedy / particle "
+        "| guards greedy / particle | tour MST walk m | tour 2-opt m | path m (greedy / particle) | peak MiB |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['scene']} | {r['load_s']:.3f} | {r['greedy_s']:.3f} | {r['step_median_ms']:.1f} / "
-              f"{r['step_p95_ms']:.1f} | {100 * r['greedy_cov']:.1f} % / {100 * r['particle_cov']:.1f} % | "
-              f"{r['greedy_guards']} / {r['particle_guards']} | {r['mst_m']:.0f} | {r['two_opt_m']:.0f} | "
-              f"{r['path_m']:.0f} / {r['particle_path_m']:.0f} | {r['peak_mib']:.0f} |")
+        print(
+            f"| {r['scene']} | {r['load_s']:.3f} | {r['greedy_s']:.3f} | {r['step_median_ms']:.1f} / "
+            f"{r['step_p95_ms']:.1f} | {100 * r['greedy_cov']:.1f} % / {100 * r['particle_cov']:.1f} % | "
+            f"{r['greedy_guards']} / {r['particle_guards']} | {r['mst_m']:.0f} | {r['two_opt_m']:.0f} | "
+            f"{r['path_m']:.0f} / {r['particle_path_m']:.0f} | {r['peak_mib']:.0f} |"
+        )
     if len(rows) == 1:
         print("\n(real MIT targets skipped: FACADEBOT_DATA/footprints not found)")
 

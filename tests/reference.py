@@ -42,8 +42,9 @@ def reference_cast(
     return out_wall, out_t
 
 
-def bruteforce_cast(positions: np.ndarray, starts: np.ndarray, ends: np.ndarray, n_rays: int,
-                    max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+def bruteforce_cast(
+    positions: np.ndarray, starts: np.ndarray, ends: np.ndarray, n_rays: int, max_range_m: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The obvious vectorised method: every ray against every wall (n × rays × walls)."""
     phi = 2.0 * np.pi * np.arange(n_rays) / n_rays
     r = np.column_stack([np.cos(phi), np.sin(phi)])
