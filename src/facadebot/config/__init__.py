@@ -4,6 +4,7 @@ from .loader import dump_toml, kind_of, load_config, read_toml, validate_config
 from .schema import (
     KINDS,
     CameraSection,
+    EkfSection,
     MosaicSection,
     PlanningSection,
     RobotConfig,
@@ -18,6 +19,7 @@ from .schema import (
 __all__ = [
     "KINDS",
     "CameraSection",
+    "EkfSection",
     "MosaicSection",
     "PlanningSection",
     "RobotConfig",

@@ -215,6 +215,63 @@ class MosaicSection(Section):
         return self
 
 
+class EkfSection(Section):
+    """The pose EKF: motion model, sensor noise, gates, staleness and health limits."""
+
+    motion: Literal["truck", "free"] = "truck"
+    """``truck``: velocity turns with the yaw rate and sideways speed is ~0 (non-holonomic);
+    ``free``: constant velocity, heading independent (a copter, a person with a phone)."""
+    accel_noise_mps2: Annotated[float, Field(gt=0.0)] = 0.5
+    accel_noise_per_mps: Annotated[float, Field(ge=0.0)] = 0.2
+    """Process noise grows with speed: σ_a = accel_noise_mps2 + accel_noise_per_mps·|v|, the
+    σ of continuous white-noise acceleration (spectral density σ_a², m²/s³)."""
+    yaw_accel_noise_radps2: Annotated[float, Field(gt=0.0)] = 1.0
+    gyro_bias_walk_radps: Annotated[float, Field(ge=0.0)] = 1e-4
+    """Random walk of the gyro bias, rad/s per √s."""
+    gps_uere_m: Annotated[float, Field(gt=0.0)] = 1.5
+    """1-σ range error; a plain fix without GST sigmas gets σ = HDOP · gps_uere_m."""
+    gps_speed_sigma_mps: Annotated[float, Field(gt=0.0)] = 0.3
+    gps_velocity_min_speed_mps: Annotated[float, Field(ge=0.0)] = 1.0
+    """GPS course and speed are fused only above this speed (course is noise when slow)."""
+    heading_sigma_deg: Annotated[float, Field(gt=0.0)] = 3.0
+    heading_bias_sigma_deg: Annotated[float, Field(gt=0.0)] = 5.0
+    """Initial 1-σ of the heading source's slowly varying offset (a state of the filter)."""
+    heading_bias_walk_deg: Annotated[float, Field(ge=0.0)] = 0.05
+    """Random walk of that offset, degrees per √s."""
+    declination_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 0.0
+    """Magnetic declination, east positive, added to compass headings."""
+    heading_offset_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 0.0
+    """Mounting yaw of the compass or IMU relative to the vehicle's forward axis."""
+    gyro_sigma_radps: Annotated[float, Field(gt=0.0)] = 0.02
+    wheel_sigma_mps: Annotated[float, Field(gt=0.0)] = 0.1
+    lateral_sigma_mps: Annotated[float, Field(gt=0.0)] = 0.1
+    """The truck's sideways-speed pseudo-measurement (ignored for ``free`` motion)."""
+    gate_probability: Annotated[float, Field(gt=0.5, lt=1.0)] = 0.9999
+    """Measurements whose Mahalanobis distance exceeds this χ² quantile are rejected."""
+    max_delay_s: Annotated[float, Field(ge=0.0)] = 0.25
+    """Measurements older than the filter by at most this are fused at the filter's time."""
+    gps_timeout_s: PositiveFloat = 2.0
+    heading_timeout_s: PositiveFloat = 1.0
+    nis_window: Annotated[int, Field(ge=3, le=1000)] = 20
+    position_sigma_degraded_m: PositiveFloat = 5.0
+    position_sigma_failed_m: PositiveFloat = 25.0
+    hdop_max: PositiveFloat = 5.0
+    min_satellites: Annotated[int, Field(ge=0)] = 5
+    imu_mount_ypr_deg: Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
+        default_factory=lambda: [0.0, 0.0, 0.0])
+    """Yaw, pitch, roll of the IMU in the vehicle frame (as ROS static_transform_publisher)."""
+
+    @model_validator(mode="after")
+    def _limits(self) -> Self:
+        if self.position_sigma_failed_m <= self.position_sigma_degraded_m:
+            raise rule(
+                "position_sigma_failed_m",
+                "must be greater than ekf.position_sigma_degraded_m "
+                f"(got {self.position_sigma_failed_m} <= {self.position_sigma_degraded_m})",
+            )
+        return self
+
+
 # --------------------------------------------------------------------------- robot devices
 
 
@@ -356,6 +413,7 @@ class RobotConfig(Section):
     planning: PlanningSection = PlanningSection()
     camera: CameraSection = CameraSection()
     vehicle: VehicleSection = VehicleSection()
+    ekf: EkfSection = EkfSection()
     devices: DevicesSection = DevicesSection()
     gcs: GcsSection = GcsSection()
     zenoh: ZenohSection = ZenohSection()
@@ -370,6 +428,7 @@ class SimConfig(Section):
     planning: PlanningSection = PlanningSection()
     camera: CameraSection = CameraSection()
     vehicle: VehicleSection = VehicleSection()
+    ekf: EkfSection = EkfSection()
     sim: SimSection = SimSection()
     zenoh: ZenohSection = ZenohSection()
     logging: LoggingSection = LoggingSection()
@@ -392,6 +451,7 @@ class ToolsConfig(Section):
     planning: PlanningSection = PlanningSection()
     camera: CameraSection = CameraSection()
     mosaic: MosaicSection = MosaicSection()
+    ekf: EkfSection = EkfSection()
 
 
 AnyConfig = RobotConfig | SimConfig | WorkerConfig | ToolsConfig

@@ -1,0 +1,193 @@
+"""``facadebot ekf replay``: run the pose EKF over a recorded log."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from facadebot.config import EkfSection, load_config, validate_config
+from facadebot.errors import InputError
+
+from .common import EXIT_OK, HelpFormatter, print_json
+
+EPILOG = """\
+examples:
+  facadebot ekf replay robot_localization_test1.bag --imu-mount-ypr-deg=-90,0,90 --sensors heading,wheel -o out/bag1
+  facadebot ekf replay log171.bin --motion free -o out/log171
+  facadebot ekf replay drive.nmea --config config/tools.toml -o out/drive --json
+
+outputs in OUT/: track.csv, track.geojson, track.png, summary.json
+"""
+
+
+def register(commands: Any) -> None:
+    ekf = commands.add_parser("ekf", help="state estimation on recorded logs", formatter_class=HelpFormatter,
+                              description="The pose EKF (GPS, heading, gyro, wheel speed) on recorded logs.",
+                              epilog=EPILOG)
+    sub = ekf.add_subparsers(dest="ekf_command", metavar="SUBCOMMAND", required=True)
+    rep = sub.add_parser(
+        "replay", help="filter a recorded log and write the track", formatter_class=HelpFormatter,
+        description="Read a ROS 1/2 bag, ArduPilot .bin, MAVLink .tlog, PX4 .ulg or NMEA log, run the "
+                    "EKF over it, and write the track (CSV, GeoJSON, PNG) with a summary of rejected "
+                    "measurements and health changes.",
+        epilog=EPILOG,
+    )
+    rep.add_argument("log", type=Path, help="the log file (or ROS 2 bag folder)")
+    rep.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    rep.add_argument("--config", type=Path, help="a tools, sim or robot config; its [ekf] section is used")
+    rep.add_argument("--sensors", help="comma-separated subset of gps,heading,gyro,wheel (default: all)")
+    rep.add_argument("--motion", choices=["truck", "free"], help="motion model (default: the config's, truck)")
+    rep.add_argument("--imu-mount-ypr-deg", metavar="Y,P,R", help="IMU mounting yaw,pitch,roll in the body frame")
+    rep.add_argument("--heading-offset-deg", type=float, help="added to every heading")
+    rep.add_argument("--json", action="store_true", help="print the summary as JSON")
+    rep.set_defaults(run=_replay)
+
+
+def _ekf_config(args: argparse.Namespace) -> EkfSection:
+    ekf = EkfSection()
+    if args.config is not None:
+        ekf = getattr(load_config(args.config), "ekf", ekf)
+    data = ekf.model_dump()
+    if args.motion is not None:
+        data["motion"] = args.motion
+    if args.heading_offset_deg is not None:
+        data["heading_offset_deg"] = args.heading_offset_deg
+    if args.imu_mount_ypr_deg is not None:
+        try:
+            data["imu_mount_ypr_deg"] = [float(v) for v in args.imu_mount_ypr_deg.split(",")]
+        except ValueError as err:
+            raise InputError(f"--imu-mount-ypr-deg: expected Y,P,R in degrees (got {args.imu_mount_ypr_deg!r})") from err
+    return validate_config(EkfSection, data, source="command line")
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from facadebot.runtime.logs import read_log
+    from facadebot.runtime.replay import compare_to_reference, heading_offset_deg, replay
+
+    config = _ekf_config(args)
+    sensors = None if args.sensors is None else {s.strip() for s in args.sensors.split(",") if s.strip()}
+    log = read_log(args.log, imu_mount_ypr_deg=config.imu_mount_ypr_deg)
+    bar = tqdm(total=1, desc="ekf", unit="msg", file=sys.stderr, disable=None, leave=False)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        result = replay(log, config, sensors=sensors, progress=progress)
+    finally:
+        bar.close()
+    out: Path = args.output
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"{out}: cannot create the output folder: {err.strerror or err}") from err
+    _write_csv(out / "track.csv", result)
+    (out / "track.geojson").write_text(json.dumps(_geojson(result)) + "\n")
+    summary: dict[str, Any] = {
+        "log": str(args.log), "format": log.format, "messages": dict(log.counts),
+        "fused_messages": result.messages, "motion": config.motion,
+        "frame": result.frame.describe() if result.frame else None,
+        "duration_s": round(float(result.track[-1, 0] - result.track[0, 0]), 3) if len(result.track) else 0.0,
+        "final": {"x_m": round(float(result.track[-1, 1]), 3), "y_m": round(float(result.track[-1, 2]), 3),
+                  "lat": None if np.isnan(result.lonlat[-1, 1]) else round(float(result.lonlat[-1, 1]), 9),
+                  "lon": None if np.isnan(result.lonlat[-1, 0]) else round(float(result.lonlat[-1, 0]), 9)},
+        "measurements": result.counts, "health_changes": result.health_changes,
+        "heading_vs_gps_course_deg": heading_offset_deg(log),
+    }
+    if result.reference is not None and len(result.track):
+        summary["reference"] = {"source": log.reference_name,
+                                **compare_to_reference(result, result.t0_s, float(result.track[-1, 0]))}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    _draw(out / "track.png", result, summary)
+    if args.json:
+        print_json(summary)
+        return EXIT_OK
+    rejected = {k: v["rejected"] for k, v in result.counts.items() if v["rejected"]}
+    print(f"{args.log}: {result.messages} measurements fused over {summary['duration_s']:.1f} s; "
+          f"final ({summary['final']['x_m']:.2f}, {summary['final']['y_m']:.2f}) m; "
+          f"rejected {rejected or 'none'}; {len(result.health_changes)} health change(s)")
+    if "reference" in summary:
+        r = summary["reference"]
+        print(f"against {r['source']}: RMSE {r['rmse_m']:.2f} m (frames aligned by "
+              f"{r['offset_x_m']:.2f}, {r['offset_y_m']:.2f} m)")
+    print(f"wrote {out / 'track.csv'}, {out / 'track.geojson'}, {out / 'track.png'}, {out / 'summary.json'}")
+    return EXIT_OK
+
+
+def _write_csv(path: Path, result: Any) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "lat", "lon", "cov_xx_m2", "cov_xy_m2", "cov_yy_m2"])
+        for row, (lon, lat) in zip(result.track, result.lonlat, strict=True):
+            w.writerow([f"{row[0]:.6f}", f"{row[1]:.4f}", f"{row[2]:.4f}", f"{row[3]:.6f}", f"{row[4]:.4f}",
+                        "" if np.isnan(lat) else f"{lat:.9f}", "" if np.isnan(lon) else f"{lon:.9f}",
+                        f"{row[5]:.6g}", f"{row[6]:.6g}", f"{row[7]:.6g}"])
+
+
+def _geojson(result: Any) -> dict[str, Any]:
+    features: list[dict[str, Any]] = []
+    if result.frame is not None:
+        coords = [[round(float(a), 9), round(float(b), 9)] for a, b in result.lonlat]
+        features.append({"type": "Feature", "properties": {"role": "estimate", "stroke": "#1f5fbf"},
+                         "geometry": {"type": "LineString", "coordinates": coords}})
+        if len(result.gps):
+            lon, lat = result.frame.to_wgs84(result.gps[:, 1], result.gps[:, 2])
+            features.append({"type": "Feature", "properties": {"role": "gps"}, "geometry": {
+                "type": "MultiPoint", "coordinates": [[round(float(a), 9), round(float(b), 9)]
+                                                      for a, b in zip(lon, lat, strict=True)]}})
+    return {"type": "FeatureCollection", "features": features,
+            "facadebot": {"frame": result.frame.describe() if result.frame else None,
+                          "note": None if result.frame else "no GPS: the track is in the log's local frame only"}}
+
+
+def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(14, 6.5), dpi=110, gridspec_kw={"width_ratios": [1.3, 1]})
+    tr = result.track
+    if len(result.gps):
+        ax.scatter(result.gps[:, 1], result.gps[:, 2], s=4, color="#e08030", label="GPS fixes", zorder=1)
+    if result.reference is not None:
+        ref = summary.get("reference", {})
+        ox, oy = ref.get("offset_x_m", 0.0), ref.get("offset_y_m", 0.0)
+        ax.plot(result.reference[:, 1] + ox, result.reference[:, 2] + oy, color="#30a030", linewidth=1.0,
+                label=f"{ref.get('source') or 'reference'} (aligned)", zorder=2)
+    ax.plot(tr[:, 1], tr[:, 2], color="#1f5fbf", linewidth=1.2, label="EKF estimate", zorder=3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.grid(True, linewidth=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"{Path(summary['log']).name}: track", fontsize=10)
+    t = tr[:, 0] - tr[0, 0]
+    sigma = np.sqrt(np.maximum(tr[:, 5], tr[:, 7]))
+    ax2.semilogy(t, sigma, color="#1f5fbf")
+    colors = {"healthy": "#c8ecc8", "degraded": "#f8e4b0", "failed": "#f4c0c0"}
+    changes = result.health_changes
+    for i, ch in enumerate(changes):
+        start = ch["t_s"] - tr[0, 0]
+        end = (changes[i + 1]["t_s"] - tr[0, 0]) if i + 1 < len(changes) else t[-1]
+        ax2.axvspan(start, end, color=colors.get(ch["status"], "#dddddd"), alpha=0.8, linewidth=0)
+    for status, color in colors.items():
+        ax2.fill([], [], color=color, label=status)
+    ax2.set_xlabel("time [s]")
+    ax2.set_ylabel("position σ [m] (larger axis)")
+    ax2.legend(fontsize=8, loc="upper right")
+    ax2.set_title("uncertainty and health", fontsize=10)
+    ax2.grid(True, linewidth=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,92 @@
+"""Typed messages that flow between the parts of facadebot.
+
+Every message carries ``t_ns``, the receiving process's monotonic clock
+(``time.monotonic_ns()``) when it arrived — or, in a replayed log, the log's own clock in
+nanoseconds — and, where the device has one, the device's own time beside it. Units are in
+the field names; angles are radians, yaw is ENU (0 east, counter-clockwise), as everywhere
+inside facadebot. Drivers and log readers convert compass headings and NED conventions at the
+edge.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+
+class FixQuality(enum.IntEnum):
+    """GPS fix quality, ordered from worst to best (NMEA GGA quality, NavSatFix status, …)."""
+
+    NONE = 0
+    DEAD_RECKONING = 1
+    AUTONOMOUS = 2
+    """A plain 2-D/3-D GNSS fix."""
+    DGPS = 3
+    """Differential or SBAS corrected."""
+    RTK_FLOAT = 4
+    RTK_FIXED = 5
+
+
+@dataclass(frozen=True, slots=True)
+class GpsFix:
+    """A position fix, with what is known of its uncertainty and the ground velocity."""
+
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+    quality: FixQuality
+    alt_m: float | None = None
+    hdop: float | None = None
+    satellites: int | None = None
+    sigma_east_m: float | None = None
+    """1-σ horizontal errors from GST (or a NavSatFix covariance), when the receiver gives them."""
+    sigma_north_m: float | None = None
+    speed_mps: float | None = None
+    """Speed over ground and course over ground (compass degrees: 0 north, clockwise)."""
+    course_deg: float | None = None
+    utc_s: float | None = None
+    """Device time: seconds since the Unix epoch, UTC."""
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    """Orientation of the vehicle body (REP-103: x forward, y left, z up) in ENU."""
+
+    t_ns: int
+    yaw_rad: float
+    pitch_rad: float = 0.0
+    roll_rad: float = 0.0
+    yaw_sigma_rad: float | None = None
+    source: str = "imu"
+    """``imu`` (a fused orientation), ``compass`` (magnetic, declination still to apply)."""
+
+
+@dataclass(frozen=True, slots=True)
+class YawRate:
+    """The gyro's rate about the vertical (ENU z, counter-clockwise positive)."""
+
+    t_ns: int
+    rate_radps: float
+
+
+@dataclass(frozen=True, slots=True)
+class WheelSpeed:
+    """Forward speed of the vehicle along its body x axis, from wheel odometry or the ESC."""
+
+    t_ns: int
+    speed_mps: float
+
+
+@dataclass(frozen=True, slots=True)
+class ReferencePose:
+    """A log's own estimate or ground truth, for comparison (local frame of the log, metres)."""
+
+    t_ns: int
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    north_m: float | None = None
+    east_m: float | None = None
+    source: str = ""
+
+
+SensorMessage = GpsFix | Attitude | YawRate | WheelSpeed | ReferencePose

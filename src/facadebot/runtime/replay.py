@@ -1,0 +1,167 @@
+"""Running the pose EKF over a recorded log: the library behind ``facadebot ekf replay``.
+
+:func:`replay` feeds every message of a :class:`~facadebot.runtime.logs.LogData` to a
+:class:`~facadebot.runtime.ekf.PoseEkf` in time order and samples the estimate at most every
+``sample_dt_s``, recording health changes on the way. Nothing here reads a clock: the log's
+timestamps are the time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.config import EkfSection
+from facadebot.errors import InputError
+from facadebot.messages import Attitude, GpsFix, ReferencePose, WheelSpeed, YawRate
+from facadebot.planning.projection import LocalFrame
+
+from .ekf import PoseEkf
+from .logs import LogData
+
+FloatArray = npt.NDArray[np.float64]
+SENSOR_TYPES: dict[str, type] = {"gps": GpsFix, "heading": Attitude, "gyro": YawRate, "wheel": WheelSpeed}
+
+
+@dataclass
+class ReplayResult:
+    frame: LocalFrame | None
+    track: FloatArray
+    """Rows: t_s, x_m, y_m, yaw_rad, speed_mps, cov_xx, cov_xy, cov_yy."""
+    lonlat: FloatArray
+    gps: FloatArray
+    """Rows: t_s, x_m, y_m of the GPS fixes that had a position (local frame)."""
+    reference: FloatArray | None
+    """Rows: t_s, x_m, y_m of the log's own estimate, when it has one (north/east as logged)."""
+    health_changes: list[dict[str, Any]] = field(default_factory=list)
+    counts: dict[str, dict[str, int]] = field(default_factory=dict)
+    messages: int = 0
+
+    @property
+    def t0_s(self) -> float:
+        return float(self.track[0, 0]) if len(self.track) else 0.0
+
+
+def replay(
+    log: LogData,
+    config: EkfSection | None = None,
+    *,
+    sensors: set[str] | None = None,
+    frame: LocalFrame | None = None,
+    sample_dt_s: float = 0.05,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReplayResult:
+    """Filter ``log`` (only the ``sensors`` named in :data:`SENSOR_TYPES`, default all)."""
+    use = set(SENSOR_TYPES) if sensors is None else set(sensors)
+    unknown = use - set(SENSOR_TYPES)
+    if unknown:
+        raise InputError(f"unknown sensors {sorted(unknown)} (known: {', '.join(SENSOR_TYPES)})")
+    kinds = tuple(SENSOR_TYPES[s] for s in use)
+    inputs = [m for m in log.messages if isinstance(m, kinds)]
+    if not inputs:
+        raise InputError(f"{log.path}: no {', '.join(sorted(use))} messages to fuse "
+                         f"(the log has {dict(log.counts) or 'nothing usable'})")
+    if not any(isinstance(m, GpsFix | WheelSpeed) for m in inputs):
+        raise InputError(f"{log.path}: neither GPS fixes nor wheel speed: nothing gives the position")
+    ekf = PoseEkf(config, frame)
+    rows: list[tuple[float, ...]] = []
+    gps_rows: list[tuple[float, float, float]] = []
+    changes: list[dict[str, Any]] = []
+    last_status: str | None = None
+    last_sample = -math.inf
+    total = len(inputs)
+    for k, msg in enumerate(inputs):
+        ekf.process(msg)
+        t = msg.t_ns * 1e-9
+        if isinstance(msg, GpsFix) and ekf.frame is not None and math.isfinite(msg.lat_deg) and msg.quality > 0:
+            gx, gy = ekf.frame.from_wgs84(msg.lon_deg, msg.lat_deg)
+            gps_rows.append((t, float(gx), float(gy)))
+        if t - last_sample >= sample_dt_s or k == total - 1:
+            last_sample = t
+            p = ekf.pose()
+            rows.append((t, p.x_m, p.y_m, p.yaw_rad, p.speed_mps, p.cov_xy[0, 0], p.cov_xy[0, 1], p.cov_xy[1, 1]))
+            health = ekf.health(t)
+            if health.status != last_status:
+                changes.append({"t_s": round(t, 3), "status": health.status, "reason": health.reason})
+                last_status = health.status
+        if progress is not None and (k % 2000 == 0 or k == total - 1):
+            progress(k + 1, total)
+    track = np.array(rows, dtype=float).reshape(-1, 8)
+    lonlat = np.full((len(track), 2), np.nan)
+    if ekf.frame is not None and len(track):
+        lon, lat = ekf.frame.to_wgs84(track[:, 1], track[:, 2])
+        lonlat = np.column_stack([lon, lat])
+    return ReplayResult(ekf.frame, track, lonlat, np.array(gps_rows, float).reshape(-1, 3),
+                        reference_track(log, ekf.frame), changes, ekf.counts(), total)
+
+
+def reference_track(log: LogData, frame: LocalFrame | None) -> FloatArray | None:
+    """The log's own estimate as (t_s, x_m, y_m): lat/lon through ``frame``, or its north/east."""
+    refs = [m for m in log.messages if isinstance(m, ReferencePose)]
+    if not refs:
+        return None
+    t = np.array([r.t_ns * 1e-9 for r in refs])
+    if refs[0].lat_deg is not None and frame is not None:
+        x, y = frame.from_wgs84([r.lon_deg for r in refs], [r.lat_deg for r in refs])
+        return np.column_stack([t, x, y])
+    if refs[0].north_m is not None:
+        return np.column_stack([t, [r.east_m for r in refs], [r.north_m for r in refs]])
+    return None
+
+
+def compare_to_reference(result: ReplayResult, t0_s: float, t1_s: float, *, align: bool = True) -> dict[str, float]:
+    """Horizontal RMSE of the track against the log's reference between t0_s and t1_s.
+
+    The reference's local frame (e.g. ArduPilot's EKF origin) is not ours; with ``align`` the
+    constant offset between the two frames (their mean difference) is removed first and
+    reported.
+    """
+    if result.reference is None:
+        raise InputError("the log has no reference estimate to compare with")
+    tr = result.track
+    sel = (tr[:, 0] >= t0_s) & (tr[:, 0] <= t1_s)
+    if not np.any(sel):
+        raise InputError(f"no estimate between {t0_s:g} s and {t1_s:g} s")
+    ref = result.reference
+    rx = np.interp(tr[sel, 0], ref[:, 0], ref[:, 1])
+    ry = np.interp(tr[sel, 0], ref[:, 0], ref[:, 2])
+    dx, dy = tr[sel, 1] - rx, tr[sel, 2] - ry
+    off = (float(dx.mean()), float(dy.mean())) if align else (0.0, 0.0)
+    err = np.hypot(dx - off[0], dy - off[1])
+    return {"rmse_m": float(np.sqrt(np.mean(err**2))), "max_m": float(err.max()),
+            "offset_x_m": off[0], "offset_y_m": off[1], "samples": int(sel.sum())}
+
+
+def heading_offset_deg(log: LogData, window_s: float = 4.0, min_distance_m: float = 3.0) -> float | None:
+    """Median of (GPS course − attitude yaw) while moving: the IMU's yaw reference error.
+
+    A value far from 0 means the heading source is not referenced to true north (a magnetic
+    IMU without declination, a mis-mounted sensor); put it in ``ekf.heading_offset_deg``.
+    """
+    fixes = [m for m in log.messages if isinstance(m, GpsFix) and m.quality > 0 and math.isfinite(m.lat_deg)]
+    atts = [m for m in log.messages if isinstance(m, Attitude)]
+    if len(fixes) < 3 or not atts:
+        return None
+    frame = LocalFrame(fixes[0].lat_deg, fixes[0].lon_deg)
+    t = np.array([f.t_ns * 1e-9 for f in fixes])
+    x, y = frame.from_wgs84([f.lon_deg for f in fixes], [f.lat_deg for f in fixes])
+    ta = np.array([a.t_ns * 1e-9 for a in atts])
+    yaw = np.unwrap([a.yaw_rad for a in atts])
+    offsets = []
+    j = 0
+    for i in range(len(t)):
+        while j < len(t) and t[j] - t[i] < window_s:
+            j += 1
+        if j >= len(t):
+            break
+        dx, dy = x[j] - x[i], y[j] - y[i]
+        if math.hypot(dx, dy) >= min_distance_m:
+            course = math.atan2(dy, dx)
+            mid = float(np.interp((t[i] + t[j]) / 2, ta, yaw))
+            offsets.append(math.degrees(math.remainder(course - mid, 2 * math.pi)))
+    return float(np.median(offsets)) if offsets else None
