@@ -38,6 +38,7 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/world.py
 	$(BIN)/python bench/planning.py
+	$(BIN)/python bench/ekf.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench

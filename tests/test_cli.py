@@ -343,3 +343,61 @@ def test_plan_input_errors_exit_2(
     result = cli("plan", campus, "-o", tmp_path / "out", *args)
     assert result.code == 2
     assert message in result.err
+
+
+# --------------------------------------------------------------------------- ekf
+
+
+def test_ekf_replay_writes_track_and_summary(cli, tmp_path: Path) -> None:
+    from .conftest import require_data
+
+    log = require_data("logs", "nmea", "nmea-rtk.log")
+    out = tmp_path / "ekf"
+    result = cli("ekf", "replay", log, "-o", out, "--json")
+    assert result.code == 0, result.err
+    summary = json.loads(result.out)
+    assert summary["format"] == "nmea"
+    assert summary["measurements"]["gps"]["accepted"] > 100
+    assert summary["health_changes"][0]["status"] in ("degraded", "healthy")
+    rows = (out / "track.csv").read_text().splitlines()
+    assert rows[0] == "t_s,x_m,y_m,yaw_rad,speed_mps,lat,lon,cov_xx_m2,cov_xy_m2,cov_yy_m2"
+    assert len(rows) > 20
+    first = rows[1].split(",")
+    assert float(first[5]) == pytest.approx(41.575, abs=0.01)
+    assert float(first[6]) == pytest.approx(-93.75, abs=0.01)
+    geo = json.loads((out / "track.geojson").read_text())
+    assert [f["properties"]["role"] for f in geo["features"]] == ["estimate", "gps"]
+    assert (out / "track.png").read_bytes()[:4] == b"\x89PNG"
+    assert (
+        json.loads((out / "summary.json").read_text())["fused_messages"]
+        == summary["fused_messages"]
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["missing.bag"], "missing.bag: no such file"),
+        (["{garbage}"], "not a log facadebot can read"),
+        (["{garbage}", "--sensors", "gps,sonar"], "not a log facadebot can read"),
+        (["{nmea}", "--sensors", "gps,sonar"], "unknown sensors ['sonar']"),
+        (
+            ["{nmea}", "--imu-mount-ypr-deg", "1,2"],
+            "imu_mount_ypr_deg: List should have at least 3 items",
+        ),
+        (["{nmea}", "--motion", "hover"], None),
+    ],
+)
+def test_ekf_replay_input_errors_exit_2(
+    cli, tmp_path: Path, args: list[str], message: str | None
+) -> None:
+    from .conftest import require_data
+
+    garbage = tmp_path / "junk.bin2"
+    garbage.write_bytes(b"\x01\x02 not a log")
+    nmea = require_data("logs", "nmea", "nmea-rtk.log")
+    argv = [a.replace("{garbage}", str(garbage)).replace("{nmea}", str(nmea)) for a in args]
+    result = cli("ekf", "replay", *argv, "-o", tmp_path / "out")
+    assert result.code == 2
+    if message is not None:
+        assert message in result.err

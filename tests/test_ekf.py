@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -10,20 +11,34 @@ import pytest
 from facadebot.config import EkfSection
 from facadebot.messages import Attitude, FixQuality, GpsFix, WheelSpeed, YawRate
 from facadebot.planning.projection import LocalFrame
-from facadebot.runtime.ekf import BG, BH, N_STATE, PX, PY, VX, VY, W, YAW, PoseEkf, _Ekf, wrap_angle
+from facadebot.runtime.ekf import BG, BH, N_STATE, PX, PY, VX, VY, YAW, PoseEkf, W, _Ekf, wrap_angle
 
 FRAME = LocalFrame(47.0, 8.0)
 S = 1_000_000_000
 
 
-def fix_at(t_s: float, x: float, y: float, hdop: float = 1.0, quality: FixQuality = FixQuality.AUTONOMOUS,
-           **kw: float) -> GpsFix:
+def fix_at(
+    t_s: float,
+    x: float,
+    y: float,
+    hdop: float = 1.0,
+    quality: FixQuality = FixQuality.AUTONOMOUS,
+    **kw: float,
+) -> GpsFix:
     lon, lat = FRAME.to_wgs84(x, y)
     return GpsFix(int(t_s * S), float(lat), float(lon), quality, hdop=hdop, satellites=10, **kw)
 
 
-def drive(ekf: PoseEkf, seconds: float, speed: float = 1.0, yaw: float = 0.3, gps_every: int = 10,
-          skip: tuple[float, float] | None = None, rng: np.random.Generator | None = None, t0: float = 0.0) -> None:
+def drive(
+    ekf: PoseEkf,
+    seconds: float,
+    speed: float = 1.0,
+    yaw: float = 0.3,
+    gps_every: int = 10,
+    skip: tuple[float, float] | None = None,
+    rng: np.random.Generator | None = None,
+    t0: float = 0.0,
+) -> None:
     """A truck driving straight at ``yaw``: wheel and heading at 50 Hz, GPS at 5 Hz."""
     rng = rng or np.random.default_rng(0)
     for k in range(int(seconds * 50)):
@@ -86,12 +101,13 @@ def test_gps_dropout_grows_covariance_and_recovers() -> None:
     for k in range(3):  # no GPS at all for 30 s: dead reckoning on wheel speed and heading
         drive(ekf, 10.0, t0=10.0 + 10 * k, gps_every=10**9)
         sigmas.append(ekf.pose().position_sigma_m)
-    assert all(b > a for a, b in zip(sigmas, sigmas[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(sigmas))
     p = ekf.pose()
     truth = 39.98 * np.array([math.cos(0.3), math.sin(0.3)])
     assert math.hypot(p.x_m - truth[0], p.y_m - truth[1]) < 1.0
     health = ekf.health(p.t_s)
-    assert health.status == "degraded" and "GPS stale" in health.reason
+    assert health.status == "degraded"
+    assert "GPS stale" in health.reason
     drive(ekf, 5.0, t0=40.0)
     assert ekf.pose().position_sigma_m < sigmas[1]
     assert ekf.health().status == "healthy"
@@ -145,21 +161,25 @@ def test_clock_jumping_back_is_followed() -> None:
     drive(ekf, 5.0)
     for k in range(25):  # the source restarted its clock at 0
         ekf.process(WheelSpeed(int(k * 0.02 * S), 1.0))
-    assert ekf.t_s is not None and ekf.t_s < 1.0
+    assert ekf.t_s is not None
+    assert ekf.t_s < 1.0
     assert ekf.stats["wheel"].late == 20
 
 
 def test_health_states() -> None:
     ekf = PoseEkf(EkfSection(), FRAME)
-    assert ekf.health().status == "failed" and "no GPS position" in ekf.health().reason
+    assert ekf.health().status == "failed"
+    assert "no GPS position" in ekf.health().reason
     ekf.process(GpsFix(0, math.nan, math.nan, FixQuality.NONE))
     assert ekf.health().status == "failed"
     ekf.process(fix_at(0.0, 0.0, 0.0))
-    assert ekf.health().status == "degraded" and "settling" in ekf.health().reason
+    assert ekf.health().status == "degraded"
+    assert "settling" in ekf.health().reason
     drive(ekf, 5.0, yaw=0.0)
     assert ekf.health().status == "healthy"
     ekf.process(fix_at(5.0, 5.0, 0.0, hdop=9.0))
-    assert ekf.health().status == "degraded" and "HDOP 9.0" in ekf.health().reason
+    assert ekf.health().status == "degraded"
+    assert "HDOP 9.0" in ekf.health().reason
 
 
 def test_inconsistent_gps_noise_degrades_health() -> None:
@@ -175,4 +195,4 @@ def test_inconsistent_gps_noise_degrades_health() -> None:
 
 
 def test_state_layout() -> None:
-    assert (PX, PY, VX, VY, YAW, W, BG, BH) == tuple(range(8))
+    assert tuple(range(8)) == (PX, PY, VX, VY, YAW, W, BG, BH)

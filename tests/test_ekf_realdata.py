@@ -25,7 +25,9 @@ IMU_MOUNT = (-90.0, 0.0, 90.0)  # SOURCES.md: tf base_link→imu_link ypr −π/
 
 @pytest.fixture(scope="module")
 def bag1() -> LogData:
-    return read_log(require_data("logs", "ekf", "robot_localization_test1.bag"), imu_mount_ypr_deg=IMU_MOUNT)
+    return read_log(
+        require_data("logs", "ekf", "robot_localization_test1.bag"), imu_mount_ypr_deg=IMU_MOUNT
+    )
 
 
 @pytest.fixture(scope="module")
@@ -40,8 +42,9 @@ def bag1_gps_config(bag1: LogData) -> EkfSection:
     bias state is given room for an uncalibrated sensor (20°, drifting 1°/√s)."""
     offset = heading_offset_deg(bag1)
     assert offset is not None
-    return EkfSection(heading_offset_deg=round(offset, 1), heading_bias_sigma_deg=20.0,
-                      heading_bias_walk_deg=1.0)
+    return EkfSection(
+        heading_offset_deg=round(offset, 1), heading_bias_sigma_deg=20.0, heading_bias_walk_deg=1.0
+    )
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +64,9 @@ def test_robot_localization_bag1_regression(bag1: LogData, sensors: set[str]) ->
     assert result.counts["wheel"]["accepted"] == 3952
 
 
-def test_bag1_with_gps_follows_the_fixes(bag1: LogData, bag1_with_gps: ReplayResult,
-                                         bag1_gps_config: EkfSection) -> None:
+def test_bag1_with_gps_follows_the_fixes(
+    bag1: LogData, bag1_with_gps: ReplayResult, bag1_gps_config: EkfSection
+) -> None:
     assert 90.0 < bag1_gps_config.heading_offset_deg < 140.0  # the broken IMU's reference
     gps = bag1_with_gps.gps
     tr = bag1_with_gps.track
@@ -78,12 +82,16 @@ def test_bag1_with_gps_follows_the_fixes(bag1: LogData, bag1_with_gps: ReplayRes
 def test_log171_track_against_ardupilot_ekf1(log171: LogData) -> None:
     config = load_config(REPO / "config" / "tools-copter.toml")
     result = replay(log171, config.ekf)  # type: ignore[attr-defined]
-    first_good = next(m.t_ns * 1e-9 for m in log171.messages
-                      if isinstance(m, GpsFix) and m.quality >= FixQuality.AUTONOMOUS)
+    first_good = next(
+        m.t_ns * 1e-9
+        for m in log171.messages
+        if isinstance(m, GpsFix) and m.quality >= FixQuality.AUTONOMOUS
+    )
     crash = 239.0  # attitude diverges from 239.8 s (the log's analyser); the flight ends inverted
     score = compare_to_reference(result, first_good, crash)
     assert score["rmse_m"] <= 1.5
-    assert abs(score["offset_x_m"]) < 2.0 and abs(score["offset_y_m"]) < 2.0
+    assert abs(score["offset_x_m"]) < 2.0
+    assert abs(score["offset_y_m"]) < 2.0
 
 
 def test_log171_position_never_healthy_while_the_fix_is_bad(log171: LogData) -> None:
@@ -98,7 +106,8 @@ def test_log171_position_never_healthy_while_the_fix_is_bad(log171: LogData) -> 
             current, nxt = nxt["status"], next(changes, None)
         status_at.append((t, current))
     bad_span = [s for t, s in status_at if 13.9 <= t <= 45.2]
-    assert bad_span and "healthy" not in bad_span
+    assert bad_span
+    assert "healthy" not in bad_span
     assert any(s == "healthy" for t, s in status_at if t > 50.0)
 
 
@@ -109,11 +118,14 @@ def with_messages(log: LogData, messages: list) -> LogData:
     return replace(log, messages=sorted(messages, key=lambda m: m.t_ns))
 
 
-def test_fault_gps_dropout_30_s(bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult) -> None:
+def test_fault_gps_dropout_30_s(
+    bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult
+) -> None:
     t0 = bag1.messages[0].t_ns * 1e-9
     lo, hi = t0 + 150.0, t0 + 180.0
-    faulty = with_messages(bag1, [m for m in bag1.messages
-                                  if not (isinstance(m, GpsFix) and lo <= m.t_ns * 1e-9 < hi)])
+    faulty = with_messages(
+        bag1, [m for m in bag1.messages if not (isinstance(m, GpsFix) and lo <= m.t_ns * 1e-9 < hi)]
+    )
     result = replay(faulty, bag1_gps_config)
     tr, clean = result.track, bag1_with_gps.track
     sigma = np.sqrt(np.maximum(tr[:, 5], tr[:, 7]))
@@ -132,36 +144,56 @@ def test_fault_gps_dropout_30_s(bag1: LogData, bag1_gps_config: EkfSection, bag1
     assert any("GPS stale" in c["reason"] for c in result.health_changes)
 
 
-def test_fault_gps_jump_20_m_is_gated(bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult) -> None:
+def test_fault_gps_jump_20_m_is_gated(
+    bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult
+) -> None:
     fixes = [m for m in bag1.messages if isinstance(m, GpsFix)]
     target = fixes[len(fixes) // 2]
     jumped = replace(target, lat_deg=target.lat_deg + 20.0 / 111_132.0)  # 20 m north
-    result = replay(with_messages(bag1, [jumped if m is target else m for m in bag1.messages]), bag1_gps_config)
+    result = replay(
+        with_messages(bag1, [jumped if m is target else m for m in bag1.messages]), bag1_gps_config
+    )
     assert result.counts["gps"]["rejected"] == bag1_with_gps.counts["gps"]["rejected"] + 1
     assert math.dist(final_xy(result), final_xy(bag1_with_gps)) < 0.3
 
 
-def test_fault_compass_spike_is_gated(bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult) -> None:
+def test_fault_compass_spike_is_gated(
+    bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult
+) -> None:
     atts = [m for m in bag1.messages if isinstance(m, Attitude)]
     target = atts[len(atts) // 2]
     spiked = replace(target, yaw_rad=target.yaw_rad + math.radians(90.0))
-    result = replay(with_messages(bag1, [spiked if m is target else m for m in bag1.messages]), bag1_gps_config)
+    result = replay(
+        with_messages(bag1, [spiked if m is target else m for m in bag1.messages]), bag1_gps_config
+    )
     assert result.counts["heading"]["rejected"] >= bag1_with_gps.counts["heading"]["rejected"] + 1
     assert math.dist(final_xy(result), final_xy(bag1_with_gps)) < 0.3
 
 
-def test_fault_gyro_stops(bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult) -> None:
+def test_fault_gyro_stops(
+    bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult
+) -> None:
     cut = bag1.messages[0].t_ns + 100 * 1_000_000_000
-    result = replay(with_messages(bag1, [m for m in bag1.messages if not (isinstance(m, YawRate) and m.t_ns > cut)]),
-                    bag1_gps_config)
+    result = replay(
+        with_messages(
+            bag1, [m for m in bag1.messages if not (isinstance(m, YawRate) and m.t_ns > cut)]
+        ),
+        bag1_gps_config,
+    )
     assert result.counts["gyro"]["accepted"] < bag1_with_gps.counts["gyro"]["accepted"] / 2
     assert math.dist(final_xy(result), final_xy(bag1_with_gps)) < 1.0
 
 
-def test_fault_jittered_timestamps(bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult) -> None:
+def test_fault_jittered_timestamps(
+    bag1: LogData, bag1_gps_config: EkfSection, bag1_with_gps: ReplayResult
+) -> None:
     rng = np.random.default_rng(7)
-    jittered = [replace(m, t_ns=m.t_ns + int(rng.uniform(-15e6, 15e6))) if isinstance(m, Attitude | YawRate) else m
-                for m in bag1.messages]
+    jittered = [
+        replace(m, t_ns=m.t_ns + int(rng.uniform(-15e6, 15e6)))
+        if isinstance(m, Attitude | YawRate)
+        else m
+        for m in bag1.messages
+    ]
     # Delivered in the original order: some arrive up to 30 ms "late" for the filter.
     result = replay(replace(bag1, messages=jittered), bag1_gps_config)
     assert math.dist(final_xy(result), final_xy(bag1_with_gps)) < 0.5

@@ -27,23 +27,37 @@ outputs in OUT/: track.csv, track.geojson, track.png, summary.json
 
 
 def register(commands: Any) -> None:
-    ekf = commands.add_parser("ekf", help="state estimation on recorded logs", formatter_class=HelpFormatter,
-                              description="The pose EKF (GPS, heading, gyro, wheel speed) on recorded logs.",
-                              epilog=EPILOG)
+    ekf = commands.add_parser(
+        "ekf",
+        help="state estimation on recorded logs",
+        formatter_class=HelpFormatter,
+        description="The pose EKF (GPS, heading, gyro, wheel speed) on recorded logs.",
+        epilog=EPILOG,
+    )
     sub = ekf.add_subparsers(dest="ekf_command", metavar="SUBCOMMAND", required=True)
     rep = sub.add_parser(
-        "replay", help="filter a recorded log and write the track", formatter_class=HelpFormatter,
+        "replay",
+        help="filter a recorded log and write the track",
+        formatter_class=HelpFormatter,
         description="Read a ROS 1/2 bag, ArduPilot .bin, MAVLink .tlog, PX4 .ulg or NMEA log, run the "
-                    "EKF over it, and write the track (CSV, GeoJSON, PNG) with a summary of rejected "
-                    "measurements and health changes.",
+        "EKF over it, and write the track (CSV, GeoJSON, PNG) with a summary of rejected "
+        "measurements and health changes.",
         epilog=EPILOG,
     )
     rep.add_argument("log", type=Path, help="the log file (or ROS 2 bag folder)")
     rep.add_argument("-o", "--output", type=Path, required=True, help="output folder")
-    rep.add_argument("--config", type=Path, help="a tools, sim or robot config; its [ekf] section is used")
-    rep.add_argument("--sensors", help="comma-separated subset of gps,heading,gyro,wheel (default: all)")
-    rep.add_argument("--motion", choices=["truck", "free"], help="motion model (default: the config's, truck)")
-    rep.add_argument("--imu-mount-ypr-deg", metavar="Y,P,R", help="IMU mounting yaw,pitch,roll in the body frame")
+    rep.add_argument(
+        "--config", type=Path, help="a tools, sim or robot config; its [ekf] section is used"
+    )
+    rep.add_argument(
+        "--sensors", help="comma-separated subset of gps,heading,gyro,wheel (default: all)"
+    )
+    rep.add_argument(
+        "--motion", choices=["truck", "free"], help="motion model (default: the config's, truck)"
+    )
+    rep.add_argument(
+        "--imu-mount-ypr-deg", metavar="Y,P,R", help="IMU mounting yaw,pitch,roll in the body frame"
+    )
     rep.add_argument("--heading-offset-deg", type=float, help="added to every heading")
     rep.add_argument("--json", action="store_true", help="print the summary as JSON")
     rep.set_defaults(run=_replay)
@@ -62,7 +76,9 @@ def _ekf_config(args: argparse.Namespace) -> EkfSection:
         try:
             data["imu_mount_ypr_deg"] = [float(v) for v in args.imu_mount_ypr_deg.split(",")]
         except ValueError as err:
-            raise InputError(f"--imu-mount-ypr-deg: expected Y,P,R in degrees (got {args.imu_mount_ypr_deg!r})") from err
+            raise InputError(
+                f"--imu-mount-ypr-deg: expected Y,P,R in degrees (got {args.imu_mount_ypr_deg!r})"
+            ) from err
     return validate_config(EkfSection, data, source="command line")
 
 
@@ -73,7 +89,9 @@ def _replay(args: argparse.Namespace) -> int:
     from facadebot.runtime.replay import compare_to_reference, heading_offset_deg, replay
 
     config = _ekf_config(args)
-    sensors = None if args.sensors is None else {s.strip() for s in args.sensors.split(",") if s.strip()}
+    sensors = (
+        None if args.sensors is None else {s.strip() for s in args.sensors.split(",") if s.strip()}
+    )
     log = read_log(args.log, imu_mount_ypr_deg=config.imu_mount_ypr_deg)
     bar = tqdm(total=1, desc="ekf", unit="msg", file=sys.stderr, disable=None, leave=False)
 
@@ -94,60 +112,125 @@ def _replay(args: argparse.Namespace) -> int:
     _write_csv(out / "track.csv", result)
     (out / "track.geojson").write_text(json.dumps(_geojson(result)) + "\n")
     summary: dict[str, Any] = {
-        "log": str(args.log), "format": log.format, "messages": dict(log.counts),
-        "fused_messages": result.messages, "motion": config.motion,
+        "log": str(args.log),
+        "format": log.format,
+        "messages": dict(log.counts),
+        "fused_messages": result.messages,
+        "motion": config.motion,
         "frame": result.frame.describe() if result.frame else None,
-        "duration_s": round(float(result.track[-1, 0] - result.track[0, 0]), 3) if len(result.track) else 0.0,
-        "final": {"x_m": round(float(result.track[-1, 1]), 3), "y_m": round(float(result.track[-1, 2]), 3),
-                  "lat": None if np.isnan(result.lonlat[-1, 1]) else round(float(result.lonlat[-1, 1]), 9),
-                  "lon": None if np.isnan(result.lonlat[-1, 0]) else round(float(result.lonlat[-1, 0]), 9)},
-        "measurements": result.counts, "health_changes": result.health_changes,
+        "duration_s": round(float(result.track[-1, 0] - result.track[0, 0]), 3)
+        if len(result.track)
+        else 0.0,
+        "final": {
+            "x_m": round(float(result.track[-1, 1]), 3),
+            "y_m": round(float(result.track[-1, 2]), 3),
+            "lat": None
+            if np.isnan(result.lonlat[-1, 1])
+            else round(float(result.lonlat[-1, 1]), 9),
+            "lon": None
+            if np.isnan(result.lonlat[-1, 0])
+            else round(float(result.lonlat[-1, 0]), 9),
+        },
+        "measurements": result.counts,
+        "health_changes": result.health_changes,
         "heading_vs_gps_course_deg": heading_offset_deg(log),
     }
     if result.reference is not None and len(result.track):
-        summary["reference"] = {"source": log.reference_name,
-                                **compare_to_reference(result, result.t0_s, float(result.track[-1, 0]))}
+        summary["reference"] = {
+            "source": log.reference_name,
+            **compare_to_reference(result, result.t0_s, float(result.track[-1, 0])),
+        }
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     _draw(out / "track.png", result, summary)
     if args.json:
         print_json(summary)
         return EXIT_OK
     rejected = {k: v["rejected"] for k, v in result.counts.items() if v["rejected"]}
-    print(f"{args.log}: {result.messages} measurements fused over {summary['duration_s']:.1f} s; "
-          f"final ({summary['final']['x_m']:.2f}, {summary['final']['y_m']:.2f}) m; "
-          f"rejected {rejected or 'none'}; {len(result.health_changes)} health change(s)")
+    print(
+        f"{args.log}: {result.messages} measurements fused over {summary['duration_s']:.1f} s; "
+        f"final ({summary['final']['x_m']:.2f}, {summary['final']['y_m']:.2f}) m; "
+        f"rejected {rejected or 'none'}; {len(result.health_changes)} health change(s)"
+    )
     if "reference" in summary:
         r = summary["reference"]
-        print(f"against {r['source']}: RMSE {r['rmse_m']:.2f} m (frames aligned by "
-              f"{r['offset_x_m']:.2f}, {r['offset_y_m']:.2f} m)")
-    print(f"wrote {out / 'track.csv'}, {out / 'track.geojson'}, {out / 'track.png'}, {out / 'summary.json'}")
+        print(
+            f"against {r['source']}: RMSE {r['rmse_m']:.2f} m (frames aligned by "
+            f"{r['offset_x_m']:.2f}, {r['offset_y_m']:.2f} m)"
+        )
+    print(
+        f"wrote {out / 'track.csv'}, {out / 'track.geojson'}, {out / 'track.png'}, {out / 'summary.json'}"
+    )
     return EXIT_OK
 
 
 def _write_csv(path: Path, result: Any) -> None:
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["t_s", "x_m", "y_m", "yaw_rad", "speed_mps", "lat", "lon", "cov_xx_m2", "cov_xy_m2", "cov_yy_m2"])
+        w.writerow(
+            [
+                "t_s",
+                "x_m",
+                "y_m",
+                "yaw_rad",
+                "speed_mps",
+                "lat",
+                "lon",
+                "cov_xx_m2",
+                "cov_xy_m2",
+                "cov_yy_m2",
+            ]
+        )
         for row, (lon, lat) in zip(result.track, result.lonlat, strict=True):
-            w.writerow([f"{row[0]:.6f}", f"{row[1]:.4f}", f"{row[2]:.4f}", f"{row[3]:.6f}", f"{row[4]:.4f}",
-                        "" if np.isnan(lat) else f"{lat:.9f}", "" if np.isnan(lon) else f"{lon:.9f}",
-                        f"{row[5]:.6g}", f"{row[6]:.6g}", f"{row[7]:.6g}"])
+            w.writerow(
+                [
+                    f"{row[0]:.6f}",
+                    f"{row[1]:.4f}",
+                    f"{row[2]:.4f}",
+                    f"{row[3]:.6f}",
+                    f"{row[4]:.4f}",
+                    "" if np.isnan(lat) else f"{lat:.9f}",
+                    "" if np.isnan(lon) else f"{lon:.9f}",
+                    f"{row[5]:.6g}",
+                    f"{row[6]:.6g}",
+                    f"{row[7]:.6g}",
+                ]
+            )
 
 
 def _geojson(result: Any) -> dict[str, Any]:
     features: list[dict[str, Any]] = []
     if result.frame is not None:
         coords = [[round(float(a), 9), round(float(b), 9)] for a, b in result.lonlat]
-        features.append({"type": "Feature", "properties": {"role": "estimate", "stroke": "#1f5fbf"},
-                         "geometry": {"type": "LineString", "coordinates": coords}})
+        features.append(
+            {
+                "type": "Feature",
+                "properties": {"role": "estimate", "stroke": "#1f5fbf"},
+                "geometry": {"type": "LineString", "coordinates": coords},
+            }
+        )
         if len(result.gps):
             lon, lat = result.frame.to_wgs84(result.gps[:, 1], result.gps[:, 2])
-            features.append({"type": "Feature", "properties": {"role": "gps"}, "geometry": {
-                "type": "MultiPoint", "coordinates": [[round(float(a), 9), round(float(b), 9)]
-                                                      for a, b in zip(lon, lat, strict=True)]}})
-    return {"type": "FeatureCollection", "features": features,
-            "facadebot": {"frame": result.frame.describe() if result.frame else None,
-                          "note": None if result.frame else "no GPS: the track is in the log's local frame only"}}
+            features.append(
+                {
+                    "type": "Feature",
+                    "properties": {"role": "gps"},
+                    "geometry": {
+                        "type": "MultiPoint",
+                        "coordinates": [
+                            [round(float(a), 9), round(float(b), 9)]
+                            for a, b in zip(lon, lat, strict=True)
+                        ],
+                    },
+                }
+            )
+    return {
+        "type": "FeatureCollection",
+        "features": features,
+        "facadebot": {
+            "frame": result.frame.describe() if result.frame else None,
+            "note": None if result.frame else "no GPS: the track is in the log's local frame only",
+        },
+    }
 
 
 def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
@@ -156,15 +239,25 @@ def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(14, 6.5), dpi=110, gridspec_kw={"width_ratios": [1.3, 1]})
+    fig, (ax, ax2) = plt.subplots(
+        1, 2, figsize=(14, 6.5), dpi=110, gridspec_kw={"width_ratios": [1.3, 1]}
+    )
     tr = result.track
     if len(result.gps):
-        ax.scatter(result.gps[:, 1], result.gps[:, 2], s=4, color="#e08030", label="GPS fixes", zorder=1)
+        ax.scatter(
+            result.gps[:, 1], result.gps[:, 2], s=4, color="#e08030", label="GPS fixes", zorder=1
+        )
     if result.reference is not None:
         ref = summary.get("reference", {})
         ox, oy = ref.get("offset_x_m", 0.0), ref.get("offset_y_m", 0.0)
-        ax.plot(result.reference[:, 1] + ox, result.reference[:, 2] + oy, color="#30a030", linewidth=1.0,
-                label=f"{ref.get('source') or 'reference'} (aligned)", zorder=2)
+        ax.plot(
+            result.reference[:, 1] + ox,
+            result.reference[:, 2] + oy,
+            color="#30a030",
+            linewidth=1.0,
+            label=f"{ref.get('source') or 'reference'} (aligned)",
+            zorder=2,
+        )
     ax.plot(tr[:, 1], tr[:, 2], color="#1f5fbf", linewidth=1.2, label="EKF estimate", zorder=3)
     ax.set_aspect("equal")
     ax.set_xlabel("x east [m]")

@@ -258,7 +258,8 @@ class EkfSection(Section):
     hdop_max: PositiveFloat = 5.0
     min_satellites: Annotated[int, Field(ge=0)] = 5
     imu_mount_ypr_deg: Annotated[list[float], Field(min_length=3, max_length=3)] = Field(
-        default_factory=lambda: [0.0, 0.0, 0.0])
+        default_factory=lambda: [0.0, 0.0, 0.0]
+    )
     """Yaw, pitch, roll of the IMU in the vehicle frame (as ROS static_transform_publisher)."""
 
     @model_validator(mode="after")

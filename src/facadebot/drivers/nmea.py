@@ -186,26 +186,60 @@ def _latlon(value: str, hemi: str, degrees_digits: int) -> float | None:
     return out
 
 
-GGA_QUALITY = {0: FixQuality.NONE, 1: FixQuality.AUTONOMOUS, 2: FixQuality.DGPS, 3: FixQuality.AUTONOMOUS,
-               4: FixQuality.RTK_FIXED, 5: FixQuality.RTK_FLOAT, 6: FixQuality.DEAD_RECKONING,
-               7: FixQuality.AUTONOMOUS, 8: FixQuality.NONE, 9: FixQuality.DGPS}
-GNS_MODE = {"N": FixQuality.NONE, "A": FixQuality.AUTONOMOUS, "D": FixQuality.DGPS, "P": FixQuality.DGPS,
-            "R": FixQuality.RTK_FIXED, "F": FixQuality.RTK_FLOAT, "E": FixQuality.DEAD_RECKONING,
-            "M": FixQuality.NONE, "S": FixQuality.NONE}
+GGA_QUALITY = {
+    0: FixQuality.NONE,
+    1: FixQuality.AUTONOMOUS,
+    2: FixQuality.DGPS,
+    3: FixQuality.AUTONOMOUS,
+    4: FixQuality.RTK_FIXED,
+    5: FixQuality.RTK_FLOAT,
+    6: FixQuality.DEAD_RECKONING,
+    7: FixQuality.AUTONOMOUS,
+    8: FixQuality.NONE,
+    9: FixQuality.DGPS,
+}
+GNS_MODE = {
+    "N": FixQuality.NONE,
+    "A": FixQuality.AUTONOMOUS,
+    "D": FixQuality.DGPS,
+    "P": FixQuality.DGPS,
+    "R": FixQuality.RTK_FIXED,
+    "F": FixQuality.RTK_FLOAT,
+    "E": FixQuality.DEAD_RECKONING,
+    "M": FixQuality.NONE,
+    "S": FixQuality.NONE,
+}
 
 
 def _gga(f: tuple[str, ...]) -> Position:
     q = int(f[5]) if f[5].strip() else 0
-    return Position("GGA", _utc(f[0]), None, _latlon(f[1], f[2], 2), _latlon(f[3], f[4], 3),
-                    GGA_QUALITY.get(q, FixQuality.NONE), int(f[6]) if f[6].strip() else None,
-                    _f(f[7]), _f(f[8]))
+    return Position(
+        "GGA",
+        _utc(f[0]),
+        None,
+        _latlon(f[1], f[2], 2),
+        _latlon(f[3], f[4], 3),
+        GGA_QUALITY.get(q, FixQuality.NONE),
+        int(f[6]) if f[6].strip() else None,
+        _f(f[7]),
+        _f(f[8]),
+    )
 
 
 def _gns(f: tuple[str, ...]) -> Position:
     modes = f[5].strip()
     best = max((GNS_MODE.get(c, FixQuality.NONE) for c in modes), default=FixQuality.NONE)
-    return Position("GNS", _utc(f[0]), None, _latlon(f[1], f[2], 2), _latlon(f[3], f[4], 3), best,
-                    int(f[6]) if f[6].strip() else None, _f(f[7]), _f(f[8]))
+    return Position(
+        "GNS",
+        _utc(f[0]),
+        None,
+        _latlon(f[1], f[2], 2),
+        _latlon(f[3], f[4], 3),
+        best,
+        int(f[6]) if f[6].strip() else None,
+        _f(f[7]),
+        _f(f[8]),
+    )
 
 
 def _rmc(f: tuple[str, ...]) -> Position:
@@ -217,9 +251,20 @@ def _rmc(f: tuple[str, ...]) -> Position:
             raise ValueError(f"date {d!r}")
         date = (2000 + yy if yy < 80 else 1900 + yy, month, day)
     speed = _f(f[6])
-    return Position("RMC", _utc(f[0]), date, _latlon(f[2], f[3], 2), _latlon(f[4], f[5], 3),
-                    None, None, None, None, speed * KNOT_MPS if speed is not None else None,
-                    _f(f[7]), valid=f[1] == "A")
+    return Position(
+        "RMC",
+        _utc(f[0]),
+        date,
+        _latlon(f[2], f[3], 2),
+        _latlon(f[4], f[5], 3),
+        None,
+        None,
+        None,
+        None,
+        speed * KNOT_MPS if speed is not None else None,
+        _f(f[7]),
+        valid=f[1] == "A",
+    )
 
 
 def _vtg(f: tuple[str, ...]) -> Position:
@@ -271,7 +316,12 @@ class FixAssembler:
         if pos.kind not in ("GGA", "GNS"):
             return None
         tod = pos.utc_seconds_of_day
-        if self._date is not None and tod is not None and self._last_tod is not None and tod + 43200 < self._last_tod:
+        if (
+            self._date is not None
+            and tod is not None
+            and self._last_tod is not None
+            and tod + 43200 < self._last_tod
+        ):
             y, m, d = self._date  # past midnight before the next RMC brought the new date
             tomorrow = time.gmtime(calendar.timegm((y, m, d, 0, 0, 0)) + 86400)
             self._date = (tomorrow.tm_year, tomorrow.tm_mon, tomorrow.tm_mday)
@@ -285,9 +335,16 @@ class FixAssembler:
         self.fixes_out += 1
         speed, course = self._speed
         return GpsFix(
-            t_ns=t_ns, lat_deg=pos.lat_deg if pos.lat_deg is not None else math.nan,
-            lon_deg=pos.lon_deg if pos.lon_deg is not None else math.nan, quality=quality,
-            alt_m=pos.alt_m, hdop=pos.hdop, satellites=pos.satellites,
-            sigma_east_m=self._sigma[1], sigma_north_m=self._sigma[0],
-            speed_mps=speed, course_deg=course, utc_s=utc,
+            t_ns=t_ns,
+            lat_deg=pos.lat_deg if pos.lat_deg is not None else math.nan,
+            lon_deg=pos.lon_deg if pos.lon_deg is not None else math.nan,
+            quality=quality,
+            alt_m=pos.alt_m,
+            hdop=pos.hdop,
+            satellites=pos.satellites,
+            sigma_east_m=self._sigma[1],
+            sigma_north_m=self._sigma[0],
+            speed_mps=speed,
+            course_deg=course,
+            utc_s=utc,
         )

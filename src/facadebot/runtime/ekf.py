@@ -176,8 +176,13 @@ class _Ekf(ExtendedKalmanFilter):  # type: ignore[misc]
 class PoseEkf:
     """The pose filter (see the module docstring). Feed it messages with :meth:`process`."""
 
-    def __init__(self, config: EkfSection | None = None, frame: LocalFrame | None = None,
-                 *, filterpy_update: bool = False) -> None:
+    def __init__(
+        self,
+        config: EkfSection | None = None,
+        frame: LocalFrame | None = None,
+        *,
+        filterpy_update: bool = False,
+    ) -> None:
         """``filterpy_update`` runs filterpy's own ``update`` (slower; for comparison)."""
         self.cfg = config or EkfSection()
         self.filterpy_update = filterpy_update
@@ -185,8 +190,18 @@ class PoseEkf:
         self._kf = _Ekf()
         self._kf.truck = self.cfg.motion == "truck"
         self._kf.x = np.zeros((N_STATE, 1))
-        self._kf.P = np.diag([1e6, 1e6, 4.0, 4.0, math.pi**2, 1.0, 0.01**2,
-                              math.radians(self.cfg.heading_bias_sigma_deg) ** 2])
+        self._kf.P = np.diag(
+            [
+                1e6,
+                1e6,
+                4.0,
+                4.0,
+                math.pi**2,
+                1.0,
+                0.01**2,
+                math.radians(self.cfg.heading_bias_sigma_deg) ** 2,
+            ]
+        )
         self.t_s: float | None = None
         self.position_initialized = False
         self.heading_initialized = False
@@ -218,7 +233,9 @@ class PoseEkf:
 
     def update_gps(self, fix: GpsFix) -> bool:
         st = self.stats["gps"]
-        if fix.quality == FixQuality.NONE or not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
+        if fix.quality == FixQuality.NONE or not (
+            math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)
+        ):
             st.skipped += 1
             self._last_fix = fix
             return False
@@ -235,9 +252,9 @@ class PoseEkf:
             if self.position_initialized:
                 self.gps_resets += 1
             self._kf.x[PX, 0], self._kf.x[PY, 0] = z
-            self._kf.P[PX:PY + 1, :] = 0.0
-            self._kf.P[:, PX:PY + 1] = 0.0
-            self._kf.P[PX:PY + 1, PX:PY + 1] = r
+            self._kf.P[PX : PY + 1, :] = 0.0
+            self._kf.P[:, PX : PY + 1] = 0.0
+            self._kf.P[PX : PY + 1, PX : PY + 1] = r
             self.position_initialized = True
             self._gps_rejected_run = 0
             self._fixes_since_init = 0
@@ -255,8 +272,9 @@ class PoseEkf:
             hv = np.zeros((2, N_STATE))
             hv[0, VX] = hv[1, VY] = 1.0
             sigma = self.cfg.gps_speed_sigma_mps
-            fused |= self._update("gps_velocity", vel, hv @ self._kf.x[:, 0], hv,
-                                  np.eye(2) * sigma**2, t)
+            fused |= self._update(
+                "gps_velocity", vel, hv @ self._kf.x[:, 0], hv, np.eye(2) * sigma**2, t
+            )
         return fused
 
     def update_attitude(self, att: Attitude) -> bool:
@@ -284,8 +302,15 @@ class PoseEkf:
             return True
         h = np.zeros((1, N_STATE))
         h[0, YAW] = h[0, BH] = 1.0
-        return self._update("heading", np.array([yaw]), np.array([self._kf.x[YAW, 0] + self._kf.x[BH, 0]]), h,
-                            np.array([[sigma**2]]), t, angle=True)
+        return self._update(
+            "heading",
+            np.array([yaw]),
+            np.array([self._kf.x[YAW, 0] + self._kf.x[BH, 0]]),
+            h,
+            np.array([[sigma**2]]),
+            t,
+            angle=True,
+        )
 
     def update_yaw_rate(self, msg: YawRate) -> bool:
         t = msg.t_ns * 1e-9
@@ -293,8 +318,14 @@ class PoseEkf:
             return False
         h = np.zeros((1, N_STATE))
         h[0, W] = h[0, BG] = 1.0
-        return self._update("gyro", np.array([msg.rate_radps]), h @ self._kf.x[:, 0], h,
-                            np.array([[self.cfg.gyro_sigma_radps**2]]), t)
+        return self._update(
+            "gyro",
+            np.array([msg.rate_radps]),
+            h @ self._kf.x[:, 0],
+            h,
+            np.array([[self.cfg.gyro_sigma_radps**2]]),
+            t,
+        )
 
     def update_wheel_speed(self, msg: WheelSpeed) -> bool:
         t = msg.t_ns * 1e-9
@@ -305,15 +336,27 @@ class PoseEkf:
         h = np.zeros((1, N_STATE))
         h[0, VX], h[0, VY], h[0, YAW] = c, s, -s * x[VX] + c * x[VY]
         forward = msg.speed_mps * math.cos(self._pitch)
-        fused = self._update("wheel", np.array([forward]), np.array([c * x[VX] + s * x[VY]]), h,
-                             np.array([[self.cfg.wheel_sigma_mps**2]]), t)
+        fused = self._update(
+            "wheel",
+            np.array([forward]),
+            np.array([c * x[VX] + s * x[VY]]),
+            h,
+            np.array([[self.cfg.wheel_sigma_mps**2]]),
+            t,
+        )
         if self._kf.truck:
             x = self._kf.x[:, 0]
             c, s = math.cos(x[YAW]), math.sin(x[YAW])
             hl = np.zeros((1, N_STATE))
             hl[0, VX], hl[0, VY], hl[0, YAW] = -s, c, -c * x[VX] - s * x[VY]
-            fused |= self._update("lateral", np.array([0.0]), np.array([-s * x[VX] + c * x[VY]]), hl,
-                                  np.array([[self.cfg.lateral_sigma_mps**2]]), t)
+            fused |= self._update(
+                "lateral",
+                np.array([0.0]),
+                np.array([-s * x[VX] + c * x[VY]]),
+                hl,
+                np.array([[self.cfg.lateral_sigma_mps**2]]),
+                t,
+            )
         return fused
 
     # ----------------------------------------------------------------------- outputs
@@ -324,9 +367,19 @@ class PoseEkf:
         if self.frame is not None:
             lo, la = self.frame.to_wgs84(x[PX], x[PY])
             lat, lon = float(la), float(lo)
-        return Pose(self.t_s if self.t_s is not None else 0.0, float(x[PX]), float(x[PY]),
-                    float(x[YAW]), float(math.hypot(x[VX], x[VY])), float(x[VX]), float(x[VY]),
-                    float(x[W]), self._kf.P[PX:PY + 1, PX:PY + 1].copy(), lat, lon)
+        return Pose(
+            self.t_s if self.t_s is not None else 0.0,
+            float(x[PX]),
+            float(x[PY]),
+            float(x[YAW]),
+            float(math.hypot(x[VX], x[VY])),
+            float(x[VX]),
+            float(x[VY]),
+            float(x[W]),
+            self._kf.P[PX : PY + 1, PX : PY + 1].copy(),
+            lat,
+            lon,
+        )
 
     @property
     def covariance(self) -> FloatArray:
@@ -341,8 +394,12 @@ class PoseEkf:
         sigma = self.pose().position_sigma_m
         fix = self._last_fix
         if sigma > self.cfg.position_sigma_failed_m:
-            return Health("failed", f"position uncertainty {sigma:.1f} m exceeds "
-                                    f"{self.cfg.position_sigma_failed_m:g} m", sensors)
+            return Health(
+                "failed",
+                f"position uncertainty {sigma:.1f} m exceeds "
+                f"{self.cfg.position_sigma_failed_m:g} m",
+                sensors,
+            )
         if sensors["gps"].startswith("failed"):
             return Health("failed", f"GPS {sensors['gps']}", sensors)
         reasons = []
@@ -350,21 +407,38 @@ class PoseEkf:
             reasons.append("GPS reports no fix")
         elif fix is not None and fix.hdop is not None and fix.hdop > self.cfg.hdop_max:
             reasons.append(f"GPS HDOP {fix.hdop:.1f} above {self.cfg.hdop_max:g}")
-        elif fix is not None and fix.satellites is not None and fix.satellites < self.cfg.min_satellites:
-            reasons.append(f"GPS uses {fix.satellites} satellites, fewer than {self.cfg.min_satellites}")
+        elif (
+            fix is not None
+            and fix.satellites is not None
+            and fix.satellites < self.cfg.min_satellites
+        ):
+            reasons.append(
+                f"GPS uses {fix.satellites} satellites, fewer than {self.cfg.min_satellites}"
+            )
         if sensors["gps"] != "healthy":
             reasons.append(f"GPS {sensors['gps']}")
         if sigma > self.cfg.position_sigma_degraded_m:
-            reasons.append(f"position uncertainty {sigma:.1f} m above {self.cfg.position_sigma_degraded_m:g} m")
+            reasons.append(
+                f"position uncertainty {sigma:.1f} m above {self.cfg.position_sigma_degraded_m:g} m"
+            )
         if self.stats["gps"].accepted and self._fixes_since_init < SETTLE_FIXES:
-            reasons.append(f"position settling ({self._fixes_since_init} of {SETTLE_FIXES} fixes fused)")
+            reasons.append(
+                f"position settling ({self._fixes_since_init} of {SETTLE_FIXES} fixes fused)"
+            )
         if reasons:
             return Health("degraded", "; ".join(reasons), sensors)
         return Health("healthy", f"position σ {sigma:.2f} m", sensors)
 
     def counts(self) -> dict[str, dict[str, int]]:
-        out = {name: {"accepted": s.accepted, "rejected": s.rejected, "late": s.late, "skipped": s.skipped}
-               for name, s in self.stats.items()}
+        out = {
+            name: {
+                "accepted": s.accepted,
+                "rejected": s.rejected,
+                "late": s.late,
+                "skipped": s.skipped,
+            }
+            for name, s in self.stats.items()
+        }
         out["gps"]["resets"] = self.gps_resets
         return out
 
@@ -412,8 +486,11 @@ class PoseEkf:
         # Continuous white-noise acceleration: the same growth whatever the step size.
         d3, d2 = dt**3 / 3.0, dt**2 / 2.0
         q = np.zeros((N_STATE, N_STATE))
-        for (p, v), spectral in (((PX, VX), sigma_a**2), ((PY, VY), sigma_a**2),
-                                 ((YAW, W), cfg.yaw_accel_noise_radps2**2)):
+        for (p, v), spectral in (
+            ((PX, VX), sigma_a**2),
+            ((PY, VY), sigma_a**2),
+            ((YAW, W), cfg.yaw_accel_noise_radps2**2),
+        ):
             q[p, p] = spectral * d3
             q[p, v] = q[v, p] = spectral * d2
             q[v, v] = spectral * dt
@@ -422,8 +499,16 @@ class PoseEkf:
         kf.F, kf.Q, kf.dt = f, q, dt
         kf.predict()
 
-    def _update(self, sensor: str, z: FloatArray, hx: FloatArray, h: FloatArray, r: FloatArray,
-                t: float, angle: bool = False) -> bool:
+    def _update(
+        self,
+        sensor: str,
+        z: FloatArray,
+        hx: FloatArray,
+        h: FloatArray,
+        r: FloatArray,
+        t: float,
+        angle: bool = False,
+    ) -> bool:
         kf, st = self._kf, self.stats[sensor]
         y = z - hx
         if angle:
@@ -438,8 +523,13 @@ class PoseEkf:
             st.rejected += 1
             return False
         if self.filterpy_update:
-            kf.update(z.reshape(-1, 1), lambda _x: h, lambda _x: hx.reshape(-1, 1), R=r,
-                      residual=_angle_residual if angle else np.subtract)
+            kf.update(
+                z.reshape(-1, 1),
+                lambda _x: h,
+                lambda _x: hx.reshape(-1, 1),
+                R=r,
+                residual=_angle_residual if angle else np.subtract,
+            )
         else:
             # The same Joseph-form update as filterpy's, reusing the S of the gate instead of
             # inverting it again with scipy (half the cost; equal results, see the tests).

@@ -29,7 +29,15 @@ from scipy.spatial.transform import Rotation
 
 from facadebot.drivers.nmea import FixAssembler, NmeaFramer
 from facadebot.errors import InputError
-from facadebot.messages import Attitude, FixQuality, GpsFix, ReferencePose, SensorMessage, WheelSpeed, YawRate
+from facadebot.messages import (
+    Attitude,
+    FixQuality,
+    GpsFix,
+    ReferencePose,
+    SensorMessage,
+    WheelSpeed,
+    YawRate,
+)
 
 ROS_SUFFIXES = {".bag", ".db3", ".mcap"}
 
@@ -69,12 +77,16 @@ def read_log(path: str | Path, *, imu_mount_ypr_deg: Sequence[float] = (0.0, 0.0
         elif b"$" in path.read_bytes()[:4096]:
             data = _read_nmea(path)
         else:
-            raise InputError(f"{path}: not a log facadebot can read (ROS bag, DataFlash .bin, .tlog, "
-                             f".ulg or NMEA text; it starts with {head!r})")
+            raise InputError(
+                f"{path}: not a log facadebot can read (ROS bag, DataFlash .bin, .tlog, "
+                f".ulg or NMEA text; it starts with {head!r})"
+            )
     except InputError:
         raise
     except Exception as err:  # a library's parse error: the file is damaged or not what it says
-        raise InputError(f"{path}: cannot parse as a {suffix or 'log'} file: {type(err).__name__}: {err}") from err
+        raise InputError(
+            f"{path}: cannot parse as a {suffix or 'log'} file: {type(err).__name__}: {err}"
+        ) from err
     data.messages.sort(key=lambda m: m.t_ns)
     data.counts = Counter(type(m).__name__ for m in data.messages)
     return data
@@ -93,10 +105,14 @@ def _read_ros(path: Path, mount_ypr_deg: Sequence[float]) -> LogData:
     imu_has_q: list[bool] = []
     imu_has_w: list[bool] = []
     with AnyReader([path]) as reader:
-        wanted = [c for c in reader.connections if c.msgtype in (
-            "sensor_msgs/msg/NavSatFix", "sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry")]
+        wanted = [
+            c
+            for c in reader.connections
+            if c.msgtype
+            in ("sensor_msgs/msg/NavSatFix", "sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry")
+        ]
         for con, _t, raw in reader.messages(connections=wanted):
-            msg = reader.deserialize(raw, con.msgtype)
+            msg: Any = reader.deserialize(raw, con.msgtype)
             t_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
             if con.msgtype == "sensor_msgs/msg/NavSatFix":
                 out.append(_navsatfix(msg, t_ns))
@@ -105,30 +121,57 @@ def _read_ros(path: Path, mount_ypr_deg: Sequence[float]) -> LogData:
                 imu_t.append(t_ns)
                 imu_q.append((q.x, q.y, q.z, q.w))
                 imu_w.append((w.x, w.y, w.z))
-                imu_has_q.append(float(msg.orientation_covariance[0]) != -1.0 and any((q.x, q.y, q.z, q.w)))
+                imu_has_q.append(
+                    float(msg.orientation_covariance[0]) != -1.0 and any((q.x, q.y, q.z, q.w))
+                )
                 imu_has_w.append(float(msg.angular_velocity_covariance[0]) != -1.0)
             else:
                 out.append(WheelSpeed(t_ns, float(msg.twist.twist.linear.x)))
     if imu_t:
-        out.extend(_imu_messages(np.array(imu_t), np.array(imu_q, float), np.array(imu_w, float),
-                                 np.array(imu_has_q), np.array(imu_has_w), mount_ypr_deg))
+        out.extend(
+            _imu_messages(
+                np.array(imu_t),
+                np.array(imu_q, float),
+                np.array(imu_w, float),
+                np.array(imu_has_q),
+                np.array(imu_has_w),
+                mount_ypr_deg,
+            )
+        )
     return LogData(path, "ros", out)
 
 
 def _navsatfix(msg: Any, t_ns: int) -> GpsFix:
     status = int(msg.status.status)
-    quality = {-1: FixQuality.NONE, 0: FixQuality.AUTONOMOUS, 1: FixQuality.DGPS, 2: FixQuality.DGPS}.get(
-        status, FixQuality.NONE)
+    quality = {
+        -1: FixQuality.NONE,
+        0: FixQuality.AUTONOMOUS,
+        1: FixQuality.DGPS,
+        2: FixQuality.DGPS,
+    }.get(status, FixQuality.NONE)
     cov = np.asarray(msg.position_covariance, dtype=float)
     sig_e = sig_n = None
     if int(msg.position_covariance_type) > 0 and cov[0] > 0 and cov[4] > 0:
         sig_e, sig_n = math.sqrt(cov[0]), math.sqrt(cov[4])  # ENU: east, north
-    return GpsFix(t_ns, float(msg.latitude), float(msg.longitude), quality, alt_m=float(msg.altitude),
-                  sigma_east_m=sig_e, sigma_north_m=sig_n)
+    return GpsFix(
+        t_ns,
+        float(msg.latitude),
+        float(msg.longitude),
+        quality,
+        alt_m=float(msg.altitude),
+        sigma_east_m=sig_e,
+        sigma_north_m=sig_n,
+    )
 
 
-def _imu_messages(t: np.ndarray, quat: np.ndarray, omega: np.ndarray, has_q: np.ndarray, has_w: np.ndarray,
-                  mount_ypr_deg: Sequence[float]) -> list[SensorMessage]:
+def _imu_messages(
+    t: np.ndarray,
+    quat: np.ndarray,
+    omega: np.ndarray,
+    has_q: np.ndarray,
+    has_w: np.ndarray,
+    mount_ypr_deg: Sequence[float],
+) -> list[SensorMessage]:
     """Body attitude and yaw rate from IMU samples, undoing the mounting rotation (vectorised)."""
     r_body_imu = Rotation.from_euler("ZYX", np.radians(list(mount_ypr_deg)))
     safe = np.where(has_q[:, None], quat, [0.0, 0.0, 0.0, 1.0])
@@ -147,8 +190,15 @@ def _imu_messages(t: np.ndarray, quat: np.ndarray, omega: np.ndarray, has_q: np.
 
 # --------------------------------------------------------------------------- MAVLink / DataFlash
 
-GPS_STATUS = {0: FixQuality.NONE, 1: FixQuality.NONE, 2: FixQuality.AUTONOMOUS, 3: FixQuality.AUTONOMOUS,
-              4: FixQuality.DGPS, 5: FixQuality.RTK_FLOAT, 6: FixQuality.RTK_FIXED}
+GPS_STATUS = {
+    0: FixQuality.NONE,
+    1: FixQuality.NONE,
+    2: FixQuality.AUTONOMOUS,
+    3: FixQuality.AUTONOMOUS,
+    4: FixQuality.DGPS,
+    5: FixQuality.RTK_FLOAT,
+    6: FixQuality.RTK_FIXED,
+}
 
 
 def _read_mavlink(path: Path, *, tlog: bool) -> LogData:
@@ -157,44 +207,82 @@ def _read_mavlink(path: Path, *, tlog: bool) -> LogData:
     conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
     out: list[SensorMessage] = []
     reference = None
-    types = (["GPS_RAW_INT", "ATTITUDE", "GLOBAL_POSITION_INT"] if tlog
-             else ["GPS", "ATT", "IMU", "EKF1", "NKF1", "XKF1"])
+    types = (
+        ["GPS_RAW_INT", "ATTITUDE", "GLOBAL_POSITION_INT"]
+        if tlog
+        else ["GPS", "ATT", "IMU", "EKF1", "NKF1", "XKF1"]
+    )
     while True:
         msg = conn.recv_match(type=types)
         if msg is None:
             break
         kind = msg.get_type()
         if tlog:
-            t_ns = int(round(float(msg._timestamp) * 1e9))
+            t_ns = round(float(msg._timestamp) * 1e9)
             if kind == "GPS_RAW_INT":
                 fix = int(msg.fix_type)
-                out.append(GpsFix(t_ns, msg.lat * 1e-7, msg.lon * 1e-7, GPS_STATUS.get(fix, FixQuality.NONE),
-                                  alt_m=msg.alt * 1e-3, hdop=msg.eph / 100.0 if msg.eph != 65535 else None,
-                                  satellites=msg.satellites_visible if msg.satellites_visible != 255 else None,
-                                  speed_mps=msg.vel / 100.0 if msg.vel != 65535 else None,
-                                  course_deg=msg.cog / 100.0 if msg.cog != 65535 else None))
+                out.append(
+                    GpsFix(
+                        t_ns,
+                        msg.lat * 1e-7,
+                        msg.lon * 1e-7,
+                        GPS_STATUS.get(fix, FixQuality.NONE),
+                        alt_m=msg.alt * 1e-3,
+                        hdop=msg.eph / 100.0 if msg.eph != 65535 else None,
+                        satellites=msg.satellites_visible
+                        if msg.satellites_visible != 255
+                        else None,
+                        speed_mps=msg.vel / 100.0 if msg.vel != 65535 else None,
+                        course_deg=msg.cog / 100.0 if msg.cog != 65535 else None,
+                    )
+                )
             elif kind == "ATTITUDE":
-                out.append(Attitude(t_ns, math.pi / 2 - float(msg.yaw), -float(msg.pitch), float(msg.roll)))
+                out.append(
+                    Attitude(t_ns, math.pi / 2 - float(msg.yaw), -float(msg.pitch), float(msg.roll))
+                )
                 out.append(YawRate(t_ns, -float(msg.yawspeed)))
             else:
                 reference = "autopilot GLOBAL_POSITION_INT"
-                out.append(ReferencePose(t_ns, lat_deg=msg.lat * 1e-7, lon_deg=msg.lon * 1e-7, source=reference))
+                out.append(
+                    ReferencePose(
+                        t_ns, lat_deg=msg.lat * 1e-7, lon_deg=msg.lon * 1e-7, source=reference
+                    )
+                )
             continue
-        t_ns = _dataflash_time_ns(msg, kind)
-        if t_ns is None:
+        boot_ns = _dataflash_time_ns(msg, kind)
+        if boot_ns is None:
             continue
+        t_ns = boot_ns
         if kind == "GPS":
-            out.append(GpsFix(t_ns, float(msg.Lat), float(msg.Lng), GPS_STATUS.get(int(msg.Status), FixQuality.NONE),
-                              alt_m=float(msg.Alt), hdop=float(msg.HDop), satellites=int(msg.NSats),
-                              speed_mps=float(msg.Spd), course_deg=float(msg.GCrs)))
+            out.append(
+                GpsFix(
+                    t_ns,
+                    float(msg.Lat),
+                    float(msg.Lng),
+                    GPS_STATUS.get(int(msg.Status), FixQuality.NONE),
+                    alt_m=float(msg.Alt),
+                    hdop=float(msg.HDop),
+                    satellites=int(msg.NSats),
+                    speed_mps=float(msg.Spd),
+                    course_deg=float(msg.GCrs),
+                )
+            )
         elif kind == "ATT":
-            out.append(Attitude(t_ns, math.radians(90.0 - float(msg.Yaw)), -math.radians(float(msg.Pitch)),
-                                math.radians(float(msg.Roll))))
+            out.append(
+                Attitude(
+                    t_ns,
+                    math.radians(90.0 - float(msg.Yaw)),
+                    -math.radians(float(msg.Pitch)),
+                    math.radians(float(msg.Roll)),
+                )
+            )
         elif kind == "IMU":
             out.append(YawRate(t_ns, -float(msg.GyrZ)))
         else:
             reference = f"ArduPilot {kind}"
-            out.append(ReferencePose(t_ns, north_m=float(msg.PN), east_m=float(msg.PE), source=reference))
+            out.append(
+                ReferencePose(t_ns, north_m=float(msg.PN), east_m=float(msg.PE), source=reference)
+            )
     return LogData(path, "tlog" if tlog else "dataflash", out, reference_name=reference)
 
 
@@ -216,7 +304,13 @@ def _dataflash_time_ns(msg: Any, kind: str) -> int | None:
 def _read_ulog(path: Path) -> LogData:
     from pyulog import ULog
 
-    topics = ["vehicle_gps_position", "sensor_gps", "vehicle_attitude", "sensor_combined", "vehicle_local_position"]
+    topics = [
+        "vehicle_gps_position",
+        "sensor_gps",
+        "vehicle_attitude",
+        "sensor_combined",
+        "vehicle_local_position",
+    ]
     log = ULog(str(path), message_name_filter_list=topics)
     out: list[SensorMessage] = []
     reference = None
@@ -229,26 +323,40 @@ def _read_ulog(path: Path) -> LogData:
             lat = f["latitude_deg"] if "latitude_deg" in f else f["lat"] * 1e-7
             lon = f["longitude_deg"] if "longitude_deg" in f else f["lon"] * 1e-7
             for k in range(len(t)):
-                out.append(GpsFix(int(t[k]), float(lat[k]), float(lon[k]),
-                                  GPS_STATUS.get(int(f["fix_type"][k]), FixQuality.NONE),
-                                  hdop=float(f["hdop"][k]) if "hdop" in f else None,
-                                  satellites=int(f["satellites_used"][k]),
-                                  speed_mps=float(f["vel_m_s"][k]),
-                                  course_deg=math.degrees(float(f["cog_rad"][k])) % 360.0))
+                out.append(
+                    GpsFix(
+                        int(t[k]),
+                        float(lat[k]),
+                        float(lon[k]),
+                        GPS_STATUS.get(int(f["fix_type"][k]), FixQuality.NONE),
+                        hdop=float(f["hdop"][k]) if "hdop" in f else None,
+                        satellites=int(f["satellites_used"][k]),
+                        speed_mps=float(f["vel_m_s"][k]),
+                        course_deg=math.degrees(float(f["cog_rad"][k])) % 360.0,
+                    )
+                )
         elif d.name == "vehicle_attitude":
             w, x, y, z = (np.asarray(f[f"q[{i}]"], float) for i in range(4))
             yaw_ned = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
             pitch_ned = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
             roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-            out.extend(Attitude(int(t[k]), float(math.pi / 2 - yaw_ned[k]), float(-pitch_ned[k]), float(roll[k]))
-                       for k in range(len(t)))
+            out.extend(
+                Attitude(
+                    int(t[k]), float(math.pi / 2 - yaw_ned[k]), float(-pitch_ned[k]), float(roll[k])
+                )
+                for k in range(len(t))
+            )
         elif d.name == "sensor_combined":
             gz = np.asarray(f["gyro_rad[2]"], float)
             out.extend(YawRate(int(t[k]), float(-gz[k])) for k in range(len(t)))
         elif d.name == "vehicle_local_position":
             reference = "PX4 vehicle_local_position"
-            out.extend(ReferencePose(int(t[k]), north_m=float(f["x"][k]), east_m=float(f["y"][k]), source=reference)
-                       for k in range(len(t)))
+            out.extend(
+                ReferencePose(
+                    int(t[k]), north_m=float(f["x"][k]), east_m=float(f["y"][k]), source=reference
+                )
+                for k in range(len(t))
+            )
     return LogData(path, "ulog", out, reference_name=reference)
 
 
@@ -268,9 +376,22 @@ def _read_nmea(path: Path) -> LogData:
             continue
         if fix.utc_s is None:
             continue  # no date and time yet: the fix cannot be placed on the log's clock
-        out.append(GpsFix(int(round(fix.utc_s * 1e9)), fix.lat_deg, fix.lon_deg, fix.quality, fix.alt_m,
-                          fix.hdop, fix.satellites, fix.sigma_east_m, fix.sigma_north_m, fix.speed_mps,
-                          fix.course_deg, fix.utc_s))
+        out.append(
+            GpsFix(
+                round(fix.utc_s * 1e9),
+                fix.lat_deg,
+                fix.lon_deg,
+                fix.quality,
+                fix.alt_m,
+                fix.hdop,
+                fix.satellites,
+                fix.sigma_east_m,
+                fix.sigma_north_m,
+                fix.speed_mps,
+                fix.course_deg,
+                fix.utc_s,
+            )
+        )
     return LogData(path, "nmea", out)
 
 

@@ -25,7 +25,12 @@ from .ekf import PoseEkf
 from .logs import LogData
 
 FloatArray = npt.NDArray[np.float64]
-SENSOR_TYPES: dict[str, type] = {"gps": GpsFix, "heading": Attitude, "gyro": YawRate, "wheel": WheelSpeed}
+SENSOR_TYPES: dict[str, type] = {
+    "gps": GpsFix,
+    "heading": Attitude,
+    "gyro": YawRate,
+    "wheel": WheelSpeed,
+}
 
 
 @dataclass
@@ -64,10 +69,14 @@ def replay(
     kinds = tuple(SENSOR_TYPES[s] for s in use)
     inputs = [m for m in log.messages if isinstance(m, kinds)]
     if not inputs:
-        raise InputError(f"{log.path}: no {', '.join(sorted(use))} messages to fuse "
-                         f"(the log has {dict(log.counts) or 'nothing usable'})")
+        raise InputError(
+            f"{log.path}: no {', '.join(sorted(use))} messages to fuse "
+            f"(the log has {dict(log.counts) or 'nothing usable'})"
+        )
     if not any(isinstance(m, GpsFix | WheelSpeed) for m in inputs):
-        raise InputError(f"{log.path}: neither GPS fixes nor wheel speed: nothing gives the position")
+        raise InputError(
+            f"{log.path}: neither GPS fixes nor wheel speed: nothing gives the position"
+        )
     ekf = PoseEkf(config, frame)
     rows: list[tuple[float, ...]] = []
     gps_rows: list[tuple[float, float, float]] = []
@@ -78,16 +87,34 @@ def replay(
     for k, msg in enumerate(inputs):
         ekf.process(msg)
         t = msg.t_ns * 1e-9
-        if isinstance(msg, GpsFix) and ekf.frame is not None and math.isfinite(msg.lat_deg) and msg.quality > 0:
+        if (
+            isinstance(msg, GpsFix)
+            and ekf.frame is not None
+            and math.isfinite(msg.lat_deg)
+            and msg.quality > 0
+        ):
             gx, gy = ekf.frame.from_wgs84(msg.lon_deg, msg.lat_deg)
             gps_rows.append((t, float(gx), float(gy)))
         if t - last_sample >= sample_dt_s or k == total - 1:
             last_sample = t
             p = ekf.pose()
-            rows.append((t, p.x_m, p.y_m, p.yaw_rad, p.speed_mps, p.cov_xy[0, 0], p.cov_xy[0, 1], p.cov_xy[1, 1]))
+            rows.append(
+                (
+                    t,
+                    p.x_m,
+                    p.y_m,
+                    p.yaw_rad,
+                    p.speed_mps,
+                    p.cov_xy[0, 0],
+                    p.cov_xy[0, 1],
+                    p.cov_xy[1, 1],
+                )
+            )
             health = ekf.health(t)
             if health.status != last_status:
-                changes.append({"t_s": round(t, 3), "status": health.status, "reason": health.reason})
+                changes.append(
+                    {"t_s": round(t, 3), "status": health.status, "reason": health.reason}
+                )
                 last_status = health.status
         if progress is not None and (k % 2000 == 0 or k == total - 1):
             progress(k + 1, total)
@@ -96,8 +123,16 @@ def replay(
     if ekf.frame is not None and len(track):
         lon, lat = ekf.frame.to_wgs84(track[:, 1], track[:, 2])
         lonlat = np.column_stack([lon, lat])
-    return ReplayResult(ekf.frame, track, lonlat, np.array(gps_rows, float).reshape(-1, 3),
-                        reference_track(log, ekf.frame), changes, ekf.counts(), total)
+    return ReplayResult(
+        ekf.frame,
+        track,
+        lonlat,
+        np.array(gps_rows, float).reshape(-1, 3),
+        reference_track(log, ekf.frame),
+        changes,
+        ekf.counts(),
+        total,
+    )
 
 
 def reference_track(log: LogData, frame: LocalFrame | None) -> FloatArray | None:
@@ -107,14 +142,19 @@ def reference_track(log: LogData, frame: LocalFrame | None) -> FloatArray | None
         return None
     t = np.array([r.t_ns * 1e-9 for r in refs])
     if refs[0].lat_deg is not None and frame is not None:
-        x, y = frame.from_wgs84([r.lon_deg for r in refs], [r.lat_deg for r in refs])
+        x, y = frame.from_wgs84(
+            [math.nan if r.lon_deg is None else r.lon_deg for r in refs],
+            [math.nan if r.lat_deg is None else r.lat_deg for r in refs],
+        )
         return np.column_stack([t, x, y])
     if refs[0].north_m is not None:
         return np.column_stack([t, [r.east_m for r in refs], [r.north_m for r in refs]])
     return None
 
 
-def compare_to_reference(result: ReplayResult, t0_s: float, t1_s: float, *, align: bool = True) -> dict[str, float]:
+def compare_to_reference(
+    result: ReplayResult, t0_s: float, t1_s: float, *, align: bool = True
+) -> dict[str, float]:
     """Horizontal RMSE of the track against the log's reference between t0_s and t1_s.
 
     The reference's local frame (e.g. ArduPilot's EKF origin) is not ours; with ``align`` the
@@ -133,17 +173,28 @@ def compare_to_reference(result: ReplayResult, t0_s: float, t1_s: float, *, alig
     dx, dy = tr[sel, 1] - rx, tr[sel, 2] - ry
     off = (float(dx.mean()), float(dy.mean())) if align else (0.0, 0.0)
     err = np.hypot(dx - off[0], dy - off[1])
-    return {"rmse_m": float(np.sqrt(np.mean(err**2))), "max_m": float(err.max()),
-            "offset_x_m": off[0], "offset_y_m": off[1], "samples": int(sel.sum())}
+    return {
+        "rmse_m": float(np.sqrt(np.mean(err**2))),
+        "max_m": float(err.max()),
+        "offset_x_m": off[0],
+        "offset_y_m": off[1],
+        "samples": int(sel.sum()),
+    }
 
 
-def heading_offset_deg(log: LogData, window_s: float = 4.0, min_distance_m: float = 3.0) -> float | None:
+def heading_offset_deg(
+    log: LogData, window_s: float = 4.0, min_distance_m: float = 3.0
+) -> float | None:
     """Median of (GPS course − attitude yaw) while moving: the IMU's yaw reference error.
 
     A value far from 0 means the heading source is not referenced to true north (a magnetic
     IMU without declination, a mis-mounted sensor); put it in ``ekf.heading_offset_deg``.
     """
-    fixes = [m for m in log.messages if isinstance(m, GpsFix) and m.quality > 0 and math.isfinite(m.lat_deg)]
+    fixes = [
+        m
+        for m in log.messages
+        if isinstance(m, GpsFix) and m.quality > 0 and math.isfinite(m.lat_deg)
+    ]
     atts = [m for m in log.messages if isinstance(m, Attitude)]
     if len(fixes) < 3 or not atts:
         return None

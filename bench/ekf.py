@@ -1,0 +1,173 @@
+"""Benchmark: the pose EKF's cost per measurement and its accuracy on the real logs.
+
+- predict + update time per measurement kind, median over many, for our update (the gate's S
+  reused, Joseph form) and, as the baseline in the same run, filterpy's own ``update``;
+- robot_localization bag 1 (395 s, Husky): final position error against their regression
+  target without GPS, and with GPS the distance to the fixes and to the GPS-free run;
+- ArduCopter log171: horizontal RMSE against ArduPilot's EKF1 from the first good fix to the
+  crash, and whether the position was ever called healthy while the fix was bad;
+- replay throughput.
+
+Run: ``make bench`` (or ``python bench/ekf.py``); the logs need FACADEBOT_DATA.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from facadebot.config import EkfSection, load_config
+from facadebot.messages import Attitude, FixQuality, GpsFix, WheelSpeed, YawRate
+from facadebot.planning.projection import LocalFrame
+from facadebot.runtime.ekf import PoseEkf
+from facadebot.runtime.logs import read_log
+from facadebot.runtime.replay import compare_to_reference, heading_offset_deg, replay
+
+REPO = Path(__file__).resolve().parents[1]
+S = 1_000_000_000
+
+
+def per_update_us(filterpy_update: bool) -> dict[str, float]:
+    frame = LocalFrame(47.0, 8.0)
+    ekf = PoseEkf(EkfSection(), frame, filterpy_update=filterpy_update)
+    rng = np.random.default_rng(0)
+    times: dict[str, list[float]] = {
+        "gyro (1-D)": [],
+        "heading (1-D, wrapped)": [],
+        "GPS (2-D)": [],
+        "wheel + sideways (2 × 1-D)": [],
+    }
+    for k in range(6000):
+        t = k * 0.01
+        x, y = t * math.cos(0.3), t * math.sin(0.3)
+        lon, lat = frame.to_wgs84(x + rng.normal(0, 0.5), y + rng.normal(0, 0.5))
+        msgs = [
+            ("gyro (1-D)", YawRate(int(t * S), rng.normal(0, 0.01))),
+            ("heading (1-D, wrapped)", Attitude(int((t + 0.002) * S), 0.3 + rng.normal(0, 0.02))),
+            (
+                "wheel + sideways (2 × 1-D)",
+                WheelSpeed(int((t + 0.004) * S), 1.0 + rng.normal(0, 0.02)),
+            ),
+        ]
+        if k % 20 == 0:
+            msgs.append(
+                (
+                    "GPS (2-D)",
+                    GpsFix(
+                        int((t + 0.006) * S),
+                        float(lat),
+                        float(lon),
+                        FixQuality.AUTONOMOUS,
+                        hdop=0.5,
+                    ),
+                )
+            )
+        for name, m in msgs:
+            t0 = time.perf_counter()
+            ekf.process(m)
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(v[100:]) * 1e6 for name, v in times.items()}
+
+
+def main() -> None:
+    ours, baseline = per_update_us(False), per_update_us(True)
+    print("## Pose EKF: one predict + update (median µs; 8-state, this machine)\n")
+    print("| measurement | ours (gate S reused, Joseph) | filterpy update (baseline) | ratio |")
+    print("|---|---|---|---|")
+    for name in ours:
+        print(
+            f"| {name} | {ours[name]:.0f} | {baseline[name]:.0f} | {baseline[name] / ours[name]:.1f}× |"
+        )
+
+    root = os.environ.get("FACADEBOT_DATA")
+    logs = Path(root, "logs", "ekf") if root else None
+    if logs is None or not logs.is_dir():
+        print("\n(real logs skipped: FACADEBOT_DATA/logs/ekf not found)")
+        return
+    rows = []
+    bag = read_log(logs / "robot_localization_test1.bag", imu_mount_ypr_deg=(-90.0, 0.0, 90.0))
+    t0 = time.perf_counter()
+    free = replay(bag, EkfSection(), sensors={"heading", "wheel"})
+    rate = free.messages / (time.perf_counter() - t0)
+    err = math.dist(free.track[-1, 1:3], (-40.0454, -76.9988))
+    rows.append(
+        (
+            "robot_localization bag 1, odometry + IMU yaw",
+            f"final error {err:.2f} m (tolerance 1.045 m)",
+        )
+    )
+    with_gyro = replay(bag, EkfSection(), sensors={"heading", "wheel", "gyro"})
+    err_g = math.dist(with_gyro.track[-1, 1:3], (-40.0454, -76.9988))
+    rows.append(
+        ("robot_localization bag 1, odometry + IMU yaw + gyro", f"final error {err_g:.2f} m")
+    )
+    offset = heading_offset_deg(bag) or 0.0
+    gps_cfg = EkfSection(
+        heading_offset_deg=round(offset, 1), heading_bias_sigma_deg=20.0, heading_bias_walk_deg=1.0
+    )
+    gps = replay(bag, gps_cfg)
+    tr = gps.track
+    ex, ey = (np.interp(gps.gps[:, 0], tr[:, 0], tr[:, i]) for i in (1, 2))
+    to_fix = np.hypot(ex - gps.gps[:, 1], ey - gps.gps[:, 2])
+    # The GPS-free run lives in the IMU's yaw frame: rotate it by the calibrated offset to compare shapes.
+    c, s = math.cos(math.radians(offset)), math.sin(math.radians(offset))
+    fx = np.interp(tr[:, 0], free.track[:, 0], free.track[:, 1])
+    fy = np.interp(tr[:, 0], free.track[:, 0], free.track[:, 2])
+    rx, ry = c * fx - s * fy + tr[0, 1], s * fx + c * fy + tr[0, 2]
+    to_free = np.hypot(tr[:, 1] - rx, tr[:, 2] - ry)
+    rows.append(
+        ("bag 1 + GPS (/fix), IMU yaw offset calibrated", f"{offset:.1f}° from the GPS course")
+    )
+    rows.append(
+        (
+            "bag 1 + GPS: distance to the GPS fixes",
+            f"median {np.median(to_fix):.2f} m, p95 "
+            f"{np.percentile(to_fix, 95):.2f} m; {gps.counts['gps']['rejected']} fixes gated, "
+            f"{gps.counts['gps']['resets']} resets",
+        )
+    )
+    rows.append(
+        (
+            "bag 1 + GPS: distance to the GPS-free run (rotated by the offset)",
+            f"median {np.median(to_free):.2f} m, final {to_free[-1]:.2f} m",
+        )
+    )
+    flight = read_log(logs / "dronekit_la_log171.bin")
+    copter = load_config(REPO / "config" / "tools-copter.toml").ekf  # type: ignore[attr-defined]
+    res = replay(flight, copter, sample_dt_s=0.0)
+    first_good = next(
+        m.t_ns * 1e-9
+        for m in flight.messages
+        if isinstance(m, GpsFix) and m.quality >= FixQuality.AUTONOMOUS
+    )
+    score = compare_to_reference(res, first_good, 239.0)
+    healthy_bad = [
+        c for c in res.health_changes if c["status"] == "healthy" and 13.9 <= c["t_s"] <= 45.2
+    ]
+    rows.append(
+        (
+            "log171 vs ArduPilot EKF1, first good fix → crash",
+            f"RMSE {score['rmse_m']:.2f} m (target ≤ 1.5), max {score['max_m']:.2f} m",
+        )
+    )
+    rows.append(
+        (
+            "log171: healthy while the fix was bad (13.9–45.2 s)",
+            "never" if not healthy_bad else f"at {healthy_bad[0]['t_s']} s",
+        )
+    )
+    rows.append(("replay throughput (bag 1, odometry + IMU)", f"{rate:,.0f} measurements/s"))
+    print("\n## Pose EKF on real logs\n")
+    print("| run | result |")
+    print("|---|---|")
+    for name, value in rows:
+        print(f"| {name} | {value} |")
+
+
+if __name__ == "__main__":
+    main()
