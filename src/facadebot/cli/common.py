@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
+
+from facadebot.errors import InputError
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -33,3 +36,12 @@ def table(rows: list[list[str]], header: list[str], right: set[int] | None = Non
         ).rstrip()
 
     return "\n".join([line(header), line(["-" * w for w in widths]), *map(line, rows)])
+
+
+def output_dir(path: Path) -> Path:
+    """Create the output folder ``path`` (and parents); a clear input error if it cannot be."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"{path}: cannot create the output folder: {err.strerror or err}") from err
+    return path

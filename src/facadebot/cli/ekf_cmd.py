@@ -14,7 +14,7 @@ import numpy as np
 from facadebot.config import EkfSection, load_config, validate_config
 from facadebot.errors import InputError
 
-from .common import EXIT_OK, HelpFormatter, print_json
+from .common import EXIT_OK, HelpFormatter, output_dir, print_json
 
 EPILOG = """\
 examples:
@@ -104,11 +104,7 @@ def _replay(args: argparse.Namespace) -> int:
         result = replay(log, config, sensors=sensors, progress=progress)
     finally:
         bar.close()
-    out: Path = args.output
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"{out}: cannot create the output folder: {err.strerror or err}") from err
+    out = output_dir(args.output)
     _write_csv(out / "track.csv", result)
     (out / "track.geojson").write_text(json.dumps(_geojson(result)) + "\n")
     summary: dict[str, Any] = {

@@ -12,7 +12,7 @@ import numpy as np
 
 from facadebot.errors import InputError
 
-from .common import EXIT_OK, HelpFormatter, print_json
+from .common import EXIT_OK, HelpFormatter, output_dir, print_json
 from .world_cmd import open_world, world_args, write_json
 
 EPILOG = """\
@@ -104,11 +104,7 @@ def _plan(args: argparse.Namespace) -> int:
         plan = plan_scan(world, config.planning, config.camera, start=start, progress=progress)
     finally:
         progress.close()
-    out: Path = args.output
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"{out}: cannot create the output folder: {err.strerror or err}") from err
+    out = output_dir(args.output)
     summary = plan_to_json(plan)
     write_json(out / "plan.json", summary)
     write_json(out / "plan.geojson", plan_to_geojson(plan))

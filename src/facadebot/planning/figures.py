@@ -18,8 +18,6 @@ def draw_world(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import PathPatch
-    from matplotlib.path import Path as MplPath
 
     out = Path(out)
     fig, ax = plt.subplots(figsize=(9, 9), dpi=120)
@@ -27,16 +25,7 @@ def draw_world(
     near = {b.index for b in world.neighbours(world.target, d_max_m)} if has_target else set()
 
     def patch(geom: Any, **kw: Any) -> None:
-        for poly in getattr(geom, "geoms", [geom]):
-            verts: list[Any] = []
-            codes: list[Any] = []
-            for ring in (poly.exterior, *poly.interiors):
-                xy = np.asarray(ring.coords)
-                verts.extend(xy)
-                codes.extend(
-                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY]
-                )
-            ax.add_patch(PathPatch(MplPath(np.asarray(verts), codes), **kw))
+        add_polygon(ax, geom, **kw)
 
     if has_target:
         band = world.target.footprint.buffer(d_max_m)
@@ -158,30 +147,25 @@ def _scale_bar(ax: Any, bounds: tuple[float, float, float, float]) -> None:
     )
 
 
-def _footprint_patches(ax: Any, world: World, target_color: str = "#d64541") -> None:
+def add_polygon(ax: Any, geom: Any, **style: Any) -> None:
+    """Draw a shapely (Multi)Polygon, holes included, as matplotlib patches."""
     from matplotlib.patches import PathPatch
     from matplotlib.path import Path as MplPath
 
+    for poly in getattr(geom, "geoms", [geom]):
+        verts: list[Any] = []
+        codes: list[Any] = []
+        for ring in (poly.exterior, *poly.interiors):
+            xy = np.asarray(ring.coords)
+            verts.extend(xy)
+            codes.extend([MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY])
+        ax.add_patch(PathPatch(MplPath(np.asarray(verts), codes), **style))
+
+
+def _footprint_patches(ax: Any, world: World, target_color: str = "#d64541") -> None:
     for b in world.buildings:
         color = target_color if b.index == world.target_index else "#b8b8b8"
-        for poly in getattr(b.footprint, "geoms", [b.footprint]):
-            verts: list[Any] = []
-            codes: list[Any] = []
-            for ring in (poly.exterior, *poly.interiors):
-                xy = np.asarray(ring.coords)
-                verts.extend(xy)
-                codes.extend(
-                    [MplPath.MOVETO] + [MplPath.LINETO] * (len(xy) - 2) + [MplPath.CLOSEPOLY]
-                )
-            ax.add_patch(
-                PathPatch(
-                    MplPath(np.asarray(verts), codes),
-                    facecolor=color,
-                    edgecolor="#555555",
-                    linewidth=0.5,
-                    zorder=2,
-                )
-            )
+        add_polygon(ax, b.footprint, facecolor=color, edgecolor="#555555", linewidth=0.5, zorder=2)
 
 
 def draw_plan(plan: Any, out: str | Path) -> Path:
