@@ -213,3 +213,80 @@ def test_a_log_without_usable_messages_is_refused(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="no gps, gyro, heading, wheel messages"):
         replay(log)
     assert json.dumps(dict(log.counts)) == "{}"
+
+
+def test_ros2_bag_reader(tmp_path: Path) -> None:
+    """A ROS 2 bag written here with rosbags (no ROS 2 capture is among the shared logs)."""
+    import numpy as np
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    t = store.types
+    fix_type, imu_type, odom_type = (
+        "sensor_msgs/msg/NavSatFix",
+        "sensor_msgs/msg/Imu",
+        "nav_msgs/msg/Odometry",
+    )
+    path = tmp_path / "drive"
+    with Writer(path, version=8) as writer:
+        fix_c = writer.add_connection("/fix", fix_type, typestore=store)
+        imu_c = writer.add_connection("/imu", imu_type, typestore=store)
+        odom_c = writer.add_connection("/odom", odom_type, typestore=store)
+        for k in range(10):
+            header = t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=100 + k, nanosec=0), frame_id="base_link"
+            )
+            fix = t[fix_type](
+                header=header,
+                status=t["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+                latitude=47.0 + k * 1e-5,
+                longitude=8.0,
+                altitude=400.0,
+                position_covariance=np.array([1.0, 0, 0, 0, 2.25, 0, 0, 0, 4.0]),
+                position_covariance_type=2,
+            )
+            q = t["geometry_msgs/msg/Quaternion"](
+                x=0.0, y=0.0, z=math.sin(0.25), w=math.cos(0.25)
+            )  # yaw 0.5
+            v3 = t["geometry_msgs/msg/Vector3"]
+            imu = t[imu_type](
+                header=header,
+                orientation=q,
+                orientation_covariance=np.zeros(9),
+                angular_velocity=v3(x=0.0, y=0.0, z=0.1),
+                angular_velocity_covariance=np.zeros(9),
+                linear_acceleration=v3(x=0.0, y=0.0, z=9.8),
+                linear_acceleration_covariance=np.zeros(9),
+            )
+            twist = t["geometry_msgs/msg/TwistWithCovariance"](
+                twist=t["geometry_msgs/msg/Twist"](
+                    linear=v3(x=1.2, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.0)
+                ),
+                covariance=np.zeros(36),
+            )
+            pose = t["geometry_msgs/msg/PoseWithCovariance"](
+                pose=t["geometry_msgs/msg/Pose"](
+                    position=t["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0), orientation=q
+                ),
+                covariance=np.zeros(36),
+            )
+            odom = t[odom_type](header=header, child_frame_id="base_link", pose=pose, twist=twist)
+            stamp = (100 + k) * 1_000_000_000
+            writer.write(fix_c, stamp, store.serialize_cdr(fix, fix_type))
+            writer.write(imu_c, stamp, store.serialize_cdr(imu, imu_type))
+            writer.write(odom_c, stamp, store.serialize_cdr(odom, odom_type))
+    log = read_log(path)
+    assert log.format == "ros"
+    assert log.counts == {"GpsFix": 10, "Attitude": 10, "YawRate": 10, "WheelSpeed": 10}
+    fix = log.of_type(GpsFix)[0]
+    assert (fix.sigma_east_m, fix.sigma_north_m) == (
+        1.0,
+        1.5,
+    )
+    assert fix.quality == FixQuality.AUTONOMOUS
+    assert log.of_type(Attitude)[0].yaw_rad == pytest.approx(0.5)
+    assert log.of_type(YawRate)[0].rate_radps == pytest.approx(0.1)
+    result = replay(log)
+    assert result.counts["gps"]["accepted"] == 10
+    assert result.counts["wheel"]["accepted"] == 10
