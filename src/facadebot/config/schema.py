@@ -197,6 +197,13 @@ class MosaicSection(Section):
     registration: Literal["auto", "klt", "sift"] = "auto"
     """``auto`` tracks with KLT and falls back to SIFT matching where tracking fails."""
     ecc_refine: bool = True
+    outlier_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.8
+    """MAD outliers are the pixels whose summed MAD is above this quantile (bench/mosaic.py)."""
+    mad_threshold: Annotated[float, Field(gt=0.0)] | None = None
+    """An absolute MAD threshold (grey levels, summed over channels) instead of the quantile."""
+    majority_px: Annotated[int, Field(ge=1, le=31)] = 5
+    tau_back: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.5
+    """Timeline patches less likely than this to be background are not copied (stage 1)."""
     patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11
     search_radius_px: Annotated[int, Field(ge=1)] = 150
     tile_px: Annotated[int, Field(ge=64)] = 512
@@ -206,6 +213,8 @@ class MosaicSection(Section):
     def _patch(self) -> Self:
         if self.patch_size_px % 2 == 0:
             raise rule("patch_size_px", f"must be odd (got {self.patch_size_px})")
+        if self.majority_px % 2 == 0:
+            raise rule("majority_px", f"must be odd (got {self.majority_px})")
         if self.search_radius_px <= self.patch_size_px:
             raise rule(
                 "search_radius_px",

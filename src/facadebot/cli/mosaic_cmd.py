@@ -1,0 +1,203 @@
+"""``facadebot mosaic`` and ``facadebot sim sequence``: facade mosaics, and sequences to test them on."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from facadebot.config import MosaicSection, load_config
+from facadebot.errors import InputError
+
+from .common import EXIT_OK, HelpFormatter, output_dir, print_json
+
+log = logging.getLogger(__name__)
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
+
+
+def register(commands: Any) -> None:
+    mosaic = commands.add_parser(
+        "mosaic",
+        help="build a clean facade mosaic from overlapping frames",
+        formatter_class=HelpFormatter,
+        description="Register the frames (KLT, SIFT fallback, ECC refinement), build the temporal median "
+        "and MAD, mark MAD outliers, and fill them by timeline inpainting then CPT.",
+        epilog="examples:\n  facadebot sim sequence -o out/seq\n  facadebot mosaic out/seq/frames -o out/mosaic\n"
+        "  facadebot mosaic photos/ -o out/wall --config config/worker.toml --json\n\n"
+        "outputs in OUT/: median.png, mad.png, outliers.png, stage1.png, mosaic.png, mosaic.json",
+    )
+    mosaic.add_argument("frames", type=Path, help="folder of frames (PNG or JPEG, sorted by name)")
+    mosaic.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    mosaic.add_argument(
+        "--config", type=Path, help="a worker or tools config; its [mosaic] section is used"
+    )
+    mosaic.add_argument("--json", action="store_true", help="print mosaic.json's summary as JSON")
+    mosaic.set_defaults(run=_mosaic)
+
+    sim = commands.add_parser(
+        "sim",
+        help="simulated data",
+        formatter_class=HelpFormatter,
+        description="Simulated data for tests and demos.",
+        epilog="example:\n  facadebot sim sequence -o out/seq --texture facade.jpg --seed 3",
+    )
+    sub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND", required=True)
+    seq = sub.add_parser(
+        "sequence",
+        help="render a facade sequence with occluders and ground truth",
+        formatter_class=HelpFormatter,
+        description="Render a camera translating along a textured wall with a near tree, a far tree and a sign "
+        "(optionally a walking person), with the true poses, homographies and occluder masks.",
+        epilog="example:\n  facadebot sim sequence -o out/seq --frames 17 --seed 1 --person",
+    )
+    seq.add_argument("-o", "--output", type=Path, required=True)
+    seq.add_argument(
+        "--texture", type=Path, help="a facade photo for the wall (default: a procedural facade)"
+    )
+    seq.add_argument("--seed", type=int, default=0)
+    seq.add_argument("--frames", type=int, default=17)
+    seq.add_argument("--width", type=int, default=360)
+    seq.add_argument("--height", type=int, default=240)
+    seq.add_argument("--noise", type=float, default=2.0, help="Gaussian noise σ, grey levels")
+    seq.add_argument("--distortion-k1", type=float, default=0.0)
+    seq.add_argument("--person", action="store_true", help="add a walking person")
+    seq.set_defaults(run=_sequence)
+
+
+def read_frames(folder: Path) -> tuple[list[np.ndarray], list[str]]:
+    """The readable images of ``folder`` in name order; unreadable ones are skipped with a warning."""
+    import cv2
+
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a folder of frames")
+    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    frames, names = [], []
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            log.warning("%s: unreadable or corrupt image; skipped", p)
+            continue
+        frames.append(img)
+        names.append(p.name)
+    if len(frames) < 2:
+        raise InputError(
+            f"{folder}: {len(frames)} readable frame(s) ({len(paths)} image files); a mosaic needs at least 2"
+        )
+    shapes = {f.shape for f in frames}
+    if len(shapes) > 1:
+        sizes = ", ".join(
+            f"{n} {f.shape[1]}×{f.shape[0]}"
+            for n, f in zip(names, frames, strict=True)
+            if f.shape != frames[0].shape
+        )
+        raise InputError(
+            f"{folder}: frames differ in size ({names[0]} is {frames[0].shape[1]}×{frames[0].shape[0]}; {sizes})"
+        )
+    return frames, names
+
+
+def _mosaic(args: argparse.Namespace) -> int:
+    import cv2
+    from tqdm import tqdm
+
+    from facadebot.mosaic.pipeline import build_mosaic
+
+    cfg = MosaicSection()
+    if args.config is not None:
+        cfg = getattr(load_config(args.config), "mosaic", cfg)
+    frames, names = read_frames(args.frames)
+    bar = tqdm(total=1, desc="mosaic", file=sys.stderr, disable=None, leave=False)
+
+    def progress(stage: str, done: int, total: int) -> None:
+        bar.set_description_str(stage)
+        bar.total, bar.n = total, done
+        bar.refresh()
+
+    try:
+        result = build_mosaic(frames, cfg, progress=progress)
+    finally:
+        bar.close()
+    out = output_dir(args.output)
+    cv2.imwrite(str(out / "median.png"), np.clip(result.robust.median, 0, 255).astype(np.uint8))
+    mad = result.robust.mad
+    scale = (
+        float(np.quantile(mad[result.robust.count > 0], 0.99))
+        if (result.robust.count > 0).any()
+        else 1.0
+    )
+    mad8 = np.clip(mad / max(scale, 1e-6) * 255, 0, 255).astype(np.uint8)
+    cv2.imwrite(str(out / "mad.png"), cv2.applyColorMap(mad8, cv2.COLORMAP_INFERNO))
+    cv2.imwrite(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
+    cv2.imwrite(str(out / "stage1.png"), result.stage1)
+    cv2.imwrite(str(out / "mosaic.png"), result.mosaic)
+    meta_path = args.frames / "frames.json"
+    summary: dict[str, Any] = {
+        "canvas": {"width": result.canvas.width, "height": result.canvas.height},
+        "reference": {
+            "index": result.registration.reference,
+            "file": names[result.registration.reference],
+        },
+        "frames": [
+            {"file": n, "to_canvas": np.round(h, 10).tolist(), "direct": d}
+            for n, h, d in zip(names, result.to_canvas, result.registration.direct, strict=True)
+        ],
+        "pairs": [p.to_dict() for p in result.registration.pairs],
+        "outlier_fraction": round(result.outlier_fraction, 5),
+        "inpainting": {
+            "timeline_steps": result.inpaint.timeline_steps,
+            "cpt_steps": result.inpaint.steps,
+            "left_for_stage2_px": result.inpaint.waiting,
+        },
+        "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
+        "config": cfg.model_dump(mode="json"),
+        "frames_json": str(meta_path) if meta_path.exists() else None,
+    }
+    (out / "mosaic.json").write_text(json.dumps(summary, indent=1) + "\n")
+    if args.json:
+        print_json(
+            {
+                k: summary[k]
+                for k in ("canvas", "reference", "outlier_fraction", "inpainting", "timings_s")
+            }
+        )
+        return EXIT_OK
+    print(
+        f"{len(frames)} frames → {result.canvas.width} × {result.canvas.height} canvas (reference "
+        f"{names[result.registration.reference]}), {100 * result.outlier_fraction:.1f} % MAD outliers, "
+        f"{result.timings_s['total']:.2f} s; wrote {out}/mosaic.png and median, mad, outliers, stage1, mosaic.json"
+    )
+    return EXIT_OK
+
+
+def _sequence(args: argparse.Namespace) -> int:
+    import cv2
+
+    from facadebot.sim.camera import SequenceSpec, render_sequence, write_sequence
+
+    texture = None
+    if args.texture is not None:
+        texture = cv2.imread(str(args.texture), cv2.IMREAD_COLOR)
+        if texture is None:
+            raise InputError(f"{args.texture}: unreadable or not an image")
+    spec = SequenceSpec(
+        width=args.width,
+        height=args.height,
+        n_frames=args.frames,
+        noise_sigma=args.noise,
+        distortion_k1=args.distortion_k1,
+        person=args.person,
+        seed=args.seed,
+    )
+    seq = render_sequence(spec, texture)
+    out = output_dir(args.output)
+    write_sequence(seq, out)
+    print(
+        f"wrote {len(seq.frames)} frames to {out}/frames (frames.json with the true poses and homographies), "
+        f"occluder masks to {out}/masks, the clean facade to {out}/clean_reference.png"
+    )
+    return EXIT_OK

@@ -1,0 +1,1 @@
+"""Mosaicing and occlusion removal (paper, section III). A pure library: arrays in, arrays out."""

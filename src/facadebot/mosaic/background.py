@@ -1,0 +1,149 @@
+"""Background likelihood of each timeline sample, from motion and appearance.
+
+Korah & Rasmussen (IEEE TIP 2007) combine "appearance and motion cues", training
+appearance classifiers "from a coarse motion-based segmentation"; only the abstract is
+available to us, so this is our definition, in that spirit:
+
+- **motion**: after registration the facade (the dominant plane) is stationary in the canvas,
+  while anything off the plane moves with its own parallax. A sample's motion residual
+  r_t(x) is the smaller, over its aligned temporal neighbours s = t ± 1, of the 5 × 5 mean of
+  |W_t − W_s| (grey levels, mean over channels); p_motion = exp(−r² / 2σ_r²).
+- **appearance**: colour histograms (8 bins per channel) of the background — median-mosaic
+  pixels outside the MAD outlier mask — and of the foreground — samples inside the outlier
+  mask whose motion residual exceeds :data:`MOVING_GREY` (the coarse motion segmentation);
+  p_app(c) = (h_b(c) + ε) / (h_b(c) + h_f(c) + 2ε) with both histograms normalised.
+- p_back = p_app · p_motion.
+
+The motion cue alone fails exactly where timeline inpainting is needed — inside a far, flat
+occluder that barely moves — and the appearance cue, trained where motion is reliable,
+carries it there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from .canvas import Canvas, Robust, tile_size, warp_into
+
+FloatArray = npt.NDArray[np.float32]
+BINS = 8
+MOVING_GREY = 12.0
+SIGMA_R = 10.0
+EPS = 1e-4
+
+
+def _bin(colors: npt.NDArray[Any]) -> npt.NDArray[np.int64]:
+    q = np.clip((colors.astype(np.float32) * BINS / 256.0).astype(np.int64), 0, BINS - 1)
+    if q.shape[-1] == 1:
+        return np.asarray(q[..., 0], dtype=np.int64)
+    return np.asarray(q[..., 0] * BINS * BINS + q[..., 1] * BINS + q[..., 2], dtype=np.int64)
+
+
+def _residual(stack: FloatArray, valid: npt.NDArray[np.bool_]) -> FloatArray:
+    """Per sample, the 5 × 5 mean |W_t − W_{t±1}| to its nearer-agreeing valid neighbour."""
+    n = len(stack)
+    out = np.full(stack.shape[:3], np.inf, np.float32)
+    for t in range(n):
+        for s in (t - 1, t + 1):
+            if 0 <= s < n:
+                both = (valid[t] & valid[s]).astype(np.float32)
+                diff = np.abs(stack[t] - stack[s]).mean(axis=2) * both
+                num = cv2.boxFilter(diff, -1, (5, 5), normalize=False)
+                den = cv2.boxFilter(both, -1, (5, 5), normalize=False)
+                r = np.where(den > 0, num / np.maximum(den, 1), np.inf)
+                out[t] = np.minimum(out[t], r)
+    return np.where(valid, out, np.inf).astype(np.float32)
+
+
+class BackgroundModel:
+    """Timelines of a registered sequence with each sample's background likelihood."""
+
+    def __init__(
+        self,
+        frames: Sequence[npt.NDArray[Any]],
+        to_canvas: Sequence[npt.NDArray[np.float64]],
+        canvas: Canvas,
+        robust: Robust,
+        outliers: npt.NDArray[np.bool_],
+        *,
+        tile_px: int = 512,
+        budget_mb: float = 2048.0,
+    ) -> None:
+        self.frames = list(frames)
+        self.to_canvas = list(to_canvas)
+        self.canvas = canvas
+        channels = 1 if self.frames[0].ndim == 2 else self.frames[0].shape[2]
+        self.channels = channels
+        seen = robust.count > 0
+        hb = np.bincount(_bin(robust.median[seen & ~outliers]).ravel(), minlength=BINS**3).astype(
+            np.float64
+        )
+        hf = np.zeros(BINS**3)
+        tile = tile_size(len(self.frames), channels, budget_mb, tile_px)
+        for y0 in range(0, canvas.height, tile):
+            for x0 in range(0, canvas.width, tile):
+                h, w = min(tile, canvas.height - y0), min(tile, canvas.width - x0)
+                if not outliers[y0 : y0 + h, x0 : x0 + w].any():
+                    continue
+                stack, valid = self._stack(y0, y0 + h, x0, x0 + w)
+                r = _residual(stack, valid)
+                fg = (
+                    valid
+                    & (r > MOVING_GREY)
+                    & np.isfinite(r)
+                    & outliers[None, y0 : y0 + h, x0 : x0 + w]
+                )
+                if fg.any():
+                    hf += np.bincount(_bin(stack[fg]).ravel(), minlength=BINS**3)
+        hb /= max(hb.sum(), 1.0)
+        hf /= max(hf.sum(), 1.0)
+        self.p_app = ((hb + EPS) / (hb + hf + 2 * EPS)).astype(np.float32)
+        self.foreground_samples = int(hf.sum() > 0)
+        # The whole canvas's timelines at once when they fit half the budget (the usual case);
+        # otherwise every call warps its own window.
+        need_mb = len(self.frames) * canvas.height * canvas.width * (channels + 2) * 4 / 1024**2
+        self._all: tuple[FloatArray, npt.NDArray[np.bool_], FloatArray] | None = None
+        if need_mb <= budget_mb / 2:
+            stack, valid = self._stack(0, canvas.height, 0, canvas.width)
+            self._all = (stack, valid, self.likelihood(stack, valid))
+
+    def _stack(
+        self, y0: int, y1: int, x0: int, x1: int
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+        h, w = y1 - y0, x1 - x0
+        stack = np.zeros((len(self.frames), h, w, self.channels), np.float32)
+        valid = np.zeros((len(self.frames), h, w), bool)
+        for t, (frame, hom) in enumerate(zip(self.frames, self.to_canvas, strict=True)):
+            warped, ok = warp_into(frame, hom, x0, y0, w, h)
+            stack[t] = warped.reshape(h, w, self.channels)
+            valid[t] = ok
+        return stack, valid
+
+    def likelihood(self, stack: FloatArray, valid: npt.NDArray[np.bool_]) -> FloatArray:
+        r = _residual(stack, valid)
+        p_motion = np.exp(-np.square(np.where(np.isfinite(r), r, 1e3)) / (2 * SIGMA_R**2))
+        p_app = self.p_app[_bin(stack)]
+        return np.where(valid, p_app * p_motion, 0.0).astype(np.float32)
+
+    def __call__(
+        self, y0: int, y1: int, x0: int, x1: int
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
+        """Timeline patches of the canvas rectangle: samples, validity, background likelihood."""
+        if self._all is not None:
+            stack_all, valid_all, p_all = self._all
+            v = valid_all[:, y0:y1, x0:x1]
+            keep = v.any(axis=(1, 2))
+            return stack_all[keep, y0:y1, x0:x1], v[keep], p_all[keep, y0:y1, x0:x1]
+        m = 2  # the 5 × 5 residual needs two pixels around the patch
+        rows, cols = self.canvas.height, self.canvas.width
+        ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
+        stack, valid = self._stack(ya, yb, xa, xb)
+        p = self.likelihood(stack, valid)
+        sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
+        keep = valid[sl].any(axis=(1, 2))
+        return stack[sl][keep], valid[sl][keep], p[sl][keep]

@@ -1,0 +1,307 @@
+"""Criminisi–Pérez–Toyama exemplar inpainting, and timeline inpainting on top of it.
+
+**CPT** (Criminisi, Pérez, Toyama, IEEE TIP 2004). The target region Ω is filled from its
+border inward. The front pixel with the highest priority P(p) = C(p)·D(p) goes first:
+C(p) is the mean confidence over the patch Ψp (known pixels start at 1, target pixels at 0;
+a filled pixel takes the confidence of the patch it was filled in), D(p) = |∇I⊥(p)·n(p)| / α
+the strength of the isophote hitting the front (n the front's normal, ∇I averaged over the
+known pixels near p, α = 255). Its best exemplar is the source patch Ψq, entirely inside the
+original source region Φ and within ``radius`` of p, with the smallest SSD over the pixels Ψp
+already knows; Ψq's pixels are copied into Ψp's unknown ones.
+
+Speed: the SSD of every candidate at once is ``cv2.matchTemplate(TM_SQDIFF, mask=…)`` over
+the search window cropped to the radius; the map of valid source centres (patch fully in Φ)
+is computed once by an erosion; confidence means, data terms and the front are updated only
+in a small window around each filled patch. No Python loop visits pixels.
+
+**Timeline inpainting** (Korah & Rasmussen). For a mosaic, every canvas pixel also has a
+*timeline* — the registered frames that saw it. Stage 1 uses the same priority order, but
+each target patch is copied from the one timeline patch Ψp^t most likely to be background
+(the highest mean background likelihood over the patch's unknown pixels), and the filled
+pixels' confidence becomes that likelihood. A patch whose timeline patches all fall below
+``tau_back`` waits. When only waiting patches are left on the front, stage 2 — plain CPT on
+what remains, from the stage-1 result — finishes the job.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.errors import GiveUpError, InputError
+
+FloatArray = npt.NDArray[np.float32]
+BoolArray = npt.NDArray[np.bool_]
+ALPHA = 255.0
+DATA_EPS = 1e-3
+"""Added to D(p) so that on flat texture the order still follows confidence."""
+
+TimelinePatches = Callable[[int, int, int, int], tuple[FloatArray, BoolArray, FloatArray]]
+"""(y0, y1, x0, x1) → (N, h, w, C) samples, (N, h, w) validity, (N, h, w) background likelihood."""
+
+
+@dataclass
+class InpaintResult:
+    image: FloatArray
+    confidence: FloatArray
+    filled: BoolArray
+    """Pixels that were target and are now filled."""
+    steps: int
+    timeline_steps: int = 0
+    waiting: int = 0
+    """Stage 1 only: target pixels left for stage 2."""
+    stage1: FloatArray | None = None
+    """Stage 1 only: the image after stage 1, before stage 2 filled the waiting pixels."""
+
+
+class _Fill:
+    """Shared state of a fill: image, known pixels, confidence, and the priority maps."""
+
+    def __init__(
+        self,
+        image: npt.NDArray[Any],
+        target: BoolArray,
+        patch: int,
+        source: BoolArray | None,
+        confidence: FloatArray | None,
+    ) -> None:
+        if patch < 3 or patch % 2 == 0:
+            raise InputError(f"patch size must be odd and at least 3 (got {patch})")
+        if image.shape[:2] != target.shape:
+            raise InputError(f"image {image.shape[:2]} and mask {target.shape} differ in size")
+        self.img = image.astype(np.float32).copy()
+        if self.img.ndim == 2:
+            self.img = self.img[..., None]
+        self.h = patch // 2
+        self.patch = patch
+        self.known = ~target.astype(bool)
+        if source is not None:
+            self.known &= source
+        self.target = target.astype(bool).copy()
+        self.start_target = self.target.copy()
+        self.conf = (
+            confidence.astype(np.float32).copy()
+            if confidence is not None
+            else self.known.astype(np.float32)
+        )
+        self.conf[self.target] = 0.0
+        src = self.known.astype(np.uint8)
+        kernel = np.ones((patch, patch), np.uint8)
+        self.valid_source = (
+            cv2.erode(src, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        )
+        rows, cols = self.target.shape
+        self.priority = np.full((rows, cols), -1.0, np.float32)
+        self.waiting = np.zeros((rows, cols), bool)
+        self._update(0, rows, 0, cols)
+
+    # The priority maps, recomputed in a window (with a margin for the filters' support).
+    def _update(self, y0: int, y1: int, x0: int, x1: int) -> None:
+        """Recompute priorities of every pixel whose patch or front status a change in
+        (y0:y1, x0:x1) can affect: the rectangle grown by h + 1."""
+        rows, cols = self.target.shape
+        g = self.h + 1
+        y0, y1, x0, x1 = max(0, y0 - g), min(rows, y1 + g), max(0, x0 - g), min(cols, x1 + g)
+        m = self.h + 3
+        ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
+        known = self.known[ya:yb, xa:xb]
+        kf = known.astype(np.float32)
+        conf_mean = cv2.boxFilter(
+            self.conf[ya:yb, xa:xb],
+            -1,
+            (self.patch, self.patch),
+            normalize=True,
+            borderType=cv2.BORDER_CONSTANT,
+        )
+        gray = self.img[ya:yb, xa:xb].mean(axis=2)
+        gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+        good = (
+            cv2.erode(known.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        )  # gradient from known pixels only
+        gx, gy = np.where(good, gx, 0), np.where(good, gy, 0)
+        cnt = cv2.boxFilter(good.astype(np.float32), -1, (5, 5), normalize=False)
+        mgx = cv2.boxFilter(gx, -1, (5, 5), normalize=False) / np.maximum(cnt, 1)
+        mgy = cv2.boxFilter(gy, -1, (5, 5), normalize=False) / np.maximum(cnt, 1)
+        blur = cv2.GaussianBlur(kf, (5, 5), 1.0)
+        nx = cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3)
+        ny = cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3)
+        norm = np.maximum(np.hypot(nx, ny), 1e-6)
+        data = np.abs(-mgy * nx / norm + mgx * ny / norm) / (
+            4.0 * ALPHA
+        )  # isophote ⟂ gradient, Sobel gain 4
+        dil = cv2.dilate(known.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        front = self.target[ya:yb, xa:xb] & dil & ~self.waiting[ya:yb, xa:xb]
+        pri = np.where(front, conf_mean * (data + DATA_EPS), -1.0)
+        # write back only the inner window, whose filters saw their whole support
+        iy0, iy1 = y0 - ya, y0 - ya + (y1 - y0)
+        ix0, ix1 = x0 - xa, x0 - xa + (x1 - x0)
+        self.priority[y0:y1, x0:x1] = pri[iy0:iy1, ix0:ix1]
+
+    def next_front(self) -> tuple[int, int] | None:
+        idx = int(np.argmax(self.priority))
+        if self.priority.flat[idx] < 0:
+            return None
+        return divmod(idx, self.priority.shape[1])
+
+    def patch_bounds(self, py: int, px: int) -> tuple[int, int, int, int]:
+        rows, cols = self.target.shape
+        return (
+            max(0, py - self.h),
+            min(rows, py + self.h + 1),
+            max(0, px - self.h),
+            min(cols, px + self.h + 1),
+        )
+
+    def confidence_at(self, y0: int, y1: int, x0: int, x1: int) -> float:
+        return float(self.conf[y0:y1, x0:x1].mean())
+
+    def copy_in(
+        self, y0: int, y1: int, x0: int, x1: int, pixels: npt.NDArray[Any], conf: FloatArray | float
+    ) -> None:
+        holes = self.target[y0:y1, x0:x1].copy()
+        self.img[y0:y1, x0:x1][holes] = pixels[holes]
+        c = conf if np.isscalar(conf) else np.asarray(conf)[holes]
+        self.conf[y0:y1, x0:x1][holes] = c
+        self.known[y0:y1, x0:x1] |= holes
+        self.target[y0:y1, x0:x1] &= ~holes
+        self.waiting[y0:y1, x0:x1] &= ~holes
+        self._update(y0, y1, x0, x1)
+
+    def wait(self, y0: int, y1: int, x0: int, x1: int, py: int, px: int) -> None:
+        self.waiting[py, px] = True
+        self.priority[py, px] = -1.0
+
+    def release_waiting(self) -> None:
+        self.waiting[:] = False
+        rows, cols = self.target.shape
+        self._update(0, rows, 0, cols)
+
+
+def _best_exemplar(
+    st: _Fill, y0: int, y1: int, x0: int, x1: int, py: int, px: int, radius: int
+) -> tuple[int, int] | None:
+    """Centre of the best source patch for the target patch (y0:y1, x0:x1) around (py, px)."""
+    rows, cols = st.target.shape
+    template = st.img[y0:y1, x0:x1]
+    tmask = np.repeat(st.known[y0:y1, x0:x1, None].astype(np.float32), template.shape[2], axis=2)
+    th, tw = y1 - y0, x1 - x0
+    for r in (radius, max(rows, cols)):
+        wy0, wy1 = max(0, py - r - st.h), min(rows, py + r + st.h + 1)
+        wx0, wx1 = max(0, px - r - st.h), min(cols, px + r + st.h + 1)
+        window = st.img[wy0:wy1, wx0:wx1]
+        if window.shape[0] < th or window.shape[1] < tw:
+            continue
+        ssd = cv2.matchTemplate(window, template, cv2.TM_SQDIFF, mask=tmask)
+        # template top-left (i, j) in the window ↔ source centre (wy0 + i + py − y0, wx0 + j + px − x0)
+        cy = wy0 + np.arange(ssd.shape[0])[:, None] + (py - y0)
+        cx = wx0 + np.arange(ssd.shape[1])[None, :] + (px - x0)
+        inside = (cy < rows) & (cx < cols)
+        ok = inside & st.valid_source[np.minimum(cy, rows - 1), np.minimum(cx, cols - 1)]
+        ok &= (cy - py) ** 2 + (cx - px) ** 2 <= r * r
+        ssd = np.where(ok & np.isfinite(ssd), ssd, np.inf)
+        best = int(np.argmin(ssd))
+        if np.isfinite(ssd.flat[best]):
+            i, j = divmod(best, ssd.shape[1])
+            return int(cy[i, 0]), int(cx[0, j])
+    return None
+
+
+def _run_cpt(
+    st: _Fill, radius: int, progress: Callable[[int, int], None] | None, total: int
+) -> int:
+    steps = 0
+    while True:
+        p = st.next_front()
+        if p is None:
+            if st.target.any():
+                raise GiveUpError(
+                    f"{int(st.target.sum())} target pixels cannot be reached from any known pixel"
+                )
+            return steps
+        py, px = p
+        y0, y1, x0, x1 = st.patch_bounds(py, px)
+        q = _best_exemplar(st, y0, y1, x0, x1, py, px, radius)
+        if q is None:
+            raise GiveUpError(
+                "no source patch lies fully in the known region: the hole is too large for the patch size"
+            )
+        qy, qx = q
+        src = st.img[qy - (py - y0) : qy + (y1 - py), qx - (px - x0) : qx + (x1 - px)]
+        st.copy_in(y0, y1, x0, x1, src, st.confidence_at(y0, y1, x0, x1))
+        steps += 1
+        if progress is not None and steps % 25 == 0:
+            progress(total - int(st.target.sum()), total)
+
+
+def cpt_inpaint(
+    image: npt.NDArray[Any],
+    target: BoolArray,
+    *,
+    patch: int = 11,
+    radius: int = 150,
+    source: BoolArray | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> InpaintResult:
+    """Fill ``target`` in ``image`` by CPT exemplar inpainting (see the module docstring).
+
+    ``source`` (optional) restricts where exemplars come from, e.g. to canvas pixels that a
+    frame saw.
+    """
+    st = _Fill(image, target, patch, source, None)
+    total = int(st.target.sum())
+    steps = _run_cpt(st, radius, progress, total)
+    return InpaintResult(st.img, st.conf, st.start_target, steps)
+
+
+def timeline_inpaint(
+    image: npt.NDArray[Any],
+    target: BoolArray,
+    timeline: TimelinePatches,
+    *,
+    tau_back: float = 0.5,
+    patch: int = 11,
+    radius: int = 150,
+    source: BoolArray | None = None,
+    stage2: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> InpaintResult:
+    """Stage 1 from the timelines, then (``stage2``) plain CPT on what is left."""
+    st = _Fill(image, target, patch, source, None)
+    total = int(st.target.sum())
+    t_steps = 0
+    while True:
+        p = st.next_front()
+        if p is None:
+            break
+        py, px = p
+        y0, y1, x0, x1 = st.patch_bounds(py, px)
+        samples, valid, p_back = timeline(y0, y1, x0, x1)
+        holes = st.target[y0:y1, x0:x1]
+        if len(samples) == 0 or not holes.any():
+            st.wait(y0, y1, x0, x1, py, px)
+            continue
+        covers = np.all(
+            valid | ~holes[None], axis=(1, 2)
+        )  # the frame saw every hole pixel of the patch
+        score = np.where(covers, (p_back * holes[None]).sum(axis=(1, 2)) / holes.sum(), -1.0)
+        best = int(np.argmax(score))
+        if score[best] < tau_back:
+            st.wait(y0, y1, x0, x1, py, px)
+            continue
+        st.copy_in(y0, y1, x0, x1, samples[best], p_back[best])
+        t_steps += 1
+        if progress is not None and t_steps % 25 == 0:
+            progress(total - int(st.target.sum()), total)
+    waiting = int(st.target.sum())
+    stage1 = st.img.copy()
+    steps = 0
+    if stage2 and waiting:
+        st.release_waiting()
+        steps = _run_cpt(st, radius, progress, total)
+    return InpaintResult(st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1)

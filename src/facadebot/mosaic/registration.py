@@ -1,0 +1,410 @@
+"""Frame-to-frame homographies of the dominant plane, chained to a reference frame.
+
+For each consecutive pair (t, t+1) we estimate H with H·x_t ≈ x_{t+1} (pixel coordinates,
+0-based, OpenCV convention):
+
+1. **KLT** (video-rate frames): ``goodFeaturesToTrack`` corners tracked by pyramidal
+   Lucas–Kanade forward and backward; tracks whose round trip misses by more than
+   :data:`FB_MAX_PX` are dropped.
+2. **SIFT** (frames metres apart, where tracking fails): descriptors matched with Lowe's
+   ratio test. ``method="auto"`` tries KLT and falls back to SIFT when KLT fails; the result
+   says which was used.
+3. **Robust fit**: ``cv2.findHomography`` with USAC MAGSAC. A fit is refused — and the next
+   method tried, or :class:`RegistrationError` raised — with fewer than :data:`MIN_INLIERS`
+   inliers, an inlier ratio below :data:`MIN_INLIER_RATIO`, or a degenerate or wildly
+   scaled H (see :func:`homography_problem`).
+4. **Direct refinement** (optional): ``cv2.findTransformECCWithMask`` (MOTION_HOMOGRAPHY)
+   started from the feature homography, with the pixels that disagree after it (the worst
+   :data:`OCCLUDER_QUANTILE`, where occluders move differently) masked out. The refined H
+   is kept only where it lowers the robust photometric error (median absolute difference
+   over the unmasked overlap); both errors are reported.
+
+The reference frame is ref = ⌈N/2⌉ (1-based, as in the paper), index ⌈N/2⌉ − 1 here; frames
+before it are chained forward (H_{t→ref} = H_{ref−1→ref} ⋯ H_{t→t+1}), frames after it
+through the inverses.
+
+5. **Direct to the reference** (where the frames overlap it): chaining accumulates each
+   pair's error (a few pixels after eight pairs). With the chained H as the initial guess,
+   the reference's corners are tracked straight into frame t (Lucas–Kanade from the predicted
+   positions, forward–backward checked) and H_{t→ref} is fitted again. The direct estimate
+   replaces the chained one when it has enough inliers and its reprojection residual is not
+   worse; the result records which was kept (``direct``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.errors import InputError
+
+FloatArray = npt.NDArray[np.float64]
+Image = npt.NDArray[Any]
+
+FB_MAX_PX = 1.0
+MIN_INLIERS = 12
+MIN_INLIER_RATIO = 0.25
+RANSAC_PX = 3.0
+OCCLUDER_QUANTILE = 0.2
+MAX_SCALE = 6.0
+"""|det| of the affine part of H outside [1/MAX_SCALE², MAX_SCALE²] is a wild scale."""
+
+
+class RegistrationError(InputError):
+    """Two frames could not be registered (too little overlap or texture, or a bad fit)."""
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """H maps pixels of frame ``i`` to frame ``j`` (j = i + 1)."""
+
+    i: int
+    j: int
+    homography: FloatArray
+    method: str
+    matches: int
+    inliers: int
+    residual_px: float
+    """Median reprojection error of the inliers."""
+    ecc: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "i": self.i,
+            "j": self.j,
+            "method": self.method,
+            "matches": self.matches,
+            "inliers": self.inliers,
+            "residual_px": round(self.residual_px, 4),
+            "ecc": self.ecc,
+            "homography": np.round(self.homography, 10).tolist(),
+        }
+
+
+@dataclass(frozen=True)
+class Registration:
+    reference: int
+    """0-based index of the reference frame."""
+    to_reference: list[FloatArray]
+    """H_{t→ref} for every frame t."""
+    pairs: list[PairResult]
+    direct: list[bool] = field(default_factory=list)
+    """Per frame: whether H_{t→ref} was re-fitted straight against the reference."""
+
+
+def gray(image: Image) -> Image:
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def homography_problem(h: FloatArray, shape: tuple[int, ...]) -> str | None:
+    """Why ``h`` cannot be a frame-to-frame motion of the facade, or ``None``."""
+    if not np.all(np.isfinite(h)) or abs(h[2, 2]) < 1e-12:
+        return "not finite"
+    h = h / h[2, 2]
+    det = float(np.linalg.det(h[:2, :2]))
+    if not (1.0 / MAX_SCALE**2 < det < MAX_SCALE**2):
+        return f"scale out of range (|A| = {det:.3g})"
+    rows, cols = shape[:2]
+    corners = np.array([[0, 0], [cols, 0], [cols, rows], [0, rows]], dtype=np.float64).reshape(
+        -1, 1, 2
+    )
+    warped = cv2.perspectiveTransform(corners, h).reshape(-1, 2)
+    w = np.hstack([corners.reshape(-1, 2), np.ones((4, 1))]) @ h[2]
+    if np.any(w <= 0):
+        return "the frame's corners go behind the camera"
+    edges = np.roll(warped, -1, axis=0) - warped
+    cross = (
+        edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1]
+        - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+    )
+    if not (np.all(cross > 0) or np.all(cross < 0)):
+        return "the warped frame is not convex (a fold)"
+    return None
+
+
+def _fit(
+    src: FloatArray, dst: FloatArray, shape: tuple[int, ...]
+) -> tuple[FloatArray, int, float] | str:
+    if len(src) < MIN_INLIERS:
+        return f"{len(src)} matches, fewer than {MIN_INLIERS}"
+    h, mask = cv2.findHomography(
+        src, dst, cv2.USAC_MAGSAC, RANSAC_PX, maxIters=5000, confidence=0.999
+    )
+    if h is None or mask is None:
+        return "no homography fits the matches"
+    inl = mask.ravel().astype(bool)
+    n = int(inl.sum())
+    if n < MIN_INLIERS or n < MIN_INLIER_RATIO * len(src):
+        return f"{n} inliers of {len(src)} matches"
+    problem = homography_problem(h, shape)
+    if problem:
+        return problem
+    proj = cv2.perspectiveTransform(src[inl].reshape(-1, 1, 2), h).reshape(-1, 2)
+    residual = float(np.median(np.hypot(*(proj - dst[inl]).T)))
+    return h / h[2, 2], n, residual
+
+
+def klt_matches(a: Image, b: Image) -> tuple[FloatArray, FloatArray]:
+    """Corners of ``a`` tracked into ``b`` with a forward–backward check."""
+    if a.shape != b.shape:  # tracking needs frames of one size; descriptors do not
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    pts = cv2.goodFeaturesToTrack(
+        a, maxCorners=1500, qualityLevel=0.005, minDistance=6, blockSize=7
+    )
+    if pts is None:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    params: dict[str, Any] = {
+        "winSize": (21, 21),
+        "maxLevel": 4,
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
+    }
+    fwd, st1, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None, **params)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, fwd, None, **params)
+    ok = (
+        (st1.ravel() == 1)
+        & (st2.ravel() == 1)
+        & (np.hypot(*(back - pts).reshape(-1, 2).T) < FB_MAX_PX)
+    )
+    return pts.reshape(-1, 2)[ok].astype(np.float64), fwd.reshape(-1, 2)[ok].astype(np.float64)
+
+
+_SIFT: Any = None
+
+
+def sift_matches(a: Image, b: Image) -> tuple[FloatArray, FloatArray]:
+    """SIFT keypoints of ``a`` and ``b`` matched with Lowe's ratio test (0.75)."""
+    global _SIFT
+    if _SIFT is None:
+        _SIFT = cv2.SIFT_create(nfeatures=0)  # type: ignore[attr-defined]
+    ka, da = _SIFT.detectAndCompute(a, None)
+    kb, db = _SIFT.detectAndCompute(b, None)
+    if da is None or db is None or len(ka) < 2 or len(kb) < 2:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m for m, n in (p for p in pairs if len(p) == 2) if m.distance < 0.75 * n.distance]
+    src = np.array([ka[m.queryIdx].pt for m in good], dtype=np.float64).reshape(-1, 2)
+    dst = np.array([kb[m.trainIdx].pt for m in good], dtype=np.float64).reshape(-1, 2)
+    return src, dst
+
+
+def match_pair(a: Image, b: Image, *, method: str = "auto", i: int = 0, j: int = 1) -> PairResult:
+    """The homography from frame ``a`` to frame ``b`` (see the module docstring)."""
+    ga, gb = gray(a), gray(b)
+    methods = {"auto": ["klt", "sift"], "klt": ["klt"], "sift": ["sift"]}.get(method)
+    if methods is None:
+        raise InputError(f"unknown registration method {method!r} (auto, klt or sift)")
+    reasons = []
+    for name in methods:
+        src, dst = klt_matches(ga, gb) if name == "klt" else sift_matches(ga, gb)
+        fit = _fit(src, dst, ga.shape)
+        if isinstance(fit, str):
+            reasons.append(f"{name}: {fit}")
+            continue
+        h, inliers, residual = fit
+        return PairResult(i, j, h, name, len(src), inliers, residual)
+    raise RegistrationError(f"frames {i} and {j} could not be registered ({'; '.join(reasons)})")
+
+
+def photometric_error(a: Image, b: Image, h: FloatArray, mask: Image | None = None) -> float:
+    """Median |a − b∘H| over the overlap (and ``mask``), grey levels."""
+    ga, gb = gray(a).astype(np.float32), gray(b).astype(np.float32)
+    rows, cols = ga.shape
+    warped = cv2.warpPerspective(gb, h, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    valid = (
+        cv2.warpPerspective(
+            np.ones_like(gb), h, (cols, rows), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+        )
+        > 0
+    )
+    if mask is not None:
+        valid &= mask > 0
+    if not np.any(valid):
+        return math.inf
+    return float(np.median(np.abs(ga - warped)[valid]))
+
+
+def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
+    """Direct refinement of ``pair`` by masked ECC; kept only where it lowers the error."""
+    ga, gb = gray(a).astype(np.float32), gray(b).astype(np.float32)
+    rows, cols = ga.shape
+    h = pair.homography
+    warped = cv2.warpPerspective(gb, h, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    valid = (
+        cv2.warpPerspective(
+            np.ones_like(gb), h, (cols, rows), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+        )
+        > 0
+    )
+    diff = np.abs(ga - warped)
+    if valid.sum() < 100:
+        return pair
+    cut = float(np.quantile(diff[valid], 1.0 - OCCLUDER_QUANTILE))
+    mask = (valid & (diff <= cut)).astype(np.uint8)
+    before = photometric_error(a, b, h, mask)
+    warp = h.astype(np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-6)
+    try:
+        rho, refined = cv2.findTransformECCWithMask(
+            ga, gb, mask, np.ones_like(mask), warp, cv2.MOTION_HOMOGRAPHY, criteria, 5
+        )
+    except cv2.error as err:
+        return _with_ecc(
+            pair,
+            {
+                "used": False,
+                "reason": f"ECC did not converge ({str(err).splitlines()[-1][:80]})",
+                "error_before": round(before, 4),
+            },
+        )
+    refined = refined.astype(np.float64)
+    refined /= refined[2, 2]
+    if homography_problem(refined, ga.shape):
+        return _with_ecc(
+            pair,
+            {"used": False, "reason": "ECC result degenerate", "error_before": round(before, 4)},
+        )
+    after = photometric_error(a, b, refined, mask)
+    info = {
+        "used": after < before,
+        "rho": round(float(rho), 5),
+        "error_before": round(before, 4),
+        "error_after": round(after, 4),
+    }
+    if after < before:
+        return PairResult(
+            pair.i, pair.j, refined, pair.method, pair.matches, pair.inliers, pair.residual_px, info
+        )
+    return _with_ecc(pair, info)
+
+
+def _with_ecc(pair: PairResult, info: dict[str, Any]) -> PairResult:
+    return PairResult(
+        pair.i,
+        pair.j,
+        pair.homography,
+        pair.method,
+        pair.matches,
+        pair.inliers,
+        pair.residual_px,
+        info,
+    )
+
+
+def reference_index(n_frames: int) -> int:
+    """0-based index of the paper's reference frame ⌈N/2⌉ (1-based)."""
+    return max(0, math.ceil(n_frames / 2) - 1)
+
+
+def register(
+    frames: list[Image], *, method: str = "auto", ecc: bool = True, direct_to_reference: bool = True
+) -> Registration:
+    """Register consecutive frames and chain every frame to the reference."""
+    if len(frames) < 2:
+        raise InputError(f"registration needs at least 2 frames (got {len(frames)})")
+    pairs = []
+    for t in range(len(frames) - 1):
+        pair = match_pair(frames[t], frames[t + 1], method=method, i=t, j=t + 1)
+        if ecc:
+            pair = refine_ecc(pair, frames[t], frames[t + 1])
+        pairs.append(pair)
+    ref = reference_index(len(frames))
+    to_ref: list[FloatArray] = [np.eye(3) for _ in frames]
+    for t in range(ref - 1, -1, -1):
+        to_ref[t] = to_ref[t + 1] @ pairs[t].homography
+    for t in range(ref + 1, len(frames)):
+        to_ref[t] = to_ref[t - 1] @ np.linalg.inv(pairs[t - 1].homography)
+    to_ref = [h / h[2, 2] for h in to_ref]
+    direct: list[bool] = [False] * len(frames)
+    if direct_to_reference:
+        for t in range(len(frames)):
+            if t == ref:
+                continue
+            better = _direct_to_reference(frames[ref], frames[t], to_ref[t])
+            if better is not None:
+                to_ref[t], direct[t] = better, True
+    return Registration(ref, to_ref, pairs, direct)
+
+
+def _direct_to_reference(ref_img: Image, frame: Image, chained: FloatArray) -> FloatArray | None:
+    """H_{t→ref} fitted from reference corners tracked into ``frame`` from the chained guess."""
+    a, b = gray(ref_img), gray(frame)
+    if a.shape != b.shape:
+        return None
+    pts = cv2.goodFeaturesToTrack(
+        a, maxCorners=1500, qualityLevel=0.005, minDistance=6, blockSize=7
+    )
+    if pts is None:
+        return None
+    guess = cv2.perspectiveTransform(pts.astype(np.float64), np.linalg.inv(chained)).astype(
+        np.float32
+    )
+    params: dict[str, Any] = {
+        "winSize": (21, 21),
+        "maxLevel": 2,
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.01),
+    }
+    fwd, st1, _ = cv2.calcOpticalFlowPyrLK(
+        a, b, pts, guess.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params
+    )
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(
+        b, a, fwd, pts.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params
+    )
+    rows, cols = b.shape
+    inside = (
+        (fwd[:, 0, 0] >= 0) & (fwd[:, 0, 0] < cols) & (fwd[:, 0, 1] >= 0) & (fwd[:, 0, 1] < rows)
+    )
+    ok = (
+        (st1.ravel() == 1)
+        & (st2.ravel() == 1)
+        & inside
+        & (np.hypot(*(back - pts).reshape(-1, 2).T) < FB_MAX_PX)
+    )
+    src = fwd.reshape(-1, 2)[ok].astype(np.float64)  # frame t
+    dst = pts.reshape(-1, 2)[ok].astype(np.float64)  # reference
+    fit = _fit(src, dst, b.shape)
+    if isinstance(fit, str):
+        return None
+    h, _inliers, residual = fit
+    chained_res = float(
+        np.median(
+            np.hypot(
+                *(cv2.perspectiveTransform(src.reshape(-1, 1, 2), chained).reshape(-1, 2) - dst).T
+            )
+        )
+    )
+    return h if residual <= chained_res else None
+
+
+def grid_error(
+    h_est: FloatArray,
+    h_true: FloatArray,
+    shape: tuple[int, ...],
+    target_shape: tuple[int, ...],
+    n: int = 20,
+) -> float:
+    """Median distance over an n × n grid of the source image whose true image lands in the target."""
+    rows, cols = shape[:2]
+    gx, gy = np.meshgrid(np.linspace(0, cols - 1, n), np.linspace(0, rows - 1, n))
+    pts = np.column_stack([gx.ravel(), gy.ravel()]).reshape(-1, 1, 2)
+    a = cv2.perspectiveTransform(pts, h_est).reshape(-1, 2)
+    b = cv2.perspectiveTransform(pts, h_true).reshape(-1, 2)
+    inside = (
+        (b[:, 0] >= 0) & (b[:, 0] < target_shape[1]) & (b[:, 1] >= 0) & (b[:, 1] < target_shape[0])
+    )
+    return float(np.median(np.hypot(*(a - b)[inside].T))) if np.any(inside) else math.inf
+
+
+def corner_error(h_est: FloatArray, h_true: FloatArray, shape: tuple[int, ...]) -> float:
+    """Mean distance between the image corners mapped by the estimate and by the truth."""
+    rows, cols = shape[:2]
+    corners = np.array(
+        [[0, 0], [cols - 1, 0], [cols - 1, rows - 1], [0, rows - 1]], np.float64
+    ).reshape(-1, 1, 2)
+    a = cv2.perspectiveTransform(corners, h_est).reshape(-1, 2)
+    b = cv2.perspectiveTransform(corners, h_true).reshape(-1, 2)
+    return float(np.mean(np.hypot(*(a - b).T)))

@@ -1,0 +1,302 @@
+"""Rendering a camera moving along a textured facade, with occluders at other depths.
+
+The world: the wall is the plane z = ``wall_depth_m`` (x right, y up, z away from the camera's
+start), textured by a real facade photo or a procedural one at ``metres_per_px``. Occluders
+are textured cut-outs on their own planes z = depth: a *near tree* (large parallax, so it
+covers each wall point briefly), a *far tree* close to the wall (little parallax, so it hides
+the same wall area in most frames — the case the temporal median cannot fix), a *sign*, and
+optionally a *walking person*. A pinhole camera (horizontal FOV, width × height) translates
+along x and pans slightly about the vertical axis; frame t sees
+
+    x_img ≅ K Rₜᵀ M (texture column, row, 1)ᵀ,  M = [[s, 0, X₀ − cₓ], [0, −s, Y₁ − c_y], [0, 0, d − c_z]]
+
+for a plane at depth d with texture scale s, so every plane maps to the image by an exact
+homography and the wall's frame-to-reference homographies are known. Frames get Gaussian
+noise, a per-frame exposure gain and optional radial distortion (k₁). Everything is seeded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.errors import InputError
+
+FloatArray = npt.NDArray[np.float64]
+Image = npt.NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    width: int = 360
+    height: int = 240
+    n_frames: int = 17
+    fov_h_deg: float = 60.0
+    wall_depth_m: float = 15.0
+    travel_m: float = 8.0
+    """Total camera translation along the wall."""
+    pan_deg: float = 4.0
+    """The camera pans from −pan_deg/2 to +pan_deg/2 over the sequence."""
+    metres_per_px: float | None = None
+    """Texture scale; default: the wall texture's width spans the view at the middle frame × 1.6."""
+    noise_sigma: float = 2.0
+    exposure_jitter: float = 0.04
+    distortion_k1: float = 0.0
+    person: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_frames < 2:
+            raise InputError(f"a sequence needs at least 2 frames (got {self.n_frames})")
+        if not (16 <= self.width <= 8192 and 16 <= self.height <= 8192):
+            raise InputError(f"frame size {self.width} × {self.height} is out of range")
+        if not 1.0 < self.fov_h_deg < 170.0:
+            raise InputError(f"fov_h_deg must be in (1, 170) (got {self.fov_h_deg})")
+
+
+@dataclass
+class Sequence:
+    frames: list[Image]
+    occluder_masks: list[npt.NDArray[np.bool_]]
+    """Per frame: True where an occluder covers the wall."""
+    clean_reference: Image
+    """The wall alone, as the reference frame sees it (no noise, no occluders)."""
+    to_reference: list[FloatArray]
+    """True wall homographies, frame pixels → reference-frame pixels."""
+    reference: int
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def procedural_facade(width_px: int, height_px: int, rng: np.random.Generator) -> Image:
+    """A brick facade with a regular grid of windows and some stucco bands (BGR)."""
+    img = np.zeros((height_px, width_px, 3), np.uint8)
+    base = np.array([60, 80, 150], float) + rng.uniform(-15, 15, 3)
+    img[:] = base.astype(np.uint8)
+    brick_h, brick_w = 9, 24
+    for r in range(0, height_px, brick_h):
+        shift = (r // brick_h % 2) * brick_w // 2
+        for c in range(-shift, width_px, brick_w):
+            tone = np.clip(base + rng.normal(0, 14, 3), 0, 255)
+            cv2.rectangle(
+                img, (c + 1, r + 1), (c + brick_w - 2, r + brick_h - 2), tone.tolist(), -1
+            )
+    for y in range(height_px // 6, height_px, height_px // 3):
+        cv2.rectangle(img, (0, y), (width_px, y + 6), (200, 205, 210), -1)
+    win_w, win_h = width_px // 14, height_px // 6
+    for row in range(3):
+        for col in range(7):
+            x = col * width_px // 7 + width_px // 28
+            y = row * height_px // 3 + height_px // 12
+            cv2.rectangle(img, (x - 3, y - 3), (x + win_w + 3, y + win_h + 3), (225, 225, 225), -1)
+            glass = (110 + rng.integers(-20, 20), 90 + rng.integers(-20, 20), 60)
+            cv2.rectangle(img, (x, y), (x + win_w, y + win_h), tuple(int(v) for v in glass), -1)
+            cv2.line(img, (x + win_w // 2, y), (x + win_w // 2, y + win_h), (225, 225, 225), 2)
+    return img
+
+
+def _tree(rng: np.random.Generator, size: int) -> tuple[Image, npt.NDArray[np.float32]]:
+    tex = np.zeros((size, size, 3), np.uint8)
+    alpha = np.zeros((size, size), np.float32)
+    cv2.rectangle(
+        alpha, (size // 2 - size // 18, size // 2), (size // 2 + size // 18, size - 1), 1.0, -1
+    )
+    tex[alpha > 0] = (30, 50, 70)
+    crown = np.zeros((size, size), np.float32)
+    for _ in range(14):
+        cx, cy = rng.integers(size // 4, 3 * size // 4), rng.integers(size // 8, size // 2)
+        cv2.circle(crown, (int(cx), int(cy)), int(rng.integers(size // 8, size // 4)), 1.0, -1)
+    leaves = rng.integers(0, 255, (size, size)).astype(np.uint8)
+    leaves = cv2.GaussianBlur(leaves, (5, 5), 1.5)
+    green = np.stack([20 + leaves // 6, 80 + leaves // 3, 30 + leaves // 8], axis=2).astype(
+        np.uint8
+    )
+    tex[crown > 0] = green[crown > 0]
+    return tex, np.maximum(alpha, crown)
+
+
+def _sign(rng: np.random.Generator, size: int) -> tuple[Image, npt.NDArray[np.float32]]:
+    tex = np.zeros((size, size, 3), np.uint8)
+    alpha = np.zeros((size, size), np.float32)
+    cv2.rectangle(alpha, (size // 2 - 3, size // 2), (size // 2 + 3, size - 1), 1.0, -1)
+    tex[alpha > 0] = (90, 90, 90)
+    cv2.rectangle(alpha, (size // 8, size // 6), (7 * size // 8, size // 2), 1.0, -1)
+    cv2.rectangle(tex, (size // 8, size // 6), (7 * size // 8, size // 2), (40, 140, 230), -1)
+    for k in range(3):
+        y = size // 6 + (k + 1) * size // 12
+        cv2.line(tex, (size // 5, y), (4 * size // 5, y), (250, 250, 250), 3)
+    return tex, alpha
+
+
+def _person(size: int) -> tuple[Image, npt.NDArray[np.float32]]:
+    tex = np.zeros((size, size, 3), np.uint8)
+    alpha = np.zeros((size, size), np.float32)
+    cv2.circle(alpha, (size // 2, size // 8), size // 12, 1.0, -1)
+    cv2.rectangle(
+        alpha, (size // 2 - size // 9, size // 5), (size // 2 + size // 9, size - 1), 1.0, -1
+    )
+    tex[alpha > 0] = (60, 40, 140)
+    return tex, alpha
+
+
+def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequence:
+    """Render the sequence (see the module docstring)."""
+    rng = np.random.default_rng(spec.seed)
+    wall = texture if texture is not None else procedural_facade(1024, 640, rng)
+    f = (spec.width / 2) / math.tan(math.radians(spec.fov_h_deg) / 2)
+    k = np.array([[f, 0, spec.width / 2], [0, f, spec.height / 2], [0, 0, 1.0]])
+    d = spec.wall_depth_m
+    view_width_m = 2 * d * math.tan(math.radians(spec.fov_h_deg) / 2)
+    s = spec.metres_per_px or (view_width_m + spec.travel_m) * 1.15 / wall.shape[1]
+    wall_w, wall_h = wall.shape[1] * s, wall.shape[0] * s
+    x0, y1 = -wall_w / 2, wall_h / 2
+    cams = np.linspace(-spec.travel_m / 2, spec.travel_m / 2, spec.n_frames)
+    pans = np.radians(np.linspace(-spec.pan_deg / 2, spec.pan_deg / 2, spec.n_frames))
+    # Occluders on their own planes: centre x, bottom y and height in metres (camera at y = 0).
+    occluders: list[dict[str, Any]] = [
+        {
+            "name": "far tree",
+            "img": _tree(rng, 256),
+            "x": 1.5,
+            "bottom": -4.5,
+            "height": 5.5,
+            "depth": 0.6 * d,
+        },
+        {
+            "name": "sign",
+            "img": _sign(rng, 128),
+            "x": -3.0,
+            "bottom": -2.0,
+            "height": 2.4,
+            "depth": 0.55 * d,
+        },
+        {
+            "name": "near tree",
+            "img": _tree(rng, 256),
+            "x": -1.0,
+            "bottom": -2.2,
+            "height": 2.6,
+            "depth": 0.27 * d,
+        },
+    ]
+    if spec.person:
+        occluders.append(
+            {
+                "name": "person",
+                "img": _person(128),
+                "x": -3.0,
+                "bottom": -1.7,
+                "height": 1.8,
+                "depth": 0.6 * d,
+                "walk_mps": 0.25,
+            }
+        )
+    frames, masks, homs = [], [], []
+    ref = max(0, math.ceil(spec.n_frames / 2) - 1)
+
+    def plane_h(
+        cx: float, pan: float, scale: float, left: float, top: float, depth: float
+    ) -> FloatArray:
+        r = np.array(
+            [[math.cos(pan), 0, math.sin(pan)], [0, 1, 0], [-math.sin(pan), 0, math.cos(pan)]]
+        )
+        m = np.array([[scale, 0, left - cx], [0, -scale, top], [0, 0, depth]])
+        flip = np.diag([1.0, -1.0, 1.0])  # image y grows downwards
+        h = k @ flip @ r.T @ m
+        return np.asarray(h / h[2, 2], dtype=float)
+
+    wall_h_of = [plane_h(c, p, s, x0, y1, d) for c, p in zip(cams, pans, strict=True)]
+    for t, (cx, pan) in enumerate(zip(cams, pans, strict=True)):
+        frame = cv2.warpPerspective(
+            wall,
+            wall_h_of[t],
+            (spec.width, spec.height),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REFLECT,
+        ).astype(np.float32)
+        mask = np.zeros((spec.height, spec.width), np.float32)
+        for occ in sorted(occluders, key=lambda o: -o["depth"]):
+            tex, alpha = occ["img"]
+            scale = occ["height"] / tex.shape[0]
+            x_centre = occ["x"] + occ.get("walk_mps", 0.0) * t
+            left = x_centre - tex.shape[1] * scale / 2
+            hom = plane_h(cx, pan, scale, left, occ["bottom"] + occ["height"], occ["depth"])
+            col = cv2.warpPerspective(
+                tex, hom, (spec.width, spec.height), flags=cv2.INTER_LINEAR
+            ).astype(np.float32)
+            a = cv2.warpPerspective(alpha, hom, (spec.width, spec.height), flags=cv2.INTER_LINEAR)[
+                ..., None
+            ]
+            frame = a * col + (1 - a) * frame
+            mask = np.maximum(mask, a[..., 0])
+        gain = 1.0 + rng.uniform(-spec.exposure_jitter, spec.exposure_jitter)
+        frame = frame * gain + rng.normal(0, spec.noise_sigma, frame.shape)
+        img = np.clip(frame, 0, 255).astype(np.uint8)
+        if spec.distortion_k1:
+            img = _distort(img, k, spec.distortion_k1)
+        frames.append(img)
+        masks.append(mask > 0.5)
+        homs.append(wall_h_of[ref] @ np.linalg.inv(wall_h_of[t]))
+    clean = cv2.warpPerspective(
+        wall,
+        wall_h_of[ref],
+        (spec.width, spec.height),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REFLECT,
+    )
+    meta = {
+        "spec": asdict(spec),
+        "intrinsics": k.tolist(),
+        "metres_per_px": s,
+        "reference": ref,
+        "poses": [
+            {"x_m": float(c), "pan_deg": float(math.degrees(p))}
+            for c, p in zip(cams, pans, strict=True)
+        ],
+        "occluders": [{"name": o["name"], "depth_m": o["depth"]} for o in occluders],
+    }
+    return Sequence(frames, masks, clean, [h / h[2, 2] for h in homs], ref, meta)
+
+
+def _distort(img: Image, k: FloatArray, k1: float) -> Image:
+    h, w = img.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    xn, yn = (xs - k[0, 2]) / k[0, 0], (ys - k[1, 2]) / k[1, 1]
+    r2 = xn * xn + yn * yn
+    map_x = (xn * (1 + k1 * r2)) * k[0, 0] + k[0, 2]
+    map_y = (yn * (1 + k1 * r2)) * k[1, 1] + k[1, 2]
+    return np.asarray(
+        cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
+        dtype=np.uint8,
+    )
+
+
+def write_sequence(seq: Sequence, out: Path) -> None:
+    """frames/frame_XXX.png, masks/mask_XXX.png, clean_reference.png and frames.json."""
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    (out / "masks").mkdir(parents=True, exist_ok=True)
+    entries = []
+    for t, (frame, mask, hom) in enumerate(
+        zip(seq.frames, seq.occluder_masks, seq.to_reference, strict=True)
+    ):
+        name = f"frame_{t:03d}.png"
+        cv2.imwrite(str(out / "frames" / name), frame)
+        cv2.imwrite(str(out / "masks" / f"mask_{t:03d}.png"), mask.astype(np.uint8) * 255)
+        entries.append(
+            {
+                "file": name,
+                "pose": seq.meta["poses"][t],
+                "to_reference": np.round(hom, 10).tolist(),
+                "occluded_fraction": round(float(mask.mean()), 4),
+            }
+        )
+    cv2.imwrite(str(out / "clean_reference.png"), seq.clean_reference)
+    (out / "frames" / "frames.json").write_text(
+        json.dumps({**seq.meta, "frames": entries}, indent=1) + "\n"
+    )
