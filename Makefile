@@ -21,7 +21,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 # The most complete main job the project has today: generate the sample campus, describe and
-# draw its building world, then plan the scan of its target (guards, path, mission, figures).
+# draw its building world, plan the scan of its target (guards, path, mission, figures), and
+# build a clean facade mosaic from a rendered sequence with trees and a sign in front.
 demo: $(STAMP)
 	@mkdir -p $(DEMO)
 	$(BIN)/facadebot world sample -o $(DEMO)/sample_world.geojson
@@ -31,14 +32,18 @@ demo: $(STAMP)
 	$(BIN)/facadebot world export $(DEMO)/sample_world.geojson --target "Hall A" -o $(DEMO)/world_wgs84.geojson
 	$(BIN)/facadebot plan $(DEMO)/sample_world.geojson --target "Hall A" --figures -o $(DEMO)/plan
 	$(BIN)/facadebot plan $(DEMO)/sample_world.geojson --target "Hall A" --method particle -o $(DEMO)/plan_particle
+	$(BIN)/facadebot sim sequence -o $(DEMO)/sequence --seed 1
+	$(BIN)/facadebot mosaic $(DEMO)/sequence/frames -o $(DEMO)/mosaic
 	@echo "demo output in $(DEMO)/: the world (sample_world.geojson, world_info.txt/.json, world.png,"
 	@echo "  world_wgs84.geojson) and two scan plans, plan/ (GOODNESSGREEDY + tour, with goodness figures)"
-	@echo "  and plan_particle/ (online planner): plan.json, plan.geojson, plan.plan (QGroundControl), plan.png"
+	@echo "  and plan_particle/ (online planner): plan.json, plan.geojson, plan.plan (QGroundControl), plan.png;"
+	@echo "  a rendered facade sequence with occluders (sequence/) and its mosaic (mosaic/mosaic.png, median.png, ...)"
 
 bench: $(STAMP)
 	$(BIN)/python bench/world.py
 	$(BIN)/python bench/planning.py
 	$(BIN)/python bench/ekf.py
+	$(BIN)/python bench/mosaic.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench

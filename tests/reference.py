@@ -62,3 +62,62 @@ def bruteforce_cast(
             out_t[i] = t[np.arange(n_rays), best]
             out_wall[i] = np.where(np.isfinite(out_t[i]), best, -1)
     return out_wall, out_t
+
+
+def naive_criminisi(
+    image: np.ndarray, target: np.ndarray, patch: int = 11
+) -> tuple[np.ndarray, int]:
+    """Criminisi et al. written the straightforward NumPy way, as a speed baseline.
+
+    Every step recomputes the front and all priorities over the whole image and scores every
+    source patch of the image by a sliding-window SSD; same rules as the fast version.
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    img = image.astype(np.float32).copy()
+    target = target.copy()
+    h = patch // 2
+    rows, cols = target.shape
+    source = ~target
+    conf = source.astype(np.float32)
+    windows_src = sliding_window_view(source, (patch, patch))
+    valid_source = windows_src.all(axis=(2, 3))
+    steps = 0
+    while target.any():
+        known = ~target
+        front = []
+        for y, x in zip(*np.nonzero(target), strict=True):
+            if known[max(0, y - 1) : y + 2, max(0, x - 1) : x + 2].any():
+                front.append((y, x))
+        best_p, best_pri = None, -1.0
+        gray = img.mean(axis=2)
+        gy, gx = np.gradient(np.where(known, gray, 0.0))
+        ny, nx = np.gradient(known.astype(np.float32))
+        for y, x in front:
+            y0, y1, x0, x1 = (
+                max(0, y - h),
+                min(rows, y + h + 1),
+                max(0, x - h),
+                min(cols, x + h + 1),
+            )
+            c = conf[y0:y1, x0:x1].sum() / patch**2
+            n = np.hypot(nx[y, x], ny[y, x]) or 1.0
+            d = abs(-gy[y, x] * nx[y, x] / n + gx[y, x] * ny[y, x] / n) / 255.0
+            if c * (d + 1e-3) > best_pri:
+                best_pri, best_p = c * (d + 1e-3), (y, x)
+        assert best_p is not None
+        py, px = min(max(best_p[0], h), rows - h - 1), min(max(best_p[1], h), cols - h - 1)
+        tpl = img[py - h : py + h + 1, px - h : px + h + 1]
+        msk = known[py - h : py + h + 1, px - h : px + h + 1]
+        windows = sliding_window_view(img, (patch, patch, img.shape[2]))[:, :, 0]
+        ssd = (((windows - tpl) ** 2) * msk[None, None, :, :, None]).sum(axis=(2, 3, 4))
+        ssd[~valid_source] = np.inf
+        qy, qx = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
+        holes = ~msk
+        img[py - h : py + h + 1, px - h : px + h + 1][holes] = img[
+            qy : qy + patch, qx : qx + patch
+        ][holes]
+        conf[py - h : py + h + 1, px - h : px + h + 1][holes] = best_pri
+        target[py - h : py + h + 1, px - h : px + h + 1] &= msk
+        steps += 1
+    return img, steps

@@ -197,11 +197,14 @@ class MosaicSection(Section):
     registration: Literal["auto", "klt", "sift"] = "auto"
     """``auto`` tracks with KLT and falls back to SIFT matching where tracking fails."""
     ecc_refine: bool = True
-    outlier_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.8
-    """MAD outliers are the pixels whose summed MAD is above this quantile (bench/mosaic.py)."""
+    outlier_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.6
+    """MAD outliers are the pixels whose summed MAD is above this quantile; 0.6 gave the best
+    majority-occluded PSNR over three CMP textures in bench/mosaic.py (0.6 to 0.8 tried)."""
     mad_threshold: Annotated[float, Field(gt=0.0)] | None = None
     """An absolute MAD threshold (grey levels, summed over channels) instead of the quantile."""
     majority_px: Annotated[int, Field(ge=1, le=31)] = 5
+    appearance_extend: bool = True
+    """Add foreground-coloured regions touching the MAD outliers (flat occluders have a low MAD)."""
     tau_back: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.5
     """Timeline patches less likely than this to be background are not copied (stage 1)."""
     patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11

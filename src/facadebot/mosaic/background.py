@@ -147,3 +147,25 @@ class BackgroundModel:
         sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
         keep = valid[sl].any(axis=(1, 2))
         return stack[sl][keep], valid[sl][keep], p[sl][keep]
+
+
+def extend_with_appearance(
+    model: BackgroundModel, robust: Robust, outliers: npt.NDArray[np.bool_], p_min: float = 0.25
+) -> npt.NDArray[np.bool_]:
+    """MAD outliers plus the median pixels that look like foreground and touch them.
+
+    A large, evenly coloured occluder seen in most frames (the far tree's crown) has a low MAD
+    inside: its timeline is consistently wrong. Its colour is, however, the foreground's; the
+    connected regions of median pixels with p_app < ``p_min`` that touch the MAD outliers join
+    the target region.
+    """
+    seen = robust.count > 0
+    p_med = model.p_app[_bin(robust.median)]
+    looks_fg = seen & (p_med < p_min)
+    if not looks_fg.any():
+        return outliers.copy()
+    _n, labels = cv2.connectedComponents(looks_fg.astype(np.uint8), connectivity=8)
+    near = cv2.dilate(outliers.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    touching = np.unique(labels[near & looks_fg])
+    touching = touching[touching > 0]
+    return np.asarray(outliers | np.isin(labels, touching), dtype=bool)

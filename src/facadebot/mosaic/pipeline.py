@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from facadebot.config import MosaicSection
 
-from .background import BackgroundModel
+from .background import BackgroundModel, extend_with_appearance
 from .canvas import Canvas, Robust, canvas_for, median_mad, outlier_mask
 from .inpaint import InpaintResult, timeline_inpaint
 from .registration import Registration, register
@@ -94,6 +94,8 @@ def build_mosaic(
         tile_px=cfg.tile_px,
         budget_mb=cfg.max_memory_mb,
     )
+    if cfg.appearance_extend:
+        outliers = extend_with_appearance(model, robust, outliers)
     timings["background_likelihood"] = clock() - t0
     t0 = clock()
     seen = robust.count > 0

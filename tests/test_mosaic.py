@@ -1,0 +1,207 @@
+"""Mosaicing: registration, timelines, robust statistics, inpainting, the pipeline and its CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from facadebot.errors import InputError
+from facadebot.mosaic.canvas import Robust, canvas_for, majority_filter, median_mad, outlier_mask
+from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
+from facadebot.mosaic.registration import (
+    RegistrationError,
+    grid_error,
+    homography_problem,
+    match_pair,
+    reference_index,
+    register,
+)
+from facadebot.sim.camera import SequenceSpec, render_sequence
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    return render_sequence(SequenceSpec(seed=1))
+
+
+def test_reference_is_the_papers_ceil_half() -> None:
+    assert [reference_index(n) for n in (2, 3, 4, 17)] == [0, 1, 1, 8]
+
+
+def test_registration_on_a_synthetic_sequence_is_subpixel(sequence) -> None:
+    reg = register(sequence.frames)
+    assert reg.reference == 8
+    shape = sequence.frames[0].shape
+    errors = [
+        grid_error(h, g, shape, shape)
+        for h, g in zip(reg.to_reference, sequence.to_reference, strict=True)
+    ]
+    assert max(errors) < 0.5
+    assert {p.method for p in reg.pairs} == {"klt"}
+    assert all(
+        reg.direct[t] for t in (0, 1, 15, 16)
+    )  # the far frames were re-fitted to the reference
+
+
+def test_sift_fallback_and_failure_reporting(sequence) -> None:
+    a, b = sequence.frames[0], sequence.frames[3]
+    small = cv2.resize(b, (300, 200))  # another size: tracking cannot run, descriptors can
+    pair = match_pair(a, small)
+    assert pair.method == "sift"
+    assert pair.inliers >= 12
+    flat = np.full_like(a, 128)
+    with pytest.raises(
+        RegistrationError, match=r"frames 0 and 1 could not be registered \(klt: .*; sift: "
+    ):
+        match_pair(a, flat)
+
+
+def test_homography_sanity() -> None:
+    assert homography_problem(np.eye(3), (240, 360)) is None
+    assert "scale" in homography_problem(np.diag([40.0, 40.0, 1.0]), (240, 360))
+    fold = np.array([[-1.0, 0, 360], [0, 1, 0], [0, 0, 1]])  # a mirror folds the frame
+    assert homography_problem(fold, (240, 360)) is not None
+
+
+def test_median_and_mad_on_a_stack_with_known_outliers() -> None:
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 255, (40, 50, 3)).astype(np.uint8)
+    frames = [base.copy() for _ in range(9)]
+    for t in range(3):  # a minority of frames is corrupted in one block
+        frames[t][10:20, 10:20] = 255 - frames[t][10:20, 10:20]
+    for t in range(6):  # a majority of frames is corrupted in another
+        frames[t][25:35, 30:40] = 0
+    eye = [np.eye(3)] * len(frames)
+    canvas = canvas_for(eye, base.shape)
+    robust = median_mad(frames, [canvas.frame_to_canvas(h) for h in eye], canvas, tile_px=16)
+    inner = (slice(2, -2), slice(2, -2))  # the one-pixel eroded border is not seen
+    np.testing.assert_array_equal(robust.median[inner][8:18, 8:18], base[inner][8:18, 8:18])
+    assert np.all(
+        robust.median[inner][23:33, 28:38] == 0
+    )  # the median fails where occluders are a majority
+    assert (
+        robust.mad[inner][23:33, 28:38].max() == 0
+    )  # ... and the MAD cannot see it (uniform occluder)
+    assert robust.mad[inner][8:18, 8:18].max() == 0
+    assert robust.count.max() == 9
+
+
+def test_mad_outliers_and_majority_filter() -> None:
+    mad = np.zeros((30, 30), np.float32)
+    mad[5:15, 5:15] = 100.0
+    mad[20, 20] = 100.0  # a lone pixel the majority filter removes
+    robust = Robust(np.zeros((30, 30, 3), np.float32), mad, np.full((30, 30), 5, np.int32))
+    mask = outlier_mask(robust, threshold=50.0, majority_px=5)
+    assert mask[10, 10]
+    assert not mask[20, 20]
+    assert mask[5:15, 5:15].mean() > 0.8
+    with pytest.raises(InputError, match="odd"):
+        majority_filter(mask, 4)
+
+
+def periodic_texture() -> np.ndarray:
+    tile = np.zeros((16, 16, 3), np.uint8)
+    tile[:8, :8] = (200, 50, 50)
+    tile[8:, 8:] = (50, 200, 50)
+    tile[:8, 8:] = (50, 50, 200)
+    return np.tile(tile, (8, 12, 1))
+
+
+def test_cpt_fills_a_hole_in_a_periodic_texture_with_that_texture() -> None:
+    img = periodic_texture()
+    hole = np.zeros(img.shape[:2], bool)
+    hole[40:70, 60:100] = True
+    damaged = img.copy()
+    damaged[hole] = 0
+    result = cpt_inpaint(damaged, hole, patch=9, radius=80)
+    err = np.abs(result.image[hole] - img[hole].astype(np.float32)).mean()
+    assert err < 10.0  # the texture continues (0 would be perfect; a flat fill is ~ 80)
+    assert not np.any(result.image[~hole] != damaged[~hole])
+    assert result.steps > 0
+
+
+def test_timeline_stage_one_recovers_a_region_one_frame_saw_clean() -> None:
+    img = periodic_texture().astype(np.float32)
+    hole = np.zeros(img.shape[:2], bool)
+    hole[40:60, 60:90] = True
+    occluded = img.copy()
+    occluded[hole] = (0, 255, 255)
+    samples = np.stack([occluded, img, occluded])  # frame 1 saw the wall clean
+    valid = np.ones(samples.shape[:3], bool)
+    p_back = np.stack(
+        [np.zeros(img.shape[:2]), np.ones(img.shape[:2]), np.zeros(img.shape[:2])]
+    ).astype(np.float32)
+
+    def timeline(y0: int, y1: int, x0: int, x1: int):
+        return samples[:, y0:y1, x0:x1], valid[:, y0:y1, x0:x1], p_back[:, y0:y1, x0:x1]
+
+    result = timeline_inpaint(occluded, hole, timeline, tau_back=0.5, patch=11)
+    np.testing.assert_array_equal(result.image[hole], img[hole])
+    assert result.steps == 0
+    assert result.waiting == 0
+    assert result.timeline_steps > 0
+
+
+def test_timeline_patches_below_tau_wait_for_stage_two() -> None:
+    img = periodic_texture().astype(np.float32)
+    hole = np.zeros(img.shape[:2], bool)
+    hole[40:60, 60:90] = True
+    samples = img[None].copy()
+    samples[0][hole] = 0.0
+
+    def timeline(y0: int, y1: int, x0: int, x1: int):
+        return (
+            samples[:, y0:y1, x0:x1],
+            np.ones((1, y1 - y0, x1 - x0), bool),
+            np.full((1, y1 - y0, x1 - x0), 0.1, np.float32),
+        )
+
+    result = timeline_inpaint(samples[0], hole, timeline, tau_back=0.5, patch=9)
+    assert result.timeline_steps == 0
+    assert result.waiting == int(hole.sum())
+    assert result.steps > 0
+
+
+def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
+    seq_dir = tmp_path / "seq"
+    assert cli("sim", "sequence", "-o", seq_dir, "--frames", "9", "--seed", "2").code == 0
+    meta = json.loads((seq_dir / "frames" / "frames.json").read_text())
+    assert len(meta["frames"]) == 9
+    assert meta["reference"] == 4
+    out = tmp_path / "mosaic"
+    result = cli("mosaic", seq_dir / "frames", "-o", out, "--json")
+    assert result.code == 0, result.err
+    for name in ("median.png", "mad.png", "outliers.png", "stage1.png", "mosaic.png"):
+        assert cv2.imread(str(out / name)) is not None
+    summary = json.loads((out / "mosaic.json").read_text())
+    assert summary["reference"]["index"] == 4
+    assert len(summary["frames"]) == 9
+    assert np.array(summary["frames"][0]["to_canvas"]).shape == (3, 3)
+    assert {"registration", "median_mad", "inpainting", "total"} <= set(summary["timings_s"])
+    assert 0.0 < summary["outlier_fraction"] < 0.6
+    mosaic = cv2.imread(str(out / "mosaic.png"))
+    assert mosaic.shape[:2] == (summary["canvas"]["height"], summary["canvas"]["width"])
+
+
+def test_cli_mosaic_bad_input(cli, tmp_path: Path) -> None:
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "a.png"), np.zeros((40, 60, 3), np.uint8))
+    (frames / "b.png").write_bytes(b"not a png")
+    result = cli("mosaic", frames, "-o", tmp_path / "out")
+    assert result.code == 2
+    assert "1 readable frame(s) (2 image files)" in result.err
+    cv2.imwrite(str(frames / "c.png"), np.zeros((50, 60, 3), np.uint8))
+    result = cli("mosaic", frames, "-o", tmp_path / "out")
+    assert result.code == 2
+    assert "frames differ in size" in result.err
+    (frames / "c.png").unlink()
+    cv2.imwrite(str(frames / "c.png"), np.full((40, 60, 3), 90, np.uint8))
+    result = cli("mosaic", frames, "-o", tmp_path / "out")
+    assert result.code == 2
+    assert "could not be registered" in result.err
+    assert cli("mosaic", tmp_path / "nothing", "-o", tmp_path / "out").code == 2
