@@ -159,28 +159,47 @@ def obstruction_rows(data: Path) -> list[list[str]]:
     return rows
 
 
-def cpt_speed_row() -> list[str]:
-    rng = np.random.default_rng(0)
-    texture = render_sequence(
-        SequenceSpec(seed=4, width=200, height=140, n_frames=2)
-    ).clean_reference
-    hole = np.zeros(texture.shape[:2], bool)
+def cpt_speed_rows(data: Path | None) -> list[list[str]]:
+    """Per-step cost of our CPT and of the naive one on the same inputs (naive: its first steps)."""
+    inputs = []
+    small = render_sequence(SequenceSpec(seed=4, width=200, height=140, n_frames=2)).clean_reference
+    hole = np.zeros(small.shape[:2], bool)
     hole[50:80, 80:125] = True
-    damaged = texture.copy()
-    damaged[hole] = rng.integers(0, 255, (int(hole.sum()), 3))
-    t0 = time.perf_counter()
-    fast = cpt_inpaint(damaged, hole, radius=1000)
-    fast_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    _, naive_steps = naive_criminisi(damaged, hole)
-    naive_s = time.perf_counter() - t0
-    return [
-        "200×140, 30×45 hole, full-image search",
-        f"{fast.steps} steps, {fast_s:.3f} s",
-        f"{naive_steps} steps, {naive_s:.2f} s",
-        f"{naive_s / fast_s:.0f}×",
-        f"{1000 * fast_s / fast.steps:.1f} / {1000 * naive_s / naive_steps:.0f}",
-    ]
+    inputs.append(("200×140 facade, 30×45 hole", small, hole, None))
+    if data is not None:
+        texture = cv2.imread(str(data / "images" / "cmp_facade" / "cmp_b0005.jpg"))
+        result = build_mosaic(
+            render_sequence(SequenceSpec(seed=1), texture).frames, MosaicSection()
+        )
+        median = np.clip(result.robust.median, 0, 255).astype(np.uint8)
+        inputs.append(
+            (
+                f"CMP b0005 median mosaic {median.shape[1]}×{median.shape[0]}, its outlier mask",
+                median,
+                result.outliers,
+                (result.robust.count > 0) & ~result.outliers,
+            )
+        )
+    rows = []
+    for name, image, target, source in inputs:
+        t0 = time.perf_counter()
+        fast = cpt_inpaint(image, target, source=source)
+        fast_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        _, naive_steps = naive_criminisi(image, target, max_steps=12)
+        naive_s = time.perf_counter() - t0
+        ours_ms, naive_ms = 1000 * fast_s / fast.steps, 1000 * naive_s / naive_steps
+        rows.append(
+            [
+                name,
+                f"{fast.steps} steps, {fast_s:.2f} s",
+                f"{ours_ms:.1f}",
+                f"{naive_ms:.0f}",
+                f"{naive_ms / ours_ms:.0f}×",
+                f"≈ {naive_ms * fast.steps / 1000:.0f} s",
+            ]
+        )
+    return rows
 
 
 def table(header: list[str], rows: list[list[str]]) -> str:
@@ -191,21 +210,18 @@ def table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def main() -> None:
-    print("## CPT stage against a straightforward NumPy Criminisi (same input, same run)\n")
-    print(
-        table(
-            [
-                "input",
-                "ours (matchTemplate, incremental)",
-                "naive NumPy",
-                "speed-up",
-                "ms per step (ours / naive)",
-            ],
-            [cpt_speed_row()],
-        )
-    )
     root = os.environ.get("FACADEBOT_DATA")
     data = Path(root) if root and Path(root, "images").is_dir() else None
+    print("## CPT stage against a straightforward NumPy Criminisi (same input, same run)\n")
+    header = [
+        "input",
+        "ours: whole fill",
+        "ours ms/step",
+        "naive ms/step (first 12 steps)",
+        "speed-up per step",
+        "naive whole fill (extrapolated)",
+    ]
+    print(table(header, cpt_speed_rows(data)))
     if data is None:
         print("\n(real images skipped: FACADEBOT_DATA/images not found)")
         return

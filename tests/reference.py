@@ -65,7 +65,7 @@ def bruteforce_cast(
 
 
 def naive_criminisi(
-    image: np.ndarray, target: np.ndarray, patch: int = 11
+    image: np.ndarray, target: np.ndarray, patch: int = 11, max_steps: int | None = None
 ) -> tuple[np.ndarray, int]:
     """Criminisi et al. written the straightforward NumPy way, as a speed baseline.
 
@@ -83,7 +83,7 @@ def naive_criminisi(
     windows_src = sliding_window_view(source, (patch, patch))
     valid_source = windows_src.all(axis=(2, 3))
     steps = 0
-    while target.any():
+    while target.any() and (max_steps is None or steps < max_steps):
         known = ~target
         front = []
         for y, x in zip(*np.nonzero(target), strict=True):
