@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -393,7 +393,3 @@ def _read_nmea(path: Path) -> LogData:
             )
         )
     return LogData(path, "nmea", out)
-
-
-def sensors_in(messages: Iterable[SensorMessage]) -> set[str]:
-    return {type(m).__name__ for m in messages}
