@@ -1,0 +1,166 @@
+"""The GPS driver, hardware-in-the-loop style: the production driver reading a mock receiver
+on the other end of a real pseudo-terminal."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from facadebot.drivers.base import Health, driver_class
+from facadebot.drivers.gps import GpsDriver
+from facadebot.drivers.mock.pty_device import PtyDevice
+from facadebot.drivers.nmea import checksum
+from facadebot.errors import InputError
+from facadebot.messages import FixQuality, GpsFix
+
+
+def sentence(body: str) -> bytes:
+    return f"${body}*{checksum(body.encode()):02X}\r\n".encode()
+
+
+RMC = sentence(
+    "GNRMC,132819.60,A,4134.49795459,N,09345.03431408,W,0.148,124.888,180320,11.5985,E,D"
+)
+GGA = sentence(
+    "GNGGA,132819.60,4134.49795459,N,09345.03431408,W,2,10,0.9,278.161,M,-31.442,M,6.6,0133"
+)
+GGA2 = sentence(
+    "GNGGA,132819.70,4134.49795443,N,09345.03431421,W,2,10,0.9,278.161,M,-31.442,M,6.6,0133"
+)
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.ns = 1_000_000_000
+
+    def __call__(self) -> int:
+        return self.ns
+
+
+async def next_fix(driver: GpsDriver) -> GpsFix:
+    async with asyncio.timeout(5.0):
+        fix: GpsFix = await driver.queue.get()
+        return fix
+
+
+def run_with_device(tmp_path: Path, body, clock=None) -> None:
+    device = PtyDevice(tmp_path / "gps0")
+
+    async def main() -> None:
+        driver = GpsDriver(
+            str(device.path),
+            9600,
+            backoff_initial_s=0.02,
+            backoff_max_s=0.1,
+            **({"clock": clock} if clock else {}),
+        )
+        started = asyncio.Event()
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(driver.run(started))
+            async with asyncio.timeout(5.0):
+                await started.wait()
+            try:
+                await body(driver, device)
+            finally:
+                task.cancel()
+
+    try:
+        asyncio.run(main())
+    finally:
+        device.close()
+
+
+def test_fixes_arrive_over_a_pty(tmp_path: Path) -> None:
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        device.write(RMC + GGA)
+        fix = await next_fix(driver)
+        assert fix.quality == FixQuality.DGPS
+        assert fix.lat_deg == pytest.approx(41.574965910, abs=1e-9)
+        assert fix.utc_s == pytest.approx(1584538099.6)
+        assert driver.health == Health.OK
+        assert driver.stats.messages == 2
+
+    run_with_device(tmp_path, body)
+
+
+def test_garbage_is_survived_and_counted(tmp_path: Path) -> None:
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        device.write(b"\x00\xff\xb5b\x01\x02 garbage $GPGGA,bad*00\r\n" + RMC[:20] + GGA + RMC)
+        fix = await next_fix(driver)
+        assert fix.lat_deg == pytest.approx(41.574965910, abs=1e-9)
+        assert driver.stats.rejects >= 2
+
+    run_with_device(tmp_path, body)
+
+
+def test_unplug_and_replug_reconnects(tmp_path: Path) -> None:
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        device.write(RMC + GGA)
+        await next_fix(driver)
+        device.unplug()
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        assert "link lost" in driver.health_reason or "cannot open" in driver.health_reason
+        device.replug()
+        async with asyncio.timeout(5.0):
+            while True:  # the driver reopens the new pty behind the same path
+                device.write(GGA2)
+                try:
+                    async with asyncio.timeout(0.2):
+                        fix = await driver.queue.get()
+                    break
+                except TimeoutError:
+                    continue
+        assert fix.lat_deg == pytest.approx(41.574965907, abs=1e-9)
+        assert driver.stats.reconnects >= 1
+        assert driver.health == Health.OK
+
+    run_with_device(tmp_path, body)
+
+
+def test_silence_marks_the_receiver_lost_until_data_returns(tmp_path: Path) -> None:
+    clock = FakeClock()
+
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        device.write(RMC + GGA)
+        await next_fix(driver)
+        clock.ns += 3_000_000_000  # three silent seconds, with a 2 s timeout
+        driver.check_silence()
+        assert driver.health == Health.LOST
+        assert "no data for 3.0 s" in driver.health_reason
+        device.write(GGA2)
+        await next_fix(driver)
+        assert driver.health == Health.OK
+
+    run_with_device(tmp_path, body, clock)
+
+
+def test_full_queue_drops_the_oldest(tmp_path: Path) -> None:
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        driver.queue = asyncio.Queue(maxsize=2)
+        driver.decode(RMC + GGA + GGA2 + GGA)
+        assert driver.queue.qsize() == 2
+        assert driver.stats.dropped == 1
+
+    run_with_device(tmp_path, body)
+
+
+def test_a_missing_port_is_lost_not_fatal(tmp_path: Path) -> None:
+    async def main() -> None:
+        driver = GpsDriver(str(tmp_path / "nope"), 9600, backoff_initial_s=0.01, backoff_max_s=0.02)
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(driver.run())
+            async with asyncio.timeout(5.0):
+                await driver.wait_for_health(Health.LOST)
+            task.cancel()
+        assert "cannot open" in driver.health_reason
+
+    asyncio.run(main())
+
+
+def test_registry() -> None:
+    assert driver_class("nmea_gps") is GpsDriver
+    with pytest.raises(InputError, match="unknown driver 'sonar'"):
+        driver_class("sonar")
