@@ -164,3 +164,95 @@ def test_registry() -> None:
     assert driver_class("nmea_gps") is GpsDriver
     with pytest.raises(InputError, match="unknown driver 'sonar'"):
         driver_class("sonar")
+
+
+def test_probe_gps_prints_json_fixes(tmp_path: Path) -> None:
+    """`facadebot probe gps` in a subprocess against a mock receiver streaming a real log."""
+    import json
+    import subprocess
+    import sys
+    import threading
+
+    from .conftest import require_data
+
+    log = require_data("logs", "nmea", "mt3339.log")
+    lines = [
+        line for line in log.read_bytes().splitlines(keepends=True) if not line.startswith(b"#")
+    ]
+    device = PtyDevice(tmp_path / "gps0")
+    stop = threading.Event()
+
+    def stream() -> None:
+        while not stop.is_set():
+            for line in lines:
+                if stop.is_set():
+                    return
+                try:
+                    device.write(line)
+                except OSError:
+                    return
+                stop.wait(0.002)
+
+    writer = threading.Thread(target=stream, daemon=True)
+    try:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "facadebot.cli",
+                "probe",
+                "gps",
+                "--port",
+                str(device.path),
+                "--json",
+                "--count",
+                "3",
+                "--timeout",
+                "10",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        writer.start()
+        out, err = proc.communicate(timeout=60)
+    finally:
+        stop.set()
+        device.close()
+    assert proc.returncode == 0, err
+    records = [json.loads(line) for line in out.splitlines()]
+    assert len(records) == 3
+    assert all(
+        r["type"] == "gps_fix"
+        and {"time", "lat", "lon", "alt_m", "quality", "mode", "hdop"} <= set(r)
+        for r in records
+    )
+    assert any(r["time"] is not None and r["time"].endswith("Z") for r in records)
+
+
+def test_probe_gps_fails_when_the_device_never_answers(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    device = PtyDevice(tmp_path / "gps0")
+    try:
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "facadebot.cli",
+                "probe",
+                "gps",
+                "--port",
+                str(device.path),
+                "--timeout",
+                "0.5",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        device.close()
+    assert proc.returncode == 1
+    assert "no fix from" in proc.stderr
