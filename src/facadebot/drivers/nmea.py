@@ -32,10 +32,18 @@ class NmeaError(InputError):
 
 def checksum(body: bytes) -> int:
     """XOR of the bytes between ``$`` and ``*``."""
-    c = 0
-    for b in body:
-        c ^= b
-    return c
+    # XOR is associative: fold 8 bytes at a time as one integer, then its 8 bytes.
+    pad = body + bytes(-len(body) % 8)
+    acc = 0
+    for k in range(0, len(pad), 8):
+        acc ^= int.from_bytes(pad[k : k + 8], "little")
+    acc ^= acc >> 32
+    acc ^= acc >> 16
+    acc ^= acc >> 8
+    return acc & 0xFF
+
+
+_PRINTABLE = bytes(range(0x20, 0x7F))
 
 
 @dataclass
@@ -84,7 +92,7 @@ class NmeaFramer:
         line = line.rstrip(b"\r\n ")
         if len(line) < 7 or len(line) > MAX_SENTENCE or not line.startswith(b"$"):
             return False
-        if any(b < 0x20 or b > 0x7E for b in line):
+        if line.translate(None, _PRINTABLE):  # anything left is a control or non-ASCII byte
             return False
         star = line.rfind(b"*")
         if star < 0:
