@@ -8,6 +8,8 @@ import struct
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from facadebot.drivers.nmea import FixAssembler, NmeaFramer, checksum, parse_sentence
 from facadebot.errors import InputError
@@ -290,3 +292,23 @@ def test_ros2_bag_reader(tmp_path: Path) -> None:
     result = replay(log)
     assert result.counts["gps"]["accepted"] == 10
     assert result.counts["wheel"]["accepted"] == 10
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=120), max_size=8), st.binary(max_size=40))
+def test_nmea_fuzz_nothing_escapes(chunks: list[bytes], tail: bytes) -> None:
+    framer, asm = NmeaFramer(), FixAssembler()
+    good = sentence(GGA)
+    for chunk in [*chunks, good, tail]:
+        for body in framer.feed(chunk):
+            asm.push(body, 0)  # decoding errors are counted, never raised
+    assert framer.sentences >= 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(alphabet="GPNRMCAV0123456789.,-NSEW*$ ", max_size=90))
+def test_nmea_fuzz_checksummed_garbage_decodes_or_counts(text: str) -> None:
+    asm = FixAssembler()
+    body = text.replace("$", "").replace("*", "").encode()
+    asm.push(body, 0)
+    assert asm.decode_errors in (0, 1)
