@@ -226,7 +226,7 @@ class ViscaFramer:
 
     def feed(self, data: bytes) -> list[bytes]:
         self.buffer += data
-        frames = []
+        frames: list[bytes] = []
         while True:
             end = self.buffer.find(bytes([TERMINATOR]))
             if end < 0:
