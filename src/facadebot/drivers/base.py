@@ -185,6 +185,7 @@ class Driver(ABC):
 
 DRIVERS: dict[str, tuple[str, str]] = {
     "nmea_gps": ("facadebot.drivers.gps", "GpsDriver"),
+    "visca_ptz": ("facadebot.drivers.ptz", "PtzDriver"),
 }
 """Config names → (module, class), imported only when used."""
 

@@ -9,6 +9,8 @@ from typing import Any
 
 from .base import LinkError
 
+EMPTY_READS_EOF = 50
+
 
 class SerialLink:
     """Opens ``port`` with pyserial (non-blocking) and reads through ``loop.add_reader``."""
@@ -18,6 +20,7 @@ class SerialLink:
         self.baud = baud
         self._serial: Any = None
         self._ready: asyncio.Event | None = None
+        self._empty_reads = 0
 
     def open(self) -> None:
         import serial
@@ -29,6 +32,7 @@ class SerialLink:
         except (serial.SerialException, OSError, ValueError) as err:
             raise LinkError(f"{self.port}: {err}") from err
         loop = asyncio.get_running_loop()
+        self._empty_reads = 0
         self._ready = asyncio.Event()
         loop.add_reader(self._serial.fileno(), self._ready.set)
 
@@ -46,8 +50,24 @@ class SerialLink:
         except (OSError, serial.SerialException) as err:
             raise LinkError(f"{self.port}: {err}") from err
         if data == b"":
-            raise LinkError(f"{self.port}: the device went away (end of file)")
+            # A tty in non-blocking raw mode (VMIN = 0) reads 0 bytes both when a wake-up found
+            # nothing and at end of file; only a run of them means the device went away.
+            self._empty_reads += 1
+            if self._empty_reads >= EMPTY_READS_EOF:
+                raise LinkError(f"{self.port}: the device went away (end of file)")
+            return b""
+        self._empty_reads = 0
         return data
+
+    def write(self, data: bytes) -> None:
+        import serial
+
+        if self._serial is None:
+            raise LinkError(f"{self.port}: not open")
+        try:
+            self._serial.write(data)
+        except (OSError, serial.SerialException) as err:
+            raise LinkError(f"{self.port}: {err}") from err
 
     def close(self) -> None:
         if self._serial is not None:

@@ -173,6 +173,7 @@ class ReplyKind(enum.StrEnum):
     BUFFER_FULL = "buffer full"
     NETWORK_CHANGE = "network change"
     ADDRESS_SET = "address set"
+    BROADCAST = "broadcast"
 
 
 @dataclass(frozen=True)
@@ -197,12 +198,15 @@ def decode_reply(frame: bytes, camera: int) -> Reply:
     if len(frame) < 3 or frame[-1] != TERMINATOR or TERMINATOR in frame[:-1]:
         raise ViscaProtocolError(f"not a VISCA frame: {frame.hex(' ')}")
     header, body = frame[0], frame[1:-1]
-    if header & 0x80 == 0 or header & 0x0F != 0:
+    if header & 0x80 == 0 or (header & 0x0F != 0 and header != 0x88):
         raise ViscaProtocolError(f"bad reply header {header:#04x} in {frame.hex(' ')}")
     if body == bytes([0x38]):
         return Reply(ReplyKind.NETWORK_CHANGE, sender=(header >> 4) - 8)
-    if header == 0x88 and body[:1] == bytes([0x30]):
-        return Reply(ReplyKind.ADDRESS_SET, data=bytes(body[1:]))
+    if header == 0x88:  # a broadcast coming back round the chain: AddressSet (88 30 n FF), IF_Clear
+        return Reply(
+            ReplyKind.ADDRESS_SET if body[:1] == bytes([0x30]) else ReplyKind.BROADCAST,
+            data=bytes(body),
+        )
     sender = (header >> 4) - 8
     if sender != camera:
         raise ViscaProtocolError(
@@ -291,7 +295,7 @@ class ViscaSession:
         return None
 
     def _apply(self, reply: Reply) -> list[tuple[Pending, Outcome]]:
-        if reply.kind in (ReplyKind.NETWORK_CHANGE, ReplyKind.ADDRESS_SET):
+        if reply.kind in (ReplyKind.NETWORK_CHANGE, ReplyKind.ADDRESS_SET, ReplyKind.BROADCAST):
             self.network_changes += reply.kind == ReplyKind.NETWORK_CHANGE
             return []
         if reply.kind == ReplyKind.ACK:

@@ -1,0 +1,76 @@
+"""The PTZ driver against a mock VISCA camera on the other end of a pty."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from facadebot.drivers.base import Health
+from facadebot.drivers.mock.pty_device import PtyDevice
+from facadebot.drivers.mock.visca_camera import MockViscaCamera
+from facadebot.drivers.ptz import PtzCommandError, PtzDriver
+
+
+def run(tmp_path: Path, body) -> None:
+    device = PtyDevice(tmp_path / "ptz0")
+    camera = MockViscaCamera(device)
+
+    async def main() -> None:
+        driver = PtzDriver(
+            str(device.path),
+            9600,
+            pan_counts_per_deg=10.0,
+            tilt_counts_per_deg=10.0,
+            move_timeout_s=5.0,
+        )
+        started = asyncio.Event()
+        async with asyncio.TaskGroup() as tg:
+            tasks = [tg.create_task(driver.run(started)), tg.create_task(camera.run())]
+            async with asyncio.timeout(5.0):
+                await started.wait()
+            try:
+                await body(driver, camera)
+            finally:
+                for t in tasks:
+                    t.cancel()
+
+    try:
+        asyncio.run(main())
+    finally:
+        device.close()
+
+
+def test_start_move_and_inquire(tmp_path: Path) -> None:
+    async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
+        await driver.move_to(30.0, -5.0)
+        assert (round(camera.pan), round(camera.tilt)) == (300, -50)
+        assert await driver.position() == (30.0, -5.0)
+        await driver.home()
+        assert await driver.position() == (0.0, 0.0)
+        assert camera.received[0] == bytes.fromhex("88 30 01 FF")  # AddressSet first
+        assert camera.received[1] == bytes.fromhex("88 01 00 01 FF")  # then IF_Clear
+        assert driver.health == Health.OK
+
+    run(tmp_path, body)
+
+
+def test_two_sockets_and_buffer_full_resends(tmp_path: Path) -> None:
+    async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
+        async with asyncio.TaskGroup() as tg:  # three moves at once; the camera has two sockets
+            for k in range(3):
+                tg.create_task(driver.move_to(10.0 * (k + 1), 0.0, speed=0.2))
+        assert driver.resends >= 1
+        assert not driver.session.running
+        assert not driver.session.awaiting_ack
+
+    run(tmp_path, body)
+
+
+def test_unknown_command_is_a_syntax_error(tmp_path: Path) -> None:
+    async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
+        with pytest.raises(PtzCommandError, match="syntax error"):
+            await driver.command("bogus", bytes.fromhex("81 01 7E 7E FF"))
+
+    run(tmp_path, body)
