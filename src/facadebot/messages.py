@@ -89,4 +89,33 @@ class ReferencePose:
     source: str = ""
 
 
+@dataclass(frozen=True, slots=True)
+class NodeStatus:
+    """A DroneCAN node's heartbeat (uavcan.protocol.NodeStatus)."""
+
+    t_ns: int
+    node_id: int
+    uptime_s: int
+    health: int
+    """0 OK, 1 warning, 2 error, 3 critical."""
+    mode: int
+    """0 operational, 1 initialization, 2 maintenance, 3 software update, 7 offline."""
+    vendor_status: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class EscStatus:
+    """ESC telemetry (uavcan.equipment.esc.Status)."""
+
+    t_ns: int
+    node_id: int
+    esc_index: int
+    rpm: int
+    voltage_v: float
+    current_a: float
+    temperature_k: float
+    error_count: int
+    power_rating_pct: int
+
+
 SensorMessage = GpsFix | Attitude | YawRate | WheelSpeed | ReferencePose
