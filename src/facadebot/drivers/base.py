@@ -87,15 +87,16 @@ class Driver(ABC):
         """Open the link; raise :class:`LinkError` when it cannot be opened."""
 
     @abstractmethod
-    async def read_some(self) -> bytes:
-        """The next bytes from the device (waits); raise :class:`LinkError` on link failure."""
+    async def read_some(self) -> Any:
+        """The next input from the device — bytes, or a CAN frame (waits); raise
+        :class:`LinkError` on link failure."""
 
     @abstractmethod
     def close(self) -> None:
         """Close the link (idempotent)."""
 
     @abstractmethod
-    def decode(self, data: bytes) -> None:
+    def decode(self, data: Any) -> None:
         """Turn bytes into messages with :meth:`publish` and count with :meth:`accepted`/:meth:`rejected`."""
 
     # ----------------------------------------------------------------------- the loop
@@ -186,6 +187,7 @@ class Driver(ABC):
 DRIVERS: dict[str, tuple[str, str]] = {
     "nmea_gps": ("facadebot.drivers.gps", "GpsDriver"),
     "visca_ptz": ("facadebot.drivers.ptz", "PtzDriver"),
+    "dronecan_esc": ("facadebot.drivers.esc", "EscDriver"),
 }
 """Config names → (module, class), imported only when used."""
 

@@ -1,0 +1,206 @@
+"""Drive ESC and steering servo over DroneCAN, through python-can.
+
+While it runs, the driver streams ``esc.RawCommand`` (throttle) and ``actuator.ArrayCommand``
+(steering) at ``command_rate_hz`` (50 Hz), so that if this process stalls or dies the ESC's
+own command timeout stops the truck; :meth:`neutral` sends explicit neutral commands at
+once, and so does leaving :meth:`run`. Our own ``NodeStatus`` goes out at 1 Hz. Every node's
+``NodeStatus`` is watched: one silent for ``node_timeout_s`` (3 s) makes the driver ``lost``
+with the node named; ``esc.Status`` telemetry is published as
+:class:`~facadebot.messages.EscStatus`. A send that fails (``CanOperationError``, e.g.
+ENOBUFS on a full socketcan queue) is retried on the next period; ``MAX_SEND_FAILURES`` in a
+row is a lost link, and the bus is reopened with backoff.
+
+python-can's asyncio path is its ``Notifier`` (a reader thread handing frames to the loop);
+our code only awaits ``AsyncBufferedReader``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from facadebot.errors import InputError
+from facadebot.messages import EscStatus, NodeStatus
+
+from . import dronecan_codec as codec
+from .base import Driver, Health, LinkError
+
+MAX_SEND_FAILURES = 25
+
+
+class EscDriver(Driver):
+    name = "esc"
+
+    def __init__(
+        self,
+        *,
+        interface: str = "socketcan",
+        channel: str = "can0",
+        bitrate: int = 1_000_000,
+        node_id: int = 100,
+        esc_index: int = 0,
+        servo_actuator_id: int = 0,
+        command_rate_hz: float = 50.0,
+        node_timeout_s: float = 3.0,
+        **kw: Any,
+    ) -> None:
+        super().__init__(**kw)
+        self.interface, self.channel, self.bitrate = interface, channel, bitrate
+        self.node_id, self.esc_index, self.servo_actuator_id = node_id, esc_index, servo_actuator_id
+        self.period_s = 1.0 / command_rate_hz
+        self.node_timeout_s = node_timeout_s
+        self.throttle = 0.0
+        self.steering = 0.0
+        self.nodes: dict[int, tuple[int, NodeStatus]] = {}
+        self.decoder = codec.FrameDecoder()
+        self.sent_frames = 0
+        self.send_failures = 0
+        self.command_times: list[float] = []
+        """Loop times of the last command periods (for the jitter benchmark)."""
+        self._bus: Any = None
+        self._notifier: Any = None
+        self._reader: Any = None
+        self._tids: dict[str, int] = {}
+        self._started_ns = self.clock()
+
+    # ----------------------------------------------------------------------- API
+
+    def set(self, throttle: float, steering: float) -> None:
+        """Throttle and steering in −1 … 1 (0 is neutral); streamed from the next period on."""
+        for name, v in (("throttle", throttle), ("steering", steering)):
+            if not -1.0 <= v <= 1.0:
+                raise InputError(f"{name} must be within −1 … 1 (got {v})")
+        self.throttle, self.steering = throttle, steering
+
+    def neutral(self) -> None:
+        """Neutral now: set zero and send the commands immediately, not at the next period."""
+        self.throttle = self.steering = 0.0
+        if self._bus is not None:
+            self._send_commands()
+
+    # ----------------------------------------------------------------------- Driver
+
+    async def open(self) -> None:
+        import can
+
+        try:
+            kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
+            if self.interface in ("socketcan", "slcan"):
+                kwargs["bitrate"] = self.bitrate
+            self._bus = can.Bus(**kwargs)
+        except (can.CanError, OSError, ValueError, ImportError) as err:
+            raise LinkError(f"{self.interface}:{self.channel}: {err}") from err
+        self._reader = can.AsyncBufferedReader()
+        self._notifier = can.Notifier(self._bus, [self._reader], loop=asyncio.get_running_loop())
+        self.send_failures = 0
+
+    async def read_some(self) -> Any:
+        return await self._reader.get_message()
+
+    def close(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
+        if self._bus is not None:
+            self._bus.shutdown()
+            self._bus = None
+
+    def decode(self, data: Any) -> None:
+        if not data.is_extended_id:
+            return  # DroneCAN uses 29-bit ids only
+        try:
+            msg = self.decoder.push(data.arbitration_id, bytes(data.data), self.clock())
+        except codec.DroneCanError as err:
+            self.rejected(1, str(err))
+            return
+        self.accepted()
+        if isinstance(msg, NodeStatus):
+            self.nodes[msg.node_id] = (self.clock(), msg)
+        elif isinstance(msg, EscStatus):
+            self.publish(msg)
+
+    async def run(self, started: asyncio.Event | None = None) -> None:
+        """Read and stream at once; neutral commands go out when this is cancelled."""
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(super().run(started))
+                tg.create_task(self._stream())
+        finally:
+            if self._bus is not None:
+                self.throttle = self.steering = 0.0
+                self._send_commands()
+            self.close()
+
+    # ----------------------------------------------------------------------- streaming
+
+    async def _stream(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        next_status = next_t
+        while True:
+            next_t += self.period_s
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+            if self._bus is None:
+                next_t = loop.time()
+                continue
+            self.command_times.append(loop.time())
+            del self.command_times[:-1000]
+            self._send_commands()
+            if loop.time() >= next_status:
+                next_status += 1.0
+                uptime = int((self.clock() - self._started_ns) * 1e-9)
+                health = 0 if self.health == Health.OK else 1
+                self._send(
+                    codec.node_status(
+                        uptime, node_id=self.node_id, transfer_id=self._tid("status"), health=health
+                    )
+                )
+            self.check_nodes()
+
+    def check_nodes(self) -> None:
+        """Lost when a node we have heard from has been silent for node_timeout_s."""
+        now = self.clock()
+        silent = [
+            (nid, (now - seen) * 1e-9)
+            for nid, (seen, _s) in self.nodes.items()
+            if (now - seen) * 1e-9 > self.node_timeout_s
+        ]
+        if silent:
+            nid, age = max(silent, key=lambda x: x[1])
+            self._set_health(
+                Health.LOST,
+                f"node {nid} silent for {age:.1f} s (timeout {self.node_timeout_s:g} s)",
+            )
+        elif self.health == Health.LOST and self.nodes and self._bus is not None:
+            self._set_health(Health.OK, "all nodes heard")
+
+    def _send_commands(self) -> None:
+        raw = [0] * (self.esc_index + 1)
+        raw[self.esc_index] = round(self.throttle * codec.RAW_COMMAND_MAX)
+        self._send(codec.esc_raw_command(raw, node_id=self.node_id, transfer_id=self._tid("esc")))
+        self._send(
+            codec.actuator_array_command(
+                self.servo_actuator_id,
+                self.steering,
+                node_id=self.node_id,
+                transfer_id=self._tid("servo"),
+            )
+        )
+
+    def _send(self, frames: list[tuple[int, bytes]]) -> None:
+        import can
+
+        try:
+            for can_id, data in frames:
+                self._bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
+                self.sent_frames += 1
+            self.send_failures = 0
+        except (can.CanError, OSError) as err:
+            self.send_failures += 1
+            if self.send_failures >= MAX_SEND_FAILURES:
+                self._set_health(Health.LOST, f"CAN send failing: {err}")
+
+    def _tid(self, stream: str) -> int:
+        tid = self._tids.get(stream, 0)
+        self._tids[stream] = (tid + 1) % 32
+        return tid

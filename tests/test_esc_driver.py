@@ -1,0 +1,116 @@
+"""The ESC/servo driver against mock DroneCAN nodes on a python-can virtual bus."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+
+import can
+import pytest
+
+from facadebot.drivers.base import Health
+from facadebot.drivers.esc import EscDriver
+from facadebot.drivers.mock.dronecan_nodes import MockNode, run_nodes
+from facadebot.errors import InputError
+from facadebot.messages import EscStatus
+
+_channels = itertools.count()
+
+
+def run(body, *, node_timeout_s: float = 3.0) -> None:
+    channel = f"facadebot-test-{next(_channels)}"
+
+    async def main() -> None:
+        node_bus = can.Bus(interface="virtual", channel=channel)
+        esc, servo = MockNode(node_bus, 20), MockNode(node_bus, 21)
+        driver = EscDriver(
+            interface="virtual", channel=channel, node_id=100, node_timeout_s=node_timeout_s
+        )
+        started = asyncio.Event()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                nodes = tg.create_task(run_nodes(node_bus, esc, servo))
+                drv = tg.create_task(driver.run(started))
+                async with asyncio.timeout(5.0):
+                    await started.wait()
+                try:
+                    await body(driver, drv, nodes, esc, servo)
+                finally:
+                    drv.cancel()
+                    nodes.cancel()
+        finally:
+            node_bus.shutdown()
+
+    asyncio.run(main())
+
+
+def test_commands_stream_and_reach_the_nodes() -> None:
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        driver.set(0.3, -0.5)
+        async with asyncio.timeout(5.0):
+            while not (
+                esc.history
+                and esc.history[-1] == pytest.approx(0.3, abs=1e-3)
+                and esc.commands > 10
+            ):
+                esc.got_command.clear()
+                await esc.got_command.wait()
+        assert servo.output == pytest.approx(-0.5, abs=1e-6)
+        async with asyncio.timeout(5.0):
+            status = await driver.queue.get()
+        assert isinstance(status, EscStatus)
+        assert status.node_id == 20
+        assert set(driver.nodes) >= {20}
+
+    run(body)
+
+
+def test_neutral_is_sent_explicitly_and_on_exit() -> None:
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        driver.set(0.5, 0.2)
+        async with asyncio.timeout(5.0):
+            while esc.output != pytest.approx(0.5, abs=1e-3):
+                esc.got_command.clear()
+                await esc.got_command.wait()
+        driver.neutral()
+        async with asyncio.timeout(5.0):
+            while esc.output != 0.0:
+                esc.got_command.clear()
+                await esc.got_command.wait()
+        assert servo.history[-1] == 0.0 or servo.output == 0.0
+
+    run(body)
+
+
+def test_a_silent_driver_lets_the_esc_time_out() -> None:
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        driver.set(0.4, 0.0)
+        async with asyncio.timeout(5.0):
+            while esc.output != pytest.approx(0.4, abs=1e-3):
+                esc.got_command.clear()
+                await esc.got_command.wait()
+        driver.close()  # the process stalls: no more frames, and no goodbye
+        async with asyncio.timeout(5.0):
+            await esc.timed_out.wait()
+        assert esc.output == 0.0
+
+    run(body)
+
+
+def test_a_silent_node_is_lost() -> None:
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        async with asyncio.timeout(5.0):
+            await driver.queue.get()  # telemetry: the ESC node is up (its NodeStatus came first)
+        assert 20 in driver.nodes
+        nodes.cancel()  # the ESC and servo fall off the bus
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        assert "silent" in driver.health_reason
+
+    run(body, node_timeout_s=0.4)
+
+
+def test_bad_settings_are_refused() -> None:
+    driver = EscDriver(interface="virtual", channel="unused")
+    with pytest.raises(InputError, match="throttle must be within"):
+        driver.set(1.5, 0.0)
