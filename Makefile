@@ -44,6 +44,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/planning.py
 	$(BIN)/python bench/ekf.py
 	$(BIN)/python bench/mosaic.py
+	$(BIN)/python bench/drivers.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench

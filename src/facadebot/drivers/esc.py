@@ -90,6 +90,8 @@ class EscDriver(Driver):
             self._bus = can.Bus(**kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as err:
             raise LinkError(f"{self.interface}:{self.channel}: {err}") from err
+        import dronecan  # noqa: F401 - load the DSDL now, not inside the first 20 ms period
+
         self._reader = can.AsyncBufferedReader()
         self._notifier = can.Notifier(self._bus, [self._reader], loop=asyncio.get_running_loop())
         self.send_failures = 0
@@ -139,6 +141,8 @@ class EscDriver(Driver):
         next_status = next_t
         while True:
             next_t += self.period_s
+            if loop.time() - next_t > self.period_s:
+                next_t = loop.time()  # after a stall, skip the missed periods instead of bursting them
             await asyncio.sleep(max(0.0, next_t - loop.time()))
             if self._bus is None:
                 next_t = loop.time()
