@@ -142,7 +142,9 @@ class EscDriver(Driver):
         while True:
             next_t += self.period_s
             if loop.time() - next_t > self.period_s:
-                next_t = loop.time()  # after a stall, skip the missed periods instead of bursting them
+                next_t = (
+                    loop.time()
+                )  # after a stall, skip the missed periods instead of bursting them
             await asyncio.sleep(max(0.0, next_t - loop.time()))
             if self._bus is None:
                 next_t = loop.time()
