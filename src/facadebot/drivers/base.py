@@ -188,6 +188,7 @@ DRIVERS: dict[str, tuple[str, str]] = {
     "nmea_gps": ("facadebot.drivers.gps", "GpsDriver"),
     "visca_ptz": ("facadebot.drivers.ptz", "PtzDriver"),
     "dronecan_esc": ("facadebot.drivers.esc", "EscDriver"),
+    "mavlink_imu": ("facadebot.drivers.imu", "ImuDriver"),
 }
 """Config names → (module, class), imported only when used."""
 
