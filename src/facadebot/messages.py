@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import Any
 
 
 class FixQuality(enum.IntEnum):
@@ -116,6 +117,18 @@ class EscStatus:
     temperature_k: float
     error_count: int
     power_rating_pct: int
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class CameraFrame:
+    """One captured frame (BGR pixels) with its capture time and sequence number."""
+
+    t_ns: int
+    index: int
+    image: Any
+    """numpy array, height × width × 3, uint8."""
+    device_t_ms: float | None = None
+    """The source's own timestamp (CAP_PROP_POS_MSEC) where it gives one."""
 
 
 SensorMessage = GpsFix | Attitude | YawRate | WheelSpeed | ReferencePose

@@ -189,6 +189,8 @@ DRIVERS: dict[str, tuple[str, str]] = {
     "visca_ptz": ("facadebot.drivers.ptz", "PtzDriver"),
     "dronecan_esc": ("facadebot.drivers.esc", "EscDriver"),
     "mavlink_imu": ("facadebot.drivers.imu", "ImuDriver"),
+    "video": ("facadebot.drivers.camera", "CameraDriver"),
+    "sim_video": ("facadebot.drivers.camera", "SimulatedCamera"),
 }
 """Config names → (module, class), imported only when used."""
 
