@@ -13,8 +13,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from facadebot.cli import main
+
+# Deterministic property tests: the same examples on every run and machine (no example
+# database carried between runs), so CI cannot fail on an example a developer never saw.
+settings.register_profile("facadebot", derandomize=True, database=None)
+settings.load_profile("facadebot")
 
 
 def _data_root() -> Path | None:
