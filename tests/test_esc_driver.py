@@ -74,10 +74,12 @@ def test_neutral_is_sent_explicitly_and_on_exit() -> None:
                 await esc.got_command.wait()
         driver.neutral()
         async with asyncio.timeout(5.0):
-            while esc.output != 0.0:
-                esc.got_command.clear()
-                await esc.got_command.wait()
-        assert servo.history[-1] == 0.0 or servo.output == 0.0
+            for node in (esc, servo):  # the servo's frame follows the ESC's on the bus
+                while node.output != 0.0:
+                    node.got_command.clear()
+                    await node.got_command.wait()
+        assert esc.history[-1] == 0.0
+        assert servo.history[-1] == 0.0
 
     run(body)
 
