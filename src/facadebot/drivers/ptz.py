@@ -38,7 +38,7 @@ class PtzDriver(Driver):
         pan_counts_per_deg: float = 14.4,
         tilt_counts_per_deg: float = 14.4,
         move_timeout_s: float = 30.0,
-        retries: int = 3,
+        retries: int = 6,
         link: Callable[[str, int], Any] = SerialLink,
         **kw: Any,
     ) -> None:
