@@ -310,6 +310,10 @@ class PtzDevice(SerialDevice):
     port: str = "/dev/ttyUSB0"
     address: Annotated[int, Field(ge=1, le=7)] = 1
     """VISCA camera address on the daisy chain."""
+    pan_counts_per_deg: PositiveFloat = 14.4
+    """Position counts per degree of pan for the camera model (see its VISCA manual)."""
+    tilt_counts_per_deg: PositiveFloat = 14.4
+    move_timeout_s: PositiveFloat = 30.0
 
 
 class CanBusDevice(Section):
