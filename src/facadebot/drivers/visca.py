@@ -36,13 +36,13 @@ class ViscaProtocolError(InputError):
     """Bytes that are not a valid VISCA reply from the expected camera."""
 
 
-def _nibbles(value: int, count: int = 4) -> bytes:
+def nibbles(value: int, count: int = 4) -> bytes:
     """A signed 16-bit value as VISCA's one-nibble-per-byte encoding (most significant first)."""
     v = value & 0xFFFF
     return bytes((v >> (4 * (count - 1 - k))) & 0x0F for k in range(count))
 
 
-def _from_nibbles(data: bytes, signed: bool = True) -> int:
+def from_nibbles(data: bytes, signed: bool = True) -> int:
     v = 0
     for b in data:
         v = (v << 4) | (b & 0x0F)
@@ -82,8 +82,8 @@ def pan_tilt_absolute(
             0x02,
             _speed(pan_speed, 0x18),
             _speed(tilt_speed, 0x17),
-            *_nibbles(pan),
-            *_nibbles(tilt),
+            *nibbles(pan),
+            *nibbles(tilt),
             TERMINATOR,
         ]
     )
@@ -100,8 +100,8 @@ def pan_tilt_relative(
             0x03,
             _speed(pan_speed, 0x18),
             _speed(tilt_speed, 0x17),
-            *_nibbles(pan),
-            *_nibbles(tilt),
+            *nibbles(pan),
+            *nibbles(tilt),
             TERMINATOR,
         ]
     )
@@ -130,7 +130,7 @@ def pan_tilt_home(address: int) -> bytes:
 def zoom_direct(address: int, position: int) -> bytes:
     if not 0 <= position <= 0xFFFF:
         raise InputError(f"zoom position must be 0–0xFFFF (got {position})")
-    return bytes([_header(address), 0x01, 0x04, 0x47, *_nibbles(position), TERMINATOR])
+    return bytes([_header(address), 0x01, 0x04, 0x47, *nibbles(position), TERMINATOR])
 
 
 def pan_tilt_position_inquiry(address: int) -> bytes:
@@ -151,13 +151,13 @@ def decode_pan_tilt_position(data: bytes) -> tuple[int, int]:
     """(pan, tilt) counts from a pan-tilt inquiry answer's 8 data bytes."""
     if len(data) != 8:
         raise ViscaProtocolError(f"pan-tilt position needs 8 data bytes (got {len(data)})")
-    return _from_nibbles(data[:4]), _from_nibbles(data[4:])
+    return from_nibbles(data[:4]), from_nibbles(data[4:])
 
 
 def decode_zoom_position(data: bytes) -> int:
     if len(data) != 4:
         raise ViscaProtocolError(f"zoom position needs 4 data bytes (got {len(data)})")
-    return _from_nibbles(data, signed=False)
+    return from_nibbles(data, signed=False)
 
 
 # --------------------------------------------------------------------------- replies

@@ -173,7 +173,7 @@ class _Fill:
         self.waiting[y0:y1, x0:x1] &= ~holes
         self._update(y0, y1, x0, x1)
 
-    def wait(self, y0: int, y1: int, x0: int, x1: int, py: int, px: int) -> None:
+    def wait(self, py: int, px: int) -> None:
         self.waiting[py, px] = True
         self.priority[py, px] = -1.0
 
@@ -284,7 +284,7 @@ def timeline_inpaint(
         samples, valid, p_back = timeline(y0, y1, x0, x1)
         holes = st.target[y0:y1, x0:x1]
         if len(samples) == 0 or not holes.any():
-            st.wait(y0, y1, x0, x1, py, px)
+            st.wait(py, px)
             continue
         covers = np.all(
             valid | ~holes[None], axis=(1, 2)
@@ -292,7 +292,7 @@ def timeline_inpaint(
         score = np.where(covers, (p_back * holes[None]).sum(axis=(1, 2)) / holes.sum(), -1.0)
         best = int(np.argmax(score))
         if score[best] < tau_back:
-            st.wait(y0, y1, x0, x1, py, px)
+            st.wait(py, px)
             continue
         st.copy_in(y0, y1, x0, x1, samples[best], p_back[best])
         t_steps += 1

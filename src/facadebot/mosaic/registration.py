@@ -245,7 +245,9 @@ def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
         return pair
     cut = float(np.quantile(diff[valid], 1.0 - OCCLUDER_QUANTILE))
     mask = (valid & (diff <= cut)).astype(np.uint8)
-    before = photometric_error(a, b, h, mask)
+    before = float(
+        np.median(diff[mask > 0])
+    )  # photometric_error(a, b, h, mask), already warped above
     warp = h.astype(np.float32)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-6)
     try:

@@ -45,7 +45,7 @@ class SequenceSpec:
     pan_deg: float = 4.0
     """The camera pans from −pan_deg/2 to +pan_deg/2 over the sequence."""
     metres_per_px: float | None = None
-    """Texture scale; default: the wall texture's width spans the view at the middle frame × 1.6."""
+    """Texture scale; default: the texture's width spans the wall seen over the whole travel, × 1.15."""
     noise_sigma: float = 2.0
     exposure_jitter: float = 0.04
     distortion_k1: float = 0.0

@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 from dataclasses import dataclass, field
 
-from ..visca import TERMINATOR, ViscaFramer, _from_nibbles, _nibbles
+from ..visca import TERMINATOR, ViscaFramer, from_nibbles, nibbles
 from .pty_device import PtyDevice
 
 
@@ -53,10 +53,10 @@ class MockViscaCamera:
             return  # for another camera on the chain
         body = frame[1:-1]
         if body[:3] == bytes([0x09, 0x06, 0x12]):
-            self._reply(0x50, *_nibbles(round(self.pan)), *_nibbles(round(self.tilt)))
+            self._reply(0x50, *nibbles(round(self.pan)), *nibbles(round(self.tilt)))
             return
         if body[:3] == bytes([0x09, 0x04, 0x47]):
-            self._reply(0x50, *_nibbles(self.zoom))
+            self._reply(0x50, *nibbles(self.zoom))
             return
         target = self._target(body)
         if target is None:
@@ -80,7 +80,7 @@ class MockViscaCamera:
         here = (round(self.pan), round(self.tilt))
         if body[:3] in (bytes([0x01, 0x06, 0x02]), bytes([0x01, 0x06, 0x03])) and len(body) == 13:
             vp, vt = body[3] / 0x18, body[4] / 0x17
-            pan, tilt = _from_nibbles(body[5:9]), _from_nibbles(body[9:13])
+            pan, tilt = from_nibbles(body[5:9]), from_nibbles(body[9:13])
             if body[2] == 0x03:
                 pan, tilt = here[0] + pan, here[1] + tilt
             return pan, tilt, vp, vt
@@ -90,7 +90,7 @@ class MockViscaCamera:
             self.moves.clear()
             return here[0], here[1], 1.0, 1.0
         if body[:3] == bytes([0x01, 0x04, 0x47]) and len(body) == 7:
-            self.zoom = _from_nibbles(body[3:7], signed=False)
+            self.zoom = from_nibbles(body[3:7], signed=False)
             return here[0], here[1], 1.0, 1.0
         return None
 
