@@ -31,9 +31,11 @@ def sentences(n: int) -> bytes:
     for k in range(n // 2):
         s, frac = divmod(k, 10)
         tod = f"{13 + s // 3600 % 10:02d}{s // 60 % 60:02d}{s % 60:02d}.{frac}0"
+        lat = f"{4134.49795459 + k * 1e-5:.8f}"  # a moving receiver: new position every epoch
+        lon = f"{9345.03431408 + k * 2e-5:014.8f}"
         for body in (
-            f"GNGGA,{tod},4134.49795459,N,09345.03431408,W,2,10,0.9,278.161,M,-31.442,M,6.6,0133",
-            f"GNRMC,{tod},A,4134.49795459,N,09345.03431408,W,0.148,124.888,180320,11.5985,E,D",
+            f"GNGGA,{tod},{lat},N,{lon},W,2,10,0.9,278.161,M,-31.442,M,6.6,0133",
+            f"GNRMC,{tod},A,{lat},N,{lon},W,0.148,124.888,180320,11.5985,E,D",
         ):
             out.append(f"${body}*{checksum(body.encode()):02X}\r\n")
     return "".join(out).encode()
@@ -46,9 +48,10 @@ def nmea_rows() -> list[list[str]]:
     t0 = time.perf_counter()
     framer, asm = NmeaFramer(), FixAssembler()
     n = 0
-    for body in framer.feed(data):
-        asm.push(body, 0)
-        n += 1
+    for k in range(0, len(data), 4096):  # as the driver gets it: reads of up to 4 KiB
+        for body in framer.feed(data[k : k + 4096]):
+            asm.push(body, 0)
+            n += 1
     ours = n / (time.perf_counter() - t0)
     lines = data.decode().splitlines()
     t0 = time.perf_counter()

@@ -31,6 +31,10 @@ GGA2 = sentence(
 )
 
 
+def gga_at(tod: str) -> bytes:
+    return sentence(GGA2[1:-5].decode().replace("132819.70", tod))
+
+
 class FakeClock:
     def __init__(self) -> None:
         self.ns = 1_000_000_000
@@ -105,8 +109,8 @@ def test_unplug_and_replug_reconnects(tmp_path: Path) -> None:
         assert "link lost" in driver.health_reason or "cannot open" in driver.health_reason
         device.replug()
         async with asyncio.timeout(5.0):
-            while True:  # the driver reopens the new pty behind the same path
-                device.write(GGA2)
+            for k in range(20, 60):  # the driver reopens the new pty behind the same path
+                device.write(gga_at(f"1328{k}.70"))  # a new epoch each time: each closes one
                 try:
                     async with asyncio.timeout(0.2):
                         fix = await driver.queue.get()
@@ -255,4 +259,4 @@ def test_probe_gps_fails_when_the_device_never_answers(tmp_path: Path) -> None:
     finally:
         device.close()
     assert proc.returncode == 1
-    assert "no fix from" in proc.stderr
+    assert "no answer from" in proc.stderr

@@ -11,7 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from facadebot.drivers.gps import ReceiverDecoder
 from facadebot.drivers.nmea import FixAssembler, NmeaFramer, checksum, parse_sentence
+from facadebot.drivers.ubx import frame as ubx_frame
+from facadebot.drivers.ubx import nav_pvt
 from facadebot.errors import InputError
 from facadebot.messages import Attitude, FixQuality, GpsFix, ReferencePose, YawRate
 from facadebot.runtime.logs import read_log
@@ -62,25 +65,146 @@ def test_parse_gga_rmc_vtg_gst() -> None:
     assert (gst.sigma_lat_m, gst.sigma_lon_m) == (0.25, 0.35)
 
 
+def bodies(*texts: str) -> list[bytes]:
+    return [sentence(t)[1:-5] for t in texts]
+
+
+def feed(asm: FixAssembler, *texts: str) -> list[GpsFix]:
+    return [fix for body in bodies(*texts) for fix in asm.push(body, 5)]
+
+
 def test_fix_assembler_merges_an_epoch_and_rolls_over_midnight() -> None:
     asm = FixAssembler()
-    for body in (RMC, GST):
-        assert asm.push(sentence(body)[1:-5], 0) is None
-    fix = asm.push(sentence(GGA)[1:-5], 5)
-    assert fix is not None
+    assert feed(asm, RMC, GST, GGA) == []  # the epoch is still open
+    (fix,) = feed(asm, GGA.replace("132819.60", "132819.70"))  # the next epoch closes it
     assert fix.t_ns == 5
     assert fix.quality == FixQuality.RTK_FIXED
+    assert fix.mode == 3
     assert fix.sigma_north_m == 0.25
     assert fix.sigma_east_m == 0.35
     assert fix.course_deg == 124.888
     assert fix.utc_s == pytest.approx(1584538099.6)
     late = GGA.replace("132819.60", "235959.00")
     after = GGA.replace("132819.60", "000001.00")
-    first = asm.push(sentence(late)[1:-5], 0)
-    second = asm.push(sentence(after)[1:-5], 0)
-    assert first is not None
-    assert second is not None
+    # 19.60 and 19.70 both ended with GGA, so GGA is now the cycle ender: each GGA closes its
+    # own epoch (and the first also closes 19.70).
+    (_, first) = feed(asm, late)
+    (second,) = feed(asm, after)
+    assert asm.flush() == []
+    assert first.utc_s is not None
     assert second.utc_s == pytest.approx(first.utc_s + 2.0)  # the next day, without an RMC
+    assert first.speed_mps is None  # motion is per epoch, never carried over
+
+
+def test_the_cycle_ender_is_learnt_and_closes_the_epoch() -> None:
+    asm = FixAssembler()
+    zda = "GPZDA,{t},18,03,2020,00,00"
+    gga = GGA.replace("GNGGA", "GPGGA")
+
+    def cycle(t: str) -> list[str]:
+        return [gga.replace("132819.60", t), RMC.replace("132819.60", t), zda.format(t=t)]
+
+    assert feed(asm, *cycle("132819.00")) == []
+    assert len(feed(asm, *cycle("132820.00"))) == 1  # closed by the next epoch's GGA
+    assert asm.ender is None
+    out = feed(asm, *cycle("132821.00"))  # its GGA closes 20.00; ZDA ended two cycles …
+    assert asm.ender == "ZDA"
+    assert [f.utc_s for f in out] == [pytest.approx(1584538100.0), pytest.approx(1584538101.0)]
+    (fix,) = feed(asm, *cycle("132822.00"))  # … so each epoch is out at its own ZDA
+    assert fix.utc_s == pytest.approx(1584538102.0)
+    assert asm.flush() == []
+
+
+def test_rmc_or_gll_alone_give_a_two_dimensional_fix() -> None:
+    asm = FixAssembler()
+    feed(asm, "GPRMC,005947.00,A,3339.9810,N,11753.0890,W,0.0,0.0,080710,,,A")
+    (fix,) = feed(asm, "GPGLL,3339.9810,N,11753.0890,W,005948.00,A,A")
+    assert (fix.mode, fix.quality, fix.alt_m) == (2, FixQuality.AUTONOMOUS, None)
+    assert fix.utc_s == pytest.approx(1278550787.0)
+    (gll,) = asm.flush()
+    assert gll.lat_deg == pytest.approx(33.66635)
+    assert gll.utc_s == pytest.approx(1278550788.0)
+    feed(asm, "GPGSA,A,3,08,07,11,,,,,,,,,,02.6,01.5,02.1")  # a 3-D fix said by GSA
+    feed(asm, "GPGLL,3339.9810,N,11753.0890,W,005949.00,A,A")
+    (fix,) = asm.flush()
+    assert fix.mode == 3
+    feed(asm, "GPRMC,005950.00,V,,,,,,,080710,,,N")
+    (nofix,) = asm.flush()
+    assert (nofix.mode, nofix.quality) == (1, FixQuality.NONE)
+    assert math.isnan(nofix.lat_deg)
+
+
+def test_zda_dates_the_epoch() -> None:
+    asm = FixAssembler()
+    feed(asm, GGA.replace("GNGGA", "GPGGA"), "GPZDA,132819.60,18,03,2020,,")
+    (fix,) = asm.flush()
+    assert fix.utc_s == pytest.approx(1584538099.6)
+
+
+def ubx_pvt(**kw: int) -> bytes:
+    names = [
+        "itow",
+        "year",
+        "month",
+        "day",
+        "hour",
+        "minute",
+        "sec",
+        "valid",
+        "tacc",
+        "nano",
+        "fix_type",
+        "flags",
+        "flags2",
+        "num_sv",
+        "lon",
+        "lat",
+        "height",
+        "hmsl",
+        "hacc",
+        "vacc",
+        "vel_n",
+        "vel_e",
+        "vel_d",
+        "gspeed",
+        "head_mot",
+        "sacc",
+        "headacc",
+        "pdop",
+    ]
+    values = (291019000, 2017, 7, 19, 8, 50, 1, 0x37, 3, -100231, 3, 0x03, 10, 14, 1386081199,
+              -349062266, 25378, 28849, 1133, 1603, 16, -4, 11, 16, 3147178, 172, 876409, 145)  # fmt: skip
+    fields = dict(zip(names, values, strict=True))
+    fields.update(kw)
+    payload = struct.pack("<IHBBBBBBIiBBBBiiiiIIiiiiiIIH", *fields.values()) + bytes(14)
+    return ubx_frame(0x01, 0x07, payload)
+
+
+def test_ubx_nav_pvt_decodes_between_nmea_sentences() -> None:
+    dec = ReceiverDecoder()
+    pvt = ubx_pvt()
+    stream = sentence(RMC) + pvt + b"\xb5\x62\x01\x07\xff\xff" + pvt[:50]
+    fixes = dec.feed(stream, 9)
+    assert [(f.mode, f.quality) for f in fixes] == [(3, FixQuality.DGPS)]
+    (fix,) = fixes
+    assert fix.lat_deg == pytest.approx(-34.9062266, abs=1e-12)
+    assert fix.lon_deg == pytest.approx(138.6081199, abs=1e-12)
+    assert fix.alt_m == pytest.approx(28.849)
+    assert fix.utc_s == 1500454201.0  # 08:50:00.9999 on the solution's millisecond grid
+    assert fix.sigma_east_m == pytest.approx(1.133)
+    (rest,) = dec.feed(pvt[50:], 10)  # the frame split across reads completes
+    assert rest.t_ns == 10
+    assert dec.ubx.rejected == 1  # the false sync with an absurd length
+    good, bad = dec.take_counts()
+    assert (good, bad) == (3, 1)
+    rtk = nav_pvt(ubx_pvt(flags=0x83)[6:-2], 0)
+    assert rtk.quality == FixQuality.RTK_FIXED
+    nofix = nav_pvt(ubx_pvt(fix_type=0, flags=0)[6:-2], 0)
+    assert (nofix.mode, nofix.quality, math.isnan(nofix.lat_deg)) == (1, FixQuality.NONE, True)
+    broken = bytearray(pvt)
+    broken[30] ^= 0xFF
+    assert dec.feed(bytes(broken), 0) == []
+    assert dec.ubx.rejected == 2
 
 
 def test_nmea_log_replays(tmp_path: Path) -> None:

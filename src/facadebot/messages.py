@@ -47,6 +47,8 @@ class GpsFix:
     course_deg: float | None = None
     utc_s: float | None = None
     """Device time: seconds since the Unix epoch, UTC."""
+    mode: int = 0
+    """Fix dimension as gpsd reports it: 1 no fix, 2 two-dimensional, 3 three-dimensional; 0 unknown."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -113,6 +113,8 @@ class Driver(ABC):
                 self.stats.reconnects += 1
                 continue
             backoff = self.backoff_initial_s
+            if self.health != Health.OK:
+                self.health_reason = "link open, waiting for data"
             if started is not None:
                 started.set()
             try:

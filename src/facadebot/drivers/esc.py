@@ -42,6 +42,7 @@ class EscDriver(Driver):
         servo_actuator_id: int = 0,
         command_rate_hz: float = 50.0,
         node_timeout_s: float = 3.0,
+        publish_node_status: bool = False,
         **kw: Any,
     ) -> None:
         super().__init__(**kw)
@@ -49,6 +50,8 @@ class EscDriver(Driver):
         self.node_id, self.esc_index, self.servo_actuator_id = node_id, esc_index, servo_actuator_id
         self.period_s = 1.0 / command_rate_hz
         self.node_timeout_s = node_timeout_s
+        self.publish_node_status = publish_node_status
+        """Also put every node's NodeStatus on the queue (``probe esc``), not only esc.Status."""
         self.throttle = 0.0
         self.steering = 0.0
         self.nodes: dict[int, tuple[int, NodeStatus]] = {}
@@ -110,6 +113,8 @@ class EscDriver(Driver):
     def decode(self, data: Any) -> None:
         if not data.is_extended_id:
             return  # DroneCAN uses 29-bit ids only
+        if data.arbitration_id & 0x7F == self.node_id:
+            return  # our own frames, echoed by interfaces that loop back (udp_multicast)
         try:
             msg = self.decoder.push(data.arbitration_id, bytes(data.data), self.clock())
         except codec.DroneCanError as err:
@@ -118,6 +123,8 @@ class EscDriver(Driver):
         self.accepted()
         if isinstance(msg, NodeStatus):
             self.nodes[msg.node_id] = (self.clock(), msg)
+            if self.publish_node_status:
+                self.publish(msg)
         elif isinstance(msg, EscStatus):
             self.publish(msg)
 

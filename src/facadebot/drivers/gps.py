@@ -1,17 +1,78 @@
-"""The NMEA 0183 GPS driver: a serial port, the NMEA codec, GpsFix messages out."""
+"""The GPS receiver driver: a serial port, NMEA 0183 and u-blox UBX decoding, GpsFix messages out."""
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
+
+from facadebot.messages import GpsFix
 
 from .base import Driver
 from .nmea import FixAssembler, NmeaFramer
 from .serial_link import SerialLink
+from .ubx import NAV_PVT, UbxError, UbxSplitter, nav_pvt
+
+
+@dataclass
+class ReceiverDecoder:
+    """Pure: the bytes of one receiver in, fixes out; NMEA and UBX may share the stream.
+
+    ``good``/``bad`` count inputs since the last :meth:`take_counts` (sentences and frames
+    accepted; bad checksums, malformed sentences and broken frames rejected).
+    """
+
+    ubx: UbxSplitter = field(default_factory=UbxSplitter)
+    framer: NmeaFramer = field(default_factory=NmeaFramer)
+    assembler: FixAssembler = field(default_factory=FixAssembler)
+    ubx_decode_errors: int = 0
+    _counted: tuple[int, int] = (0, 0)
+
+    def feed(self, data: bytes, t_ns: int) -> list[GpsFix]:
+        text, frames = self.ubx.split(data)
+        fixes: list[GpsFix] = []
+        for cls, msg_id, payload in frames:
+            if (cls, msg_id) == NAV_PVT:
+                try:
+                    fixes.append(nav_pvt(payload, t_ns))
+                except UbxError:
+                    self.ubx_decode_errors += 1
+        for body in self.framer.feed(text):
+            fixes.extend(self.assembler.push(body, t_ns))
+        return fixes
+
+    def flush(self) -> list[GpsFix]:
+        """The fix of the NMEA epoch in progress (the stream went quiet or ended)."""
+        return self.assembler.flush()
+
+    def take_counts(self) -> tuple[int, int]:
+        """(accepted, rejected) inputs since the previous call."""
+        bad_total = (
+            self.framer.rejected
+            + self.framer.bad_checksum
+            + self.assembler.decode_errors
+            + self.ubx.rejected
+            + self.ubx_decode_errors
+        )
+        good_total = (
+            self.framer.sentences
+            - self.assembler.decode_errors
+            + self.ubx.frames
+            - self.ubx_decode_errors
+        )
+        good, bad = good_total - self._counted[0], bad_total - self._counted[1]
+        self._counted = (good_total, bad_total)
+        return good, bad
 
 
 class GpsDriver(Driver):
-    """Reads NMEA from ``port``; publishes :class:`~facadebot.messages.GpsFix` (device UTC kept)."""
+    """Reads a receiver on ``port``; publishes :class:`~facadebot.messages.GpsFix` (device UTC kept).
+
+    An NMEA fix is published when its epoch closes (the receiver's cycle ender, or the next
+    epoch's first sentence); when the port stays quiet for ``epoch_gap_s`` the epoch in
+    progress is published too, so the last fix of a burst never waits for the next one.
+    """
 
     name = "gps"
 
@@ -21,42 +82,37 @@ class GpsDriver(Driver):
         baud: int = 9600,
         *,
         link: Callable[[str, int], Any] = SerialLink,
+        epoch_gap_s: float = 0.25,
         **kw: Any,
     ) -> None:
         super().__init__(**kw)
         self.port = port
         self.link = link(port, baud)
-        self.framer = NmeaFramer()
-        self.assembler = FixAssembler()
+        self.epoch_gap_s = epoch_gap_s
+        self.decoder = ReceiverDecoder()
 
     async def open(self) -> None:
         self.link.open()
-        self.framer = NmeaFramer()  # a reconnect starts with an empty buffer
+        self.decoder = ReceiverDecoder()  # a reconnect starts with empty buffers
 
     async def read_some(self) -> bytes:
-        data: bytes = await self.link.read()
+        try:
+            async with asyncio.timeout(self.epoch_gap_s):
+                data: bytes = await self.link.read()
+        except TimeoutError:
+            for fix in self.decoder.flush():
+                self.publish(fix)
+            data = await self.link.read()
         return data
 
     def close(self) -> None:
         self.link.close()
 
     def decode(self, data: bytes) -> None:
-        before_rejects = self.framer.rejected + self.framer.bad_checksum
-        before_errors = self.assembler.decode_errors
-        bodies = self.framer.feed(data)
-        for body in bodies:
-            fix = self.assembler.push(body, self.clock())
-            if fix is not None:
-                self.publish(fix)
-        bad = (
-            self.framer.rejected
-            + self.framer.bad_checksum
-            - before_rejects
-            + self.assembler.decode_errors
-            - before_errors
-        )
-        good = len(bodies) - (self.assembler.decode_errors - before_errors)
+        for fix in self.decoder.feed(data, self.clock()):
+            self.publish(fix)
+        good, bad = self.decoder.take_counts()
         if good > 0:
             self.accepted(good)
         if bad > 0:
-            self.rejected(bad, "bad checksum or malformed sentence")
+            self.rejected(bad, "bad checksum, malformed sentence or broken UBX frame")

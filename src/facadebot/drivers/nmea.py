@@ -13,6 +13,7 @@ the date from RMC (UTC midnight rollover handled for epochs without a date).
 from __future__ import annotations
 
 import calendar
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -31,16 +32,19 @@ class NmeaError(InputError):
 
 
 def checksum(body: bytes) -> int:
-    """XOR of the bytes between ``$`` and ``*``."""
-    # XOR is associative: fold 8 bytes at a time as one integer, then its 8 bytes.
-    pad = body + bytes(-len(body) % 8)
-    acc = 0
-    for k in range(0, len(pad), 8):
-        acc ^= int.from_bytes(pad[k : k + 8], "little")
-    acc ^= acc >> 32
-    acc ^= acc >> 16
-    acc ^= acc >> 8
-    return acc & 0xFF
+    """XOR of the bytes between ``$`` and ``*`` (bodies up to 256 bytes)."""
+    # XOR is associative: read the body as one integer and fold it onto itself. Each fold
+    # leaves the low half right; what stays above only ever shifts into bits later discarded.
+    x = int.from_bytes(body, "little")
+    x ^= x >> 1024
+    x ^= x >> 512
+    x ^= x >> 256
+    x ^= x >> 128
+    x ^= x >> 64
+    x ^= x >> 32
+    x ^= x >> 16
+    x ^= x >> 8
+    return x & 0xFF
 
 
 _PRINTABLE = bytes(range(0x20, 0x7F))
@@ -48,80 +52,77 @@ _PRINTABLE = bytes(range(0x20, 0x7F))
 
 @dataclass
 class NmeaFramer:
-    """Cuts a byte stream into checksummed sentence bodies; keeps counts of what it threw away."""
+    """Cuts a byte stream into checksummed sentence bodies; keeps counts of what it threw away.
+
+    A sentence runs from ``$`` to the end of its line. A ``$`` inside a line means the
+    sentence before it was cut short (or two collided): the piece before it is rejected and
+    the new one still read. Bytes before the first ``$`` of a line (binary packets of other
+    protocols, line noise) are skipped without being counted as sentences.
+    """
 
     require_checksum: bool = True
-    buffer: bytearray = field(default_factory=bytearray)
+    buffer: bytes = b""
     sentences: int = 0
     rejected: int = 0
     bad_checksum: int = 0
 
     def feed(self, data: bytes) -> list[bytes]:
         """The complete sentence bodies (without ``$`` and ``*hh``) in ``data`` plus leftovers."""
-        self.buffer += data
+        lines = (self.buffer + data).split(b"\n")
+        rest = lines.pop()
+        if (
+            len(rest) > MAX_SENTENCE
+        ):  # no line end in sight: keep only a sentence that may still end
+            start = rest.rfind(b"$")
+            if start < 0 or len(rest) - start > MAX_SENTENCE:
+                if start >= 0:
+                    self.rejected += 1
+                rest = b""
+            else:
+                if rest.count(b"$") > 1:
+                    self.rejected += rest.count(b"$", 0, start)
+                rest = rest[start:]
+        self.buffer = rest
         out: list[bytes] = []
-        while True:
-            start = self.buffer.find(b"$")
+        append = out.append
+        for line in lines:
+            start = line.find(b"$")
             if start < 0:
-                if len(self.buffer) > MAX_SENTENCE:
-                    self.buffer.clear()
-                return out
-            if start > 0:
-                del self.buffer[:start]
-            end = self.buffer.find(b"\n")
-            nxt = self.buffer.find(b"$", 1)
-            if nxt >= 0 and (end < 0 or nxt < end):
-                # A '$' before the line ends: the sentence was truncated (or two collided).
-                candidate = bytes(self.buffer[:nxt])
-                del self.buffer[:nxt]
-                if not self._accept(candidate, out):
-                    self.rejected += 1
                 continue
-            if end < 0:
-                if len(self.buffer) > MAX_SENTENCE:
-                    del self.buffer[:1]
-                    self.rejected += 1
-                    continue
-                return out
-            line = bytes(self.buffer[:end])
-            del self.buffer[: end + 1]
-            if not self._accept(line, out):
+            if line.find(b"$", start + 1) >= 0:  # truncated or colliding sentences
+                pieces = line[start + 1 :].split(b"$")
+                self.rejected += len(pieces) - 1
+                line = b"$" + pieces[-1]
+                start = 0
+            body = self._check(line[start + 1 :].rstrip(b"\r "))
+            if body is None:
                 self.rejected += 1
+            else:
+                append(body)
+        self.sentences += len(out)
+        return out
 
-    def _accept(self, line: bytes, out: list[bytes]) -> bool:
-        line = line.rstrip(b"\r\n ")
-        if len(line) < 7 or len(line) > MAX_SENTENCE or not line.startswith(b"$"):
-            return False
-        if line.translate(None, _PRINTABLE):  # anything left is a control or non-ASCII byte
-            return False
-        star = line.rfind(b"*")
-        if star < 0:
-            if self.require_checksum:
-                return False
-            out.append(line[1:])
-            self.sentences += 1
-            return True
-        body, given = line[1:star], line[star + 1 :]
-        try:
-            value = int(given, 16)
-        except ValueError:
-            return False
-        if len(given) != 2 or checksum(body) != value:
-            self.bad_checksum += 1
-            return False
-        out.append(body)
-        self.sentences += 1
-        return True
+    def _check(self, text: bytes) -> bytes | None:
+        """The body of one ``$``-less sentence when it is well-formed and its checksum right."""
+        n = len(text)
+        if n < 6 or n >= MAX_SENTENCE or text.translate(None, _PRINTABLE):
+            return None  # too short or long, or a control / non-ASCII byte inside
+        if n > 3 and text[n - 3] == 0x2A:  # '*hh'
+            body = text[: n - 3]
+            try:
+                given = int(text[n - 2 :], 16)
+            except ValueError:
+                return None
+            if checksum(body) != given:
+                self.bad_checksum += 1
+                return None
+            return body
+        if b"*" in text or self.require_checksum:
+            return None
+        return text
 
 
-@dataclass(frozen=True)
-class Sentence:
-    talker: str
-    kind: str
-    fields: tuple[str, ...]
-
-
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Position:
     """What one sentence says about the fix (None where it says nothing)."""
 
@@ -139,37 +140,47 @@ class Position:
     sigma_lat_m: float | None = None
     sigma_lon_m: float | None = None
     valid: bool = True
+    """RMC/GLL status A (and a mode indicator other than N)."""
+    fix_type: int | None = None
+    """GSA: 1 no fix, 2 2-D, 3 3-D."""
 
 
-def split(body: bytes) -> Sentence:
-    text = body.decode("ascii")
-    parts = text.split(",")
+def split(body: bytes) -> tuple[str, str, list[str]]:
+    """(talker, sentence type, fields) of a body; talker ``P`` for proprietary sentences."""
+    parts = body.decode("ascii").split(",")
     address = parts[0]
     if len(address) < 5 or not address.isalnum():
         raise NmeaError(f"bad address field {address!r}")
-    if address.startswith("P"):  # proprietary: P + manufacturer
-        return Sentence("P", address[1:], tuple(parts[1:]))
-    return Sentence(address[:2], address[2:], tuple(parts[1:]))
+    if address[0] == "P":  # proprietary: P + manufacturer
+        return "P", address[1:], parts[1:]
+    return address[:2], address[2:], parts[1:]
 
 
 def parse_sentence(body: bytes) -> Position | None:
     """Decode one checksummed sentence body; ``None`` for sentences a fix does not need."""
-    s = split(body)
-    decoder = _DECODERS.get(s.kind)
+    talker, kind, fields = split(body)
+    return _decode(talker, kind, fields)
+
+
+def _decode(talker: str, kind: str, fields: list[str]) -> Position | None:
+    decoder = _DECODERS.get(kind) if talker != "P" else None
     if decoder is None:
         return None
     try:
-        return decoder(s.fields)
+        return decoder(fields)
     except (IndexError, ValueError) as err:
-        raise NmeaError(f"{s.talker}{s.kind}: malformed field ({err})") from err
+        raise NmeaError(f"{talker}{kind}: malformed field ({err})") from err
 
 
 def _f(v: str) -> float | None:
-    return float(v) if v.strip() else None
+    return float(v) if v else None
 
 
+# The sentences of one epoch repeat its time and position fields verbatim: small caches make
+# the second and later sentences of an epoch cheap (bounded; errors are never cached).
+@functools.lru_cache(maxsize=16)
 def _utc(v: str) -> float | None:
-    if not v.strip():
+    if not v:
         return None
     if len(v) < 6:
         raise ValueError(f"time {v!r}")
@@ -179,8 +190,9 @@ def _utc(v: str) -> float | None:
     return h * 3600 + m * 60 + sec
 
 
+@functools.lru_cache(maxsize=16)
 def _latlon(value: str, hemi: str, degrees_digits: int) -> float | None:
-    if not value.strip():
+    if not value:
         return None
     deg = int(value[:degrees_digits])
     minutes = float(value[degrees_digits:])
@@ -217,10 +229,11 @@ GNS_MODE = {
     "M": FixQuality.NONE,
     "S": FixQuality.NONE,
 }
+"""GNS mode characters, also the NMEA 2.3 mode indicator that ends RMC and GLL."""
 
 
-def _gga(f: tuple[str, ...]) -> Position:
-    q = int(f[5]) if f[5].strip() else 0
+def _gga(f: list[str]) -> Position:
+    q = int(f[5]) if f[5] else 0
     return Position(
         "GGA",
         _utc(f[0]),
@@ -228,13 +241,13 @@ def _gga(f: tuple[str, ...]) -> Position:
         _latlon(f[1], f[2], 2),
         _latlon(f[3], f[4], 3),
         GGA_QUALITY.get(q, FixQuality.NONE),
-        int(f[6]) if f[6].strip() else None,
+        int(f[6]) if f[6] else None,
         _f(f[7]),
         _f(f[8]),
     )
 
 
-def _gns(f: tuple[str, ...]) -> Position:
+def _gns(f: list[str]) -> Position:
     modes = f[5].strip()
     best = max((GNS_MODE.get(c, FixQuality.NONE) for c in modes), default=FixQuality.NONE)
     return Position(
@@ -244,38 +257,75 @@ def _gns(f: tuple[str, ...]) -> Position:
         _latlon(f[1], f[2], 2),
         _latlon(f[3], f[4], 3),
         best,
-        int(f[6]) if f[6].strip() else None,
+        int(f[6]) if f[6] else None,
         _f(f[7]),
         _f(f[8]),
     )
 
 
-def _rmc(f: tuple[str, ...]) -> Position:
-    date = None
-    if f[8].strip():
-        d = f[8]
-        day, month, yy = int(d[0:2]), int(d[2:4]), int(d[4:6])
-        if not (1 <= day <= 31 and 1 <= month <= 12):
-            raise ValueError(f"date {d!r}")
-        date = (2000 + yy if yy < 80 else 1900 + yy, month, day)
+def _mode_indicator(f: list[str], index: int, valid: bool) -> FixQuality:
+    """The quality an RMC/GLL implies: its mode indicator (NMEA 2.3) or just its status."""
+    mode = f[index].strip()[:1] if len(f) > index else ""
+    if not valid:
+        return FixQuality.NONE
+    return GNS_MODE.get(mode, FixQuality.AUTONOMOUS) if mode else FixQuality.AUTONOMOUS
+
+
+@functools.lru_cache(maxsize=4)
+def _ddmmyy(d: str) -> tuple[int, int, int] | None:
+    if not d:
+        return None
+    day, month, yy = int(d[0:2]), int(d[2:4]), int(d[4:6])
+    if not (1 <= day <= 31 and 1 <= month <= 12):
+        raise ValueError(f"date {d!r}")
+    return (2000 + yy if yy < 80 else 1900 + yy, month, day)
+
+
+def _rmc(f: list[str]) -> Position:
     speed = _f(f[6])
+    if f[1] != "A":
+        quality = FixQuality.NONE
+    elif len(f) > 11 and f[11]:
+        quality = GNS_MODE.get(f[11][:1], FixQuality.AUTONOMOUS)
+    else:
+        quality = FixQuality.AUTONOMOUS
     return Position(
         "RMC",
         _utc(f[0]),
-        date,
+        _ddmmyy(f[8]),
         _latlon(f[2], f[3], 2),
         _latlon(f[4], f[5], 3),
-        None,
-        None,
-        None,
-        None,
-        speed * KNOT_MPS if speed is not None else None,
-        _f(f[7]),
-        valid=f[1] == "A",
+        quality,
+        speed_mps=speed * KNOT_MPS if speed is not None else None,
+        course_deg=_f(f[7]),
+        valid=quality != FixQuality.NONE,
     )
 
 
-def _vtg(f: tuple[str, ...]) -> Position:
+def _gll(f: list[str]) -> Position:
+    quality = _mode_indicator(f, 6, len(f) > 5 and f[5] == "A")
+    return Position(
+        "GLL",
+        _utc(f[4]) if len(f) > 4 else None,
+        None,
+        _latlon(f[0], f[1], 2),
+        _latlon(f[2], f[3], 3),
+        quality,
+        valid=quality != FixQuality.NONE,
+    )
+
+
+def _zda(f: list[str]) -> Position:
+    date = None
+    if f[1].strip() and f[2].strip() and f[3].strip():
+        day, month, year = int(f[1]), int(f[2]), int(f[3])
+        if not (1 <= day <= 31 and 1 <= month <= 12 and 1980 <= year <= 2999):
+            raise ValueError(f"date {f[1]}.{f[2]}.{f[3]}")
+        date = (year, month, day)
+    return Position("ZDA", _utc(f[0]), date)
+
+
+def _vtg(f: list[str]) -> Position:
     course = _f(f[0])
     knots = _f(f[4]) if len(f) > 4 else None
     kmh = _f(f[6]) if len(f) > 6 else None
@@ -283,76 +333,183 @@ def _vtg(f: tuple[str, ...]) -> Position:
     return Position("VTG", course_deg=course, speed_mps=speed)
 
 
-def _gst(f: tuple[str, ...]) -> Position:
+def _gst(f: list[str]) -> Position:
     return Position("GST", _utc(f[0]), sigma_lat_m=_f(f[5]), sigma_lon_m=_f(f[6]))
 
 
-def _gsa(f: tuple[str, ...]) -> Position:
-    return Position("GSA", hdop=_f(f[15]) if len(f) > 15 else None)
+def _gsa(f: list[str]) -> Position:
+    fix_type = int(f[1]) if f[1].strip() else None
+    if fix_type is not None and fix_type not in (1, 2, 3):
+        raise ValueError(f"fix type {f[1]!r}")
+    return Position("GSA", hdop=_f(f[15]) if len(f) > 15 else None, fix_type=fix_type)
 
 
-_DECODERS = {"GGA": _gga, "GNS": _gns, "RMC": _rmc, "VTG": _vtg, "GST": _gst, "GSA": _gsa}
+_DECODERS = {
+    "GGA": _gga,
+    "GNS": _gns,
+    "RMC": _rmc,
+    "GLL": _gll,
+    "ZDA": _zda,
+    "VTG": _vtg,
+    "GST": _gst,
+    "GSA": _gsa,
+}
+POSITION_KINDS = ("GGA", "GNS", "RMC", "GLL")
+"""Sentences that carry a position, in the order an epoch's position is taken from them."""
+
+
+@dataclass(slots=True)
+class _Epoch:
+    tod: float | None = None
+    t_ns: int | None = None
+    parts: dict[str, Position] = field(default_factory=dict)
+    last_kind: str = ""
 
 
 @dataclass
 class FixAssembler:
-    """Merges the sentences of each epoch into :class:`GpsFix` messages (see the module docstring)."""
+    """Merges the sentences of each epoch (navigation cycle) into one :class:`GpsFix`.
+
+    An epoch is the run of sentences that share one UTC time of day; sentences without a time
+    (GSA, VTG) belong to the epoch they arrive in. An epoch closes when a sentence with another
+    time arrives, or — once learnt — when the receiver's last sentence of a cycle (the *cycle
+    ender*: the sentence type that ended two cycles in a row, as gpsd does it) arrives, so a
+    fix is out at the end of its cycle, not one cycle late. An epoch without any position
+    sentence (GGA, GNS, RMC, GLL) gives no fix; :meth:`flush` closes the last one at the end
+    of a log.
+
+    The fix takes its position, quality, altitude, satellites and HDOP from GGA (or GNS),
+    falling back to a valid RMC, then GLL (receivers that send no GGA, or whose GGA was
+    corrupt); the date from the epoch's RMC or ZDA (else the last date seen, rolled over at
+    UTC midnight); speed and course from RMC or VTG; the 1-σ errors from GST; HDOP from GSA
+    when GGA gave none. ``mode`` is gpsd's: 1 no position, 3 when the epoch has an altitude or
+    the last GSA said 3-D, otherwise 2.
+    """
 
     fixes_out: int = 0
     decode_errors: int = 0
+    ender: str | None = None
+    """The learnt cycle ender (sentence type), None until two cycles agreed."""
+    _ender_candidate: str | None = None
     _date: tuple[int, int, int] | None = None
     _last_tod: float | None = None
-    _epoch: dict[str, Position] = field(default_factory=dict)
-    _speed: tuple[float | None, float | None] = (None, None)
-    _sigma: tuple[float | None, float | None] = (None, None)
+    _gsa_fix_type: int | None = None
+    _day_start: tuple[tuple[int, int, int] | None, int] = (None, 0)
+    _epoch: _Epoch = field(default_factory=_Epoch)
 
-    def push(self, body: bytes, t_ns: int) -> GpsFix | None:
-        """Decode one sentence; returns a fix when a GGA/GNS (or date-bearing RMC) completes one."""
+    def push(self, body: bytes, t_ns: int) -> list[GpsFix]:
+        """Add one sentence body received at ``t_ns``; returns the fixes of the epochs it closed."""
         try:
-            pos = parse_sentence(body)
-        except NmeaError:
+            talker, kind, fields = split(body)
+            pos = _decode(talker, kind, fields)
+        except (NmeaError, UnicodeDecodeError):
             self.decode_errors += 1
+            return []
+        out: list[GpsFix] = []
+        epoch = self._epoch
+        tod = pos.utc_seconds_of_day if pos is not None else None
+        if tod is not None and epoch.tod is not None and tod != epoch.tod:
+            out.extend(self._close(learn=True))
+            epoch = self._epoch
+        if epoch.t_ns is None:
+            epoch.t_ns = t_ns
+        if pos is not None:
+            if tod is not None and epoch.tod is None:
+                epoch.tod = tod
+            old = epoch.parts.get(pos.kind)
+            if not (
+                pos.kind == "GSA" and old is not None and (old.fix_type or 0) >= (pos.fix_type or 0)
+            ):
+                epoch.parts[pos.kind] = pos  # one GSA per constellation: keep the best
+        epoch.last_kind = kind
+        if kind == self.ender:
+            out.extend(self._close(learn=False))
+        return out
+
+    def flush(self) -> list[GpsFix]:
+        """Close the epoch in progress (at the end of a log)."""
+        return self._close(learn=False)
+
+    def _close(self, *, learn: bool) -> list[GpsFix]:
+        epoch, self._epoch = self._epoch, _Epoch()
+        if learn and epoch.last_kind and epoch.last_kind != "GSV":
+            # GSV comes in parts and often every few cycles only: never an ender.
+            if epoch.last_kind == self._ender_candidate:
+                self.ender = epoch.last_kind
+            self._ender_candidate = epoch.last_kind
+        fix = self._fix(epoch)
+        return [] if fix is None else [fix]
+
+    def _fix(self, epoch: _Epoch) -> GpsFix | None:
+        parts = epoch.parts
+        gsa = parts.get("GSA")
+        if gsa is not None and gsa.fix_type is not None:
+            self._gsa_fix_type = gsa.fix_type
+        if "GGA" not in parts and "RMC" not in parts and "GNS" not in parts and "GLL" not in parts:
             return None
-        if pos is None:
-            return None
-        if pos.kind == "RMC" and pos.date is not None:
-            self._date = pos.date
-        if pos.kind in ("RMC", "VTG") and pos.speed_mps is not None:
-            self._speed = (pos.speed_mps, pos.course_deg)
-        if pos.kind == "GST":
-            self._sigma = (pos.sigma_lat_m, pos.sigma_lon_m)
-        if pos.kind not in ("GGA", "GNS"):
-            return None
-        tod = pos.utc_seconds_of_day
-        if (
-            self._date is not None
-            and tod is not None
-            and self._last_tod is not None
-            and tod + 43200 < self._last_tod
-        ):
-            y, m, d = self._date  # past midnight before the next RMC brought the new date
-            tomorrow = time.gmtime(calendar.timegm((y, m, d, 0, 0, 0)) + 86400)
-            self._date = (tomorrow.tm_year, tomorrow.tm_mon, tomorrow.tm_mday)
-        self._last_tod = tod
+        for kind in ("RMC", "ZDA"):
+            dated = parts.get(kind)
+            if dated is not None and dated.date is not None:
+                self._date = dated.date
+                break
+        else:
+            tod = epoch.tod
+            if (
+                self._date is not None
+                and tod is not None
+                and self._last_tod is not None
+                and tod + 43200 < self._last_tod  # past midnight before a date came with it
+            ):
+                y, m, d = self._date
+                tomorrow = time.gmtime(calendar.timegm((y, m, d, 0, 0, 0)) + 86400)
+                self._date = (tomorrow.tm_year, tomorrow.tm_mon, tomorrow.tm_mday)
+        if epoch.tod is not None:
+            self._last_tod = epoch.tod
         utc = None
-        if self._date is not None and tod is not None:
-            utc = calendar.timegm((*self._date, 0, 0, 0)) + tod
-        quality = pos.quality or FixQuality.NONE
-        if pos.lat_deg is None or pos.lon_deg is None:
-            quality = FixQuality.NONE
+        if self._date is not None and epoch.tod is not None:
+            if self._day_start[0] != self._date:
+                self._day_start = (self._date, calendar.timegm((*self._date, 0, 0, 0)))
+            utc = self._day_start[1] + epoch.tod
+        best: Position | None = None
+        for kind in POSITION_KINDS:
+            p = parts.get(kind)
+            if (
+                p is not None
+                and p.valid
+                and p.lat_deg is not None
+                and p.lon_deg is not None
+                and p.quality not in (None, FixQuality.NONE)
+            ):
+                best = p
+                break
+        fix_data = parts.get("GGA") or parts.get("GNS")
+        motion = parts.get("RMC")
+        if motion is None or motion.speed_mps is None:
+            motion = parts.get("VTG")
+        gst = parts.get("GST")
+        hdop = fix_data.hdop if fix_data is not None else None
+        if hdop is None and gsa is not None:
+            hdop = gsa.hdop
+        if best is None:
+            quality, lat, lon, alt, mode = FixQuality.NONE, math.nan, math.nan, None, 1
+        else:
+            quality = best.quality or FixQuality.AUTONOMOUS
+            lat, lon = best.lat_deg or 0.0, best.lon_deg or 0.0
+            alt = best.alt_m if best.kind in ("GGA", "GNS") else None
+            mode = 3 if alt is not None or self._gsa_fix_type == 3 else 2
         self.fixes_out += 1
-        speed, course = self._speed
-        return GpsFix(
-            t_ns=t_ns,
-            lat_deg=pos.lat_deg if pos.lat_deg is not None else math.nan,
-            lon_deg=pos.lon_deg if pos.lon_deg is not None else math.nan,
-            quality=quality,
-            alt_m=pos.alt_m,
-            hdop=pos.hdop,
-            satellites=pos.satellites,
-            sigma_east_m=self._sigma[1],
-            sigma_north_m=self._sigma[0],
-            speed_mps=speed,
-            course_deg=course,
-            utc_s=utc,
+        return GpsFix(  # positional: this is the decoder's hot path
+            epoch.t_ns if epoch.t_ns is not None else 0,
+            lat,
+            lon,
+            quality,
+            alt,
+            hdop,
+            fix_data.satellites if fix_data is not None else None,
+            gst.sigma_lon_m if gst is not None else None,  # east
+            gst.sigma_lat_m if gst is not None else None,  # north
+            motion.speed_mps if motion is not None else None,
+            motion.course_deg if motion is not None else None,
+            utc,
+            mode,
         )

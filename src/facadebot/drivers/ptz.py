@@ -132,3 +132,8 @@ class PtzDriver(Driver):
         )
         pan, tilt = visca.decode_pan_tilt_position(reply.reply)
         return pan / self.pan_counts_per_deg, tilt / self.tilt_counts_per_deg
+
+    async def zoom_position(self) -> int:
+        """The zoom position (lens counts, 0 = wide) from the zoom position inquiry."""
+        reply = await self.command("zoom inquiry", visca.zoom_position_inquiry(self.address))
+        return visca.decode_zoom_position(reply.reply)

@@ -6,7 +6,7 @@
 | ArduPilot DataFlash | ``.bin`` | pymavlink | GPS, ATT, IMU (gyro), EKF1/NKF1/XKF1 (reference) |
 | MAVLink telemetry | ``.tlog`` | pymavlink | GPS_RAW_INT, ATTITUDE, GLOBAL_POSITION_INT (reference) |
 | PX4 ULog | ``.ulg`` | pyulog | vehicle_gps_position / sensor_gps, vehicle_attitude, sensor_combined, vehicle_local_position (reference) |
-| NMEA 0183 | ``.nmea``, ``.log``, ``.txt`` | our codec | GGA/GNS + RMC/VTG + GST |
+| NMEA 0183 / u-blox UBX | ``.nmea``, ``.log``, ``.txt``, ``.ubx`` | our codec | GGA/GNS/RMC/GLL + VTG + GST + ZDA; UBX-NAV-PVT |
 
 Conventions are converted here, at the edge: NED yaw (compass) to ENU yaw
 (ψ = π/2 − yaw_ned), FRD gyro z to an ENU yaw rate (−gz), and an IMU mounted rotated in the
@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from facadebot.drivers.nmea import FixAssembler, NmeaFramer
+from facadebot.drivers.gps import ReceiverDecoder
 from facadebot.errors import InputError
 from facadebot.messages import (
     Attitude,
@@ -74,7 +74,7 @@ def read_log(path: str | Path, *, imu_mount_ypr_deg: Sequence[float] = (0.0, 0.0
             data = _read_mavlink(path, tlog=True)
         elif head[:2] == b"\xa3\x95" or suffix == ".bin":
             data = _read_mavlink(path, tlog=False)
-        elif b"$" in path.read_bytes()[:4096]:
+        elif b"$" in path.read_bytes()[:4096] or b"\xb5\x62" in path.read_bytes()[:4096]:
             data = _read_nmea(path)
         else:
             raise InputError(
@@ -368,12 +368,9 @@ def _read_nmea(path: Path) -> LogData:
     # gpsd test logs start with '#' comment lines; drop them before framing.
     lines = raw.splitlines(keepends=True)
     data = b"".join(line for line in lines if not line.startswith(b"#"))
-    framer, assembler = NmeaFramer(), FixAssembler()
+    decoder = ReceiverDecoder()
     out: list[SensorMessage] = []
-    for body in framer.feed(data):
-        fix = assembler.push(body, 0)
-        if fix is None:
-            continue
+    for fix in [*decoder.feed(data, 0), *decoder.flush()]:
         if fix.utc_s is None:
             continue  # no date and time yet: the fix cannot be placed on the log's clock
         out.append(
@@ -390,6 +387,7 @@ def _read_nmea(path: Path) -> LogData:
                 fix.speed_mps,
                 fix.course_deg,
                 fix.utc_s,
+                fix.mode,
             )
         )
     return LogData(path, "nmea", out)

@@ -1,0 +1,155 @@
+"""GPS conformance against gpsd: every gpsd regression log replayed through a real pty into the
+production GPS driver; the fixes it publishes (time, lat, lon, mode — as ``probe gps --json``
+prints them) must equal gpsd's TPV reports in the log's ``.chk``.
+
+The comparison (gpsd reports a TPV after every sentence, we one fix per epoch):
+
+- every time at which gpsd reports a position (mode ≥ 2) — taking gpsd's last positioned TPV
+  of that time — we report a fix at that time, with lat and lon equal to 1e-7° and the same
+  mode;
+- where gpsd reports only "no fix" for a time, we report no position for it;
+- we report no position at a time gpsd does not, except the epochs listed in ``EXTRA`` with
+  the reason (each checked to be exactly those).
+
+The SiRF-binary captures (bu303-*) hold no NMEA and no UBX: our receiver driver decodes NMEA
+and UBX, not SiRF binary; for them the driver must survive the bytes and report no position.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from facadebot.cli.probe_cmd import fix_json
+from facadebot.drivers.gps import GpsDriver, ReceiverDecoder
+from facadebot.drivers.mock.pty_device import PtyDevice
+
+from .conftest import require_data
+
+EXTRA = {
+    "garmin48.log": {
+        # The Garmin's GLL carries the time of the *next* second (the log's header says so);
+        # gpsd folds the RMC/GGA epoch at each even second into the GLL's and reports none
+        # for it. We report both epochs: the even-second fixes are the receiver's own.
+        f"2001-06-06T22:53:{s:02d}.000Z"
+        for s in (10, 12, 14, 16, 18, 34)
+    },
+    "ublox-lea-4h.log": {
+        # The log stops before this epoch's ZDA (the receiver's cycle ender): gpsd never
+        # reports it; our driver publishes it when the port goes quiet.
+        "2006-08-10T03:15:18.000Z"
+    },
+    "ublox-neo-m8n.log": {
+        # UBX-NAV-PVT: gpsd reports no TPV for the capture's first solution and its last one.
+        "2017-07-19T08:50:00.800Z",
+        "2017-07-19T08:50:05.400Z",
+    },
+}
+SIRF_BINARY = {"bu303-moving.log", "bu303-nofix.log"}
+
+
+def log_bytes(path: Path) -> bytes:
+    lines = path.read_bytes().splitlines(keepends=True)
+    return b"".join(line for line in lines if not line.startswith(b"#"))
+
+
+def gpsd_reports(chk: Path) -> tuple[dict[str, dict[str, Any]], set[str]]:
+    positioned: dict[str, dict[str, Any]] = {}
+    nofix: set[str] = set()
+    for line in chk.read_text().splitlines():
+        if not line.startswith('{"class":"TPV"'):
+            continue
+        tpv = json.loads(line)
+        if "time" not in tpv:
+            continue
+        if tpv.get("mode", 0) >= 2 and "lat" in tpv:
+            positioned[tpv["time"]] = tpv
+        else:
+            nofix.add(tpv["time"])
+    return positioned, nofix - set(positioned)
+
+
+async def write_all(device: PtyDevice, data: bytes) -> None:
+    """Write through the pty as fast as the driver reads (waits on the master's writability)."""
+    loop = asyncio.get_running_loop()
+    assert device.master is not None
+    view = memoryview(data)
+    while view:
+        try:
+            n = os.write(device.master, view[:1024])
+        except BlockingIOError:
+            ready = loop.create_future()
+            loop.add_writer(device.master, ready.set_result, None)
+            try:
+                await ready
+            finally:
+                loop.remove_writer(device.master)
+            continue
+        view = view[n:]
+
+
+async def replay(path: Path, tmp: Path, expected: int) -> list[dict[str, Any]]:
+    device = PtyDevice(tmp / path.name.replace(".", "_"))
+    driver = GpsDriver(str(device.path), 9600, queue_size=4096, epoch_gap_s=0.5)
+    out: list[dict[str, Any]] = []
+    try:
+        async with asyncio.TaskGroup() as tg:
+            started = asyncio.Event()
+            task = tg.create_task(driver.run(started))
+            async with asyncio.timeout(10):
+                await started.wait()
+            writer = tg.create_task(write_all(device, log_bytes(path)))
+            try:
+                async with asyncio.timeout(20):
+                    while len(out) < expected:
+                        out.append(fix_json(await driver.queue.get()))
+                    await writer
+            finally:
+                task.cancel()
+                writer.cancel()
+    finally:
+        device.close()
+    return out
+
+
+def test_every_log_matches_gpsd_through_a_pty(tmp_path: Path) -> None:
+    folder = require_data("logs", "nmea")
+    logs = sorted(folder.glob("*.log"))
+    assert len(logs) >= 13
+    expected: dict[str, int] = {}
+    for path in logs:
+        decoder = ReceiverDecoder()
+        expected[path.name] = len(decoder.feed(log_bytes(path), 0)) + len(decoder.flush())
+
+    async def main() -> list[list[dict[str, Any]]]:
+        return list(await asyncio.gather(*(replay(p, tmp_path, expected[p.name]) for p in logs)))
+
+    results = dict(zip([p.name for p in logs], asyncio.run(main()), strict=True))
+    report = []
+    for path in logs:
+        ours = results[path.name]
+        assert len(ours) == expected[path.name]
+        positions = {f["time"]: f for f in ours if f["time"] and f["mode"] >= 2}
+        chk = path.with_name(path.name + ".chk")
+        if not chk.exists():
+            report.append(f"{path.name}: {len(positions)} fixes, no .chk")
+            continue
+        gpsd, nofix = gpsd_reports(chk)
+        if path.name in SIRF_BINARY:
+            assert positions == {}, path.name
+            continue
+        for when, tpv in gpsd.items():
+            assert when in positions, f"{path.name}: gpsd reports a fix at {when}, we do not"
+            ours_fix = positions[when]
+            assert ours_fix["mode"] == tpv["mode"], f"{path.name} {when}: mode"
+            assert ours_fix["lat"] == pytest.approx(tpv["lat"], abs=1e-7), f"{path.name} {when}"
+            assert ours_fix["lon"] == pytest.approx(tpv["lon"], abs=1e-7), f"{path.name} {when}"
+        assert not (nofix & set(positions)), f"{path.name}: a position where gpsd has none"
+        assert set(positions) - set(gpsd) == EXTRA.get(path.name, set()), path.name
+        report.append(f"{path.name}: {len(gpsd)} gpsd fixes matched")
+    assert len(report) == len(logs) - len(SIRF_BINARY)
