@@ -112,6 +112,60 @@ def test_a_silent_node_is_lost() -> None:
     run(body, node_timeout_s=0.4)
 
 
+def failing_sends(bus: can.BusABC, failures: int | None) -> list[int]:
+    """Make ``bus.send`` raise ENOBUFS (what a full socketcan queue gives) ``failures`` times,
+    or always; returns a list that counts the failed sends."""
+    real, failed = bus.send, [0]
+
+    def send(msg: can.Message, timeout: float | None = None) -> None:
+        if failures is None or failed[0] < failures:
+            failed[0] += 1
+            raise can.CanOperationError("Failed to transmit: No buffer space available", 105)
+        real(msg, timeout)
+
+    bus.send = send  # type: ignore[method-assign]
+    return failed
+
+
+async def commands_reach(esc: MockNode, value: float, n: int = 5) -> None:
+    seen = 0
+    async with asyncio.timeout(5.0):
+        while seen < n:
+            esc.got_command.clear()
+            await esc.got_command.wait()
+            seen += esc.output == pytest.approx(value, abs=1e-3)
+
+
+def test_transient_send_errors_are_ridden_out() -> None:
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        driver.set(0.25, 0.0)
+        await commands_reach(esc, 0.25)
+        failed = failing_sends(driver._bus, 10)  # 10 periods of ENOBUFS, then the queue drains
+        await commands_reach(esc, 0.25)
+        assert failed[0] == 10
+        assert driver.send_failures == 0
+        assert driver.stats.reconnects == 0
+        assert driver.health == Health.OK
+
+    run(body)
+
+
+def test_persistent_send_errors_lose_the_bus_and_reopen_it() -> None:
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        driver.set(0.25, 0.0)
+        await commands_reach(esc, 0.25)
+        failing_sends(driver._bus, None)  # this bus never sends again
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        assert "CAN send failing" in driver.health_reason
+        await commands_reach(esc, 0.25)  # a new bus: the stream is back
+        assert driver.stats.reconnects >= 1
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.OK)
+
+    run(body)
+
+
 def test_bad_settings_are_refused() -> None:
     driver = EscDriver(interface="virtual", channel="unused")
     with pytest.raises(InputError, match="throttle must be within"):

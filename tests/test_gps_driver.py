@@ -164,6 +164,51 @@ def test_a_missing_port_is_lost_not_fatal(tmp_path: Path) -> None:
     asyncio.run(main())
 
 
+def test_a_slow_receiver_trickling_bytes_still_gives_whole_fixes(tmp_path: Path) -> None:
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        for byte in RMC + GGA + gga_at("132820.70"):  # one byte per read, as at a very low baud
+            device.write(bytes([byte]))
+            await asyncio.sleep(0.0005)
+        first, second = await next_fix(driver), await next_fix(driver)
+        assert first.utc_s == pytest.approx(1584538099.6)
+        assert second.utc_s == pytest.approx(1584538100.7)
+        assert driver.stats.rejects == 0
+
+    run_with_device(tmp_path, body)
+
+
+def test_a_busy_port_is_lost_until_it_is_free(tmp_path: Path) -> None:
+    """Another program holds the port (exclusive lock): lost with the reason, then connected."""
+    import serial
+
+    device = PtyDevice(tmp_path / "gps0")
+    holder = serial.serial_for_url(str(device.path), exclusive=True, timeout=0)
+
+    async def main() -> None:
+        driver = GpsDriver(str(device.path), backoff_initial_s=0.02, backoff_max_s=0.05)
+        started = asyncio.Event()
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(driver.run(started))
+            async with asyncio.timeout(5.0):
+                await driver.wait_for_health(Health.LOST)
+            assert "exclusively lock" in driver.health_reason
+            assert not started.is_set()
+            holder.close()  # the other program lets go
+            async with asyncio.timeout(5.0):
+                await started.wait()
+            device.write(RMC + GGA)
+            fix = await next_fix(driver)
+            assert fix.quality == FixQuality.DGPS
+            assert driver.stats.reconnects >= 1
+            task.cancel()
+
+    try:
+        asyncio.run(main())
+    finally:
+        holder.close()
+        device.close()
+
+
 def test_registry() -> None:
     assert driver_class("nmea_gps") is GpsDriver
     with pytest.raises(InputError, match="unknown driver 'sonar'"):

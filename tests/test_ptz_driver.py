@@ -74,3 +74,19 @@ def test_unknown_command_is_a_syntax_error(tmp_path: Path) -> None:
             await driver.command("bogus", bytes.fromhex("81 01 7E 7E FF"))
 
     run(tmp_path, body)
+
+
+def test_a_slow_camera_times_out_and_the_driver_carries_on(tmp_path: Path) -> None:
+    async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
+        camera.counts_per_s = 20.0  # a head that takes ~15 s for this move
+        driver.move_timeout_s = 0.3
+        with pytest.raises(PtzCommandError, match="no completion within 0.3 s"):
+            await driver.move_to(30.0, 0.0)
+        driver.move_timeout_s = 5.0
+        camera.counts_per_s = 2000.0
+        await driver.stop()  # the camera still answers; the next command works
+        pan, _ = await driver.position()
+        assert 0.0 < pan < 30.0  # stopped part way
+        assert driver.health == Health.OK
+
+    run(tmp_path, body)

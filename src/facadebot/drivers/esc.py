@@ -26,6 +26,8 @@ from . import dronecan_codec as codec
 from .base import Driver, Health, LinkError
 
 MAX_SEND_FAILURES = 25
+_SEND_FAILING: Any = object()
+"""Put on the reader's queue when sends keep failing: the reading loop reopens the bus."""
 
 
 class EscDriver(Driver):
@@ -58,6 +60,7 @@ class EscDriver(Driver):
         self.decoder = codec.FrameDecoder()
         self.sent_frames = 0
         self.send_failures = 0
+        self.last_send_error = ""
         self.command_times: list[float] = []
         """Loop times of the last command periods (for the jitter benchmark)."""
         self._bus: Any = None
@@ -100,7 +103,13 @@ class EscDriver(Driver):
         self.send_failures = 0
 
     async def read_some(self) -> Any:
-        return await self._reader.get_message()
+        msg = await self._reader.get_message()
+        if msg is _SEND_FAILING:
+            raise LinkError(
+                f"{self.interface}:{self.channel}: CAN send failing "
+                f"({self.send_failures} in a row: {self.last_send_error})"
+            )
+        return msg
 
     def close(self) -> None:
         if self._notifier is not None:
@@ -210,8 +219,11 @@ class EscDriver(Driver):
             self.send_failures = 0
         except (can.CanError, OSError) as err:
             self.send_failures += 1
-            if self.send_failures >= MAX_SEND_FAILURES:
+            self.last_send_error = str(err)
+            if self.send_failures == MAX_SEND_FAILURES:
                 self._set_health(Health.LOST, f"CAN send failing: {err}")
+                if self._reader is not None:  # wake the reading loop: it reopens the bus
+                    self._reader.on_message_received(_SEND_FAILING)
 
     def _tid(self, stream: str) -> int:
         tid = self._tids.get(stream, 0)

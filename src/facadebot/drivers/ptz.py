@@ -90,8 +90,14 @@ class PtzDriver(Driver):
             fut: asyncio.Future[Outcome] = loop.create_future()
             self._futures[id(pending)] = fut
             self.link.write(data)
-            async with asyncio.timeout(self.move_timeout_s):
-                outcome = await fut
+            try:
+                async with asyncio.timeout(self.move_timeout_s):
+                    outcome = await fut
+            except TimeoutError:
+                self._futures.pop(id(pending), None)
+                raise PtzCommandError(
+                    f"{name}: no completion within {self.move_timeout_s:g} s"
+                ) from None
             if outcome == Outcome.SUCCEEDED:
                 return pending
             if outcome == Outcome.RESEND:
