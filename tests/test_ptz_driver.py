@@ -80,7 +80,7 @@ def test_a_slow_camera_times_out_and_the_driver_carries_on(tmp_path: Path) -> No
     async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
         camera.counts_per_s = 20.0  # a head that takes ~15 s for this move
         driver.move_timeout_s = 0.3
-        with pytest.raises(PtzCommandError, match="no completion within 0.3 s"):
+        with pytest.raises(PtzCommandError, match=r"no completion within 0\.3 s"):
             await driver.move_to(30.0, 0.0)
         driver.move_timeout_s = 5.0
         camera.counts_per_s = 2000.0
