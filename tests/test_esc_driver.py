@@ -170,3 +170,48 @@ def test_bad_settings_are_refused() -> None:
     driver = EscDriver(interface="virtual", channel="unused")
     with pytest.raises(InputError, match="throttle must be within"):
         driver.set(1.5, 0.0)
+
+
+def test_the_same_driver_over_an_slcan_adapter_on_a_pty(tmp_path) -> None:
+    """interface = "slcan": python-can's SLCAN bus talks LAWICEL over a real pty to a mock
+    USB–CAN adapter, which bridges to the bus the mock ESC and servo are on."""
+    from facadebot.drivers.mock.pty_device import PtyDevice
+    from facadebot.drivers.mock.slcan_adapter import MockSlcanAdapter
+
+    channel = f"facadebot-test-{next(_channels)}"
+    device = PtyDevice(tmp_path / "slcan0")
+
+    async def main() -> None:
+        node_bus = can.Bus(interface="virtual", channel=channel)
+        adapter_bus = can.Bus(interface="virtual", channel=channel)
+        esc, servo = MockNode(node_bus, 20), MockNode(node_bus, 21)
+        adapter = MockSlcanAdapter(device, adapter_bus)
+        driver = EscDriver(
+            interface="slcan", channel=str(device.path), bitrate=500_000, slcan_open_delay_s=0.0
+        )
+        started = asyncio.Event()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tasks = [
+                    tg.create_task(run_nodes(node_bus, esc, servo)),
+                    tg.create_task(adapter.run()),
+                    tg.create_task(driver.run(started)),
+                ]
+                async with asyncio.timeout(5.0):
+                    await started.wait()
+                driver.set(0.3, 0.4)
+                await commands_reach(esc, 0.3)
+                assert servo.output == pytest.approx(0.4, abs=1e-3)  # float16 on the wire
+                async with asyncio.timeout(5.0):
+                    status = await driver.queue.get()  # telemetry came back through the adapter
+                assert isinstance(status, EscStatus)
+                assert adapter.bitrate == 500_000
+                assert adapter.commands.index(b"S6") < adapter.commands.index(b"O")
+                for t in tasks:
+                    t.cancel()
+        finally:
+            node_bus.shutdown()
+            adapter_bus.shutdown()
+            device.close()
+
+    asyncio.run(main())

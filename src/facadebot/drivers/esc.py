@@ -45,6 +45,7 @@ class EscDriver(Driver):
         command_rate_hz: float = 50.0,
         node_timeout_s: float = 3.0,
         publish_node_status: bool = False,
+        slcan_open_delay_s: float = 2.0,
         **kw: Any,
     ) -> None:
         super().__init__(**kw)
@@ -54,6 +55,8 @@ class EscDriver(Driver):
         self.node_timeout_s = node_timeout_s
         self.publish_node_status = publish_node_status
         """Also put every node's NodeStatus on the queue (``probe esc``), not only esc.Status."""
+        self.slcan_open_delay_s = slcan_open_delay_s
+        """slcan: wait after opening the serial port (USB adapters that reset on open)."""
         self.throttle = 0.0
         self.steering = 0.0
         self.nodes: dict[int, tuple[int, NodeStatus]] = {}
@@ -93,7 +96,10 @@ class EscDriver(Driver):
             kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
             if self.interface in ("socketcan", "slcan"):
                 kwargs["bitrate"] = self.bitrate
-            self._bus = can.Bus(**kwargs)
+            if self.interface == "slcan":
+                kwargs["sleep_after_open"] = self.slcan_open_delay_s
+            # In a thread: opening can block (slcan waits for an adapter that resets on open).
+            self._bus = await asyncio.to_thread(can.Bus, **kwargs)
         except (can.CanError, OSError, ValueError, ImportError) as err:
             raise LinkError(f"{self.interface}:{self.channel}: {err}") from err
         import dronecan  # noqa: F401 - load the DSDL now, not inside the first 20 ms period
