@@ -1,8 +1,12 @@
 """Benchmark: driver throughput, latency and timing.
 
-- NMEA decode throughput (framing + decoding + epoch assembly) of our codec against pynmea2
-  parsing the same sentences (pynmea2 does no framing or assembly, so it is a lower bound);
-- mock → driver latency of GPS fixes over a real pty (median, p99);
+- decode throughput and CPU time per 1000 messages per protocol: NMEA (our codec against
+  pynmea2 parsing the same sentences — pynmea2 does no framing, checksum search or epoch
+  assembly, so it is a lower bound on the work), UBX NAV-PVT, VISCA replies, DroneCAN
+  esc.Status (against the dronecan library's own transfer decoding), MAVLink ATTITUDE
+  (against pymavlink's parser alone);
+- mock → driver latency (median, p99) of GPS fixes over a real pty and of esc.Status over a
+  python-can virtual bus;
 - period jitter of the 50 Hz ESC command stream on a python-can virtual bus (p50, p99,
   max deviation from 20 ms), and CPU time per 1000 command periods.
 
@@ -16,12 +20,13 @@ import os
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from facadebot.drivers.esc import EscDriver
-from facadebot.drivers.gps import GpsDriver
+from facadebot.drivers.gps import GpsDriver, ReceiverDecoder
 from facadebot.drivers.mock.pty_device import PtyDevice
 from facadebot.drivers.nmea import FixAssembler, NmeaFramer, checksum
 
@@ -41,27 +46,146 @@ def sentences(n: int) -> bytes:
     return "".join(out).encode()
 
 
+def _rate(n: int, run: Callable[[], object]) -> tuple[float, float]:
+    """(messages per second, CPU ms per 1000 messages) of ``run`` handling ``n`` messages."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    run()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return n / wall, cpu / n * 1e6
+
+
 def nmea_rows() -> list[list[str]]:
     import pynmea2
 
     data = sentences(20000)
-    t0 = time.perf_counter()
-    framer, asm = NmeaFramer(), FixAssembler()
-    n = 0
-    for k in range(0, len(data), 4096):  # as the driver gets it: reads of up to 4 KiB
-        for body in framer.feed(data[k : k + 4096]):
-            asm.push(body, 0)
-            n += 1
-    ours = n / (time.perf_counter() - t0)
+    n = data.count(b"\n")
+
+    def ours() -> None:
+        framer, asm = NmeaFramer(), FixAssembler()
+        for k in range(0, len(data), 4096):  # as the driver gets it: reads of up to 4 KiB
+            for body in framer.feed(data[k : k + 4096]):
+                asm.push(body, 0)
+
     lines = data.decode().splitlines()
-    t0 = time.perf_counter()
-    for line in lines:
-        pynmea2.parse(line, check=True)
-    base = len(lines) / (time.perf_counter() - t0)
-    return [
-        ["our codec (frame + decode + assemble)", f"{ours:,.0f}"],
-        ["pynmea2.parse (decode only)", f"{base:,.0f}"],
+
+    def base() -> None:
+        for line in lines:
+            pynmea2.parse(line, check=True)
+
+    rows = []
+    for name, run in (
+        ("NMEA: our codec (frame + checksum + decode + epoch assembly)", ours),
+        ("NMEA: pynmea2.parse (decode only; baseline)", base),
+    ):
+        rate, cpu = _rate(n, run)
+        rows.append([name, f"{rate:,.0f}", f"{cpu:.1f}"])
+    return rows
+
+
+def ubx_rows() -> list[list[str]]:
+    from facadebot.drivers.ubx import frame
+
+    import struct
+
+    payload = struct.pack(
+        "<IHBBBBBBIiBBBBiiiiIIiiiiiIIH",
+        *(291019000, 2017, 7, 19, 8, 50, 1, 0x37, 3, -100231, 3, 0x03, 10, 14, 1386081199),
+        *(-349062266, 25378, 28849, 1133, 1603, 16, -4, 11, 16, 3147178, 172, 876409, 145),
+    ) + bytes(14)
+    data = frame(0x01, 0x07, payload) * 20000
+
+    def ours() -> None:
+        dec = ReceiverDecoder()
+        for k in range(0, len(data), 4096):
+            dec.feed(data[k : k + 4096], 0)
+
+    rate, cpu = _rate(20000, ours)
+    return [["UBX NAV-PVT: our splitter + decoder", f"{rate:,.0f}", f"{cpu:.1f}"]]
+
+
+def visca_rows() -> list[list[str]]:
+    from facadebot.drivers import visca
+
+    n = 10000
+    replies = [bytes.fromhex(f"90 4{1 + k % 2} FF 90 5{1 + k % 2} FF") for k in range(n)]
+    command = visca.pan_tilt_absolute(1, 100, 50, 0x18, 0x14)
+
+    def ours() -> None:
+        session = visca.ViscaSession(camera=1)
+        for data in replies:
+            session.sent("move", command)
+            session.received(data)
+
+    rate, cpu = _rate(2 * n, ours)
+    return [["VISCA replies: framing + ACK/Completion bookkeeping", f"{rate:,.0f}", f"{cpu:.1f}"]]
+
+
+def dronecan_rows() -> list[list[str]]:
+    from dronecan.transport import Frame, Transfer
+
+    from facadebot.drivers import dronecan_codec as codec
+    from facadebot.messages import EscStatus
+
+    transfers = [
+        codec.esc_status(EscStatus(0, 20, 0, 1000 + k, 12.0, 3.0, 310.0, 0, 40), transfer_id=k % 32)
+        for k in range(3000)
     ]
+    n = len(transfers)
+
+    def ours() -> None:
+        dec = codec.FrameDecoder()
+        for frames in transfers:
+            for cid, data in frames:
+                dec.push(cid, data)
+
+    def base() -> None:
+        for frames in transfers:
+            t = Transfer()
+            t.from_frames([Frame(cid, data) for cid, data in frames])
+            _ = t.payload.rpm
+
+    rows = []
+    for name, run in (
+        ("DroneCAN esc.Status: our reassembly + decode (multi-frame)", ours),
+        ("DroneCAN esc.Status: dronecan Transfer.from_frames alone (baseline)", base),
+    ):
+        rate, cpu = _rate(n, run)
+        rows.append([name, f"{rate:,.0f}", f"{cpu:.1f}"])
+    return rows
+
+
+def mavlink_rows() -> list[list[str]]:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from facadebot.drivers.imu import ImuDriver
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    n = 10000
+    data = b"".join(
+        mavlink.MAVLink_attitude_message(k, 0.01, 0.02, 0.3, 0.0, 0.0, 0.1).pack(mav)
+        for k in range(n)
+    )
+    chunks = [data[k : k + 1024] for k in range(0, len(data), 1024)]
+
+    def ours() -> None:
+        driver = ImuDriver("udpin:127.0.0.1:0", queue_size=n * 2 + 10)
+        driver._mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        for chunk in chunks:
+            driver.decode(chunk)
+
+    def base() -> None:
+        parser = mavlink.MAVLink(None)
+        for chunk in chunks:
+            parser.parse_buffer(chunk)
+
+    rows = []
+    for name, run in (
+        ("MAVLink ATTITUDE: our driver decode (pymavlink + ENU messages)", ours),
+        ("MAVLink ATTITUDE: pymavlink parse_buffer alone (baseline)", base),
+    ):
+        rate, cpu = _rate(n, run)
+        rows.append([name, f"{rate:,.0f}", f"{cpu:.1f}"])
+    return rows
 
 
 def gps_latency() -> list[float]:
@@ -71,12 +195,12 @@ def gps_latency() -> list[float]:
         driver = GpsDriver(str(device.path), 9600)
         started = asyncio.Event()
         lat: list[float] = []
-        data = sentences(400).splitlines(keepends=True)
+        data = sentences(420).splitlines(keepends=True)
         async with asyncio.TaskGroup() as tg:
             task = tg.create_task(driver.run(started))
             await started.wait()
             for k in range(0, len(data), 2):
-                device.write(data[k + 1])  # RMC, then the GGA that completes the epoch
+                device.write(data[k + 1])  # RMC, then the GGA that ends the epoch
                 t0 = time.perf_counter()
                 device.write(data[k])
                 async with asyncio.timeout(5.0):
@@ -84,6 +208,39 @@ def gps_latency() -> list[float]:
                 lat.append((time.perf_counter() - t0) * 1000)
             task.cancel()
         device.close()
+        # The first epochs close only when the port goes quiet (the cycle ender is not learnt
+        # yet); from the third on, the GGA that ends each cycle closes it.
+        return lat[10:]
+
+    return asyncio.run(main())
+
+
+def can_latency() -> list[float]:
+    import can
+
+    from facadebot.drivers import dronecan_codec as codec
+    from facadebot.messages import EscStatus
+
+    async def main() -> list[float]:
+        bus = can.Bus(interface="virtual", channel="bench-latency")
+        driver = EscDriver(interface="virtual", channel="bench-latency")
+        started = asyncio.Event()
+        lat: list[float] = []
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(driver.run(started))
+            await started.wait()
+            for k in range(300):
+                frames = codec.esc_status(
+                    EscStatus(0, 20, 0, k, 12.0, 1.0, 300.0, 0, 10), transfer_id=k % 32
+                )
+                t0 = time.perf_counter()
+                for cid, data in frames:
+                    bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=True))
+                async with asyncio.timeout(5.0):
+                    await driver.queue.get()
+                lat.append((time.perf_counter() - t0) * 1000)
+            task.cancel()
+        bus.shutdown()
         return lat
 
     return asyncio.run(main())
@@ -109,16 +266,21 @@ def esc_jitter(seconds: float = 4.0) -> tuple[list[float], float]:
 
 
 def main() -> None:
-    print("## NMEA decode throughput (sentences per second)\n")
-    print("| decoder | sentences/s |\n|---|---|")
-    for name, rate in nmea_rows():
-        print(f"| {name} | {rate} |")
-    lat = gps_latency()
-    print("\n## GPS fix latency, mock → driver queue over a pty\n")
-    print(
-        f"| samples | median ms | p99 ms |\n|---|---|---|\n| {len(lat)} | {statistics.median(lat):.3f} | "
-        f"{np.percentile(lat, 99):.3f} |"
-    )
+    print("## Decode throughput and CPU per protocol\n")
+    print("| decoder | messages/s | CPU ms per 1000 messages |\n|---|---|---|")
+    for name, rate, cpu in (
+        nmea_rows() + ubx_rows() + visca_rows() + dronecan_rows() + mavlink_rows()
+    ):
+        print(f"| {name} | {rate} | {cpu} |")
+    print("\n## Latency, mock device → driver queue\n")
+    print("| link | samples | median ms | p99 ms |\n|---|---|---|---|")
+    for name, lat in (
+        ("GPS fix over a pty (GGA ends the epoch)", gps_latency()),
+        ("esc.Status (2-frame transfer) over a virtual CAN bus", can_latency()),
+    ):
+        print(
+            f"| {name} | {len(lat)} | {statistics.median(lat):.3f} | {np.percentile(lat, 99):.3f} |"
+        )
     periods, cpu_ms_per_1000 = esc_jitter()
     dev = np.abs(np.array(periods) - 20.0)
     print("\n## ESC command stream at 50 Hz on a virtual CAN bus\n")

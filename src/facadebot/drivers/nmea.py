@@ -427,8 +427,10 @@ class FixAssembler:
         return out
 
     def flush(self) -> list[GpsFix]:
-        """Close the epoch in progress (at the end of a log)."""
-        return self._close(learn=False)
+        """Close the epoch in progress: the port went quiet, or the log ended. A quiet port
+        after a sentence says that sentence ended the cycle, so it counts towards learning
+        the cycle ender like an epoch closed by the next one."""
+        return self._close(learn=True)
 
     def _close(self, *, learn: bool) -> list[GpsFix]:
         epoch, self._epoch = self._epoch, _Epoch()
