@@ -83,9 +83,9 @@ def nmea_rows() -> list[list[str]]:
 
 
 def ubx_rows() -> list[list[str]]:
-    from facadebot.drivers.ubx import frame
-
     import struct
+
+    from facadebot.drivers.ubx import frame
 
     payload = struct.pack(
         "<IHBBBBBBIiBBBBiiiiIIiiiiiIIH",
