@@ -27,9 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.refere
 from tests.reference import naive_criminisi
 
 from facadebot.config import MosaicSection
+from facadebot.mosaic.canvas import median_mad
 from facadebot.mosaic.inpaint import cpt_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
-from facadebot.mosaic.registration import corner_error, grid_error, match_pair
+from facadebot.mosaic.registration import corner_error, gray, grid_error, match_pair, sift_matches
 from facadebot.sim.camera import SequenceSpec, render_sequence
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "mosaic"
@@ -98,6 +99,22 @@ def cmp_rows(data: Path) -> list[list[str]]:
                     f"{ssim(v, clean, majority):.3f}",
                 ]
             )
+        # The same wall without occluders: occlusion removal must leave it as the median has it.
+        clean_seq = render_sequence(SequenceSpec(seed=seed, occluders=False), texture)
+        clean_res = build_mosaic(clean_seq.frames, MosaicSection())
+        cx, cy = (round(v) for v in clean_res.canvas.offset[:2, 2])
+        ref = clean_seq.clean_reference.astype(np.float32)
+        crop = (slice(cy, cy + h), slice(cx, cx + w))
+        rows.append(
+            [
+                name,
+                f"no occluders: {100 * clean_res.outlier_fraction:.2f} % flagged",
+                f"median {psnr(clean_res.robust.median[crop], ref, wall):.2f}",
+                f"final {psnr(clean_res.inpaint.image[crop], ref, wall):.2f}",
+                "",
+                "",
+            ]
+        )
         t = result.timings_s
         rows.append(
             [
@@ -122,6 +139,17 @@ def oxford_rows(data: Path) -> list[list[str]]:
         t0 = time.perf_counter()
         pair = match_pair(first, img)
         dt = time.perf_counter() - t0
+        # How well each homography explains the matched features (those within 3 px of the
+        # ground truth): where ours fits them better than the ground truth does, the corner
+        # error measures the ground truth as much as us.
+        src, dst = sift_matches(gray(first), gray(img))
+
+        def residual(h: np.ndarray, src: np.ndarray = src, dst: np.ndarray = dst) -> np.ndarray:
+            proj = cv2.perspectiveTransform(src.reshape(-1, 1, 2), h).reshape(-1, 2)
+            return np.hypot(*(proj - dst).T)
+
+        r_truth = residual(truth)
+        near = r_truth < 3.0
         rows.append(
             [
                 f"1→{n}",
@@ -129,6 +157,7 @@ def oxford_rows(data: Path) -> list[list[str]]:
                 str(pair.inliers),
                 f"{corner_error(pair.homography, truth, first.shape):.2f}",
                 f"{grid_error(pair.homography, truth, first.shape, img.shape):.2f}",
+                f"{np.median(residual(pair.homography)[near]):.2f} / {np.median(r_truth[near]):.2f}",
                 f"{dt:.2f}",
             ]
         )
@@ -141,17 +170,39 @@ def obstruction_rows(data: Path) -> list[list[str]]:
         folder = data / "images" / "obstruction_facade_seqs" / name
         frames = [cv2.imread(str(p)) for p in sorted(folder.glob("frame_*.png"))]
         frames = [cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2)) for f in frames]
+        liu = cv2.imread(str(folder / "ref_background_liu2020.png"))
+        liu = cv2.resize(
+            liu, (frames[0].shape[1], frames[0].shape[0]), interpolation=cv2.INTER_AREA
+        )
         result = build_mosaic(frames, MosaicSection())
         out = OUT / name
         out.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(out / "median.png"), np.clip(result.robust.median, 0, 255).astype(np.uint8))
         cv2.imwrite(str(out / "mosaic.png"), result.mosaic)
+        # Liu et al. 2020's background of the middle frame (our reference): a reference
+        # method's output, not ground truth — how close each of our images comes to it.
+        ox, oy = (round(v) for v in result.canvas.offset[:2, 2])
+        h, w = liu.shape[:2]
+        region = result.robust.count[oy : oy + h, ox : ox + w] > 0
+
+        def near_liu(
+            img: np.ndarray,
+            ox: int = ox,
+            oy: int = oy,
+            ref: np.ndarray = liu,
+            region: np.ndarray = region,
+        ) -> str:
+            view = np.asarray(img[oy : oy + ref.shape[0], ox : ox + ref.shape[1]], dtype=np.float32)
+            return f"{psnr(view, ref, region):.2f}"
+
         rows.append(
             [
                 name,
                 f"{len(frames)} × {frames[0].shape[1]}×{frames[0].shape[0]}",
                 f"{result.canvas.width}×{result.canvas.height}",
                 f"{100 * result.outlier_fraction:.1f} %",
+                f"{psnr(frames[result.registration.reference].astype(np.float32), liu, region):.2f} / "
+                f"{near_liu(result.robust.median)} / {near_liu(result.inpaint.image)}",
                 f"{result.timings_s['total']:.2f}",
                 str(out.relative_to(OUT.parents[2])),
             ]
@@ -202,6 +253,70 @@ def cpt_speed_rows(data: Path | None) -> list[list[str]]:
     return rows
 
 
+def _memory_case() -> None:
+    """In a child process: 200 frames of 640×480 into a 6000×800 canvas — timelines, median,
+    MAD, outliers and the background model — printing peak RSS and time as one JSON line."""
+    import json
+    import resource
+
+    from facadebot.mosaic.background import BackgroundModel
+    from facadebot.mosaic.canvas import Canvas, outlier_mask
+    from facadebot.sim.camera import procedural_facade
+
+    rng = np.random.default_rng(7)
+    wall = procedural_facade(6000, 800, rng)
+    n, fw, fh = 200, 640, 480
+    xs = np.linspace(0, 6000 - fw, n).round().astype(int)
+    ys = (160 + 160 * np.sin(np.linspace(0, 6 * np.pi, n))).round().astype(int)
+    frames, to_canvas = [], []
+    for k, (x, y) in enumerate(zip(xs, ys, strict=True)):
+        frame = wall[y : y + fh, x : x + fw].copy()
+        cx = int(300 + 40 * np.sin(k / 3))  # a dark occluder moving through every frame
+        cv2.circle(frame, (cx, 260), 60, (30, 60, 30), -1)
+        frames.append(frame)
+        to_canvas.append(np.array([[1.0, 0, x], [0, 1.0, y], [0, 0, 1.0]]))
+    canvas = Canvas(np.eye(3), 6000, 800)
+    t0 = time.perf_counter()
+    robust = median_mad(frames, to_canvas, canvas, budget_mb=2048)
+    outliers = outlier_mask(robust, noise_factor=1.25, gradient_px=0.5)
+    t_median = time.perf_counter() - t0
+    BackgroundModel(frames, to_canvas, canvas, robust, outliers, budget_mb=2048)
+    total = time.perf_counter() - t0
+    peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(
+        json.dumps(
+            {
+                "frames_mib": sum(f.nbytes for f in frames) / 1024**2,
+                "peak_mib": peak_mib,
+                "median_s": t_median,
+                "total_s": total,
+                "outliers": float(outliers.mean()),
+            }
+        )
+    )
+
+
+def memory_rows() -> list[list[str]]:
+    import json
+    import subprocess
+
+    proc = subprocess.run(
+        [sys.executable, __file__, "--memory-case"], capture_output=True, text=True, check=True
+    )
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    one_stack_gib = 200 * 6000 * 800 * 3 * 4 / 1024**3
+    return [
+        [
+            "200 × 640×480 → 6000×800, budget 2048 MiB",
+            f"{r['peak_mib']:.0f}",
+            f"{r['frames_mib']:.0f}",
+            f"{one_stack_gib:.1f}",
+            f"{r['median_s']:.1f}",
+            f"{r['total_s']:.1f}",
+        ]
+    ]
+
+
 def table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(
         ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -222,6 +337,20 @@ def main() -> None:
         "naive whole fill (extrapolated)",
     ]
     print(table(header, cpt_speed_rows(data)))
+    print("\n## Memory of the timeline stages (a child process; peak RSS includes the frames)\n")
+    print(
+        table(
+            [
+                "case",
+                "peak RSS MiB",
+                "the frames themselves MiB",
+                "one float32 stack of all timelines GiB (not built)",
+                "median + MAD + outliers s",
+                "+ background model s",
+            ],
+            memory_rows(),
+        )
+    )
     if data is None:
         print("\n(real images skipped: FACADEBOT_DATA/images not found)")
         return
@@ -250,6 +379,7 @@ def main() -> None:
                 "inliers",
                 "corner error px (mean of 4)",
                 "grid error px (median)",
+                "feature residual px, ours / ground truth (median)",
                 "time s",
             ],
             oxford_rows(data),
@@ -258,11 +388,22 @@ def main() -> None:
     print("\n## Real obstruction sequences (frames halved), whole pipeline\n")
     print(
         table(
-            ["sequence", "frames", "canvas", "outliers", "time s", "outputs"],
+            [
+                "sequence",
+                "frames",
+                "canvas",
+                "outliers",
+                "PSNR dB to Liu 2020's background: input frame / median / ours",
+                "time s",
+                "outputs",
+            ],
             obstruction_rows(data),
         )
     )
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--memory-case"]:
+        _memory_case()
+    else:
+        main()

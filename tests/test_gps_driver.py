@@ -238,6 +238,8 @@ def test_probe_gps_prints_json_fixes(tmp_path: Path) -> None:
                     return
                 try:
                     device.write(line)
+                except BlockingIOError:  # nobody reads yet: the pty's buffer is full
+                    stop.wait(0.01)
                 except OSError:
                     return
                 stop.wait(0.002)

@@ -111,6 +111,71 @@ def periodic_texture() -> np.ndarray:
     return np.tile(tile, (8, 12, 1))
 
 
+def test_the_noise_rule_leaves_a_clean_stack_alone_and_finds_an_occluder() -> None:
+    rng = np.random.default_rng(3)
+    base = rng.integers(40, 215, (60, 80, 3)).astype(np.float32)
+    base = cv2.GaussianBlur(base, (0, 0), 2.0)  # a smooth texture
+    frames = [
+        np.clip(base + rng.normal(0, 2.0, base.shape), 0, 255).astype(np.uint8) for _ in range(9)
+    ]
+    eye = [np.eye(3)] * len(frames)
+    canvas = canvas_for(eye, base.shape)
+    to_canvas = [canvas.frame_to_canvas(h) for h in eye]
+    clean = median_mad(frames, to_canvas, canvas)
+    assert outlier_mask(clean, noise_factor=1.25, gradient_px=0.5).mean() < 0.01
+    assert outlier_mask(clean, quantile=0.6, majority_px=1).mean() > 0.15  # a share, always
+    for t in range(6):  # in 6 of 9 frames something different covers one block: the median fails
+        frames[t][20:40, 20:50] = rng.integers(0, 255, 3)
+    for t in range(3):  # in 3 of 9 another block: the median is right, nothing to flag
+        frames[t][45:58, 5:25] = rng.integers(0, 255, 3)
+    occluded = median_mad(frames, to_canvas, canvas)
+    mask = outlier_mask(occluded, noise_factor=1.25, gradient_px=0.5)
+    assert mask[22:38, 22:48].mean() > 0.95
+    assert mask[45:58, 5:25].mean() < 0.05
+    assert mask[:15, :].mean() < 0.01
+    with pytest.raises(InputError, match="noise factor must be positive"):
+        outlier_mask(clean, noise_factor=0.0)
+
+
+def test_the_gradient_term_spares_misregistered_edges() -> None:
+    edge = np.zeros((40, 60, 3), np.float32)
+    edge[:, 30:] = 200
+    edge = cv2.GaussianBlur(edge, (0, 0), 1.5).astype(np.uint8)  # an edge as a lens draws it
+    frames = [np.roll(edge, s, axis=1) for s in (-1, 1, -1, 0, 1, -1, 1)]  # ±1 px misregistered
+    eye = [np.eye(3)] * len(frames)
+    canvas = canvas_for(eye, edge.shape)
+    robust = median_mad(frames, [canvas.frame_to_canvas(h) for h in eye], canvas)
+    robust.mad[:] += 1.0  # a noise floor
+    assert outlier_mask(robust, noise_factor=1.5, majority_px=1)[:, 28:32].any()
+    assert not outlier_mask(robust, noise_factor=1.5, gradient_px=1.0, majority_px=1).any()
+
+
+def test_exposure_gains_are_recovered_and_applied() -> None:
+    from facadebot.mosaic.exposure import apply_gains, exposure_gains
+
+    seq = render_sequence(SequenceSpec(seed=5, exposure_jitter=0.0, noise_sigma=0.5))
+    truth = np.linspace(0.85, 1.15, len(seq.frames))
+    frames = [
+        np.clip(f.astype(np.float32) * g, 0, 255).astype(np.uint8)
+        for f, g in zip(seq.frames, truth, strict=True)
+    ]
+    canvas = canvas_for(seq.to_reference, frames[0].shape)
+    to_canvas = [canvas.frame_to_canvas(h) for h in seq.to_reference]
+    gains = exposure_gains(frames, to_canvas, canvas, seq.reference)
+    expected = truth[seq.reference] / truth  # back to the reference frame's exposure
+    np.testing.assert_allclose(gains, np.repeat(expected[:, None], 3, axis=1), rtol=0.02)
+    assert gains[seq.reference].tolist() == [1.0, 1.0, 1.0]
+    fixed = apply_gains(frames, gains)
+    assert fixed[0].dtype == np.uint8
+    ratio = fixed[0].astype(float).mean() / frames[seq.reference].astype(float).mean()
+    assert ratio == pytest.approx(seq.frames[0].mean() / seq.frames[seq.reference].mean(), rel=0.03)
+
+
+def test_a_sequence_without_occluders_is_clean() -> None:
+    seq = render_sequence(SequenceSpec(seed=2, occluders=False, n_frames=5))
+    assert not any(m.any() for m in seq.occluder_masks)
+
+
 def test_cpt_fills_a_hole_in_a_periodic_texture_with_that_texture() -> None:
     img = periodic_texture()
     hole = np.zeros(img.shape[:2], bool)

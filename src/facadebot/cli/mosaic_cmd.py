@@ -143,8 +143,19 @@ def _mosaic(args: argparse.Namespace) -> int:
             "file": names[result.registration.reference],
         },
         "frames": [
-            {"file": n, "to_canvas": np.round(h, 10).tolist(), "direct": d}
-            for n, h, d in zip(names, result.to_canvas, result.registration.direct, strict=True)
+            {
+                "file": n,
+                "to_canvas": np.round(h, 10).tolist(),
+                "direct": d,
+                "exposure_gain": np.round(g, 5).tolist(),
+            }
+            for n, h, d, g in zip(
+                names,
+                result.to_canvas,
+                result.registration.direct,
+                result.exposure_gains,
+                strict=True,
+            )
         ],
         "pairs": [p.to_dict() for p in result.registration.pairs],
         "outlier_fraction": round(result.outlier_fraction, 5),

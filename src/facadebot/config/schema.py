@@ -197,11 +197,21 @@ class MosaicSection(Section):
     registration: Literal["auto", "klt", "sift"] = "auto"
     """``auto`` tracks with KLT and falls back to SIFT matching where tracking fails."""
     ecc_refine: bool = True
-    outlier_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.6
-    """MAD outliers are the pixels whose summed MAD is above this quantile; 0.6 gave the best
-    majority-occluded PSNR over three CMP textures in bench/mosaic.py (0.6 to 0.8 tried)."""
+    exposure_compensation: bool = True
+    """One gain per frame and channel against the temporal median (auto-exposure drift)."""
+    mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.25
+    """MAD outliers are the pixels whose summed MAD exceeds this many times the sequence's
+    noise level (the median summed MAD over the canvas) plus the gradient term below. 1.25
+    with 0.5 px was the best of a 3 × 3 grid (1.25–2 × 0.25–1 px) on seven CMP sequences:
+    +5.9 dB mean over the median in majority-occluded regions, and at most 0.1 % of a clean
+    (occluder-free) sequence flagged; a quantile rule flags 35–45 % of a clean sequence."""
+    mad_gradient_px: Annotated[float, Field(ge=0.0)] = 0.5
+    """The threshold grows by this × the median mosaic's gradient |∇I| (grey levels per px):
+    residual misregistration of ~this many pixels raises the MAD of clean edges that much."""
+    outlier_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
+    """Instead: the pixels above this quantile of the summed MAD (flags a fixed share)."""
     mad_threshold: Annotated[float, Field(gt=0.0)] | None = None
-    """An absolute MAD threshold (grey levels, summed over channels) instead of the quantile."""
+    """Instead: an absolute threshold (grey levels, summed over channels)."""
     majority_px: Annotated[int, Field(ge=1, le=31)] = 5
     appearance_extend: bool = True
     """Add foreground-coloured regions touching the MAD outliers (flat occluders have a low MAD)."""
@@ -214,6 +224,8 @@ class MosaicSection(Section):
 
     @model_validator(mode="after")
     def _patch(self) -> Self:
+        if self.outlier_quantile is not None and self.mad_threshold is not None:
+            raise rule("outlier_quantile", "set outlier_quantile or mad_threshold, not both")
         if self.patch_size_px % 2 == 0:
             raise rule("patch_size_px", f"must be odd (got {self.patch_size_px})")
         if self.majority_px % 2 == 0:

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from .canvas import Canvas, Robust, tile_size, warp_into
+from .canvas import Canvas, Robust, footprint, overlapping, tile_size, warp_into
 
 FloatArray = npt.NDArray[np.float32]
 BINS = 8
@@ -44,13 +44,17 @@ def _bin(colors: npt.NDArray[Any]) -> npt.NDArray[np.int64]:
     return np.asarray(q[..., 0] * BINS * BINS + q[..., 1] * BINS + q[..., 2], dtype=np.int64)
 
 
-def _residual(stack: FloatArray, valid: npt.NDArray[np.bool_]) -> FloatArray:
-    """Per sample, the 5 × 5 mean |W_t − W_{t±1}| to its nearer-agreeing valid neighbour."""
+def _residual(
+    stack: FloatArray, valid: npt.NDArray[np.bool_], index: Sequence[int] | None = None
+) -> FloatArray:
+    """Per sample, the 5 × 5 mean |W_t − W_{t±1}| to its nearer-agreeing valid neighbour
+    (``index``: the frame number of each stack entry, when the stack holds a subset)."""
     n = len(stack)
+    frame = list(range(n)) if index is None else list(index)
     out = np.full(stack.shape[:3], np.inf, np.float32)
     for t in range(n):
         for s in (t - 1, t + 1):
-            if 0 <= s < n:
+            if 0 <= s < n and abs(frame[s] - frame[t]) == 1:
                 both = (valid[t] & valid[s]).astype(np.float32)
                 diff = np.abs(stack[t] - stack[s]).mean(axis=2) * both
                 num = cv2.boxFilter(diff, -1, (5, 5), normalize=False)
@@ -79,6 +83,9 @@ class BackgroundModel:
         self.canvas = canvas
         channels = 1 if self.frames[0].ndim == 2 else self.frames[0].shape[2]
         self.channels = channels
+        self.boxes = [
+            footprint(f.shape, h) for f, h in zip(self.frames, self.to_canvas, strict=True)
+        ]
         seen = robust.count > 0
         hb = np.bincount(_bin(robust.median[seen & ~outliers]).ravel(), minlength=BINS**3).astype(
             np.float64
@@ -90,8 +97,9 @@ class BackgroundModel:
                 h, w = min(tile, canvas.height - y0), min(tile, canvas.width - x0)
                 if not outliers[y0 : y0 + h, x0 : x0 + w].any():
                     continue
-                stack, valid = self._stack(y0, y0 + h, x0, x0 + w)
-                r = _residual(stack, valid)
+                inside = overlapping(self.boxes, x0, y0, w, h)
+                stack, valid = self._stack(y0, y0 + h, x0, x0 + w, inside)
+                r = _residual(stack, valid, inside)
                 fg = (
                     valid
                     & (r > MOVING_GREY)
@@ -113,19 +121,23 @@ class BackgroundModel:
             self._all = (stack, valid, self.likelihood(stack, valid))
 
     def _stack(
-        self, y0: int, y1: int, x0: int, x1: int
+        self, y0: int, y1: int, x0: int, x1: int, index: Sequence[int] | None = None
     ) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+        """Samples and validity of the frames ``index`` (all by default) in a canvas window."""
         h, w = y1 - y0, x1 - x0
-        stack = np.zeros((len(self.frames), h, w, self.channels), np.float32)
-        valid = np.zeros((len(self.frames), h, w), bool)
-        for t, (frame, hom) in enumerate(zip(self.frames, self.to_canvas, strict=True)):
-            warped, ok = warp_into(frame, hom, x0, y0, w, h)
+        which = range(len(self.frames)) if index is None else index
+        stack = np.zeros((len(which), h, w, self.channels), np.float32)
+        valid = np.zeros((len(which), h, w), bool)
+        for t, k in enumerate(which):
+            warped, ok = warp_into(self.frames[k], self.to_canvas[k], x0, y0, w, h)
             stack[t] = warped.reshape(h, w, self.channels)
             valid[t] = ok
         return stack, valid
 
-    def likelihood(self, stack: FloatArray, valid: npt.NDArray[np.bool_]) -> FloatArray:
-        r = _residual(stack, valid)
+    def likelihood(
+        self, stack: FloatArray, valid: npt.NDArray[np.bool_], index: Sequence[int] | None = None
+    ) -> FloatArray:
+        r = _residual(stack, valid, index)
         p_motion = np.exp(-np.square(np.where(np.isfinite(r), r, 1e3)) / (2 * SIGMA_R**2))
         p_app = self.p_app[_bin(stack)]
         return np.where(valid, p_app * p_motion, 0.0).astype(np.float32)
@@ -142,8 +154,9 @@ class BackgroundModel:
         m = 2  # the 5 × 5 residual needs two pixels around the patch
         rows, cols = self.canvas.height, self.canvas.width
         ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
-        stack, valid = self._stack(ya, yb, xa, xb)
-        p = self.likelihood(stack, valid)
+        inside = overlapping(self.boxes, xa, ya, xb - xa, yb - ya)
+        stack, valid = self._stack(ya, yb, xa, xb, inside)
+        p = self.likelihood(stack, valid, inside)
         sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
         keep = valid[sl].any(axis=(1, 2))
         return stack[sl][keep], valid[sl][keep], p[sl][keep]

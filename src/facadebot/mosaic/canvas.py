@@ -12,9 +12,9 @@
   summed over channels, and the timeline length. Tiles are sized so the stack of one tile
   (frames × tile × channels × 4 bytes) stays under a memory budget; 200 frames of 640×480
   into a 6000×800 canvas therefore run in bounded memory whatever the canvas.
-- :func:`outlier_mask`: MAD above a threshold (absolute, or a quantile of the MAD over the
-  pixels with a timeline), then a majority filter (a pixel takes the majority of its k × k
-  neighbourhood).
+- :func:`outlier_mask`: MAD above a threshold — by default a multiple of the sequence's noise
+  level plus a multiple of the local gradient (an absolute value or a quantile on request) —
+  then a majority filter (a pixel takes the majority of its k × k neighbourhood).
 """
 
 from __future__ import annotations
@@ -70,21 +70,69 @@ def canvas_for(to_reference: Sequence[FloatArray], frame_shape: tuple[int, ...])
     return Canvas(offset, width, height)
 
 
+def footprint(
+    shape: tuple[int, ...], frame_to_canvas: FloatArray
+) -> tuple[float, float, float, float]:
+    """The canvas bounding box (x0, y0, x1, y1) of a frame of ``shape``."""
+    rows, cols = shape[:2]
+    corners = np.array([[0, 0], [cols, 0], [cols, rows], [0, rows]], np.float64).reshape(-1, 1, 2)
+    pts = cv2.perspectiveTransform(corners, frame_to_canvas).reshape(-1, 2)
+    return (
+        float(pts[:, 0].min()),
+        float(pts[:, 1].min()),
+        float(pts[:, 0].max()),
+        float(pts[:, 1].max()),
+    )
+
+
+def overlapping(
+    boxes: Sequence[tuple[float, float, float, float]], x0: int, y0: int, width: int, height: int
+) -> list[int]:
+    """Indices of the boxes that meet the rectangle (x0, y0, width, height)."""
+    return [
+        k
+        for k, (bx0, by0, bx1, by1) in enumerate(boxes)
+        if bx0 < x0 + width + 1 and bx1 > x0 - 1 and by0 < y0 + height + 1 and by1 > y0 - 1
+    ]
+
+
 def warp_into(
     frame: Image, frame_to_canvas: FloatArray, x0: int, y0: int, width: int, height: int
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
-    """``frame`` warped into the canvas rectangle (x0, y0, width, height): pixels and validity."""
+    """``frame`` warped into the canvas rectangle (x0, y0, width, height): pixels and validity.
+
+    Only the part of the frame that lands in the rectangle is converted and warped (the
+    rectangle's corners mapped back into the frame, plus a margin), so warping into a small
+    window of a large canvas costs little, and a frame that misses the window costs nothing.
+    """
     shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ frame_to_canvas
-    warped = cv2.warpPerspective(
-        frame.astype(np.float32),
-        shift,
-        (width, height),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
+    rows, cols = frame.shape[:2]
+    crop_x0, crop_y0, crop_x1, crop_y1 = 0, 0, cols, rows
+    window = np.array([[0, 0], [width, 0], [width, height], [0, height]], np.float64).reshape(
+        -1, 1, 2
     )
-    ones = np.ones(frame.shape[:2], np.uint8)
-    valid = cv2.warpPerspective(ones, shift, (width, height), flags=cv2.INTER_NEAREST)
-    valid = cv2.erode(valid, np.ones((3, 3), np.uint8)) > 0
+    back = cv2.perspectiveTransform(window, np.linalg.inv(shift)).reshape(-1, 2)
+    if np.all(np.isfinite(back)):
+        margin = 4
+        crop_x0 = max(0, int(np.floor(back[:, 0].min())) - margin)
+        crop_y0 = max(0, int(np.floor(back[:, 1].min())) - margin)
+        crop_x1 = min(cols, int(np.ceil(back[:, 0].max())) + margin + 1)
+        crop_y1 = min(rows, int(np.ceil(back[:, 1].max())) + margin + 1)
+    channels = () if frame.ndim == 2 else (frame.shape[2],)
+    if crop_x1 <= crop_x0 or crop_y1 <= crop_y0:
+        return np.zeros((height, width, *channels), np.float32), np.zeros((height, width), bool)
+    crop = np.asarray(frame[crop_y0:crop_y1, crop_x0:crop_x1], dtype=np.float32)
+    shift = shift @ np.array([[1.0, 0.0, crop_x0], [0.0, 1.0, crop_y0], [0.0, 0.0, 1.0]])
+    warped = cv2.warpPerspective(
+        crop, shift, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+    )
+    # The crop's own edges lie outside the window's preimage (the margin), so inside the
+    # window the only edges of the warped crop are the frame's: its validity is the frame's.
+    ones = np.ones(crop.shape[:2], np.uint8)
+    valid8 = cv2.warpPerspective(ones, shift, (width, height), flags=cv2.INTER_NEAREST)
+    valid = cv2.erode(valid8, np.ones((3, 3), np.uint8)) > 0
+    if warped.ndim == 2 and channels:
+        warped = warped[..., None]
     return warped, valid
 
 
@@ -121,11 +169,13 @@ def median_mad(
     mad = np.zeros((canvas.height, canvas.width), np.float32)
     count = np.zeros((canvas.height, canvas.width), np.int32)
     tiles = [(x, y) for y in range(0, canvas.height, tile) for x in range(0, canvas.width, tile)]
+    boxes = [footprint(frame.shape, hom) for frame, hom in zip(frames, to_canvas, strict=True)]
     for k, (x0, y0) in enumerate(tiles):
         w, h = min(tile, canvas.width - x0), min(tile, canvas.height - y0)
-        stack = np.full((len(frames), h, w, channels), np.nan, np.float32)
-        for t, (frame, hom) in enumerate(zip(frames, to_canvas, strict=True)):
-            warped, valid = warp_into(frame, hom, x0, y0, w, h)
+        inside = overlapping(boxes, x0, y0, w, h)  # only the frames that reach this tile
+        stack = np.full((len(inside), h, w, channels), np.nan, np.float32)
+        for t, index in enumerate(inside):
+            warped, valid = warp_into(frames[index], to_canvas[index], x0, y0, w, h)
             if not valid.any():
                 continue
             warped = warped.reshape(h, w, channels)
@@ -150,20 +200,44 @@ def outlier_mask(
     robust: Robust,
     *,
     threshold: float | None = None,
-    quantile: float | None = 0.8,
+    quantile: float | None = None,
+    noise_factor: float = 1.25,
+    gradient_px: float = 0.5,
     majority_px: int = 5,
     min_count: int = 1,
 ) -> npt.NDArray[np.bool_]:
-    """MAD outliers: MAD > threshold (or above the ``quantile`` of MAD), majority-smoothed."""
+    """MAD outliers, majority-smoothed: summed MAD above ``threshold`` when given, else above
+    the ``quantile`` of the MAD when given, else above ``noise_factor`` × the median summed MAD
+    (the noise level of the sequence, as long as less than half of the canvas is occluded —
+    a quantile flags a fixed share of pixels even where nothing is occluded)."""
     seen = robust.count >= min_count
     if threshold is None:
-        if quantile is None or not 0.0 < quantile < 1.0:
-            raise InputError(
-                f"give an absolute MAD threshold or a quantile in (0, 1) (got {quantile})"
-            )
-        threshold = float(np.quantile(robust.mad[seen], quantile)) if seen.any() else 0.0
-    raw = seen & (robust.mad > threshold)
+        values = robust.mad[seen]
+        if quantile is not None:
+            if not 0.0 < quantile < 1.0:
+                raise InputError(f"the MAD quantile must be in (0, 1) (got {quantile})")
+            threshold = float(np.quantile(values, quantile)) if values.size else 0.0
+        else:
+            if not noise_factor > 0.0:
+                raise InputError(f"the MAD noise factor must be positive (got {noise_factor})")
+            threshold = noise_factor * float(np.median(values)) if values.size else 0.0
+    limit: npt.NDArray[np.float32] | float = threshold
+    if gradient_px > 0:
+        limit = threshold + gradient_px * gradient_magnitude(robust.median)
+    raw = seen & (robust.mad > limit)
     return majority_filter(raw, majority_px) & seen
+
+
+def gradient_magnitude(image: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """|∇I| summed over channels (grey levels per pixel; 3 × 3 Sobel / 8)."""
+    img = image if image.ndim == 3 else image[..., None]
+    total = np.zeros(img.shape[:2], np.float32)
+    for c in range(img.shape[2]):
+        ch = np.ascontiguousarray(img[..., c], dtype=np.float32)
+        gx = cv2.Sobel(ch, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+        gy = cv2.Sobel(ch, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+        total += np.sqrt(gx * gx + gy * gy)
+    return total
 
 
 def majority_filter(mask: npt.NDArray[np.bool_], size: int) -> npt.NDArray[np.bool_]:

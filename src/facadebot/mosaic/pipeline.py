@@ -1,6 +1,6 @@
 """The mosaic pipeline: frames in, a clean facade texture out.
 
-register → canvas → timelines (median, MAD) → MAD outliers → background likelihood →
+register → canvas → exposure compensation → timelines (median, MAD) → MAD outliers → background likelihood →
 timeline inpainting stage 1 → CPT stage 2. Each stage's output and time is kept in the
 :class:`MosaicResult`.
 """
@@ -19,6 +19,7 @@ from facadebot.config import MosaicSection
 
 from .background import BackgroundModel, extend_with_appearance
 from .canvas import Canvas, Robust, canvas_for, median_mad, outlier_mask
+from .exposure import apply_gains, exposure_gains
 from .inpaint import InpaintResult, timeline_inpaint
 from .registration import Registration, register
 
@@ -33,6 +34,8 @@ class MosaicResult:
     robust: Robust
     outliers: npt.NDArray[np.bool_]
     inpaint: InpaintResult
+    exposure_gains: npt.NDArray[np.float64]
+    """(frames, channels): the gain applied to each frame (1 without exposure compensation)."""
     timings_s: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -67,6 +70,12 @@ def build_mosaic(
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
     timings["registration"] = clock() - t0
     t0 = clock()
+    gains = np.ones((len(frames), 1 if frames[0].ndim == 2 else frames[0].shape[2]))
+    if cfg.exposure_compensation:
+        gains = exposure_gains(frames, to_canvas, canvas, reg.reference)
+        frames = apply_gains(frames, gains)
+    timings["exposure"] = clock() - t0
+    t0 = clock()
     robust = median_mad(
         frames,
         to_canvas,
@@ -80,7 +89,9 @@ def build_mosaic(
     outliers = outlier_mask(
         robust,
         threshold=cfg.mad_threshold,
-        quantile=None if cfg.mad_threshold is not None else cfg.outlier_quantile,
+        quantile=cfg.outlier_quantile,
+        noise_factor=cfg.mad_noise_factor,
+        gradient_px=cfg.mad_gradient_px,
         majority_px=cfg.majority_px,
     )
     timings["outliers"] = clock() - t0
@@ -111,4 +122,4 @@ def build_mosaic(
     )
     timings["inpainting"] = clock() - t0
     timings["total"] = sum(timings.values())
-    return MosaicResult(reg, canvas, to_canvas, robust, outliers, result, timings)
+    return MosaicResult(reg, canvas, to_canvas, robust, outliers, result, gains, timings)

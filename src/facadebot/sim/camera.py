@@ -50,6 +50,8 @@ class SequenceSpec:
     exposure_jitter: float = 0.04
     distortion_k1: float = 0.0
     person: bool = False
+    occluders: bool = True
+    """False renders the wall alone: a clean sequence, which occlusion removal must leave be."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -185,7 +187,9 @@ def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequenc
             "depth": 0.27 * d,
         },
     ]
-    if spec.person:
+    if not spec.occluders:
+        occluders = []
+    elif spec.person:
         occluders.append(
             {
                 "name": "person",

@@ -1,0 +1,109 @@
+"""Exposure (gain) compensation of registered frames, before their timelines are compared.
+
+A camera on auto-exposure brightens and darkens from frame to frame; a 4 % change is 5 grey
+levels at mid-grey, as large as the sensor noise. Left in, it raises the MAD of every pixel
+(the outlier threshold with it), makes the motion residual of clean samples look like motion,
+and leaves seams where timeline inpainting copies a patch from a brighter frame.
+
+Each frame gets one gain per channel (as Brown & Lowe's gain compensation, in the log
+domain): for every pair of frames up to ``neighbours`` apart that overlap, the median over
+their shared canvas pixels (both brighter than :data:`DARK`) of the ratio of their samples —
+a median, so occluders (a minority of the shared pixels) do not move it — gives
+log g_i − log g_j; the gains are the weighted least-squares solution (weight √pixels), with
+the reference frame held at gain 1. Computed on a ``scale``-reduced canvas (cheap).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from .canvas import Canvas
+
+DARK = 16.0
+MAX_GAIN = 4.0
+MIN_OVERLAP_PX = 64
+
+
+def _small_stack(
+    frames: Sequence[npt.NDArray[Any]],
+    to_canvas: Sequence[npt.NDArray[np.float64]],
+    canvas: Canvas,
+    scale: float,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+    s = np.diag([scale, scale, 1.0])
+    w, h = max(1, round(canvas.width * scale)), max(1, round(canvas.height * scale))
+    channels = 1 if frames[0].ndim == 2 else frames[0].shape[2]
+    stack = np.zeros((len(frames), h, w, channels), np.float32)
+    valid = np.zeros((len(frames), h, w), bool)
+    for t, (frame, hom) in enumerate(zip(frames, to_canvas, strict=True)):
+        small = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(
+            np.float32
+        )
+        hs = s @ hom @ np.linalg.inv(s)
+        warped = cv2.warpPerspective(small, hs, (w, h), flags=cv2.INTER_LINEAR)
+        ones = np.ones(small.shape[:2], np.uint8)
+        ok = cv2.warpPerspective(ones, hs, (w, h), flags=cv2.INTER_NEAREST)
+        valid[t] = cv2.erode(ok, np.ones((3, 3), np.uint8)) > 0
+        stack[t] = warped.reshape(h, w, channels)
+    return stack, valid
+
+
+def exposure_gains(
+    frames: Sequence[npt.NDArray[Any]],
+    to_canvas: Sequence[npt.NDArray[np.float64]],
+    canvas: Canvas,
+    reference: int,
+    *,
+    scale: float = 0.25,
+    neighbours: int = 4,
+) -> npt.NDArray[np.float64]:
+    """(frames, channels) gains that bring each frame to the reference frame's exposure."""
+    stack, valid = _small_stack(frames, to_canvas, canvas, scale)
+    n, channels = len(frames), stack.shape[-1]
+    rows: list[npt.NDArray[np.float64]] = []
+    rhs: list[npt.NDArray[np.float64]] = []
+    weights: list[float] = []
+    for i in range(n):
+        for j in range(i + 1, min(n, i + 1 + neighbours)):
+            both = valid[i] & valid[j]
+            ok = both & (stack[i].min(axis=-1) > DARK) & (stack[j].min(axis=-1) > DARK)
+            count = int(ok.sum())
+            if count < MIN_OVERLAP_PX:
+                continue
+            ratio = np.median(stack[j][ok] / stack[i][ok], axis=0)  # g_i / g_j, per channel
+            row = np.zeros(n)
+            row[i], row[j] = 1.0, -1.0
+            rows.append(row)
+            rhs.append(np.log(np.clip(ratio, 1 / MAX_GAIN, MAX_GAIN)))
+            weights.append(float(np.sqrt(count)))
+    # The reference keeps its exposure; a weak pull towards gain 1 fixes frames that overlap
+    # no other frame (they keep their exposure).
+    for k in range(n):
+        row = np.zeros(n)
+        row[k] = 1.0
+        rows.append(row)
+        rhs.append(np.zeros(channels))
+        weights.append(1e3 if k == reference else 1e-2)
+    w = np.asarray(weights)[:, None]
+    solution, *_ = np.linalg.lstsq(np.asarray(rows) * w, np.asarray(rhs) * w, rcond=None)
+    gains = np.exp(np.clip(solution, -np.log(MAX_GAIN), np.log(MAX_GAIN)))
+    return np.asarray(gains / gains[reference][None, :], dtype=np.float64)
+
+
+def apply_gains(
+    frames: Sequence[npt.NDArray[Any]], gains: npt.NDArray[np.float64]
+) -> list[npt.NDArray[Any]]:
+    """The frames with their gains applied (same dtype, clipped to its range)."""
+    out = []
+    for frame, g in zip(frames, gains, strict=True):
+        scaled = frame.astype(np.float32) * (g if frame.ndim == 3 else g[0]).astype(np.float32)
+        if np.issubdtype(frame.dtype, np.integer):
+            info = np.iinfo(frame.dtype)
+            scaled = np.clip(np.rint(scaled), info.min, info.max)
+        out.append(scaled.astype(frame.dtype))
+    return out
