@@ -90,3 +90,32 @@ def test_a_slow_camera_times_out_and_the_driver_carries_on(tmp_path: Path) -> No
         assert driver.health == Health.OK
 
     run(tmp_path, body)
+
+
+def test_garbage_from_the_camera_is_rejected_and_commands_still_complete(tmp_path: Path) -> None:
+    async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
+        await driver.home()
+        camera.device.write(b"\x00\x13\x37 line noise \x90\x99\xff\x42\xff")
+        await driver.move_to(12.0, 3.0)
+        assert await driver.position() == (12.0, 3.0)
+        assert driver.stats.rejects >= 1
+
+    run(tmp_path, body)
+
+
+def test_unplug_and_replug_reconnects_and_renumbers_the_chain(tmp_path: Path) -> None:
+    async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
+        await driver.move_to(5.0, 0.0)
+        camera.device.unplug()
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        camera.device.replug()
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.OK)  # the AddressSet reply on the new link
+        assert camera.received.count(bytes.fromhex("88 30 01 FF")) == 2
+        await driver.move_to(-7.0, 2.0)  # commands work on the new link
+        assert await driver.position() == (-7.0, 2.0)
+        assert driver.stats.reconnects >= 1
+        assert camera.received.count(bytes.fromhex("88 01 00 01 FF")) >= 2  # IF_Clear again
+
+    run(tmp_path, body)
