@@ -307,3 +307,21 @@ def test_probe_gps_fails_when_the_device_never_answers(tmp_path: Path) -> None:
         device.close()
     assert proc.returncode == 1
     assert "no answer from" in proc.stderr
+
+
+def test_drivers_are_built_from_the_robot_config(tmp_path: Path) -> None:
+    """config/robot.toml's [devices] sections reach the drivers' settings."""
+    from facadebot.config import RobotConfig, load_config
+    from facadebot.drivers.setup import drivers_from_config
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = load_config(root / "config" / "robot.toml")
+    assert isinstance(cfg, RobotConfig)
+    drivers = drivers_from_config(cfg.devices)
+    assert drivers.gps.port == cfg.devices.gps.port
+    assert drivers.ptz.pan_counts_per_deg == cfg.devices.ptz.pan_counts_per_deg
+    assert drivers.esc.channel == cfg.devices.can.channel
+    assert drivers.esc.period_s == 1.0 / cfg.devices.can.command_rate_hz
+    assert drivers.imu.url == cfg.devices.imu.url
+    assert drivers.camera.source == cfg.devices.video.source
+    assert len({type(d) for d in drivers.all()}) == 5
