@@ -11,15 +11,18 @@ The comparison (gpsd reports a TPV after every sentence, we one fix per epoch):
 - we report no position at a time gpsd does not, except the epochs listed in ``EXTRA`` with
   the reason (each checked to be exactly those).
 
-The SiRF-binary captures (bu303-*) hold no NMEA and no UBX: our receiver driver decodes NMEA
-and UBX, not SiRF binary; for them the driver must survive the bytes and report no position.
+The SiRF-binary captures (bu303-*) carry a 10-bit GPS week: the replay gives the driver the
+capture date from the log's ``# Date:`` header as the week reference (on the robot it is the
+system clock).
 """
 
 from __future__ import annotations
 
 import asyncio
+import calendar
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +53,15 @@ EXTRA = {
         "2017-07-19T08:50:05.400Z",
     },
 }
-SIRF_BINARY = {"bu303-moving.log", "bu303-nofix.log"}
+
+
+def capture_date(path: Path) -> float | None:
+    """The ``# Date: YYYY-MM-DD`` of a gpsd log's header, as UTC seconds (noon)."""
+    found = re.search(rb"^# Date: (\d{4})-(\d\d)-(\d\d)", path.read_bytes(), re.MULTILINE)
+    if found is None:
+        return None
+    y, m, d = (int(v) for v in found.groups())
+    return float(calendar.timegm((y, m, d, 12, 0, 0)))
 
 
 def log_bytes(path: Path) -> bytes:
@@ -95,7 +106,13 @@ async def write_all(device: PtyDevice, data: bytes) -> None:
 
 async def replay(path: Path, tmp: Path, expected: int) -> list[dict[str, Any]]:
     device = PtyDevice(tmp / path.name.replace(".", "_"))
-    driver = GpsDriver(str(device.path), 9600, queue_size=4096, epoch_gap_s=0.5)
+    driver = GpsDriver(
+        str(device.path),
+        9600,
+        queue_size=4096,
+        epoch_gap_s=0.5,
+        week_reference_utc_s=capture_date(path),
+    )
     out: list[dict[str, Any]] = []
     try:
         async with asyncio.TaskGroup() as tg:
@@ -123,7 +140,7 @@ def test_every_log_matches_gpsd_through_a_pty(tmp_path: Path) -> None:
     assert len(logs) >= 13
     expected: dict[str, int] = {}
     for path in logs:
-        decoder = ReceiverDecoder()
+        decoder = ReceiverDecoder(week_reference_utc_s=capture_date(path))
         expected[path.name] = len(decoder.feed(log_bytes(path), 0)) + len(decoder.flush())
 
     async def main() -> list[list[dict[str, Any]]]:
@@ -140,9 +157,6 @@ def test_every_log_matches_gpsd_through_a_pty(tmp_path: Path) -> None:
             report.append(f"{path.name}: {len(positions)} fixes, no .chk")
             continue
         gpsd, nofix = gpsd_reports(chk)
-        if path.name in SIRF_BINARY:
-            assert positions == {}, path.name
-            continue
         for when, tpv in gpsd.items():
             assert when in positions, f"{path.name}: gpsd reports a fix at {when}, we do not"
             ours_fix = positions[when]
@@ -152,4 +166,4 @@ def test_every_log_matches_gpsd_through_a_pty(tmp_path: Path) -> None:
         assert not (nofix & set(positions)), f"{path.name}: a position where gpsd has none"
         assert set(positions) - set(gpsd) == EXTRA.get(path.name, set()), path.name
         report.append(f"{path.name}: {len(gpsd)} gpsd fixes matched")
-    assert len(report) == len(logs) - len(SIRF_BINARY)
+    assert len(report) == len(logs)

@@ -436,3 +436,54 @@ def test_nmea_fuzz_checksummed_garbage_decodes_or_counts(text: str) -> None:
     body = text.replace("$", "").replace("*", "").encode()
     asm.push(body, 0)
     assert asm.decode_errors in (0, 1)
+
+
+def sirf_mid2(x: int, y: int, z: int, navtype: int, week10: int, tow100: int) -> bytes:
+    from facadebot.drivers.sirf import frame
+
+    payload = struct.pack(">BiiihhhBBBHIB", 2, x, y, z, 8, 16, 0, navtype, 12, 0, week10, tow100, 6)
+    return frame(payload + bytes(12))
+
+
+def test_sirf_binary_navigation_data_decodes_with_the_week_resolved() -> None:
+    from pyproj import Transformer
+
+    x, y, z = Transformer.from_crs(4979, 4978, always_xy=True).transform(
+        7.5674117, 46.4982872, 1390.0
+    )
+    june_2005 = 1118318400.0  # 2005-06-09T12:00:00Z
+    dec = ReceiverDecoder(week_reference_utc_s=june_2005)
+    data = sirf_mid2(round(x), round(y), round(z), 0x04, 302, 39810228)
+    (fix,) = dec.feed(b"$GPG" + data[:20], 0) + dec.feed(data[20:] + b"\xa0\xa2\x7f\xff", 0)
+    assert (fix.mode, fix.quality) == (3, FixQuality.AUTONOMOUS)
+    assert fix.lat_deg == pytest.approx(46.4982872, abs=1e-6)
+    assert fix.lon_deg == pytest.approx(7.5674117, abs=1e-6)
+    assert fix.utc_s == pytest.approx(1118327684.28)  # 2005-06-09T14:34:44.28Z, 18 leap s
+    assert fix.speed_mps == pytest.approx(2.063, abs=0.002)  # ECEF (1, 2, 0) m/s less its up part
+    assert dec.sirf.rejected == 1  # the false sync with an absurd length
+    later = ReceiverDecoder(week_reference_utc_s=june_2005 + 19 * 365.25 * 86400)
+    (rolled,) = later.feed(data, 0)
+    assert rolled.utc_s == pytest.approx(fix.utc_s + 1024 * 7 * 86400)  # the next rollover period
+    dgps_2d = ReceiverDecoder(week_reference_utc_s=june_2005).feed(
+        sirf_mid2(round(x), round(y), round(z), 0x85, 302, 39810228), 0
+    )
+    assert [(f.mode, f.quality, f.hdop) for f in dgps_2d] == [(2, FixQuality.DGPS, 2.4)]
+    (nofix,) = ReceiverDecoder().feed(sirf_mid2(0, 0, 6356752, 0x00, 168, 39799328), 0)
+    assert (nofix.mode, math.isnan(nofix.lat_deg)) == (1, True)
+    broken = bytearray(data)
+    broken[10] ^= 0x01
+    assert dec.feed(bytes(broken), 0) == []
+    assert dec.sirf.rejected == 2
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=120), max_size=8))
+def test_receiver_decoder_fuzz_nothing_escapes(chunks: list[bytes]) -> None:
+    """Any bytes, with UBX and SiRF sync bytes sprinkled in: counted, never raised."""
+    dec = ReceiverDecoder()
+    for chunk in chunks:
+        dec.feed(chunk.replace(b"\x00\x01", b"\xb5\x62").replace(b"\x02\x03", b"\xa0\xa2"), 0)
+    dec.flush()
+    good, bad = dec.take_counts()
+    assert good >= 0
+    assert bad >= 0

@@ -1,4 +1,4 @@
-"""The GPS receiver driver: a serial port, NMEA 0183 and u-blox UBX decoding, GpsFix messages out."""
+"""The GPS receiver driver: a serial port; NMEA 0183, u-blox UBX and SiRF binary decoding; GpsFix out."""
 
 from __future__ import annotations
 
@@ -12,32 +12,44 @@ from facadebot.messages import GpsFix
 from .base import Driver
 from .nmea import FixAssembler, NmeaFramer
 from .serial_link import SerialLink
+from .sirf import MEASURE_NAVIGATION, SirfError, SirfSplitter, measure_navigation
 from .ubx import NAV_PVT, UbxError, UbxSplitter, nav_pvt
 
 
 @dataclass
 class ReceiverDecoder:
-    """Pure: the bytes of one receiver in, fixes out; NMEA and UBX may share the stream.
+    """Pure: the bytes of one receiver in, fixes out; NMEA, u-blox UBX and SiRF binary may
+    share the stream.
 
-    ``good``/``bad`` count inputs since the last :meth:`take_counts` (sentences and frames
-    accepted; bad checksums, malformed sentences and broken frames rejected).
+    :meth:`take_counts` counts inputs since its last call (sentences and frames accepted; bad
+    checksums, malformed sentences and broken frames rejected). ``week_reference_utc_s``
+    resolves SiRF's 10-bit GPS week (None: the system clock).
     """
 
     ubx: UbxSplitter = field(default_factory=UbxSplitter)
+    sirf: SirfSplitter = field(default_factory=SirfSplitter)
     framer: NmeaFramer = field(default_factory=NmeaFramer)
     assembler: FixAssembler = field(default_factory=FixAssembler)
-    ubx_decode_errors: int = 0
+    week_reference_utc_s: float | None = None
+    binary_decode_errors: int = 0
     _counted: tuple[int, int] = (0, 0)
 
     def feed(self, data: bytes, t_ns: int) -> list[GpsFix]:
-        text, frames = self.ubx.split(data)
+        text, ubx_frames = self.ubx.split(data)
+        text, sirf_frames = self.sirf.split(text)
         fixes: list[GpsFix] = []
-        for cls, msg_id, payload in frames:
-            if (cls, msg_id) == NAV_PVT:
+        for message in ubx_frames:
+            if (message[0], message[1]) == NAV_PVT:
                 try:
-                    fixes.append(nav_pvt(payload, t_ns))
+                    fixes.append(nav_pvt(message[2:], t_ns))
                 except UbxError:
-                    self.ubx_decode_errors += 1
+                    self.binary_decode_errors += 1
+        for payload in sirf_frames:
+            if payload[0] == MEASURE_NAVIGATION:
+                try:
+                    fixes.append(measure_navigation(payload, t_ns, self.week_reference_utc_s))
+                except SirfError:
+                    self.binary_decode_errors += 1
         for body in self.framer.feed(text):
             fixes.extend(self.assembler.push(body, t_ns))
         return fixes
@@ -53,13 +65,15 @@ class ReceiverDecoder:
             + self.framer.bad_checksum
             + self.assembler.decode_errors
             + self.ubx.rejected
-            + self.ubx_decode_errors
+            + self.sirf.rejected
+            + self.binary_decode_errors
         )
         good_total = (
             self.framer.sentences
             - self.assembler.decode_errors
             + self.ubx.frames
-            - self.ubx_decode_errors
+            + self.sirf.frames
+            - self.binary_decode_errors
         )
         good, bad = good_total - self._counted[0], bad_total - self._counted[1]
         self._counted = (good_total, bad_total)
@@ -83,17 +97,20 @@ class GpsDriver(Driver):
         *,
         link: Callable[[str, int], Any] = SerialLink,
         epoch_gap_s: float = 0.25,
+        week_reference_utc_s: float | None = None,
         **kw: Any,
     ) -> None:
         super().__init__(**kw)
         self.port = port
         self.link = link(port, baud)
         self.epoch_gap_s = epoch_gap_s
-        self.decoder = ReceiverDecoder()
+        self.week_reference_utc_s = week_reference_utc_s
+        self.decoder = ReceiverDecoder(week_reference_utc_s=week_reference_utc_s)
 
     async def open(self) -> None:
         self.link.open()
-        self.decoder = ReceiverDecoder()  # a reconnect starts with empty buffers
+        # A reconnect starts with empty buffers.
+        self.decoder = ReceiverDecoder(week_reference_utc_s=self.week_reference_utc_s)
 
     async def read_some(self) -> bytes:
         try:
@@ -115,4 +132,4 @@ class GpsDriver(Driver):
         if good > 0:
             self.accepted(good)
         if bad > 0:
-            self.rejected(bad, "bad checksum, malformed sentence or broken UBX frame")
+            self.rejected(bad, "bad checksum, malformed sentence or broken binary frame")

@@ -3,9 +3,6 @@
 Pure: bytes in, frames and :class:`~facadebot.messages.GpsFix` out. A frame is
 ``B5 62 class id length(u16 LE) payload ck_a ck_b`` with the 8-bit Fletcher checksum over
 class … payload (u-blox 8 / M8 protocol description, "UBX frame structure").
-:class:`UbxSplitter` takes the frames out of a byte stream and hands every other byte on
-(for the NMEA framer), so one port can carry both. A frame that fails its checksum or
-claims an absurd length is not a frame: its sync bytes are passed on as garbage and counted.
 
 Decoded: UBX-NAV-PVT (0x01 0x07), the navigation solution, into a fix — position (1e-7°),
 height above mean sea level, UTC from its date/time fields (valid flags checked; ``nano``
@@ -14,6 +11,8 @@ solution (RTK float/fixed), differential flag, satellites, ground speed and head
 motion, and ``hAcc`` as the 1-σ of each horizontal axis (u-blox calls it the horizontal
 accuracy estimate and does not define it further; using it per axis is the conservative
 reading). Other frames are counted and passed over.
+
+:class:`UbxSplitter`'s messages are ``class, id, payload`` (the checksum checked).
 """
 
 from __future__ import annotations
@@ -24,6 +23,8 @@ import struct
 from dataclasses import dataclass
 
 from facadebot.messages import FixQuality, GpsFix
+
+from .framing import FrameSplitter
 
 SYNC = b"\xb5\x62"
 MAX_PAYLOAD = 4096
@@ -47,56 +48,21 @@ def frame(cls: int, msg_id: int, payload: bytes) -> bytes:
 
 
 @dataclass
-class UbxSplitter:
-    """Separates UBX frames from the other bytes of a stream (see the module docstring)."""
+class UbxSplitter(FrameSplitter):
+    """UBX frames out of a byte stream; each message is ``class, id, payload…``."""
 
-    pending: bytes = b""
-    frames: int = 0
-    rejected: int = 0
+    SYNC: bytes = SYNC
+    HEADER: int = 6
 
-    def split(self, data: bytes) -> tuple[bytes, list[tuple[int, int, bytes]]]:
-        """(the bytes that are not UBX, the complete frames as (class, id, payload))."""
-        buf = self.pending + data
-        if SYNC[0] not in buf:
-            self.pending = b""
-            return buf, []
-        text: list[bytes] = []
-        out: list[tuple[int, int, bytes]] = []
-        pos = 0
-        while True:
-            i = buf.find(SYNC, pos)
-            if i < 0:
-                tail = buf[pos:]
-                if tail.endswith(SYNC[:1]):  # a sync split across reads
-                    self.pending = tail[-1:]
-                    text.append(tail[:-1])
-                else:
-                    self.pending = b""
-                    text.append(tail)
-                return b"".join(text), out
-            text.append(buf[pos:i])
-            if len(buf) - i < 6:
-                self.pending = buf[i:]
-                return b"".join(text), out
-            length = int.from_bytes(buf[i + 4 : i + 6], "little")
-            if length > MAX_PAYLOAD:
-                self.rejected += 1
-                text.append(buf[i : i + 2])
-                pos = i + 2
-                continue
-            end = i + 8 + length
-            if len(buf) < end:
-                self.pending = buf[i:]
-                return b"".join(text), out
-            body = buf[i + 2 : end - 2]
-            if bytes(fletcher(body)) != buf[end - 2 : end]:
-                self.rejected += 1
-                text.append(buf[i : i + 2])
-                pos = i + 2
-                continue
-            out.append((body[0], body[1], bytes(body[4:])))
-            self.frames += 1
-            pos = end
+    def frame_length(self, header: bytes) -> int | None:
+        length = int.from_bytes(header[4:6], "little")
+        return None if length > MAX_PAYLOAD else 8 + length
+
+    def check(self, frame: bytes) -> bytes | None:
+        body = frame[2:-2]
+        if bytes(fletcher(body)) != frame[-2:]:
+            return None
+        return body[:2] + body[4:]
 
 
 class UbxError(ValueError):
