@@ -271,8 +271,11 @@ def _memory_case() -> None:
     frames, to_canvas = [], []
     for k, (x, y) in enumerate(zip(xs, ys, strict=True)):
         frame = wall[y : y + fh, x : x + fw].copy()
-        cx = int(300 + 40 * np.sin(k / 3))  # a dark occluder moving through every frame
-        cv2.circle(frame, (cx, 260), 60, (30, 60, 30), -1)
+        # A post in front of the wall at canvas x ≈ 3050, in every frame that sees it, its
+        # colour flickering (so the median fails and the MAD sees it), and a passer-by.
+        colour = tuple(int(c) for c in rng.integers(0, 255, 3))
+        cv2.rectangle(frame, (3000 - x, 100 - y), (3100 - x, 700 - y), colour, -1)
+        cv2.circle(frame, (int(300 + 40 * np.sin(k / 3)), 260), 60, (30, 60, 30), -1)
         frames.append(frame)
         to_canvas.append(np.array([[1.0, 0, x], [0, 1.0, y], [0, 0, 1.0]]))
     canvas = Canvas(np.eye(3), 6000, 800)
@@ -280,7 +283,10 @@ def _memory_case() -> None:
     robust = median_mad(frames, to_canvas, canvas, budget_mb=2048)
     outliers = outlier_mask(robust, noise_factor=1.25, gradient_px=0.5)
     t_median = time.perf_counter() - t0
-    BackgroundModel(frames, to_canvas, canvas, robust, outliers, budget_mb=2048)
+    model = BackgroundModel(frames, to_canvas, canvas, robust, outliers, budget_mb=2048)
+    ys, xs = np.nonzero(outliers)
+    for y, x in zip(ys[:: max(1, len(ys) // 200)], xs[:: max(1, len(xs) // 200)], strict=True):
+        model(max(0, y - 5), y + 6, max(0, x - 5), x + 6)  # 200 timeline-patch look-ups
     total = time.perf_counter() - t0
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
@@ -346,7 +352,7 @@ def main() -> None:
                 "the frames themselves MiB",
                 "one float32 stack of all timelines GiB (not built)",
                 "median + MAD + outliers s",
-                "+ background model s",
+                "+ background model and 200 timeline patches s",
             ],
             memory_rows(),
         )

@@ -199,13 +199,13 @@ class MosaicSection(Section):
     ecc_refine: bool = True
     exposure_compensation: bool = True
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
-    mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.25
+    mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0
     """MAD outliers are the pixels whose summed MAD exceeds this many times the sequence's
     noise level (the median summed MAD over the canvas) plus the gradient term below. 1.25
     with 0.5 px was the best of a 3 × 3 grid (1.25–2 × 0.25–1 px) on seven CMP sequences:
     +5.9 dB mean over the median in majority-occluded regions, and at most 0.1 % of a clean
     (occluder-free) sequence flagged; a quantile rule flags 35–45 % of a clean sequence."""
-    mad_gradient_px: Annotated[float, Field(ge=0.0)] = 0.5
+    mad_gradient_px: Annotated[float, Field(ge=0.0)] = 0.75
     """The threshold grows by this × the median mosaic's gradient |∇I| (grey levels per px):
     residual misregistration of ~this many pixels raises the MAD of clean edges that much."""
     outlier_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
