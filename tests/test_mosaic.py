@@ -123,7 +123,9 @@ def test_the_noise_rule_leaves_a_clean_stack_alone_and_finds_an_occluder() -> No
     to_canvas = [canvas.frame_to_canvas(h) for h in eye]
     clean = median_mad(frames, to_canvas, canvas)
     assert outlier_mask(clean, noise_factor=1.25, gradient_px=0.5).mean() < 0.01
-    assert outlier_mask(clean, quantile=0.6, majority_px=1).mean() > 0.15  # a share, always
+    assert (
+        outlier_mask(clean, quantile=0.6, gradient_px=0, majority_px=1).mean() > 0.15
+    )  # a share, always
     for t in range(6):  # in 6 of 9 frames something different covers one block: the median fails
         frames[t][20:40, 20:50] = rng.integers(0, 255, 3)
     for t in range(3):  # in 3 of 9 another block: the median is right, nothing to flag
@@ -229,6 +231,59 @@ def test_timeline_patches_below_tau_wait_for_stage_two() -> None:
     assert result.timeline_steps == 0
     assert result.waiting == int(hole.sum())
     assert result.steps > 0
+
+
+def test_waiting_pixels_in_keep_stay_as_they_are() -> None:
+    img = periodic_texture().astype(np.float32)
+    hole = np.zeros(img.shape[:2], bool)
+    hole[40:60, 60:90] = True
+    keep = np.zeros_like(hole)
+    keep[40:60, 60:75] = True  # the left half looks like background: it stays
+
+    def timeline(y0: int, y1: int, x0: int, x1: int):
+        return (
+            img[None, y0:y1, x0:x1],
+            np.ones((1, y1 - y0, x1 - x0), bool),
+            np.full((1, y1 - y0, x1 - x0), 0.1, np.float32),  # nothing trustworthy: all wait
+        )
+
+    marked = img.copy()
+    marked[hole] = 7.0
+    result = timeline_inpaint(marked, hole, timeline, tau_back=0.5, patch=9, keep=keep)
+    assert result.kept == int(keep.sum())
+    assert np.all(result.image[keep] == 7.0)  # left as it came
+    assert np.all(result.image[hole & ~keep] != 7.0)  # the rest rebuilt by stage 2
+    assert result.steps > 0
+
+
+def test_saturated_samples_stay_saturated_under_a_gain() -> None:
+    from facadebot.mosaic.exposure import apply_gains
+
+    frame = np.array([[[255, 255, 255], [100, 100, 100]]], np.uint8)
+    (out,) = apply_gains([frame], np.array([[0.8, 0.8, 0.8]]))
+    assert out[0, 0].tolist() == [255, 255, 255]  # an overexposed sky is still white
+    assert out[0, 1].tolist() == [80, 80, 80]
+
+
+def test_appearance_extension_takes_a_crown_not_a_roof() -> None:
+    from types import SimpleNamespace
+
+    from facadebot.mosaic.background import BINS, _bin, extend_with_appearance
+
+    median = np.full((80, 120, 3), 200.0, np.float32)  # background: light grey
+    median[10:30, 10:30] = (40, 140, 40)  # a crown: green, low MAD inside
+    median[40:80, 40:120] = (40, 140, 40)  # a large green roof, far bigger than what touches it
+    outliers = np.zeros((80, 120), bool)
+    outliers[6:34, 6:34] = True
+    outliers[10:30, 10:30] = False  # the crown's ring of MAD outliers (its moving edge)
+    outliers[38:40, 60:63] = True  # a few raindrops at the roof's edge
+    p_app = np.ones(BINS**3, np.float32)
+    p_app[_bin(np.array([[40, 140, 40]]))] = 0.05  # green is the foreground's colour
+    robust = Robust(median, np.zeros((80, 120), np.float32), np.ones((80, 120), np.int32))
+    grown = extend_with_appearance(SimpleNamespace(p_app=p_app), robust, outliers)  # type: ignore[arg-type]
+    assert grown[15:25, 15:25].all()  # the crown joined its ring
+    assert not grown[50:70, 50:110].any()  # the roof did not
+    assert (grown & ~outliers).sum() == 400
 
 
 def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:

@@ -201,13 +201,15 @@ class MosaicSection(Section):
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0
     """MAD outliers are the pixels whose summed MAD exceeds this many times the sequence's
-    noise level (the median summed MAD over the canvas) plus the gradient term below. 1.25
-    with 0.5 px was the best of a 3 × 3 grid (1.25–2 × 0.25–1 px) on seven CMP sequences:
-    +5.9 dB mean over the median in majority-occluded regions, and at most 0.1 % of a clean
-    (occluder-free) sequence flagged; a quantile rule flags 35–45 % of a clean sequence."""
+    noise level (the median summed MAD over the canvas) plus the gradient term below. Chosen
+    on seven CMP sequences (bench/mosaic.py's textures with other seeds, and two more), over
+    0.75–2 × 0.25–1 px: 1.0 with 0.75 px gave +6.9 dB mean over the median in
+    majority-occluded regions and flagged none of the clean (occluder-free) versions; 0.75
+    gave +7.2 dB but flagged up to 1.1 % of a clean wall; a quantile rule flags 35–45 %."""
     mad_gradient_px: Annotated[float, Field(ge=0.0)] = 0.75
-    """The threshold grows by this × the median mosaic's gradient |∇I| (grey levels per px):
-    residual misregistration of ~this many pixels raises the MAD of clean edges that much."""
+    """The noise-level threshold grows by this × the median mosaic's gradient |∇I| (grey
+    levels per px): residual misregistration of ~this many pixels raises the MAD of clean
+    edges that much. (Not added to ``outlier_quantile`` or ``mad_threshold``.)"""
     outlier_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     """Instead: the pixels above this quantile of the summed MAD (flags a fixed share)."""
     mad_threshold: Annotated[float, Field(gt=0.0)] | None = None
@@ -215,6 +217,11 @@ class MosaicSection(Section):
     majority_px: Annotated[int, Field(ge=1, le=31)] = 5
     appearance_extend: bool = True
     """Add foreground-coloured regions touching the MAD outliers (flat occluders have a low MAD)."""
+    keep_background_median: bool = True
+    """Stage 2 leaves the waiting pixels whose median looks like background (appearance model)
+    as the median instead of rebuilding them by CPT: on real, not quite planar scenes parallax
+    flags background that the median has right. False: plain CPT on everything left, as in
+    the paper."""
     tau_back: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.5
     """Timeline patches less likely than this to be background are not copied (stage 1)."""
     patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11

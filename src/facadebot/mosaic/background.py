@@ -134,6 +134,13 @@ class BackgroundModel:
             valid[t] = ok
         return stack, valid
 
+    def looks_like_background(
+        self, image: npt.NDArray[np.float32], p_min: float = 0.25
+    ) -> npt.NDArray[np.bool_]:
+        """Pixels whose colour is not distinctly foreground (p_app ≥ ``p_min``, the level below
+        which :func:`extend_with_appearance` takes a colour for foreground)."""
+        return np.asarray(self.p_app[_bin(image)] >= p_min, dtype=bool)
+
     def likelihood(
         self, stack: FloatArray, valid: npt.NDArray[np.bool_], index: Sequence[int] | None = None
     ) -> FloatArray:
@@ -163,22 +170,37 @@ class BackgroundModel:
 
 
 def extend_with_appearance(
-    model: BackgroundModel, robust: Robust, outliers: npt.NDArray[np.bool_], p_min: float = 0.25
+    model: BackgroundModel,
+    robust: Robust,
+    outliers: npt.NDArray[np.bool_],
+    p_min: float = 0.25,
+    max_ratio: float = 2.0,
 ) -> npt.NDArray[np.bool_]:
     """MAD outliers plus the median pixels that look like foreground and touch them.
 
     A large, evenly coloured occluder seen in most frames (the far tree's crown) has a low MAD
     inside: its timeline is consistently wrong. Its colour is, however, the foreground's; the
     connected regions of median pixels with p_app < ``p_min`` that touch the MAD outliers join
-    the target region.
+    the target region — when they are at most ``max_ratio`` times the size of the MAD-outlier
+    regions they touch (a crown inside its ring of outliers), not a whole bright roof that a
+    few raindrops happen to touch.
     """
     seen = robust.count > 0
     p_med = model.p_app[_bin(robust.median)]
-    looks_fg = seen & (p_med < p_min)
-    if not looks_fg.any():
+    looks_fg = seen & (p_med < p_min) & ~outliers
+    if not looks_fg.any() or not outliers.any():
         return outliers.copy()
-    _n, labels = cv2.connectedComponents(looks_fg.astype(np.uint8), connectivity=8)
-    near = cv2.dilate(outliers.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    touching = np.unique(labels[near & looks_fg])
-    touching = touching[touching > 0]
-    return np.asarray(outliers | np.isin(labels, touching), dtype=bool)
+    n_fg, fg_labels = cv2.connectedComponents(looks_fg.astype(np.uint8), connectivity=8)
+    n_out, out_labels = cv2.connectedComponents(outliers.astype(np.uint8), connectivity=8)
+    out_area = np.bincount(out_labels.ravel(), minlength=n_out)
+    fg_area = np.bincount(fg_labels.ravel(), minlength=n_fg)
+    # Which outlier regions each foreground-looking region touches (8-neighbours).
+    grown = cv2.dilate(fg_labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)
+    touch = (grown > 0) & (out_labels > 0)
+    pairs = np.unique(np.stack([grown[touch], out_labels[touch]], axis=1), axis=0)
+    touched = np.zeros(n_fg, np.int64)
+    for fg_id, out_id in pairs:
+        touched[fg_id] += out_area[out_id]
+    accept = (touched > 0) & (fg_area <= max_ratio * touched)
+    accept[0] = False
+    return np.asarray(outliers | accept[fg_labels], dtype=bool)

@@ -25,6 +25,7 @@ import numpy.typing as npt
 from .canvas import Canvas
 
 DARK = 16.0
+SATURATED = 0.98
 MAX_GAIN = 4.0
 MIN_OVERLAP_PX = 64
 
@@ -71,7 +72,13 @@ def exposure_gains(
     for i in range(n):
         for j in range(i + 1, min(n, i + 1 + neighbours)):
             both = valid[i] & valid[j]
-            ok = both & (stack[i].min(axis=-1) > DARK) & (stack[j].min(axis=-1) > DARK)
+            ok = (
+                both
+                & (stack[i].min(axis=-1) > DARK)
+                & (stack[j].min(axis=-1) > DARK)
+                & (stack[i].max(axis=-1) < SATURATED * 255)
+                & (stack[j].max(axis=-1) < SATURATED * 255)
+            )
             count = int(ok.sum())
             if count < MIN_OVERLAP_PX:
                 continue
@@ -98,12 +105,18 @@ def exposure_gains(
 def apply_gains(
     frames: Sequence[npt.NDArray[Any]], gains: npt.NDArray[np.float64]
 ) -> list[npt.NDArray[Any]]:
-    """The frames with their gains applied (same dtype, clipped to its range)."""
+    """The frames with their gains applied (same dtype, clipped to its range).
+
+    A saturated sample (at the top of the range, :data:`SATURATED` of it) only says "this
+    bright or brighter": it stays at the top whatever the gain, so an overexposed sky stays
+    one consistent white instead of becoming a different grey in every frame.
+    """
     out = []
     for frame, g in zip(frames, gains, strict=True):
         scaled = frame.astype(np.float32) * (g if frame.ndim == 3 else g[0]).astype(np.float32)
         if np.issubdtype(frame.dtype, np.integer):
             info = np.iinfo(frame.dtype)
-            scaled = np.clip(np.rint(scaled), info.min, info.max)
+            top = SATURATED * info.max
+            scaled = np.where(frame >= top, info.max, np.clip(np.rint(scaled), info.min, info.max))
         out.append(scaled.astype(frame.dtype))
     return out

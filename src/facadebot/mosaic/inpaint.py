@@ -57,6 +57,8 @@ class InpaintResult:
     """Stage 1 only: target pixels left for stage 2."""
     stage1: FloatArray | None = None
     """Stage 1 only: the image after stage 1, before stage 2 filled the waiting pixels."""
+    kept: int = 0
+    """Stage 1 only: waiting pixels left as they were (``keep``) instead of stage 2."""
 
 
 class _Fill:
@@ -182,6 +184,16 @@ class _Fill:
         rows, cols = self.target.shape
         self._update(0, rows, 0, cols)
 
+    def settle(self, mask: BoolArray, confidence: float) -> int:
+        """Accept the image as it is at the target pixels in ``mask``; how many there were."""
+        take = self.target & mask
+        self.target[take] = False
+        self.known[take] = True
+        self.conf[take] = confidence
+        rows, cols = self.target.shape
+        self._update(0, rows, 0, cols)
+        return int(take.sum())
+
 
 def _best_exemplar(
     st: _Fill, y0: int, y1: int, x0: int, x1: int, py: int, px: int, radius: int
@@ -269,9 +281,13 @@ def timeline_inpaint(
     radius: int = 150,
     source: BoolArray | None = None,
     stage2: bool = True,
+    keep: BoolArray | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> InpaintResult:
-    """Stage 1 from the timelines, then (``stage2``) plain CPT on what is left."""
+    """Stage 1 from the timelines, then (``stage2``) plain CPT on what is left — except the
+    pixels in ``keep``, which keep the value they came with (the pipeline passes the pixels
+    whose median looks like background: flagged by parallax or misregistration, not hidden
+    by an occluder, they are better left as the median than rebuilt from elsewhere)."""
     st = _Fill(image, target, patch, source, None)
     total = int(st.target.sum())
     t_steps = 0
@@ -301,7 +317,8 @@ def timeline_inpaint(
     waiting = int(st.target.sum())
     stage1 = st.img.copy()
     steps = 0
-    if stage2 and waiting:
+    kept = st.settle(keep, 0.5) if keep is not None and waiting else 0
+    if stage2 and waiting - kept:
         st.release_waiting()
         steps = _run_cpt(st, radius, progress, total)
-    return InpaintResult(st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1)
+    return InpaintResult(st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1, kept)

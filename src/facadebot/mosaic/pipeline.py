@@ -91,7 +91,11 @@ def build_mosaic(
         threshold=cfg.mad_threshold,
         quantile=cfg.outlier_quantile,
         noise_factor=cfg.mad_noise_factor,
-        gradient_px=cfg.mad_gradient_px,
+        gradient_px=(
+            cfg.mad_gradient_px
+            if cfg.mad_threshold is None and cfg.outlier_quantile is None
+            else 0.0
+        ),
         majority_px=cfg.majority_px,
     )
     timings["outliers"] = clock() - t0
@@ -118,6 +122,7 @@ def build_mosaic(
         patch=cfg.patch_size_px,
         radius=cfg.search_radius_px,
         source=seen & ~outliers,
+        keep=model.looks_like_background(robust.median) if cfg.keep_background_median else None,
         progress=lambda d, n: report("inpainting", d, n),
     )
     timings["inpainting"] = clock() - t0
