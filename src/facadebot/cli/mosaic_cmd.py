@@ -163,6 +163,7 @@ def _mosaic(args: argparse.Namespace) -> int:
             "timeline_steps": result.inpaint.timeline_steps,
             "cpt_steps": result.inpaint.steps,
             "left_for_stage2_px": result.inpaint.waiting,
+            "kept_median_px": result.inpaint.kept,
         },
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
         "config": cfg.model_dump(mode="json"),
