@@ -325,3 +325,22 @@ def test_cli_mosaic_bad_input(cli, tmp_path: Path) -> None:
     assert result.code == 2
     assert "could not be registered" in result.err
     assert cli("mosaic", tmp_path / "nothing", "-o", tmp_path / "out").code == 2
+
+
+def test_nan_median_matches_numpy() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from facadebot.mosaic.canvas import nan_median_last
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.lists(st.one_of(st.none(), st.floats(-1e3, 1e3, width=32)), min_size=1, max_size=9))
+    def check(values: list[float | None]) -> None:
+        row = np.array([np.nan if v is None else v for v in values], np.float32)[None, :]
+        ours = nan_median_last(row)[0]
+        if np.isnan(row).all():
+            assert np.isnan(ours)
+        else:
+            assert ours == pytest.approx(float(np.nanmedian(row)), rel=1e-6, abs=1e-6)
+
+    check()

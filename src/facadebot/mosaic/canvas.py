@@ -19,7 +19,6 @@
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -185,15 +184,30 @@ def median_mad(
         count[y0 : y0 + h, x0 : x0 + w] = n
         if n.max() == 0:
             continue
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels: no frame saw them
-            med = np.nanmedian(stack, axis=0)
-            dev = np.nanmedian(np.abs(stack - med[None]), axis=0)
+        samples = np.ascontiguousarray(np.moveaxis(stack, 0, -1))  # timelines along the last axis
+        del stack
+        med = nan_median_last(samples)
+        with np.errstate(invalid="ignore"):
+            dev = nan_median_last(np.abs(samples - med[..., None]))
         median[y0 : y0 + h, x0 : x0 + w] = np.nan_to_num(med)
         mad[y0 : y0 + h, x0 : x0 + w] = np.nan_to_num(dev).sum(axis=2)
         if progress is not None:
             progress(k + 1, len(tiles))
     return Robust(median, mad, count)
+
+
+def nan_median_last(samples: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """The median along the last axis ignoring NaNs (NaN where all are NaN) — what
+    ``np.nanmedian(…, axis=-1)`` gives, by one sort (NaNs sort last), several times faster."""
+    ordered = np.sort(samples, axis=-1)
+    n = np.isfinite(samples).sum(axis=-1)
+    lo = np.maximum((n - 1) // 2, 0)[..., None]
+    hi = np.maximum(n // 2, 0)[..., None]
+    mid = 0.5 * (
+        np.take_along_axis(ordered, lo, axis=-1)[..., 0]
+        + np.take_along_axis(ordered, hi, axis=-1)[..., 0]
+    )
+    return np.asarray(np.where(n > 0, mid, np.nan), dtype=np.float32)
 
 
 def outlier_mask(
