@@ -164,45 +164,63 @@ def oxford_rows(data: Path) -> list[list[str]]:
     return rows
 
 
+def _video_frames(path: Path) -> list[np.ndarray]:
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        frames.append(frame)
+    capture.release()
+    return frames
+
+
 def obstruction_rows(data: Path) -> list[list[str]]:
     rows = []
-    for name in ("du2018_fence_00002", "xue2015_00003"):
+    for name in ("du2018_fence_00002", "xue2015_00003", "xue2015_00002"):
         folder = data / "images" / "obstruction_facade_seqs" / name
         frames = [cv2.imread(str(p)) for p in sorted(folder.glob("frame_*.png"))]
-        frames = [cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2)) for f in frames]
-        liu = cv2.imread(str(folder / "ref_background_liu2020.png"))
-        liu = cv2.resize(
-            liu, (frames[0].shape[1], frames[0].shape[0]), interpolation=cv2.INTER_AREA
-        )
+        if not frames:  # only the video: decode it (1920×1080, a quarter of it is plenty)
+            frames = _video_frames(folder / "input.mp4")
+        factor = 2 if frames[0].shape[1] <= 960 and frames[0].shape[0] <= 960 else 4
+        frames = [
+            cv2.resize(
+                f, (f.shape[1] // factor, f.shape[0] // factor), interpolation=cv2.INTER_AREA
+            )
+            for f in frames
+        ]
         result = build_mosaic(frames, MosaicSection())
         out = OUT / name
         out.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(out / "median.png"), np.clip(result.robust.median, 0, 255).astype(np.uint8))
         cv2.imwrite(str(out / "mosaic.png"), result.mosaic)
-        # Liu et al. 2020's background of the middle frame (our reference): a reference
-        # method's output, not ground truth — how close each of our images comes to it.
-        ox, oy = (round(v) for v in result.canvas.offset[:2, 2])
-        h, w = liu.shape[:2]
-        region = result.robust.count[oy : oy + h, ox : ox + w] > 0
-
-        def near_liu(
-            img: np.ndarray,
-            ox: int = ox,
-            oy: int = oy,
-            ref: np.ndarray = liu,
-            region: np.ndarray = region,
-        ) -> str:
-            view = np.asarray(img[oy : oy + ref.shape[0], ox : ox + ref.shape[1]], dtype=np.float32)
-            return f"{psnr(view, ref, region):.2f}"
-
+        cv2.imwrite(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
+        closeness = "— (no reference)"
+        if (folder / "ref_background_liu2020.png").exists():
+            # Liu et al. 2020's background of the middle frame (our reference): a reference
+            # method's output, not ground truth — how close each of our images comes to it.
+            liu = cv2.resize(
+                cv2.imread(str(folder / "ref_background_liu2020.png")),
+                (frames[0].shape[1], frames[0].shape[0]),
+                interpolation=cv2.INTER_AREA,
+            ).astype(np.float32)
+            ox, oy = (round(v) for v in result.canvas.offset[:2, 2])
+            h, w = liu.shape[:2]
+            region = result.robust.count[oy : oy + h, ox : ox + w] > 0
+            views = [
+                frames[result.registration.reference].astype(np.float32),
+                np.asarray(result.robust.median[oy : oy + h, ox : ox + w], dtype=np.float32),
+                np.asarray(result.inpaint.image[oy : oy + h, ox : ox + w], dtype=np.float32),
+            ]
+            closeness = " / ".join(f"{psnr(v, liu, region):.2f}" for v in views)
         rows.append(
             [
                 name,
                 f"{len(frames)} × {frames[0].shape[1]}×{frames[0].shape[0]}",
                 f"{result.canvas.width}×{result.canvas.height}",
                 f"{100 * result.outlier_fraction:.1f} %",
-                f"{psnr(frames[result.registration.reference].astype(np.float32), liu, region):.2f} / "
-                f"{near_liu(result.robust.median)} / {near_liu(result.inpaint.image)}",
+                closeness,
                 f"{result.timings_s['total']:.2f}",
                 str(out.relative_to(OUT.parents[2])),
             ]
@@ -391,7 +409,9 @@ def main() -> None:
             oxford_rows(data),
         )
     )
-    print("\n## Real obstruction sequences (frames halved), whole pipeline\n")
+    print(
+        "\n## Real obstruction sequences (frames halved; the 1920×1080 video quartered), whole pipeline\n"
+    )
     print(
         table(
             [
