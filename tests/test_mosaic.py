@@ -303,6 +303,9 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     assert np.array(summary["frames"][0]["to_canvas"]).shape == (3, 3)
     assert {"registration", "median_mad", "inpainting", "total"} <= set(summary["timings_s"])
     assert 0.0 < summary["outlier_fraction"] < 0.6
+    assert len(summary["frames"][0]["exposure_gain"]) == 3
+    assert isinstance(summary["warnings"], list)
+    assert summary["inpainting"]["kept_median_px"] >= 0
     mosaic = cv2.imread(str(out / "mosaic.png"))
     assert mosaic.shape[:2] == (summary["canvas"]["height"], summary["canvas"]["width"])
 
@@ -344,3 +347,20 @@ def test_nan_median_matches_numpy() -> None:
             assert ours == pytest.approx(float(np.nanmedian(row)), rel=1e-6, abs=1e-6)
 
     check()
+
+
+def test_a_large_stage_two_rebuild_is_warned_about() -> None:
+    from types import SimpleNamespace
+
+    from facadebot.cli.mosaic_cmd import mosaic_warnings
+
+    count = np.ones((100, 100), np.int32)
+
+    def result(waiting: int, kept: int, steps: int) -> SimpleNamespace:
+        inpaint = SimpleNamespace(waiting=waiting, kept=kept, steps=steps)
+        return SimpleNamespace(robust=SimpleNamespace(count=count), inpaint=inpaint)
+
+    assert mosaic_warnings(result(400, 0, 10)) == []  # 4 %
+    (warning,) = mosaic_warnings(result(1200, 100, 30))  # 11 % rebuilt
+    assert "11.0 % of the canvas was rebuilt" in warning
+    assert mosaic_warnings(result(1200, 1200, 0)) == []  # all kept as the median

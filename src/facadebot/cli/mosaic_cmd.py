@@ -166,10 +166,13 @@ def _mosaic(args: argparse.Namespace) -> int:
             "kept_median_px": result.inpaint.kept,
         },
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
+        "warnings": mosaic_warnings(result),
         "config": cfg.model_dump(mode="json"),
         "frames_json": str(meta_path) if meta_path.exists() else None,
     }
     (out / "mosaic.json").write_text(json.dumps(summary, indent=1) + "\n")
+    for warning in summary["warnings"]:
+        log.warning("%s", warning)
     if args.json:
         print_json(
             {
@@ -184,6 +187,24 @@ def _mosaic(args: argparse.Namespace) -> int:
         f"{result.timings_s['total']:.2f} s; wrote {out}/mosaic.png and median, mad, outliers, stage1, mosaic.json"
     )
     return EXIT_OK
+
+
+REBUILT_WARN = 0.05
+"""Warn when exemplar inpainting (stage 2) rebuilt more than this share of the canvas."""
+
+
+def mosaic_warnings(result: Any) -> list[str]:
+    """What a person should look at before trusting ``mosaic.png``."""
+    seen = int((result.robust.count > 0).sum())
+    rebuilt = result.inpaint.waiting - result.inpaint.kept if result.inpaint.steps else 0
+    out = []
+    if seen and rebuilt / seen > REBUILT_WARN:
+        out.append(
+            f"{100 * rebuilt / seen:.1f} % of the canvas was rebuilt from other parts of the "
+            "wall (stage 2: no frame saw it clearly); where the scene is not one plane this can "
+            "be parallax rather than occlusion — compare mosaic.png with median.png"
+        )
+    return out
 
 
 def _sequence(args: argparse.Namespace) -> int:
