@@ -54,6 +54,15 @@ def _rate(n: int, run: Callable[[], object]) -> tuple[float, float]:
     return n / wall, cpu / n * 1e6
 
 
+def _rows(n: int, runs: list[tuple[str, Callable[[], object]]]) -> list[list[str]]:
+    """One table row per (name, run): messages per second and CPU ms per 1000 messages."""
+    rows = []
+    for name, run in runs:
+        rate, cpu = _rate(n, run)
+        rows.append([name, f"{rate:,.0f}", f"{cpu:.1f}"])
+    return rows
+
+
 def nmea_rows() -> list[list[str]]:
     import pynmea2
 
@@ -72,14 +81,13 @@ def nmea_rows() -> list[list[str]]:
         for line in lines:
             pynmea2.parse(line, check=True)
 
-    rows = []
-    for name, run in (
-        ("NMEA: our codec (frame + checksum + decode + epoch assembly)", ours),
-        ("NMEA: pynmea2.parse (decode only; baseline)", base),
-    ):
-        rate, cpu = _rate(n, run)
-        rows.append([name, f"{rate:,.0f}", f"{cpu:.1f}"])
-    return rows
+    return _rows(
+        n,
+        [
+            ("NMEA: our codec (frame + checksum + decode + epoch assembly)", ours),
+            ("NMEA: pynmea2.parse (decode only; baseline)", base),
+        ],
+    )
 
 
 def ubx_rows() -> list[list[str]]:
@@ -144,14 +152,13 @@ def dronecan_rows() -> list[list[str]]:
             t.from_frames([Frame(cid, data) for cid, data in frames])
             _ = t.payload.rpm
 
-    rows = []
-    for name, run in (
-        ("DroneCAN esc.Status: our reassembly + decode (multi-frame)", ours),
-        ("DroneCAN esc.Status: dronecan Transfer.from_frames alone (baseline)", base),
-    ):
-        rate, cpu = _rate(n, run)
-        rows.append([name, f"{rate:,.0f}", f"{cpu:.1f}"])
-    return rows
+    return _rows(
+        n,
+        [
+            ("DroneCAN esc.Status: our reassembly + decode (multi-frame)", ours),
+            ("DroneCAN esc.Status: dronecan Transfer.from_frames alone (baseline)", base),
+        ],
+    )
 
 
 def mavlink_rows() -> list[list[str]]:
@@ -178,14 +185,13 @@ def mavlink_rows() -> list[list[str]]:
         for chunk in chunks:
             parser.parse_buffer(chunk)
 
-    rows = []
-    for name, run in (
-        ("MAVLink ATTITUDE: our driver decode (pymavlink + ENU messages)", ours),
-        ("MAVLink ATTITUDE: pymavlink parse_buffer alone (baseline)", base),
-    ):
-        rate, cpu = _rate(n, run)
-        rows.append([name, f"{rate:,.0f}", f"{cpu:.1f}"])
-    return rows
+    return _rows(
+        n,
+        [
+            ("MAVLink ATTITUDE: our driver decode (pymavlink + ENU messages)", ours),
+            ("MAVLink ATTITUDE: pymavlink parse_buffer alone (baseline)", base),
+        ],
+    )
 
 
 def gps_latency() -> list[float]:

@@ -149,21 +149,15 @@ def mock_can_nodes(state: dict[str, Any]) -> Callable[[], Coroutine[Any, Any, No
     return serve
 
 
+def probe_esc(*args: str) -> tuple[int, list[dict[str, Any]], str]:
+    """`probe esc` on the UDP-multicast bus the mock nodes are on."""
+    return probe("esc", "--interface", "udp_multicast", "--channel", GROUP, *args)
+
+
 def test_probe_esc_shows_nodes_and_telemetry_over_a_shared_bus() -> None:
     state: dict[str, Any] = {}
     with in_background(mock_can_nodes(state)):
-        code, records, err = probe(
-            "esc",
-            "--interface",
-            "udp_multicast",
-            "--channel",
-            GROUP,
-            "--json",
-            "--count",
-            "14",
-            "--timeout",
-            "10",
-        )
+        code, records, err = probe_esc("--json", "--count", "14", "--timeout", "10")
     assert code == 0, err
     kinds = {r["type"] for r in records}
     assert kinds == {"node_status", "esc_status"}
@@ -177,12 +171,7 @@ def test_probe_esc_throttle_needs_yes_then_commands_and_neutrals() -> None:
     assert "--yes" in err
     state: dict[str, Any] = {}
     with in_background(mock_can_nodes(state)):
-        code, records, err = probe(
-            "esc",
-            "--interface",
-            "udp_multicast",
-            "--channel",
-            GROUP,
+        code, records, err = probe_esc(
             "--throttle",
             "0.2",
             "--steering",
