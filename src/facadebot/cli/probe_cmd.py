@@ -126,9 +126,19 @@ def register(commands: Any) -> None:
     esc.add_argument(
         "--channel", default="can0", help="can0, a serial port (slcan) or a multicast group"
     )
-    esc.add_argument("--bitrate", type=_positive_int, default=1_000_000)
-    esc.add_argument("--node-id", type=int, default=100, help="our own DroneCAN node id")
-    esc.add_argument("--esc-index", type=int, default=0)
+    esc.add_argument(
+        "--bitrate",
+        type=int,
+        default=1_000_000,
+        choices=[125_000, 250_000, 500_000, 1_000_000],
+        help="bus bit rate (socketcan, slcan)",
+    )
+    esc.add_argument(
+        "--node-id", type=_node_id, default=100, help="our own DroneCAN node id (1 … 127)"
+    )
+    esc.add_argument(
+        "--esc-index", type=int, default=0, help="the drive ESC's index in esc.RawCommand"
+    )
     esc.add_argument("--servo-id", type=int, default=0, help="the steering actuator id")
     esc.add_argument("--throttle", type=float, help="command this throttle (−1 … 1)")
     esc.add_argument("--steering", type=float, default=0.0, help="with --throttle (−1 … 1)")
@@ -171,6 +181,13 @@ def _positive_int(text: str) -> int:
     value = int(text)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be positive (got {text})")
+    return value
+
+
+def _node_id(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 127:
+        raise argparse.ArgumentTypeError(f"a DroneCAN node id is 1 … 127 (got {text})")
     return value
 
 
