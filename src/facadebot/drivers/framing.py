@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import ClassVar
 
 
 @dataclass
@@ -18,8 +19,8 @@ class FrameSplitter(ABC):
     frames: int = 0
     rejected: int = 0
 
-    SYNC: bytes = b""
-    HEADER: int = 0
+    SYNC: ClassVar[bytes] = b""
+    HEADER: ClassVar[int] = 0
     """Bytes from the first sync byte to the first payload byte."""
 
     @abstractmethod

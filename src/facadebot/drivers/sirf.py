@@ -24,6 +24,7 @@ import math
 import struct
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 from facadebot.messages import FixQuality, GpsFix
 
@@ -55,8 +56,8 @@ def frame(payload: bytes) -> bytes:
 class SirfSplitter(FrameSplitter):
     """SiRF binary frames out of a byte stream; each message is the payload (``MID, …``)."""
 
-    SYNC: bytes = SYNC
-    HEADER: int = 4
+    SYNC: ClassVar[bytes] = SYNC
+    HEADER: ClassVar[int] = 4
 
     def frame_length(self, header: bytes) -> int | None:
         length = int.from_bytes(header[2:4], "big")

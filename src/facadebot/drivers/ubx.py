@@ -21,6 +21,7 @@ import calendar
 import math
 import struct
 from dataclasses import dataclass
+from typing import ClassVar
 
 from facadebot.messages import FixQuality, GpsFix
 
@@ -51,8 +52,8 @@ def frame(cls: int, msg_id: int, payload: bytes) -> bytes:
 class UbxSplitter(FrameSplitter):
     """UBX frames out of a byte stream; each message is ``class, id, payload…``."""
 
-    SYNC: bytes = SYNC
-    HEADER: int = 6
+    SYNC: ClassVar[bytes] = SYNC
+    HEADER: ClassVar[int] = 6
 
     def frame_length(self, header: bytes) -> int | None:
         length = int.from_bytes(header[4:6], "little")

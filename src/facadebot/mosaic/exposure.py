@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from .canvas import Canvas
+from .canvas import Canvas, warp_into
 
 DARK = 16.0
 SATURATED = 0.98
@@ -42,14 +42,8 @@ def _small_stack(
     stack = np.zeros((len(frames), h, w, channels), np.float32)
     valid = np.zeros((len(frames), h, w), bool)
     for t, (frame, hom) in enumerate(zip(frames, to_canvas, strict=True)):
-        small = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(
-            np.float32
-        )
-        hs = s @ hom @ np.linalg.inv(s)
-        warped = cv2.warpPerspective(small, hs, (w, h), flags=cv2.INTER_LINEAR)
-        ones = np.ones(small.shape[:2], np.uint8)
-        ok = cv2.warpPerspective(ones, hs, (w, h), flags=cv2.INTER_NEAREST)
-        valid[t] = cv2.erode(ok, np.ones((3, 3), np.uint8)) > 0
+        small = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        warped, valid[t] = warp_into(small, s @ hom @ np.linalg.inv(s), 0, 0, w, h)
         stack[t] = warped.reshape(h, w, channels)
     return stack, valid
 
