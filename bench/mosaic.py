@@ -5,7 +5,9 @@
   clean reference view, over the wall and inside the majority-occluded region, for the median
   mosaic, cv2.inpaint (Telea) on the outlier mask, plain CPT on it, and timeline inpainting;
   outlier-mask IoU against the true majority-occluded mask; time per stage;
-- Oxford wall (real photos with ground-truth homographies): corner and grid error of 1→2..1→4;
+- Oxford wall (real photos with ground-truth homographies): corner and grid error of 1→2..1→4,
+  and how well our H and the ground truth each fit the images (feature residual, and the shift
+  left in 31×31 windows after warping: an image-content check independent of the features);
 - the real obstruction sequences: the whole pipeline, outputs kept in out/bench/mosaic/;
 - the CPT stage against a straightforward NumPy Criminisi on the same input.
 
@@ -30,7 +32,14 @@ from facadebot.config import MosaicSection
 from facadebot.mosaic.canvas import median_mad
 from facadebot.mosaic.inpaint import cpt_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
-from facadebot.mosaic.registration import corner_error, gray, grid_error, match_pair, sift_matches
+from facadebot.mosaic.registration import (
+    corner_error,
+    gray,
+    grid_error,
+    local_misalignment,
+    match_pair,
+    sift_matches,
+)
 from facadebot.sim.camera import SequenceSpec, render_sequence
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "mosaic"
@@ -149,6 +158,8 @@ def oxford_rows(data: Path) -> list[list[str]]:
             return np.hypot(*(proj - dst).T)
 
         r_truth = residual(truth)
+        ours_left = local_misalignment(first, img, pair.homography)[0]
+        truth_left = local_misalignment(first, img, truth)[0]
         near = r_truth < 3.0
         rows.append(
             [
@@ -158,6 +169,7 @@ def oxford_rows(data: Path) -> list[list[str]]:
                 f"{corner_error(pair.homography, truth, first.shape):.2f}",
                 f"{grid_error(pair.homography, truth, first.shape, img.shape):.2f}",
                 f"{np.median(residual(pair.homography)[near]):.2f} / {np.median(r_truth[near]):.2f}",
+                f"{ours_left:.2f} / {truth_left:.2f}",
                 f"{dt:.2f}",
             ]
         )
@@ -404,6 +416,7 @@ def main() -> None:
                 "corner error px (mean of 4)",
                 "grid error px (median)",
                 "feature residual px, ours / ground truth (median)",
+                "left on the images px, ours / ground truth (median shift of 31×31 windows)",
                 "time s",
             ],
             oxford_rows(data),

@@ -16,11 +16,13 @@ from facadebot.mosaic.registration import (
     RegistrationError,
     grid_error,
     homography_problem,
+    local_misalignment,
     match_pair,
     reference_index,
     register,
 )
 from facadebot.sim.camera import SequenceSpec, render_sequence
+from tests.conftest import require_data
 
 
 @pytest.fixture(scope="module")
@@ -45,6 +47,44 @@ def test_registration_on_a_synthetic_sequence_is_subpixel(sequence) -> None:
     assert all(
         reg.direct[t] for t in (0, 1, 15, 16)
     )  # the far frames were re-fitted to the reference
+    # Every pair's H checked on the images themselves (windows on occluders included).
+    misalignment = [p.misalignment_px for p in reg.pairs]
+    assert all(p.misalignment_patches >= 10 for p in reg.pairs)
+    assert np.median(misalignment) < 0.35
+    assert max(misalignment) < 1.0
+
+
+def test_local_misalignment_measures_a_known_shift(sequence) -> None:
+    a, b = sequence.frames[8], sequence.frames[9]
+    h = register([a, b]).pairs[0].homography
+    exact, patches = local_misalignment(a, b, h)
+    assert patches >= 20
+    assert exact < 0.3
+    shift = np.array([[1.0, 0.0, 1.5], [0.0, 1.0, -2.0], [0.0, 0.0, 1.0]])
+    off, _ = local_misalignment(a, b, shift @ h)
+    assert abs(off - 2.5) < 0.3  # |(1.5, −2)| = 2.5 px
+    flat = np.full_like(a, 128)
+    assert local_misalignment(flat, flat, np.eye(3))[1] == 0  # no texture: nothing counts
+
+
+def test_oxford_wall_registration_agrees_with_the_images() -> None:
+    """Real photos of a planar wall 20–40° apart (Oxford affine sequences, ground-truth H).
+
+    The ground truth is good to about 1 px inside the overlap (its own misalignment below),
+    so our H must be near it, and must fit the images themselves better than it does."""
+    folder = require_data("images", "oxford_wall")
+    first = cv2.imread(str(folder / "img1.png"))
+    for n in (2, 3, 4):
+        img = cv2.imread(str(folder / f"img{n}.png"))
+        truth = np.loadtxt(folder / f"H1to{n}p")
+        pair = match_pair(first, img)
+        assert pair.method == "sift"  # 880×680 against 1000×700: no tracking
+        assert grid_error(pair.homography, truth, first.shape, img.shape) < 1.5
+        ours, patches = local_misalignment(first, img, pair.homography)
+        theirs, _ = local_misalignment(first, img, truth)
+        assert patches > 300
+        assert ours < 0.5
+        assert ours < theirs
 
 
 def test_sift_fallback_and_failure_reporting(sequence) -> None:
@@ -304,6 +344,8 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     assert {"registration", "median_mad", "inpainting", "total"} <= set(summary["timings_s"])
     assert 0.0 < summary["outlier_fraction"] < 0.6
     assert len(summary["frames"][0]["exposure_gain"]) == 3
+    assert len(summary["pairs"]) == 8
+    assert all(0.0 <= p["misalignment_px"] < 1.0 for p in summary["pairs"])
     assert isinstance(summary["warnings"], list)
     assert summary["inpainting"]["kept_median_px"] >= 0
     mosaic = cv2.imread(str(out / "mosaic.png"))

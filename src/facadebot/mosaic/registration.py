@@ -34,7 +34,7 @@ through the inverses.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -72,6 +72,9 @@ class PairResult:
     residual_px: float
     """Median reprojection error of the inliers."""
     ecc: dict[str, Any] = field(default_factory=dict)
+    misalignment_px: float = math.nan
+    """:func:`local_misalignment` of the final H (NaN where no patch counted)."""
+    misalignment_patches: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -82,6 +85,10 @@ class PairResult:
             "inliers": self.inliers,
             "residual_px": round(self.residual_px, 4),
             "ecc": self.ecc,
+            "misalignment_px": (
+                None if math.isnan(self.misalignment_px) else round(self.misalignment_px, 4)
+            ),
+            "misalignment_patches": self.misalignment_patches,
             "homography": np.round(self.homography, 10).tolist(),
         }
 
@@ -228,6 +235,53 @@ def photometric_error(a: Image, b: Image, h: FloatArray, mask: Image | None = No
     return float(np.median(np.abs(ga - warped)[valid]))
 
 
+def local_misalignment(
+    a: Image, b: Image, h: FloatArray, *, patch: int = 31, min_std: float = 8.0
+) -> tuple[float, int]:
+    """How far ``b`` warped onto ``a`` by ``h`` still is from ``a``, measured on the images
+    themselves, not on the features that fitted ``h``: the median residual shift (px) of a grid
+    of ``patch`` × ``patch`` windows, each a translation found by iterative Lucas–Kanade (one
+    window, no pyramid beyond two levels, forward–backward checked; windows with a grey-level
+    spread below ``min_std`` are skipped), and the number of windows that counted.
+    ``(nan, 0)`` where none counts."""
+    ga, gb = gray(a), gray(b)
+    rows, cols = ga.shape
+    warped = cv2.warpPerspective(gb, h, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    valid = cv2.warpPerspective(
+        np.ones_like(gb, dtype=np.uint8),
+        h,
+        (cols, rows),
+        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+    )
+    half = patch // 2
+    centres = [
+        (x, y)
+        for y in range(half + 1, rows - half - 1, patch)
+        for x in range(half + 1, cols - half - 1, patch)
+        if valid[y - half - 1 : y + half + 2, x - half - 1 : x + half + 2].all()
+        and ga[y - half : y + half + 1, x - half : x + half + 1].std() >= min_std
+    ]
+    if not centres:
+        return math.nan, 0
+    pts = np.array(centres, np.float32).reshape(-1, 1, 2)
+    params: dict[str, Any] = {
+        "winSize": (patch, patch),
+        "maxLevel": 2,
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 0.001),
+    }
+    fwd, st1, _ = cv2.calcOpticalFlowPyrLK(ga, warped, pts, None, **params)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(warped, ga, fwd, None, **params)
+    shift = (fwd - pts).reshape(-1, 2)
+    ok = (
+        (st1.ravel() == 1)
+        & (st2.ravel() == 1)
+        & (np.hypot(*(back - pts).reshape(-1, 2).T) < 0.5 * FB_MAX_PX)
+    )
+    if not ok.any():
+        return math.nan, 0
+    return float(np.median(np.hypot(*shift[ok].T))), int(ok.sum())
+
+
 def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
     """Direct refinement of ``pair`` by masked ECC; kept only where it lowers the error."""
     ga, gb = gray(a).astype(np.float32), gray(b).astype(np.float32)
@@ -255,9 +309,9 @@ def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
             ga, gb, mask, np.ones_like(mask), warp, cv2.MOTION_HOMOGRAPHY, criteria, 5
         )
     except cv2.error as err:
-        return _with_ecc(
+        return replace(
             pair,
-            {
+            ecc={
                 "used": False,
                 "reason": f"ECC did not converge ({str(err).splitlines()[-1][:80]})",
                 "error_before": round(before, 4),
@@ -266,9 +320,13 @@ def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
     refined = refined.astype(np.float64)
     refined /= refined[2, 2]
     if homography_problem(refined, ga.shape):
-        return _with_ecc(
+        return replace(
             pair,
-            {"used": False, "reason": "ECC result degenerate", "error_before": round(before, 4)},
+            ecc={
+                "used": False,
+                "reason": "ECC result degenerate",
+                "error_before": round(before, 4),
+            },
         )
     after = photometric_error(a, b, refined, mask)
     info = {
@@ -278,23 +336,8 @@ def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
         "error_after": round(after, 4),
     }
     if after < before:
-        return PairResult(
-            pair.i, pair.j, refined, pair.method, pair.matches, pair.inliers, pair.residual_px, info
-        )
-    return _with_ecc(pair, info)
-
-
-def _with_ecc(pair: PairResult, info: dict[str, Any]) -> PairResult:
-    return PairResult(
-        pair.i,
-        pair.j,
-        pair.homography,
-        pair.method,
-        pair.matches,
-        pair.inliers,
-        pair.residual_px,
-        info,
-    )
+        return replace(pair, homography=refined, ecc=info)
+    return replace(pair, ecc=info)
 
 
 def reference_index(n_frames: int) -> int:
@@ -313,7 +356,8 @@ def register(
         pair = match_pair(frames[t], frames[t + 1], method=method, i=t, j=t + 1)
         if ecc:
             pair = refine_ecc(pair, frames[t], frames[t + 1])
-        pairs.append(pair)
+        px, patches = local_misalignment(frames[t], frames[t + 1], pair.homography)
+        pairs.append(replace(pair, misalignment_px=px, misalignment_patches=patches))
     ref = reference_index(len(frames))
     to_ref: list[FloatArray] = [np.eye(3) for _ in frames]
     for t in range(ref - 1, -1, -1):
