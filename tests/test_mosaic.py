@@ -391,18 +391,28 @@ def test_nan_median_matches_numpy() -> None:
     check()
 
 
-def test_a_large_stage_two_rebuild_is_warned_about() -> None:
+def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> None:
     from types import SimpleNamespace
 
     from facadebot.cli.mosaic_cmd import mosaic_warnings
 
     count = np.ones((100, 100), np.int32)
 
-    def result(waiting: int, kept: int, steps: int) -> SimpleNamespace:
+    def result(waiting: int, kept: int, steps: int, *left_px: float) -> SimpleNamespace:
         inpaint = SimpleNamespace(waiting=waiting, kept=kept, steps=steps)
-        return SimpleNamespace(robust=SimpleNamespace(count=count), inpaint=inpaint)
+        pairs = [
+            SimpleNamespace(i=i, j=i + 1, misalignment_px=px, misalignment_patches=40)
+            for i, px in enumerate(left_px)
+        ]
+        return SimpleNamespace(
+            robust=SimpleNamespace(count=count),
+            inpaint=inpaint,
+            registration=SimpleNamespace(pairs=pairs),
+        )
 
-    assert mosaic_warnings(result(400, 0, 10)) == []  # 4 %
+    assert mosaic_warnings(result(400, 0, 10, 0.2, float("nan"))) == []  # 4 %, aligned
     (warning,) = mosaic_warnings(result(1200, 100, 30))  # 11 % rebuilt
     assert "11.0 % of the canvas was rebuilt" in warning
     assert mosaic_warnings(result(1200, 1200, 0)) == []  # all kept as the median
+    (warning,) = mosaic_warnings(result(0, 0, 0, 0.3, 1.7))
+    assert warning.startswith("frames 1 and 2 still disagree by 1.7 px")

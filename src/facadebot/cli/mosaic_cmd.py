@@ -191,6 +191,8 @@ def _mosaic(args: argparse.Namespace) -> int:
 
 REBUILT_WARN = 0.05
 """Warn when exemplar inpainting (stage 2) rebuilt more than this share of the canvas."""
+MISALIGNED_WARN_PX = 1.0
+"""Warn when a registered pair still disagrees by more than this on the images."""
 
 
 def mosaic_warnings(result: Any) -> list[str]:
@@ -204,6 +206,13 @@ def mosaic_warnings(result: Any) -> list[str]:
             "wall (stage 2: no frame saw it clearly); where the scene is not one plane this can "
             "be parallax rather than occlusion — compare mosaic.png with median.png"
         )
+    for pair in result.registration.pairs:
+        if pair.misalignment_px > MISALIGNED_WARN_PX:  # NaN (nothing to measure) compares False
+            out.append(
+                f"frames {pair.i} and {pair.j} still disagree by {pair.misalignment_px:.1f} px "
+                f"after registration (median over {pair.misalignment_patches} windows): the "
+                "scene is not one plane there, or the registration is off — look at mad.png"
+            )
     return out
 
 
