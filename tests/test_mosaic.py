@@ -314,8 +314,8 @@ def test_appearance_extension_takes_a_crown_not_a_roof() -> None:
     median[10:30, 10:30] = (40, 140, 40)  # a crown: green, low MAD inside
     median[40:80, 40:120] = (40, 140, 40)  # a large green roof, far bigger than what touches it
     outliers = np.zeros((80, 120), bool)
-    outliers[6:34, 6:34] = True
-    outliers[10:30, 10:30] = False  # the crown's ring of MAD outliers (its moving edge)
+    outliers[5:35, 5:35] = True
+    outliers[10:30, 10:30] = False  # the crown's ring of MAD outliers (its moving edge), 500 px
     outliers[38:40, 60:63] = True  # a few raindrops at the roof's edge
     p_app = np.ones(BINS**3, np.float32)
     p_app[_bin(np.array([[40, 140, 40]]))] = 0.05  # green is the foreground's colour
@@ -324,6 +324,10 @@ def test_appearance_extension_takes_a_crown_not_a_roof() -> None:
     assert grown[15:25, 15:25].all()  # the crown joined its ring
     assert not grown[50:70, 50:110].any()  # the roof did not
     assert (grown & ~outliers).sum() == 400
+    outliers[5:8, 5:35] = outliers[32:35, 5:35] = False  # a thinner ring: 320 px < the crown
+    assert not extend_with_appearance(SimpleNamespace(p_app=p_app), robust, outliers)[
+        15:25, 15:25
+    ].any()  # type: ignore[arg-type]
 
 
 def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
