@@ -30,8 +30,14 @@ def sequence():
     return render_sequence(SequenceSpec(seed=1))
 
 
-def test_reference_is_the_papers_ceil_half() -> None:
+def test_reference_is_the_papers_ceil_half(sequence) -> None:
     assert [reference_index(n) for n in (2, 3, 4, 17)] == [0, 1, 1, 8]
+    three = sequence.frames[7:10]
+    reg = register(three, reference=0)  # or the one the caller names
+    assert reg.reference == 0
+    assert np.allclose(reg.to_reference[0], np.eye(3))
+    with pytest.raises(InputError, match="reference frame 3 is not one of the 3 frames"):
+        register(three, reference=3)
 
 
 def test_registration_on_a_synthetic_sequence_is_subpixel(sequence) -> None:
@@ -350,10 +356,75 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     assert len(summary["frames"][0]["exposure_gain"]) == 3
     assert len(summary["pairs"]) == 8
     assert all(0.0 <= p["misalignment_px"] < 1.0 for p in summary["pairs"])
+    # The simulator's frames.json carries the true homographies: ours against them.
+    assert summary["frames_json"] == str(seq_dir / "frames" / "frames.json")
+    assert all(f["metadata_error_px"] < 0.5 for f in summary["frames"])
+    assert summary["frames"][4]["metadata_error_px"] == 0.0
+    assert set(summary["frames"][0]["meta"]) >= {"pose", "to_reference"}
     assert isinstance(summary["warnings"], list)
     assert summary["inpainting"]["kept_median_px"] >= 0
     mosaic = cv2.imread(str(out / "mosaic.png"))
     assert mosaic.shape[:2] == (summary["canvas"]["height"], summary["canvas"]["width"])
+
+
+def test_cli_mosaic_follows_frames_json(cli, tmp_path: Path) -> None:
+    seq_dir = tmp_path / "seq"
+    assert cli("sim", "sequence", "-o", seq_dir, "--frames", "7", "--seed", "3").code == 0
+    frames = seq_dir / "frames"
+    meta = json.loads((frames / "frames.json").read_text())
+    # Five of the seven, last to first, the second of them the reference, a note on each.
+    listed = [dict(e, note=f"shot {k}") for k, e in enumerate(meta["frames"][1:6])][::-1]
+    (frames / "frames.json").write_text(json.dumps({"frames": listed, "reference": 1}))
+    out = tmp_path / "mosaic"
+    assert cli("mosaic", frames, "-o", out).code == 0
+    summary = json.loads((out / "mosaic.json").read_text())
+    assert [f["file"] for f in summary["frames"]] == [e["file"] for e in listed]
+    assert summary["reference"] == {"index": 1, "file": listed[1]["file"]}
+    assert [f["meta"]["note"] for f in summary["frames"]] == [f"shot {k}" for k in (4, 3, 2, 1, 0)]
+    # The listed homographies are to the simulator's reference, not this one: not compared.
+    assert all(f["metadata_error_px"] is None for f in summary["frames"])
+    # A corrupt frame before the reference is skipped; the reference stays the one named.
+    (frames / listed[0]["file"]).write_bytes(b"garbage")
+    assert cli("mosaic", frames, "-o", out).code == 0
+    summary = json.loads((out / "mosaic.json").read_text())
+    assert summary["reference"] == {"index": 0, "file": listed[1]["file"]}
+    (frames / listed[1]["file"]).write_bytes(b"garbage")
+    result = cli("mosaic", frames, "-o", out)
+    assert result.code == 2
+    assert "the reference frame named in" in result.err
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "{not json",
+            "frames.json: not JSON (Expecting property name enclosed in double quotes at line 1 column 2)",
+        ),
+        ('{"frames": []}', 'needs an object with a non-empty "frames" list'),
+        ('{"frames": [{"file": "a.png"}, {"name": "b.png"}]}', 'frames[1] needs "file"'),
+        ('{"frames": [{"file": "../a.png"}]}', 'frames[0] needs "file"'),
+        ('{"frames": [{"file": "a.png"}, {"file": "a.png"}]}', "frames[1]: a.png is listed twice"),
+        ('{"frames": [{"file": "a.png"}, {"file": "c.png"}]}', "c.png does not exist"),
+        (
+            '{"frames": [{"file": "a.png"}, {"file": "b.png"}], "reference": 2}',
+            "reference must be the index of one of its 2 frames (got 2)",
+        ),
+        (
+            '{"frames": [{"file": "a.png", "to_reference": [[1, 0], [0, 1]]}]}',
+            "frames[0].to_reference must be a 3 × 3 matrix",
+        ),
+    ],
+)
+def test_cli_mosaic_bad_frames_json(cli, tmp_path: Path, text: str, message: str) -> None:
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(str(frames / name), np.zeros((40, 60, 3), np.uint8))
+    (frames / "frames.json").write_text(text)
+    result = cli("mosaic", frames, "-o", tmp_path / "out")
+    assert result.code == 2
+    assert message in result.err
 
 
 def test_cli_mosaic_bad_input(cli, tmp_path: Path) -> None:

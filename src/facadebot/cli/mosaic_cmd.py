@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -69,21 +70,107 @@ def register(commands: Any) -> None:
     seq.set_defaults(run=_sequence)
 
 
-def read_frames(folder: Path) -> tuple[list[np.ndarray], list[str]]:
-    """The readable images of ``folder`` in name order; unreadable ones are skipped with a warning."""
+@dataclass
+class FrameSet:
+    """The frames of a folder, in order, with what its ``frames.json`` says about them."""
+
+    frames: list[np.ndarray]
+    names: list[str]
+    meta: list[dict[str, Any]]
+    """Per frame, the keys of its ``frames.json`` entry other than ``file`` ({} without one)."""
+    reference: int | None = None
+    """The 0-based reference frame ``frames.json`` names, if it names one."""
+    meta_path: Path | None = None
+
+
+def _frames_json(path: Path) -> tuple[list[dict[str, Any]], int | None]:
+    """``frames.json``'s entries (each with a ``file``) and its ``reference``, checked."""
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(
+            f"{path}: not JSON ({err.msg} at line {err.lineno} column {err.colno})"
+        ) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: unreadable ({err})") from None
+    entries = doc.get("frames") if isinstance(doc, dict) else None
+    if not isinstance(entries, list) or not entries:
+        raise InputError(f'{path}: needs an object with a non-empty "frames" list')
+    seen: set[str] = set()
+    for k, entry in enumerate(entries):
+        name = entry.get("file") if isinstance(entry, dict) else None
+        if not isinstance(name, str) or not name or Path(name).name != name:
+            raise InputError(
+                f'{path}: frames[{k}] needs "file", the name of an image in this folder'
+            )
+        if name in seen:
+            raise InputError(f"{path}: frames[{k}]: {name} is listed twice")
+        seen.add(name)
+        if "to_reference" in entry:
+            h = np.asarray(entry["to_reference"], dtype=object)
+            if h.shape != (3, 3) or not all(
+                isinstance(v, int | float) and np.isfinite(v) for v in h.ravel()
+            ):
+                raise InputError(
+                    f"{path}: frames[{k}].to_reference must be a 3 × 3 matrix of numbers"
+                )
+    reference = doc.get("reference")
+    if reference is not None and (
+        isinstance(reference, bool)
+        or not isinstance(reference, int)
+        or not 0 <= reference < len(entries)
+    ):
+        raise InputError(
+            f"{path}: reference must be the index of one of its {len(entries)} frames (got {reference!r})"
+        )
+    return entries, reference
+
+
+def read_frames(folder: Path) -> FrameSet:
+    """The readable images of ``folder``: those ``frames.json`` lists, in its order, when there
+    is one, else all images in name order; unreadable ones are skipped with a warning."""
     import cv2
 
     if not folder.is_dir():
         raise InputError(f"{folder}: not a folder of frames")
-    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    frames, names = [], []
-    for p in paths:
+    meta_path = folder / "frames.json" if (folder / "frames.json").exists() else None
+    reference = None
+    if meta_path is not None:
+        entries, reference = _frames_json(meta_path)
+        for k, entry in enumerate(entries):
+            if not (folder / entry["file"]).is_file():
+                raise InputError(
+                    f"{meta_path}: frames[{k}]: {folder / entry['file']} does not exist"
+                )
+        listed = {e["file"] for e in entries}
+        unlisted = [p.name for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+        unlisted = sorted(n for n in unlisted if n not in listed)
+        if unlisted:
+            log.info(
+                "%d image(s) not listed in %s left out: %s",
+                len(unlisted),
+                meta_path,
+                ", ".join(unlisted[:5]),
+            )
+        paths = [folder / e["file"] for e in entries]
+        metas = [{k: v for k, v in e.items() if k != "file"} for e in entries]
+    else:
+        paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        metas = [{} for _ in paths]
+    frames, names, kept_meta = [], [], []
+    ref_name = paths[reference].name if reference is not None else None
+    for p, meta in zip(paths, metas, strict=True):
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if img is None:
+            if p.name == ref_name:
+                raise InputError(
+                    f"{p}: the reference frame named in {meta_path} is unreadable or corrupt"
+                )
             log.warning("%s: unreadable or corrupt image; skipped", p)
             continue
         frames.append(img)
         names.append(p.name)
+        kept_meta.append(meta)
     if len(frames) < 2:
         raise InputError(
             f"{folder}: {len(frames)} readable frame(s) ({len(paths)} image files); a mosaic needs at least 2"
@@ -98,7 +185,34 @@ def read_frames(folder: Path) -> tuple[list[np.ndarray], list[str]]:
         raise InputError(
             f"{folder}: frames differ in size ({names[0]} is {frames[0].shape[1]}×{frames[0].shape[0]}; {sizes})"
         )
-    return frames, names
+    ref = names.index(ref_name) if ref_name is not None else None
+    return FrameSet(frames, names, kept_meta, ref, meta_path)
+
+
+def metadata_error_px(
+    to_reference: list[np.ndarray],
+    meta: list[dict[str, Any]],
+    reference: int,
+    shape: tuple[int, ...],
+) -> list[float | None]:
+    """Per frame, the median distance over a grid of the frame between our H_{t→ref} and the
+    ``to_reference`` its metadata gives (a simulator's truth, a robot's pose prediction);
+    ``None`` where there is none, or where the metadata's reference frame is not ours (its own
+    ``to_reference`` is not the identity)."""
+    from facadebot.mosaic.registration import grid_error
+
+    given = meta[reference].get("to_reference")
+    if given is None or not np.allclose(np.asarray(given, float), np.eye(3), atol=1e-6):
+        return [None] * len(meta)
+    out: list[float | None] = []
+    for h, m in zip(to_reference, meta, strict=True):
+        truth = m.get("to_reference")
+        out.append(
+            None
+            if truth is None
+            else round(grid_error(h, np.asarray(truth, float), shape, shape), 4)
+        )
+    return out
 
 
 def _mosaic(args: argparse.Namespace) -> int:
@@ -110,7 +224,8 @@ def _mosaic(args: argparse.Namespace) -> int:
     cfg = MosaicSection()
     if args.config is not None:
         cfg = getattr(load_config(args.config), "mosaic", cfg)
-    frames, names = read_frames(args.frames)
+    frame_set = read_frames(args.frames)
+    frames, names = frame_set.frames, frame_set.names
     bar = tqdm(total=1, desc="mosaic", file=sys.stderr, disable=None, leave=False)
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -119,7 +234,7 @@ def _mosaic(args: argparse.Namespace) -> int:
         bar.refresh()
 
     try:
-        result = build_mosaic(frames, cfg, progress=progress)
+        result = build_mosaic(frames, cfg, reference=frame_set.reference, progress=progress)
     finally:
         bar.close()
     out = output_dir(args.output)
@@ -135,7 +250,12 @@ def _mosaic(args: argparse.Namespace) -> int:
     cv2.imwrite(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
     cv2.imwrite(str(out / "stage1.png"), result.stage1)
     cv2.imwrite(str(out / "mosaic.png"), result.mosaic)
-    meta_path = args.frames / "frames.json"
+    truth_px = metadata_error_px(
+        result.registration.to_reference,
+        frame_set.meta,
+        result.registration.reference,
+        frames[0].shape,
+    )
     summary: dict[str, Any] = {
         "canvas": {"width": result.canvas.width, "height": result.canvas.height},
         "reference": {
@@ -148,12 +268,16 @@ def _mosaic(args: argparse.Namespace) -> int:
                 "to_canvas": np.round(h, 10).tolist(),
                 "direct": d,
                 "exposure_gain": np.round(g, 5).tolist(),
+                "metadata_error_px": e,
+                "meta": m,
             }
-            for n, h, d, g in zip(
+            for n, h, d, g, e, m in zip(
                 names,
                 result.to_canvas,
                 result.registration.direct,
                 result.exposure_gains,
+                truth_px,
+                frame_set.meta,
                 strict=True,
             )
         ],
@@ -168,7 +292,7 @@ def _mosaic(args: argparse.Namespace) -> int:
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
         "warnings": mosaic_warnings(result),
         "config": cfg.model_dump(mode="json"),
-        "frames_json": str(meta_path) if meta_path.exists() else None,
+        "frames_json": str(frame_set.meta_path) if frame_set.meta_path else None,
     }
     (out / "mosaic.json").write_text(json.dumps(summary, indent=1) + "\n")
     for warning in summary["warnings"]:

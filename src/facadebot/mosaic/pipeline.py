@@ -57,15 +57,19 @@ def build_mosaic(
     frames: Sequence[npt.NDArray[Any]],
     config: MosaicSection | None = None,
     *,
+    reference: int | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
+    """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉)."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
     timings: dict[str, float] = {}
     clock = time.perf_counter
     t0 = clock()
     report("registration", 0, 1)
-    reg = register(list(frames), method=cfg.registration, ecc=cfg.ecc_refine)
+    reg = register(
+        list(frames), method=cfg.registration, ecc=cfg.ecc_refine, reference=reference
+    )
     canvas = canvas_for(reg.to_reference, frames[0].shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
     timings["registration"] = clock() - t0

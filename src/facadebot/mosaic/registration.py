@@ -346,11 +346,19 @@ def reference_index(n_frames: int) -> int:
 
 
 def register(
-    frames: list[Image], *, method: str = "auto", ecc: bool = True, direct_to_reference: bool = True
+    frames: list[Image],
+    *,
+    method: str = "auto",
+    ecc: bool = True,
+    direct_to_reference: bool = True,
+    reference: int | None = None,
 ) -> Registration:
-    """Register consecutive frames and chain every frame to the reference."""
+    """Register consecutive frames and chain every frame to the reference (0-based
+    ``reference``; the paper's ⌈N/2⌉ by default)."""
     if len(frames) < 2:
         raise InputError(f"registration needs at least 2 frames (got {len(frames)})")
+    if reference is not None and not 0 <= reference < len(frames):
+        raise InputError(f"reference frame {reference} is not one of the {len(frames)} frames")
     pairs = []
     for t in range(len(frames) - 1):
         pair = match_pair(frames[t], frames[t + 1], method=method, i=t, j=t + 1)
@@ -358,7 +366,7 @@ def register(
             pair = refine_ecc(pair, frames[t], frames[t + 1])
         px, patches = local_misalignment(frames[t], frames[t + 1], pair.homography)
         pairs.append(replace(pair, misalignment_px=px, misalignment_patches=patches))
-    ref = reference_index(len(frames))
+    ref = reference_index(len(frames)) if reference is None else reference
     to_ref: list[FloatArray] = [np.eye(3) for _ in frames]
     for t in range(ref - 1, -1, -1):
         to_ref[t] = to_ref[t + 1] @ pairs[t].homography
