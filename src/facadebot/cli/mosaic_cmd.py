@@ -310,6 +310,12 @@ def _mosaic(args: argparse.Namespace) -> int:
         f"{names[result.registration.reference]}), {100 * result.outlier_fraction:.1f} % MAD outliers, "
         f"{result.timings_s['total']:.2f} s; wrote {out}/mosaic.png and median, mad, outliers, stage1, mosaic.json"
     )
+    known = [e for e in truth_px if e is not None]
+    if known:
+        print(
+            f"registration against frames.json's to_reference homographies: median "
+            f"{float(np.median(known)):.2f} px, worst {max(known):.2f} px over {len(known)} frames"
+        )
     return EXIT_OK
 
 

@@ -67,9 +67,7 @@ def build_mosaic(
     clock = time.perf_counter
     t0 = clock()
     report("registration", 0, 1)
-    reg = register(
-        list(frames), method=cfg.registration, ecc=cfg.ecc_refine, reference=reference
-    )
+    reg = register(list(frames), method=cfg.registration, ecc=cfg.ecc_refine, reference=reference)
     canvas = canvas_for(reg.to_reference, frames[0].shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
     timings["registration"] = clock() - t0
