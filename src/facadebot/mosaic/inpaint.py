@@ -38,6 +38,7 @@ from facadebot.errors import GiveUpError, InputError
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 ALPHA = 255.0
+STRIPE_ROWS = 8
 DATA_EPS = 1e-3
 """Added to D(p) so that on flat texture the order still follows confidence."""
 
@@ -98,7 +99,13 @@ class _Fill:
             cv2.erode(src, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
         )
         rows, cols = self.target.shape
-        self.priority = np.full((rows, cols), -1.0, np.float32)
+        # Priorities in stripes of STRIPE_ROWS rows, padded with −1, and each stripe's maximum:
+        # the highest-priority pixel is found in one stripe, not the whole canvas (the first
+        # stripe holding the maximum holds its first occurrence in row-major order, the pixel
+        # a whole-canvas argmax would pick).
+        stripes = -(-rows // STRIPE_ROWS)
+        self.priority = np.full((stripes * STRIPE_ROWS, cols), -1.0, np.float32)
+        self.stripe_max = np.full(stripes, -1.0, np.float32)
         self.waiting = np.zeros((rows, cols), bool)
         self._update(0, rows, 0, cols)
 
@@ -144,12 +151,20 @@ class _Fill:
         iy0, iy1 = y0 - ya, y0 - ya + (y1 - y0)
         ix0, ix1 = x0 - xa, x0 - xa + (x1 - x0)
         self.priority[y0:y1, x0:x1] = pri[iy0:iy1, ix0:ix1]
+        self._restripe(y0, y1)
+
+    def _restripe(self, y0: int, y1: int) -> None:
+        s0, s1 = y0 // STRIPE_ROWS, -(-y1 // STRIPE_ROWS)
+        block = self.priority[s0 * STRIPE_ROWS : s1 * STRIPE_ROWS].reshape(s1 - s0, -1)
+        self.stripe_max[s0:s1] = block.max(axis=1)
 
     def next_front(self) -> tuple[int, int] | None:
-        idx = int(np.argmax(self.priority))
-        if self.priority.flat[idx] < 0:
+        s = int(np.argmax(self.stripe_max))
+        if self.stripe_max[s] < 0:
             return None
-        return divmod(idx, self.priority.shape[1])
+        stripe = self.priority[s * STRIPE_ROWS : (s + 1) * STRIPE_ROWS]
+        dy, x = divmod(int(np.argmax(stripe)), stripe.shape[1])
+        return s * STRIPE_ROWS + dy, x
 
     def patch_bounds(self, py: int, px: int) -> tuple[int, int, int, int]:
         rows, cols = self.target.shape
@@ -178,6 +193,7 @@ class _Fill:
     def wait(self, py: int, px: int) -> None:
         self.waiting[py, px] = True
         self.priority[py, px] = -1.0
+        self._restripe(py, py + 1)
 
     def release_waiting(self) -> None:
         self.waiting[:] = False
