@@ -237,6 +237,27 @@ def test_cpt_fills_a_hole_in_a_periodic_texture_with_that_texture() -> None:
     assert result.steps > 0
 
 
+def test_the_next_front_pixel_is_the_whole_canvas_argmax() -> None:
+    """The per-stripe search returns what an argmax over the whole priority map would, ties
+    (flat texture: equal priorities) and a height that is no multiple of a stripe included."""
+    from facadebot.mosaic.inpaint import _Fill
+
+    rng = np.random.default_rng(5)
+    image = np.full((61, 47, 3), 120.0, np.float32)
+    image[:, ::6] = 30.0  # stripes: some equal priorities, some not
+    target = np.zeros((61, 47), bool)
+    target[10:50, 8:40] = rng.random((40, 32)) < 0.7
+    fill = _Fill(image, target, 5, None, None)
+    for _ in range(200):
+        expected = np.argmax(fill.priority[:61])
+        got = fill.next_front()
+        if fill.priority.flat[expected] < 0:
+            assert got is None
+            break
+        assert got == divmod(int(expected), 47)
+        fill.wait(*got)
+
+
 def test_timeline_stage_one_recovers_a_region_one_frame_saw_clean() -> None:
     img = periodic_texture().astype(np.float32)
     hole = np.zeros(img.shape[:2], bool)
