@@ -136,6 +136,34 @@ def test_median_and_mad_on_a_stack_with_known_outliers() -> None:
     assert robust.count.max() == 9
 
 
+def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
+    """Timelines built tile by tile, and background likelihoods warped window by window when
+    the whole canvas does not fit the budget, equal those of one whole-canvas pass."""
+    from facadebot.mosaic.background import BackgroundModel
+
+    reg = register(sequence.frames)
+    canvas = canvas_for(reg.to_reference, sequence.frames[0].shape)
+    to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
+    whole = median_mad(sequence.frames, to_canvas, canvas, tile_px=4096)
+    tiled = median_mad(sequence.frames, to_canvas, canvas, tile_px=64)
+    np.testing.assert_array_equal(tiled.median, whole.median)
+    np.testing.assert_array_equal(tiled.mad, whole.mad)
+    np.testing.assert_array_equal(tiled.count, whole.count)
+    outliers = outlier_mask(whole)
+    kept = BackgroundModel(sequence.frames, to_canvas, canvas, whole, outliers)
+    windowed = BackgroundModel(
+        sequence.frames, to_canvas, canvas, whole, outliers, tile_px=64, budget_mb=64
+    )
+    assert kept._all is not None
+    assert windowed._all is None  # 17 frames of this canvas do not fit 32 MB
+    np.testing.assert_array_equal(windowed.p_app, kept.p_app)
+    ys, xs = np.nonzero(outliers)
+    for y, x in list(zip(ys, xs, strict=True))[:: max(1, len(ys) // 40)]:
+        y0, x0 = max(0, y - 5), max(0, x - 5)
+        for a, b in zip(kept(y0, y + 6, x0, x + 6), windowed(y0, y + 6, x0, x + 6), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_mad_outliers_and_majority_filter() -> None:
     mad = np.zeros((30, 30), np.float32)
     mad[5:15, 5:15] = 100.0

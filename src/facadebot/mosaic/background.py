@@ -107,9 +107,7 @@ class BackgroundModel:
                 h, w = min(tile, canvas.height - y0), min(tile, canvas.width - x0)
                 if not outliers[y0 : y0 + h, x0 : x0 + w].any():
                     continue
-                inside = overlapping(self.boxes, x0, y0, w, h)
-                stack, valid = self._stack(y0, y0 + h, x0, x0 + w, inside)
-                r = _residual(stack, valid, inside)
+                stack, valid, r = self._window(y0, y0 + h, x0, x0 + w)
                 fg = (
                     valid
                     & (r > MOVING_GREY)
@@ -153,10 +151,27 @@ class BackgroundModel:
     def likelihood(
         self, stack: FloatArray, valid: npt.NDArray[np.bool_], index: Sequence[int] | None = None
     ) -> FloatArray:
-        r = _residual(stack, valid, index)
+        return self._p_back(stack, valid, _residual(stack, valid, index))
+
+    def _p_back(self, stack: FloatArray, valid: npt.NDArray[np.bool_], r: FloatArray) -> FloatArray:
         p_motion = np.exp(-np.square(np.where(np.isfinite(r), r, 1e3)) / (2 * SIGMA_R**2))
         p_app = self.p_app[_bin(stack)]
         return np.where(valid, p_app * p_motion, 0.0).astype(np.float32)
+
+    def _window(
+        self, y0: int, y1: int, x0: int, x1: int
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
+        """Samples, validity and motion residual of the frames that reach a canvas window,
+        the residual computed with the 5 × 5 support it needs beyond the window — so that
+        it is the same whatever windows (tiles, patches) the canvas is cut into."""
+        m = 2
+        rows, cols = self.canvas.height, self.canvas.width
+        ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
+        inside = overlapping(self.boxes, xa, ya, xb - xa, yb - ya)
+        stack, valid = self._stack(ya, yb, xa, xb, inside)
+        r = _residual(stack, valid, inside)
+        sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
+        return stack[sl], valid[sl], r[sl]
 
     def __call__(
         self, y0: int, y1: int, x0: int, x1: int
@@ -167,15 +182,9 @@ class BackgroundModel:
             v = valid_all[:, y0:y1, x0:x1]
             keep = v.any(axis=(1, 2))
             return stack_all[keep, y0:y1, x0:x1], v[keep], p_all[keep, y0:y1, x0:x1]
-        m = 2  # the 5 × 5 residual needs two pixels around the patch
-        rows, cols = self.canvas.height, self.canvas.width
-        ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
-        inside = overlapping(self.boxes, xa, ya, xb - xa, yb - ya)
-        stack, valid = self._stack(ya, yb, xa, xb, inside)
-        p = self.likelihood(stack, valid, inside)
-        sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
-        keep = valid[sl].any(axis=(1, 2))
-        return stack[sl][keep], valid[sl][keep], p[sl][keep]
+        stack, valid, r = self._window(y0, y1, x0, x1)
+        keep = valid.any(axis=(1, 2))
+        return stack[keep], valid[keep], self._p_back(stack[keep], valid[keep], r[keep])
 
 
 def extend_with_appearance(

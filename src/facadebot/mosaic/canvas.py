@@ -127,9 +127,13 @@ def warp_into(
     )
     # The crop's own edges lie outside the window's preimage (the margin), so inside the
     # window the only edges of the warped crop are the frame's: its validity is the frame's.
+    # Validity is warped one pixel wider all round before the erosion, so that a frame edge
+    # just outside the window still erodes the pixel inside it: the same pixels are valid
+    # whatever window (tile, patch, whole canvas) the frame is warped into.
     ones = np.ones(crop.shape[:2], np.uint8)
-    valid8 = cv2.warpPerspective(ones, shift, (width, height), flags=cv2.INTER_NEAREST)
-    valid = cv2.erode(valid8, np.ones((3, 3), np.uint8)) > 0
+    grown = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]]) @ shift
+    valid8 = cv2.warpPerspective(ones, grown, (width + 2, height + 2), flags=cv2.INTER_NEAREST)
+    valid = cv2.erode(valid8, np.ones((3, 3), np.uint8))[1:-1, 1:-1] > 0
     if warped.ndim == 2 and channels:
         warped = warped[..., None]
     return warped, valid
