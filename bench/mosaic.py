@@ -8,7 +8,8 @@
 - Oxford wall (real photos with ground-truth homographies): corner and grid error of 1→2..1→4,
   and how well our H and the ground truth each fit the images (feature residual, and the shift
   left in 31×31 windows after warping: an image-content check independent of the features);
-- the real obstruction sequences: the whole pipeline, outputs kept in out/bench/mosaic/;
+- the real obstruction sequences: the whole pipeline, outputs kept in out/bench/mosaic/, and
+  one of them at its full 1920×1080 (how the stages scale);
 - the CPT stage against a straightforward NumPy Criminisi on the same input.
 
 Run: ``make bench`` (or ``python bench/mosaic.py``); real images need FACADEBOT_DATA.
@@ -240,6 +241,26 @@ def obstruction_rows(data: Path) -> list[list[str]]:
     return rows
 
 
+def full_size_rows(data: Path) -> list[list[str]]:
+    """The xue2015_00002 video's five frames at their full 1920×1080: how the stages scale."""
+    frames = _video_frames(
+        data / "images" / "obstruction_facade_seqs" / "xue2015_00002" / "input.mp4"
+    )
+    result = build_mosaic(frames, MosaicSection())
+    t = result.timings_s
+    return [
+        [
+            f"{len(frames)} × {frames[0].shape[1]}×{frames[0].shape[0]}",
+            f"{result.canvas.width}×{result.canvas.height}",
+            f"{t['registration']:.2f}",
+            f"{t['median_mad']:.2f}",
+            f"{t['background_likelihood']:.2f}",
+            f"{t['inpainting']:.2f} ({result.inpaint.timeline_steps} + {result.inpaint.steps} steps)",
+            f"{t['total']:.2f}",
+        ]
+    ]
+
+
 def cpt_speed_rows(data: Path | None) -> list[list[str]]:
     """Per-step cost of our CPT and of the naive one on the same inputs (naive: its first steps)."""
     inputs = []
@@ -437,6 +458,21 @@ def main() -> None:
                 "outputs",
             ],
             obstruction_rows(data),
+        )
+    )
+    print("\n## Full-size frames: the xue2015_00002 video at 1920×1080, whole pipeline\n")
+    print(
+        table(
+            [
+                "frames",
+                "canvas",
+                "registration s",
+                "median + MAD s",
+                "background model s",
+                "inpainting s (stage 1 + stage 2 steps)",
+                "total s",
+            ],
+            full_size_rows(data),
         )
     )
 
