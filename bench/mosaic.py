@@ -31,7 +31,7 @@ from tests.reference import naive_criminisi
 
 from facadebot.config import MosaicSection
 from facadebot.mosaic.canvas import median_mad
-from facadebot.mosaic.inpaint import cpt_inpaint
+from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
 from facadebot.mosaic.registration import (
     corner_error,
@@ -306,7 +306,8 @@ def cpt_speed_rows(data: Path | None) -> list[list[str]]:
 
 def _memory_case() -> None:
     """In a child process: 200 frames of 640×480 into a 6000×800 canvas — timelines, median,
-    MAD, outliers and the background model — printing peak RSS and time as one JSON line."""
+    MAD, outliers, the background model and the whole timeline inpainting (its timelines
+    warped window by window: they do not fit) — printing peak RSS and times as one JSON line."""
     import json
     import resource
 
@@ -335,9 +336,14 @@ def _memory_case() -> None:
     outliers = outlier_mask(robust, noise_factor=1.25, gradient_px=0.5)
     t_median = time.perf_counter() - t0
     model = BackgroundModel(frames, to_canvas, canvas, robust, outliers, budget_mb=2048)
-    ys, xs = np.nonzero(outliers)
-    for y, x in zip(ys[:: max(1, len(ys) // 200)], xs[:: max(1, len(xs) // 200)], strict=True):
-        model(max(0, y - 5), y + 6, max(0, x - 5), x + 6)  # 200 timeline-patch look-ups
+    t_model = time.perf_counter() - t0
+    fill = timeline_inpaint(
+        robust.median,
+        outliers,
+        model,
+        source=(robust.count > 0) & ~outliers,
+        keep=model.looks_like_background(robust.median),
+    )
     total = time.perf_counter() - t0
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
@@ -346,7 +352,9 @@ def _memory_case() -> None:
                 "frames_mib": sum(f.nbytes for f in frames) / 1024**2,
                 "peak_mib": peak_mib,
                 "median_s": t_median,
+                "model_s": t_model,
                 "total_s": total,
+                "steps": [fill.timeline_steps, fill.steps],
                 "outliers": float(outliers.mean()),
             }
         )
@@ -369,7 +377,8 @@ def memory_rows() -> list[list[str]]:
             f"{r['frames_mib']:.0f}",
             f"{one_stack_gib:.1f}",
             f"{r['median_s']:.1f}",
-            f"{r['total_s']:.1f}",
+            f"{r['model_s']:.1f}",
+            f"{r['total_s']:.1f} ({r['steps'][0]} + {r['steps'][1]} steps)",
         ]
     ]
 
@@ -403,7 +412,8 @@ def main() -> None:
                 "the frames themselves MiB",
                 "one float32 stack of all timelines GiB (not built)",
                 "median + MAD + outliers s",
-                "+ background model and 200 timeline patches s",
+                "+ background model s",
+                "+ timeline inpainting, stages 1 and 2 s",
             ],
             memory_rows(),
         )

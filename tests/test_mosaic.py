@@ -136,6 +136,18 @@ def test_median_and_mad_on_a_stack_with_known_outliers() -> None:
     assert robust.count.max() == 9
 
 
+def _equal_but_rounding(a: np.ndarray, b: np.ndarray, atol: float | None = None) -> None:
+    """Equal but at the odd pixel where a bilinear warp into a differently placed window rounds
+    OpenCV's 1/32-px fixed-point coordinate the other way (≤ 0.05 % of the elements; where
+    ``atol`` is given, none of them off by more than it)."""
+    assert a.shape == b.shape
+    x, y = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    off = ~((x == y) | (np.isnan(x) & np.isnan(y)))
+    assert off.mean() <= 5e-4
+    if atol is not None:
+        assert np.all(np.abs(x - y)[off] <= atol)
+
+
 def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
     """Timelines built tile by tile, and background likelihoods warped window by window when
     the whole canvas does not fit the budget, equal those of one whole-canvas pass."""
@@ -145,10 +157,12 @@ def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
     canvas = canvas_for(reg.to_reference, sequence.frames[0].shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
     whole = median_mad(sequence.frames, to_canvas, canvas, tile_px=4096)
-    tiled = median_mad(sequence.frames, to_canvas, canvas, tile_px=64)
-    np.testing.assert_array_equal(tiled.median, whole.median)
-    np.testing.assert_array_equal(tiled.mad, whole.mad)
+    tiled = median_mad(sequence.frames, to_canvas, canvas, tile_px=37)
+    # Every frame edge that a tile border crosses once lost (or kept) its eroded pixel
+    # depending on the tile: 728 timelines one sample short here. Now none.
     np.testing.assert_array_equal(tiled.count, whole.count)
+    _equal_but_rounding(tiled.median, whole.median, atol=2.0)
+    _equal_but_rounding(tiled.mad, whole.mad, atol=6.0)
     outliers = outlier_mask(whole)
     kept = BackgroundModel(sequence.frames, to_canvas, canvas, whole, outliers)
     windowed = BackgroundModel(
@@ -156,12 +170,15 @@ def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
     )
     assert kept._all is not None
     assert windowed._all is None  # 17 frames of this canvas do not fit 32 MB
-    np.testing.assert_array_equal(windowed.p_app, kept.p_app)
+    np.testing.assert_allclose(windowed.p_app, kept.p_app, atol=0.01)
     ys, xs = np.nonzero(outliers)
     for y, x in list(zip(ys, xs, strict=True))[:: max(1, len(ys) // 40)]:
         y0, x0 = max(0, y - 5), max(0, x - 5)
         for a, b in zip(kept(y0, y + 6, x0, x + 6), windowed(y0, y + 6, x0, x + 6), strict=True):
-            np.testing.assert_array_equal(a, b)
+            _equal_but_rounding(a, b)  # from the windows it keeps built
+    assert 0 < len(windowed._cache) <= 6
+    for a, b in zip(kept(100, 150, 200, 260), windowed(100, 150, 200, 260), strict=True):
+        _equal_but_rounding(a, b)  # too large for them: warped on its own
 
 
 def test_mad_outliers_and_majority_filter() -> None:

@@ -21,6 +21,7 @@ carries it there.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
@@ -35,6 +36,8 @@ BINS = 8
 MOVING_GREY = 12.0
 SIGMA_R = 10.0
 EPS = 1e-4
+CACHE_TILES = 6
+CACHE_OVERLAP_PX = 32
 FOREGROUND_P = 0.25
 """A colour with p_app below this is foreground enough to join the target region
 (:func:`extend_with_appearance`): three times likelier foreground than background."""
@@ -127,6 +130,16 @@ class BackgroundModel:
         if need_mb <= budget_mb / 2:
             stack, valid = self._stack(0, canvas.height, 0, canvas.width)
             self._all = (stack, valid, self.likelihood(stack, valid))
+        # Otherwise windows of the canvas, overlapping by CACHE_OVERLAP_PX so that any patch up
+        # to that size lies inside one, are built when first asked for and the last
+        # CACHE_TILES of them kept: the fill front moves a few pixels at a time, so most
+        # look-ups slice a window already built instead of warping every frame again.
+        per_px_mb = len(self.frames) * (4 * channels + 5) / 1024**2
+        side = int(np.sqrt(budget_mb / 2 / CACHE_TILES / per_px_mb))
+        self._cache_side = max(2 * CACHE_OVERLAP_PX, min(512, side))
+        self._cache: OrderedDict[
+            tuple[int, int], tuple[FloatArray, npt.NDArray[np.bool_], FloatArray, int, int]
+        ] = OrderedDict()
 
     def _stack(
         self, y0: int, y1: int, x0: int, x1: int, index: Sequence[int] | None = None
@@ -182,9 +195,35 @@ class BackgroundModel:
             v = valid_all[:, y0:y1, x0:x1]
             keep = v.any(axis=(1, 2))
             return stack_all[keep, y0:y1, x0:x1], v[keep], p_all[keep, y0:y1, x0:x1]
+        if y1 - y0 <= CACHE_OVERLAP_PX and x1 - x0 <= CACHE_OVERLAP_PX:
+            stack, valid, p, ty0, tx0 = self._cached(y0, x0)
+            sl = (slice(None), slice(y0 - ty0, y1 - ty0), slice(x0 - tx0, x1 - tx0))
+            v = valid[sl]
+            keep = v.any(axis=(1, 2))
+            return stack[sl][keep], v[keep], p[sl][keep]
         stack, valid, r = self._window(y0, y1, x0, x1)
         keep = valid.any(axis=(1, 2))
         return stack[keep], valid[keep], self._p_back(stack[keep], valid[keep], r[keep])
+
+    def _cached(
+        self, y0: int, x0: int
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray, int, int]:
+        """The cached window holding a patch whose top left corner is (y0, x0)."""
+        stride = self._cache_side - CACHE_OVERLAP_PX
+        key = (y0 // stride, x0 // stride)
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        ty0, tx0 = key[0] * stride, key[1] * stride
+        ty1 = min(self.canvas.height, ty0 + self._cache_side)
+        tx1 = min(self.canvas.width, tx0 + self._cache_side)
+        stack, valid, r = self._window(ty0, ty1, tx0, tx1)
+        entry = (stack, valid, self._p_back(stack, valid, r), ty0, tx0)
+        self._cache[key] = entry
+        if len(self._cache) > CACHE_TILES:
+            self._cache.popitem(last=False)
+        return entry
 
 
 def extend_with_appearance(
