@@ -222,7 +222,9 @@ def obstruction_rows(data: Path) -> list[list[str]]:
             h, w = liu.shape[:2]
             region = result.robust.count[oy : oy + h, ox : ox + w] > 0
             views = [
-                frames[result.registration.reference].astype(np.float32),
+                frames[result.registration.frames[result.registration.reference]].astype(
+                    np.float32
+                ),
                 np.asarray(result.robust.median[oy : oy + h, ox : ox + w], dtype=np.float32),
                 np.asarray(result.inpaint.image[oy : oy + h, ox : ox + w], dtype=np.float32),
             ]

@@ -93,6 +93,38 @@ def test_oxford_wall_registration_agrees_with_the_images() -> None:
         assert ours < theirs
 
 
+def test_a_frame_that_cannot_be_registered_is_dropped(sequence) -> None:
+    frames = [f.copy() for f in sequence.frames[4:13]]  # 9 frames, input indices 0 … 8
+    flat = np.full_like(frames[0], 128)
+    frames[3] = flat  # a blurred-out frame in the middle
+    with pytest.raises(RegistrationError, match="frames 2 and 3 could not be registered"):
+        register(frames)
+    reg = register(frames, drop_unregistrable=True)
+    assert reg.frames == [0, 1, 2, 4, 5, 6, 7, 8]
+    assert list(reg.dropped) == [3]
+    assert "frames 2 and 3 could not be registered" in reg.dropped[3]
+    assert (reg.pairs[2].i, reg.pairs[2].j) == (2, 4)  # registered past it
+    assert reg.reference == 3  # ⌈8/2⌉ of the frames used: input frame 4
+    truth = [sequence.to_reference[4 + i] for i in reg.frames]
+    to_ref4 = np.linalg.inv(truth[3])  # the truth is to input frame 8's view; ours to frame 4's
+    shape = frames[0].shape
+    errors = [
+        grid_error(h, to_ref4 @ g, shape, shape)
+        for h, g in zip(reg.to_reference, truth, strict=True)
+    ]
+    assert max(errors) < 0.5
+    # At the ends: the first frame, the last frame.
+    assert register([flat, *frames[4:7]], drop_unregistrable=True).frames == [1, 2, 3]
+    assert register([*frames[4:7], flat], drop_unregistrable=True).frames == [0, 1, 2]
+    # Two bad frames in a row, the named reference, or too few left: still errors.
+    with pytest.raises(RegistrationError, match="frames 1 and 2 could not be registered"):
+        register([frames[4], frames[5], flat, flat, frames[6]], drop_unregistrable=True)
+    with pytest.raises(RegistrationError, match="the reference frame 3 could not be registered"):
+        register(frames, drop_unregistrable=True, reference=3)
+    with pytest.raises(RegistrationError, match="fewer than 2 of the 2 frames"):
+        register([frames[4], flat], drop_unregistrable=True)
+
+
 def test_sift_fallback_and_failure_reporting(sequence) -> None:
     a, b = sequence.frames[0], sequence.frames[3]
     small = cv2.resize(b, (300, 200))  # another size: tracking cannot run, descriptors can
@@ -458,6 +490,25 @@ def test_cli_mosaic_follows_frames_json(cli, tmp_path: Path) -> None:
     result = cli("mosaic", frames, "-o", out)
     assert result.code == 2
     assert "the reference frame named in" in result.err
+
+
+def test_cli_mosaic_leaves_out_a_frame_it_cannot_register(cli, tmp_path: Path) -> None:
+    seq_dir = tmp_path / "seq"
+    assert cli("sim", "sequence", "-o", seq_dir, "--frames", "11", "--seed", "4").code == 0
+    frames = seq_dir / "frames"
+    (frames / "frames.json").unlink()
+    cv2.imwrite(str(frames / "frame_002.png"), np.full((240, 360, 3), 128, np.uint8))
+    out = tmp_path / "mosaic"
+    result = cli("mosaic", frames, "-o", out)
+    assert result.code == 0, result.err
+    assert "10 frames (of 11)" in result.out
+    summary = json.loads((out / "mosaic.json").read_text())
+    assert [d["file"] for d in summary["dropped_frames"]] == ["frame_002.png"]
+    assert len(summary["frames"]) == 10
+    assert summary["reference"]["file"] == "frame_005.png"  # ⌈10/2⌉ of the ten used
+    assert ["frame_001.png", "frame_003.png"] in [p["files"] for p in summary["pairs"]]
+    assert any(w.startswith("frame_002.png: left out of the mosaic") for w in summary["warnings"])
+    assert "frame_002.png: left out of the mosaic" in result.err
 
 
 @pytest.mark.parametrize(

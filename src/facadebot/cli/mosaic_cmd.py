@@ -250,18 +250,14 @@ def _mosaic(args: argparse.Namespace) -> int:
     cv2.imwrite(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
     cv2.imwrite(str(out / "stage1.png"), result.stage1)
     cv2.imwrite(str(out / "mosaic.png"), result.mosaic)
-    truth_px = metadata_error_px(
-        result.registration.to_reference,
-        frame_set.meta,
-        result.registration.reference,
-        frames[0].shape,
-    )
+    reg = result.registration
+    used_names = [names[i] for i in reg.frames]
+    used_meta = [frame_set.meta[i] for i in reg.frames]
+    truth_px = metadata_error_px(reg.to_reference, used_meta, reg.reference, frames[0].shape)
+    dropped = [{"file": names[i], "reason": reason} for i, reason in sorted(reg.dropped.items())]
     summary: dict[str, Any] = {
         "canvas": {"width": result.canvas.width, "height": result.canvas.height},
-        "reference": {
-            "index": result.registration.reference,
-            "file": names[result.registration.reference],
-        },
+        "reference": {"index": reg.reference, "file": used_names[reg.reference]},
         "frames": [
             {
                 "file": n,
@@ -272,16 +268,17 @@ def _mosaic(args: argparse.Namespace) -> int:
                 "meta": m,
             }
             for n, h, d, g, e, m in zip(
-                names,
+                used_names,
                 result.to_canvas,
-                result.registration.direct,
+                reg.direct,
                 result.exposure_gains,
                 truth_px,
-                frame_set.meta,
+                used_meta,
                 strict=True,
             )
         ],
-        "pairs": [p.to_dict() for p in result.registration.pairs],
+        "dropped_frames": dropped,
+        "pairs": [{**p.to_dict(), "files": [names[p.i], names[p.j]]} for p in reg.pairs],
         "outlier_fraction": round(result.outlier_fraction, 5),
         "inpainting": {
             "timeline_steps": result.inpaint.timeline_steps,
@@ -290,7 +287,11 @@ def _mosaic(args: argparse.Namespace) -> int:
             "kept_median_px": result.inpaint.kept,
         },
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
-        "warnings": mosaic_warnings(result),
+        "warnings": [
+            f"{d['file']}: left out of the mosaic, it could not be registered ({d['reason']})"
+            for d in dropped
+        ]
+        + mosaic_warnings(result),
         "config": cfg.model_dump(mode="json"),
         "frames_json": str(frame_set.meta_path) if frame_set.meta_path else None,
     }
@@ -306,8 +307,10 @@ def _mosaic(args: argparse.Namespace) -> int:
         )
         return EXIT_OK
     print(
-        f"{len(frames)} frames → {result.canvas.width} × {result.canvas.height} canvas (reference "
-        f"{names[result.registration.reference]}), {100 * result.outlier_fraction:.1f} % MAD outliers, "
+        f"{len(reg.frames)} frames"
+        + (f" (of {len(frames)})" if dropped else "")
+        + f" → {result.canvas.width} × {result.canvas.height} canvas (reference "
+        f"{used_names[reg.reference]}), {100 * result.outlier_fraction:.1f} % MAD outliers, "
         f"{result.timings_s['total']:.2f} s; wrote {out}/mosaic.png and median, mad, outliers, stage1, mosaic.json"
     )
     known = [e for e in truth_px if e is not None]

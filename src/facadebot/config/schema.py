@@ -197,6 +197,9 @@ class MosaicSection(Section):
     registration: Literal["auto", "klt", "sift"] = "auto"
     """``auto`` tracks with KLT and falls back to SIFT matching where tracking fails."""
     ecc_refine: bool = True
+    drop_unregistrable: bool = True
+    """Leave out a frame that cannot be registered (motion blur, a thumb over the lens) when its
+    neighbours register to each other past it, with a warning, instead of failing the mosaic."""
     exposure_compensation: bool = True
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0

@@ -60,14 +60,24 @@ def build_mosaic(
     reference: int | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
-    """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉)."""
+    """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉). Frames
+    that cannot be registered are dropped where the rest still chain (``drop_unregistrable``
+    in the config); everything after registration — and every per-frame list of the result —
+    is over the frames used, ``result.registration.frames``."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
     timings: dict[str, float] = {}
     clock = time.perf_counter
     t0 = clock()
     report("registration", 0, 1)
-    reg = register(list(frames), method=cfg.registration, ecc=cfg.ecc_refine, reference=reference)
+    reg = register(
+        list(frames),
+        method=cfg.registration,
+        ecc=cfg.ecc_refine,
+        reference=reference,
+        drop_unregistrable=cfg.drop_unregistrable,
+    )
+    frames = [frames[i] for i in reg.frames]
     canvas = canvas_for(reg.to_reference, frames[0].shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
     timings["registration"] = clock() - t0

@@ -61,7 +61,7 @@ class RegistrationError(InputError):
 
 @dataclass(frozen=True)
 class PairResult:
-    """H maps pixels of frame ``i`` to frame ``j`` (j = i + 1)."""
+    """H maps pixels of frame ``i`` to frame ``j`` (j = i + 1, or i + 2 past a dropped frame)."""
 
     i: int
     j: int
@@ -95,13 +95,21 @@ class PairResult:
 
 @dataclass(frozen=True)
 class Registration:
+    """The registered frames, indexed by their place among the frames used (which are all the
+    frames unless some could not be registered and were dropped)."""
+
     reference: int
-    """0-based index of the reference frame."""
+    """0-based index of the reference frame among the frames used."""
     to_reference: list[FloatArray]
-    """H_{t→ref} for every frame t."""
+    """H_{t→ref} for every frame used."""
     pairs: list[PairResult]
+    """Consecutive used frames; their ``i`` and ``j`` are indices into the input frames."""
     direct: list[bool] = field(default_factory=list)
-    """Per frame: whether H_{t→ref} was re-fitted straight against the reference."""
+    """Per frame used: whether H_{t→ref} was re-fitted straight against the reference."""
+    frames: list[int] = field(default_factory=list)
+    """The input index of every frame used."""
+    dropped: dict[int, str] = field(default_factory=dict)
+    """Input frames left out because they could not be registered, with the reason."""
 
 
 def gray(image: Image) -> Image:
@@ -352,36 +360,84 @@ def register(
     ecc: bool = True,
     direct_to_reference: bool = True,
     reference: int | None = None,
+    drop_unregistrable: bool = False,
 ) -> Registration:
-    """Register consecutive frames and chain every frame to the reference (0-based
-    ``reference``; the paper's ⌈N/2⌉ by default)."""
-    if len(frames) < 2:
-        raise InputError(f"registration needs at least 2 frames (got {len(frames)})")
-    if reference is not None and not 0 <= reference < len(frames):
-        raise InputError(f"reference frame {reference} is not one of the {len(frames)} frames")
-    pairs = []
-    for t in range(len(frames) - 1):
-        pair = match_pair(frames[t], frames[t + 1], method=method, i=t, j=t + 1)
+    """Register consecutive frames and chain every frame to the reference (0-based input
+    ``reference``; the paper's ⌈N/2⌉ of the frames used by default).
+
+    With ``drop_unregistrable`` a frame that cannot be registered to the one before it (motion
+    blur, a thumb over the lens) is left out when the frame after it registers to that one
+    instead — or, at the ends of the sequence, when it is the first or the last; the result
+    says which were dropped and why. Two bad frames in a row, or fewer than two frames left,
+    are still a :class:`RegistrationError`."""
+    n = len(frames)
+    if n < 2:
+        raise InputError(f"registration needs at least 2 frames (got {n})")
+    if reference is not None and not 0 <= reference < n:
+        raise InputError(f"reference frame {reference} is not one of the {n} frames")
+
+    def pair_of(i: int, j: int) -> PairResult:
+        pair = match_pair(frames[i], frames[j], method=method, i=i, j=j)
         if ecc:
-            pair = refine_ecc(pair, frames[t], frames[t + 1])
-        px, patches = local_misalignment(frames[t], frames[t + 1], pair.homography)
-        pairs.append(replace(pair, misalignment_px=px, misalignment_patches=patches))
-    ref = reference_index(len(frames)) if reference is None else reference
-    to_ref: list[FloatArray] = [np.eye(3) for _ in frames]
+            pair = refine_ecc(pair, frames[i], frames[j])
+        px, patches = local_misalignment(frames[i], frames[j], pair.homography)
+        return replace(pair, misalignment_px=px, misalignment_patches=patches)
+
+    used, pairs, dropped = [0], [], {}
+    k = 1
+    while k < n:
+        try:
+            pairs.append(pair_of(used[-1], k))
+        except RegistrationError as err:
+            if not drop_unregistrable:
+                raise
+            if k + 1 < n:  # is frame k the bad one? the next frame to the last good one
+                try:
+                    pairs.append(pair_of(used[-1], k + 1))
+                except RegistrationError:
+                    pass
+                else:
+                    dropped[k] = str(err)
+                    used.append(k + 1)
+                    k += 2
+                    continue
+            if len(used) == 1:  # the first frame is the bad one: start again from frame k
+                dropped[used[0]] = str(err)
+                used = [k]
+            elif k == n - 1:  # the last frame is
+                dropped[k] = str(err)
+            else:
+                raise
+            k += 1
+            continue
+        used.append(k)
+        k += 1
+    if len(used) < 2:
+        raise RegistrationError(
+            f"fewer than 2 of the {n} frames could be registered ({'; '.join(dropped.values())})"
+        )
+    if reference is not None and reference in dropped:
+        raise RegistrationError(
+            f"the reference frame {reference} could not be registered ({dropped[reference]})"
+        )
+    subset = [frames[i] for i in used]
+    m = len(subset)
+    ref = reference_index(m) if reference is None else used.index(reference)
+    to_ref: list[FloatArray] = [np.eye(3) for _ in subset]
     for t in range(ref - 1, -1, -1):
         to_ref[t] = to_ref[t + 1] @ pairs[t].homography
-    for t in range(ref + 1, len(frames)):
+    for t in range(ref + 1, m):
         to_ref[t] = to_ref[t - 1] @ np.linalg.inv(pairs[t - 1].homography)
     to_ref = [h / h[2, 2] for h in to_ref]
-    direct: list[bool] = [False] * len(frames)
+    direct: list[bool] = [False] * m
     if direct_to_reference:
-        for t in range(len(frames)):
+        for t in range(m):
             if t == ref:
                 continue
-            better = _direct_to_reference(frames[ref], frames[t], to_ref[t])
+            better = _direct_to_reference(subset[ref], subset[t], to_ref[t])
             if better is not None:
                 to_ref[t], direct[t] = better, True
-    return Registration(ref, to_ref, pairs, direct)
+    return Registration(ref, to_ref, pairs, direct, used, dropped)
 
 
 def _direct_to_reference(ref_img: Image, frame: Image, chained: FloatArray) -> FloatArray | None:
