@@ -16,6 +16,25 @@ REPO = Path(__file__).resolve().parents[1]
 Cli = Callable[..., "object"]
 
 
+def test_every_option_of_every_command_says_what_it_does() -> None:
+    import argparse
+
+    from facadebot.cli import build_parser
+
+    silent = []
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> None:
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    walk(sub, f"{path} {name}")
+            elif not action.help:
+                silent.append(f"{path} {'/'.join(action.option_strings) or action.dest}")
+
+    walk(build_parser(), "facadebot")
+    assert silent == []
+
+
 @pytest.mark.parametrize(
     "command",
     [

@@ -16,7 +16,13 @@ EXIT_INPUT = 2
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Keep the examples' line breaks and show defaults."""
+    """Keep the examples' line breaks and show defaults — those that say something: not for
+    required options, flags (off unless given) or options with no default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.required or action.default in (None, False) or action.nargs == 0:
+            return action.help
+        return super()._get_help_string(action)
 
 
 def print_json(obj: Any) -> None:

@@ -64,7 +64,7 @@ def register(commands: Any) -> None:
         description="Print the JSON schema of a config kind (for editors and reviewers).",
         epilog="example:\n  facadebot config schema robot > robot.schema.json",
     )
-    schema.add_argument("kind", choices=list(KINDS))
+    schema.add_argument("kind", choices=list(KINDS), help="which config: " + ", ".join(KINDS))
     schema.set_defaults(run=_schema)
 
 

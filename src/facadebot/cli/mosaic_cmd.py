@@ -32,7 +32,12 @@ def register(commands: Any) -> None:
         "  facadebot mosaic photos/ -o out/wall --config config/worker.toml --json\n\n"
         "outputs in OUT/: median.png, mad.png, outliers.png, stage1.png, mosaic.png, mosaic.json",
     )
-    mosaic.add_argument("frames", type=Path, help="folder of frames (PNG or JPEG, sorted by name)")
+    mosaic.add_argument(
+        "frames",
+        type=Path,
+        help="folder of frames: PNG or JPEG, sorted by name — or, when it holds a frames.json "
+        '({"frames": [{"file": …}, …], "reference": i}), the frames it lists, in its order',
+    )
     mosaic.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     mosaic.add_argument(
         "--config", type=Path, help="a worker or tools config; its [mosaic] section is used"
@@ -56,16 +61,26 @@ def register(commands: Any) -> None:
         "(optionally a walking person), with the true poses, homographies and occluder masks.",
         epilog="example:\n  facadebot sim sequence -o out/seq --frames 17 --seed 1 --person",
     )
-    seq.add_argument("-o", "--output", type=Path, required=True)
+    seq.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        help="output folder (frames/, masks/, clean_reference.png)",
+    )
     seq.add_argument(
         "--texture", type=Path, help="a facade photo for the wall (default: a procedural facade)"
     )
-    seq.add_argument("--seed", type=int, default=0)
-    seq.add_argument("--frames", type=int, default=17)
-    seq.add_argument("--width", type=int, default=360)
-    seq.add_argument("--height", type=int, default=240)
+    seq.add_argument(
+        "--seed", type=int, default=0, help="random seed: occluder placement, noise, exposure"
+    )
+    seq.add_argument("--frames", type=int, default=17, help="number of frames along the wall")
+    seq.add_argument("--width", type=int, default=360, help="frame width, px")
+    seq.add_argument("--height", type=int, default=240, help="frame height, px")
     seq.add_argument("--noise", type=float, default=2.0, help="Gaussian noise σ, grey levels")
-    seq.add_argument("--distortion-k1", type=float, default=0.0)
+    seq.add_argument(
+        "--distortion-k1", type=float, default=0.0, help="radial distortion k1 (negative: barrel)"
+    )
     seq.add_argument("--person", action="store_true", help="add a walking person")
     seq.set_defaults(run=_sequence)
 

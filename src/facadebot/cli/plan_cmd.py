@@ -47,11 +47,23 @@ def register(commands: Any) -> None:
         help="particle planner start, local metres (default: the best candidate)",
     )
     plan.add_argument("--seed", type=int, help="random seed (default: the config's, 0)")
-    plan.add_argument("--d-min-m", type=float)
+    plan.add_argument(
+        "--d-min-m",
+        type=float,
+        help="nearest useful distance to a wall, m (default: the config's, 1.0)",
+    )
     plan.add_argument("--fov-h-deg", type=float, help="horizontal field of view θ")
     plan.add_argument("--fov-v-deg", type=float, help="vertical field of view φ")
-    plan.add_argument("--bucket-width-m", type=float)
-    plan.add_argument("--sample-spacing-m", type=float)
+    plan.add_argument(
+        "--bucket-width-m",
+        type=float,
+        help="width of the wall stretches coverage is counted in, m (default: the config's, 2.0)",
+    )
+    plan.add_argument(
+        "--sample-spacing-m",
+        type=float,
+        help="one candidate viewing position per cell of this side, m (default: the config's, 5.0)",
+    )
     plan.add_argument(
         "--figures", action="store_true", help="also draw the goodness terms on a 1 m grid"
     )

@@ -87,7 +87,7 @@ def register(commands: Any) -> None:
         "Read NMEA sentences and UBX NAV-PVT frames from a serial port and print each fix.",
     )
     gps.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyACM0")
-    gps.add_argument("--baud", type=_positive_int, default=9600)
+    gps.add_argument("--baud", type=_positive_int, default=9600, help="serial speed, bit/s")
     gps.set_defaults(run=_gps)
 
     ptz = device(
@@ -97,10 +97,27 @@ def register(commands: Any) -> None:
         "move first (--pan-deg/--tilt-deg, --home, --zoom) and report the completion.",
     )
     ptz.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
-    ptz.add_argument("--baud", type=_positive_int, default=9600)
-    ptz.add_argument("--address", type=int, default=1, choices=range(1, 8), metavar="1-7")
-    ptz.add_argument("--pan-counts-per-deg", type=_positive_float, default=14.4)
-    ptz.add_argument("--tilt-counts-per-deg", type=_positive_float, default=14.4)
+    ptz.add_argument("--baud", type=_positive_int, default=9600, help="serial speed, bit/s")
+    ptz.add_argument(
+        "--address",
+        type=int,
+        default=1,
+        choices=range(1, 8),
+        metavar="1-7",
+        help="VISCA camera address",
+    )
+    ptz.add_argument(
+        "--pan-counts-per-deg",
+        type=_positive_float,
+        default=14.4,
+        help="the head's pan position counts per degree",
+    )
+    ptz.add_argument(
+        "--tilt-counts-per-deg",
+        type=_positive_float,
+        default=14.4,
+        help="the head's tilt position counts per degree",
+    )
     ptz.add_argument("--pan-deg", type=float, help="move to this pan angle (positive left)")
     ptz.add_argument("--tilt-deg", type=float, help="move to this tilt angle (positive up)")
     ptz.add_argument("--speed", type=float, default=1.0, help="move speed, 0 … 1 of the maximum")
@@ -164,7 +181,9 @@ def register(commands: Any) -> None:
     where = imu.add_mutually_exclusive_group()
     where.add_argument("--url", help="udpin:HOST:PORT or udpout:HOST:PORT")
     where.add_argument("--port", help="serial device, e.g. /dev/ttyACM1")
-    imu.add_argument("--baud", type=_positive_int, default=115200)
+    imu.add_argument(
+        "--baud", type=_positive_int, default=115200, help="serial speed, bit/s (serial URLs only)"
+    )
     imu.set_defaults(run=_imu)
 
     cam = device(

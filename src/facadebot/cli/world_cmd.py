@@ -82,7 +82,13 @@ def register(commands: Any) -> None:
         "occluding neighbours) as WGS84 GeoJSON, like a user's footprint file.",
         epilog="example:\n  facadebot world sample -o campus.geojson --seed 3",
     )
-    sample.add_argument("-o", "--output", type=Path, default=Path("sample_world.geojson"))
+    sample.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("sample_world.geojson"),
+        help="GeoJSON file to write",
+    )
     sample.add_argument("--seed", type=int, default=0, help="varies sizes and orientation")
     sample.set_defaults(run=_sample)
 
