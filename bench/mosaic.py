@@ -4,7 +4,8 @@
   tree, a far tree covering the same wall in most frames, a sign): PSNR and SSIM against the
   clean reference view, over the wall and inside the majority-occluded region, for the median
   mosaic, cv2.inpaint (Telea) on the outlier mask, plain CPT on it, and timeline inpainting;
-  outlier-mask IoU against the true majority-occluded mask; time per stage;
+  outlier-mask IoU against the true majority-occluded mask; time per stage; a figure of each
+  (out/bench/mosaic/TEXTURE_comparison.png: input, the four methods, the truth);
 - Oxford wall (real photos with ground-truth homographies): corner and grid error of 1→2..1→4,
   and how well our H and the ground truth each fit the images (feature residual, and the shift
   left in 31×31 windows after warping: an image-content check independent of the features);
@@ -66,6 +67,29 @@ def ssim(a: np.ndarray, b: np.ndarray, region: np.ndarray) -> float:
     return float(s[region].mean())
 
 
+def _comparison_figure(
+    path: Path, panels: list[tuple[str, np.ndarray]], outline: np.ndarray
+) -> None:
+    """The panels side by side, two rows, each titled, with the true majority-occluded region
+    outlined in red."""
+    contours, _ = cv2.findContours(
+        outline.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+    )
+    tiles = []
+    for title, img in panels:
+        tile = np.clip(img, 0, 255).astype(np.uint8).copy()
+        if tile.shape[:2] == outline.shape:
+            cv2.drawContours(tile, contours, -1, (0, 0, 255), 1)
+        bar = np.full((22, tile.shape[1], 3), 255, np.uint8)
+        cv2.putText(bar, title, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        tiles.append(np.vstack([bar, tile]))
+    per_row = (len(tiles) + 1) // 2
+    blank = np.full_like(tiles[0], 255)
+    tiles += [blank] * (2 * per_row - len(tiles))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.vstack([np.hstack(tiles[:per_row]), np.hstack(tiles[per_row:])]))
+
+
 def cmp_rows(data: Path) -> list[list[str]]:
     rows = []
     for name, seed in (("cmp_b0005", 1), ("cmp_b0024", 2), ("cmp_b0033", 3)):
@@ -92,12 +116,20 @@ def cmp_rows(data: Path) -> list[list[str]]:
         cpt_s = time.perf_counter() - t0
         mask_view = view(target.astype(np.float32)) > 0.5
         iou = float((mask_view & majority).sum() / max((mask_view | majority).sum(), 1))
-        for method, img in (
+        methods = (
             ("median", median),
             ("Telea on the mask", telea),
             ("plain CPT", cpt),
             ("timeline (stages 1+2)", result.inpaint.image),
-        ):
+        )
+        _comparison_figure(
+            OUT / f"{name}_comparison.png",
+            [("input (reference frame)", seq.frames[result.registration.reference])]
+            + [(m, view(img)) for m, img in methods]
+            + [("truth", clean)],
+            majority,
+        )
+        for method, img in methods:
             v = view(img)
             rows.append(
                 [
