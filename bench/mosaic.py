@@ -9,7 +9,8 @@
 - Oxford wall (real photos with ground-truth homographies): corner and grid error of 1→2..1→4,
   and how well our H and the ground truth each fit the images (feature residual, and the shift
   left in 31×31 windows after warping: an image-content check independent of the features);
-- the real obstruction sequences: the whole pipeline, outputs kept in out/bench/mosaic/, and
+- the real obstruction sequences: the whole pipeline, outputs kept in out/bench/mosaic/ (with
+  comparison.png: input, median, ours, Liu et al. 2020, our outlier mask outlined), and
   one of them at its full 1920×1080 (how the stages scale);
 - the CPT stage against a straightforward NumPy Criminisi on the same input.
 
@@ -70,8 +71,8 @@ def ssim(a: np.ndarray, b: np.ndarray, region: np.ndarray) -> float:
 def _comparison_figure(
     path: Path, panels: list[tuple[str, np.ndarray]], outline: np.ndarray
 ) -> None:
-    """The panels side by side, two rows, each titled, with the true majority-occluded region
-    outlined in red."""
+    """The panels side by side, two rows, each titled, with ``outline`` (the true
+    majority-occluded region, or our outlier mask) outlined in red."""
     contours, _ = cv2.findContours(
         outline.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
     )
@@ -261,6 +262,16 @@ def obstruction_rows(data: Path) -> list[list[str]]:
                 np.asarray(result.inpaint.image[oy : oy + h, ox : ox + w], dtype=np.float32),
             ]
             closeness = " / ".join(f"{psnr(v, liu, region):.2f}" for v in views)
+            _comparison_figure(
+                out / "comparison.png",
+                [
+                    ("input (reference frame)", views[0]),
+                    ("median", views[1]),
+                    ("ours", views[2]),
+                    ("Liu et al. 2020", liu),
+                ],
+                np.asarray(result.outliers[oy : oy + h, ox : ox + w]),
+            )
         rows.append(
             [
                 name,
