@@ -443,6 +443,9 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     out = tmp_path / "mosaic"
     result = cli("mosaic", seq_dir / "frames", "-o", out, "--json")
     assert result.code == 0, result.err
+    printed = json.loads(result.out)
+    assert set(printed) >= {"canvas", "reference", "dropped_frames", "warnings"}
+    assert printed["dropped_frames"] == []
     for name in ("median.png", "mad.png", "outliers.png", "stage1.png", "mosaic.png"):
         assert cv2.imread(str(out / name)) is not None
     summary = json.loads((out / "mosaic.json").read_text())

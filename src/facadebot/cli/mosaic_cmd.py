@@ -317,7 +317,15 @@ def _mosaic(args: argparse.Namespace) -> int:
         print_json(
             {
                 k: summary[k]
-                for k in ("canvas", "reference", "outlier_fraction", "inpainting", "timings_s")
+                for k in (
+                    "canvas",
+                    "reference",
+                    "outlier_fraction",
+                    "inpainting",
+                    "timings_s",
+                    "dropped_frames",
+                    "warnings",
+                )
             }
         )
         return EXIT_OK
