@@ -29,6 +29,12 @@ through the inverses.
    positions, forward–backward checked) and H_{t→ref} is fitted again. The direct estimate
    replaces the chained one when it has enough inliers and its reprojection residual is not
    worse; the result records which was kept (``direct``).
+6. **Checked on the images**: every pair's final H is measured by :func:`local_misalignment`,
+   the shift still left between the two images in a grid of small windows after warping —
+   independent of the features that fitted it (on the Oxford wall it tells our H, 0.25–0.46
+   px, from the published ground truth, 0.60–1.35 px).
+7. **Frames that cannot be registered** (``drop_unregistrable``): left out, with the reason,
+   when the frames either side register to each other past them, or at the sequence's ends.
 """
 
 from __future__ import annotations
@@ -225,17 +231,21 @@ def match_pair(a: Image, b: Image, *, method: str = "auto", i: int = 0, j: int =
     raise RegistrationError(f"frames {i} and {j} could not be registered ({'; '.join(reasons)})")
 
 
+def _onto(b: Image, h: FloatArray, shape: tuple[int, ...]) -> tuple[Image, npt.NDArray[np.bool_]]:
+    """``b`` warped onto an image of ``shape`` by ``h`` (which maps that image's pixels into
+    ``b``), bilinear, and where ``b`` covers it."""
+    rows, cols = shape[:2]
+    flags = cv2.WARP_INVERSE_MAP
+    warped = cv2.warpPerspective(b, h, (cols, rows), flags=cv2.INTER_LINEAR | flags)
+    ones = np.ones(b.shape[:2], np.uint8)
+    valid = cv2.warpPerspective(ones, h, (cols, rows), flags=cv2.INTER_NEAREST | flags) > 0
+    return warped, valid
+
+
 def photometric_error(a: Image, b: Image, h: FloatArray, mask: Image | None = None) -> float:
     """Median |a − b∘H| over the overlap (and ``mask``), grey levels."""
-    ga, gb = gray(a).astype(np.float32), gray(b).astype(np.float32)
-    rows, cols = ga.shape
-    warped = cv2.warpPerspective(gb, h, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-    valid = (
-        cv2.warpPerspective(
-            np.ones_like(gb), h, (cols, rows), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
-        )
-        > 0
-    )
+    ga = gray(a).astype(np.float32)
+    warped, valid = _onto(gray(b).astype(np.float32), h, ga.shape)
     if mask is not None:
         valid &= mask > 0
     if not np.any(valid):
@@ -252,15 +262,9 @@ def local_misalignment(
     window, no pyramid beyond two levels, forward–backward checked; windows with a grey-level
     spread below ``min_std`` are skipped), and the number of windows that counted.
     ``(nan, 0)`` where none counts."""
-    ga, gb = gray(a), gray(b)
+    ga = gray(a)
     rows, cols = ga.shape
-    warped = cv2.warpPerspective(gb, h, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-    valid = cv2.warpPerspective(
-        np.ones_like(gb, dtype=np.uint8),
-        h,
-        (cols, rows),
-        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-    )
+    warped, valid = _onto(gray(b), h, ga.shape)
     half = patch // 2
     centres = [
         (x, y)
@@ -293,15 +297,8 @@ def local_misalignment(
 def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
     """Direct refinement of ``pair`` by masked ECC; kept only where it lowers the error."""
     ga, gb = gray(a).astype(np.float32), gray(b).astype(np.float32)
-    rows, cols = ga.shape
     h = pair.homography
-    warped = cv2.warpPerspective(gb, h, (cols, rows), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-    valid = (
-        cv2.warpPerspective(
-            np.ones_like(gb), h, (cols, rows), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
-        )
-        > 0
-    )
+    warped, valid = _onto(gb, h, ga.shape)
     diff = np.abs(ga - warped)
     if valid.sum() < 100:
         return pair
