@@ -547,6 +547,57 @@ def test_cli_mosaic_bad_frames_json(cli, tmp_path: Path, text: str, message: str
     assert message in result.err
 
 
+def test_any_frames_json_is_read_or_refused_clearly(tmp_path: Path) -> None:
+    """Whatever JSON a frames.json holds, reading the folder gives frames or an InputError
+    naming frames.json — never another exception."""
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    from facadebot.cli.mosaic_cmd import read_frames
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for name in ("a.png", "b.png", "c.png"):
+        cv2.imwrite(str(frames / name), np.zeros((20, 30, 3), np.uint8))
+    scalars = st.none() | st.booleans() | st.integers(-3, 5) | st.floats(allow_nan=True)
+    names = st.sampled_from(["a.png", "b.png", "c.png", "", "x.png", "../a.png", "a"])
+    json_values = st.recursive(
+        scalars | names,
+        lambda inner: (
+            st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=3), inner, max_size=3)
+        ),
+        max_leaves=12,
+    )
+    entry = st.fixed_dictionaries(
+        {"file": names | json_values},
+        optional={"to_reference": json_values, "pose": json_values},
+    )
+    doc = (
+        st.fixed_dictionaries(
+            {"frames": st.lists(entry, max_size=4) | json_values},
+            optional={"reference": json_values},
+        )
+        | json_values
+    )
+
+    @given(doc)
+    def check(value: object) -> None:
+        (frames / "frames.json").write_text(json.dumps(value))
+        try:
+            got = read_frames(frames)
+        except InputError as err:
+            message = str(err)
+        else:
+            assert 2 <= len(got.frames) == len(got.names) == len(got.meta)
+            return
+        assert "frames" in message
+
+    check()
+    (frames / "frames.json").write_bytes(b"\xff\xfe not text")
+    with pytest.raises(InputError, match=r"frames\.json: unreadable"):
+        read_frames(frames)
+
+
 def test_cli_mosaic_bad_input(cli, tmp_path: Path) -> None:
     frames = tmp_path / "frames"
     frames.mkdir()
