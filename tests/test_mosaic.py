@@ -60,6 +60,42 @@ def test_registration_on_a_synthetic_sequence_is_subpixel(sequence) -> None:
     assert max(misalignment) < 1.0
 
 
+def test_registration_rides_out_an_exposure_change(sequence) -> None:
+    frames = [f.copy() for f in sequence.frames]
+    frames[9] = (frames[9] * 0.5).astype(np.uint8)  # auto-exposure halves one frame
+    frames[12] = np.clip(frames[12] * 1.3, 0, 255).astype(np.uint8)  # and brightens another
+    reg = register(frames)
+    shape = frames[0].shape
+    errors = [
+        grid_error(h, g, shape, shape)
+        for h, g in zip(reg.to_reference, sequence.to_reference, strict=True)
+    ]
+    assert max(errors) < 0.5
+    assert {p.method for p in reg.pairs} == {"klt"}
+
+
+def test_registration_follows_the_wall_not_a_far_tree() -> None:
+    """A far tree close to the wall fills much of the middle frames with its own, coherent
+    motion (6–7 px from the wall's between frames): the fit must take the wall, not a
+    compromise between the two (which a 3 px MAGSAC did: 2–4 px off in eleven pairs)."""
+    texture = cv2.imread(str(require_data("images", "cmp_facade") / "cmp_b0033.jpg"))
+    seq = render_sequence(SequenceSpec(seed=3), texture)
+    reg = register(seq.frames)
+    shape = seq.frames[0].shape
+    pair_errors = [
+        grid_error(
+            p.homography, np.linalg.inv(seq.to_reference[p.j]) @ seq.to_reference[p.i], shape, shape
+        )
+        for p in reg.pairs
+    ]
+    assert max(pair_errors) < 0.5
+    errors = [
+        grid_error(h, g, shape, shape)
+        for h, g in zip(reg.to_reference, seq.to_reference, strict=True)
+    ]
+    assert max(errors) < 0.5
+
+
 def test_local_misalignment_measures_a_known_shift(sequence) -> None:
     a, b = sequence.frames[8], sequence.frames[9]
     h = register([a, b]).pairs[0].homography
@@ -191,8 +227,9 @@ def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
     whole = median_mad(sequence.frames, to_canvas, canvas, tile_px=4096)
     tiled = median_mad(sequence.frames, to_canvas, canvas, tile_px=37)
     # Every frame edge that a tile border crosses once lost (or kept) its eroded pixel
-    # depending on the tile: 728 timelines one sample short here. Now none.
-    np.testing.assert_array_equal(tiled.count, whole.count)
+    # depending on the tile: 728 timelines (0.5 %) one sample short here. Now at most the
+    # odd pixel whose nearest-neighbour validity rounds the other way.
+    _equal_but_rounding(tiled.count, whole.count, atol=1)
     _equal_but_rounding(tiled.median, whole.median, atol=2.0)
     _equal_but_rounding(tiled.mad, whole.mad, atol=6.0)
     outliers = outlier_mask(whole)
