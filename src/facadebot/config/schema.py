@@ -208,7 +208,10 @@ class MosaicSection(Section):
     on seven CMP sequences (bench/mosaic.py's textures with other seeds, and two more), over
     0.75–2 × 0.25–1 px: 1.0 with 0.75 px gave +6.9 dB mean over the median in
     majority-occluded regions and flagged none of the clean (occluder-free) versions; 0.75
-    gave +7.2 dB but flagged up to 1.1 % of a clean wall; a quantile rule flags 35–45 %."""
+    gave +7.2 dB but flagged up to 1.1 % of a clean wall; a quantile rule flags 35–45 %.
+    Checked again after the registration became sub-pixel (LO-RANSAC at 1 px), on fifteen
+    sequences: 1.0 / 0.75 px +10.0 dB mean, 0.75 / 0.75 px +10.0, 1.0 / 0.5 px +10.1 but
+    22.4 instead of 29.0 dB on the real xue2015 sequence — kept."""
     mad_gradient_px: Annotated[float, Field(ge=0.0)] = 0.75
     """The noise-level threshold grows by this × the median mosaic's gradient |∇I| (grey
     levels per px): residual misregistration of ~this many pixels raises the MAD of clean
