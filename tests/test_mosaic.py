@@ -50,9 +50,9 @@ def test_registration_on_a_synthetic_sequence_is_subpixel(sequence) -> None:
     ]
     assert max(errors) < 0.5
     assert {p.method for p in reg.pairs} == {"klt"}
-    assert all(
-        reg.direct[t] for t in (0, 1, 15, 16)
-    )  # the far frames were re-fitted to the reference
+    # The farthest frames, where chaining accumulates most, were re-fitted to the reference.
+    assert reg.direct[0]
+    assert reg.direct[16]
     # Every pair's H checked on the images themselves (windows on occluders included).
     misalignment = [p.misalignment_px for p in reg.pairs]
     assert all(p.misalignment_patches >= 10 for p in reg.pairs)

@@ -29,8 +29,10 @@ through the inverses.
    pair's error (a few pixels after eight pairs). With the chained H as the initial guess,
    the reference's corners are tracked straight into frame t (Lucas–Kanade from the predicted
    positions, forward–backward checked) and H_{t→ref} is fitted again. The direct estimate
-   replaces the chained one when it has enough inliers and its reprojection residual is not
-   worse; the result records which was kept (``direct``).
+   replaces the chained one when it has enough inliers, its reprojection residual is not
+   worse, and it leaves the two images no more misaligned (:func:`local_misalignment`: a
+   grid of windows weighs the wall by area, where a fit can be swayed by a far tree's many
+   features); the result records which was kept (``direct``).
 6. **Checked on the images**: every pair's final H is measured by :func:`local_misalignment`,
    the shift still left between the two images in a grid of small windows after warping —
    independent of the features that fitted it (on the Oxford wall it tells our H, 0.25–0.46
@@ -459,8 +461,20 @@ def register(
             frame = brightness_matched(subset[t], subset[ref])
             better = _direct_to_reference(subset[ref], frame, to_ref[t])
             if better is not None:
+                # Chain and direct fit can each lock onto a far tree where its features
+                # outnumber the wall's; the images decide: the one that leaves less shift in a
+                # grid of windows — area, not feature count — is the wall (NaN: keep the chain).
+                left_chain = local_misalignment(subset[ref], frame, _inv(to_ref[t]))[0]
+                left_direct = local_misalignment(subset[ref], frame, _inv(better))[0]
+                if not left_direct <= left_chain:
+                    better = None
+            if better is not None:
                 to_ref[t], direct[t] = better, True
     return Registration(ref, to_ref, pairs, direct, used, dropped)
+
+
+def _inv(h: FloatArray) -> FloatArray:
+    return np.asarray(np.linalg.inv(h), dtype=np.float64)
 
 
 def _direct_to_reference(ref_img: Image, frame: Image, chained: FloatArray) -> FloatArray | None:
