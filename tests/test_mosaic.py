@@ -78,10 +78,17 @@ def test_registration_follows_the_wall_not_a_far_tree() -> None:
     """A far tree close to the wall fills much of the middle frames with its own, coherent
     motion (6–7 px from the wall's between frames): the fit must take the wall, not a
     compromise between the two (which a 3 px MAGSAC did: 2–4 px off in eleven pairs)."""
-    texture = cv2.imread(str(require_data("images", "cmp_facade") / "cmp_b0033.jpg"))
+    folder = require_data("images", "cmp_facade")
+    # b0006, seed 28: in one pair the tree's features outnumber the wall's (its plane fits
+    # most of them); the second plane, fitted to the rest, leaves the images better aligned.
+    seq = render_sequence(SequenceSpec(seed=28), cv2.imread(str(folder / "cmp_b0006.jpg")))
+    shape = seq.frames[0].shape
+    for p in register(seq.frames).pairs:
+        truth = np.linalg.inv(seq.to_reference[p.j]) @ seq.to_reference[p.i]
+        assert grid_error(p.homography, truth, shape, shape) < 0.5
+    texture = cv2.imread(str(folder / "cmp_b0033.jpg"))
     seq = render_sequence(SequenceSpec(seed=3), texture)
     reg = register(seq.frames)
-    shape = seq.frames[0].shape
     pair_errors = [
         grid_error(
             p.homography, np.linalg.inv(seq.to_reference[p.j]) @ seq.to_reference[p.i], shape, shape

@@ -11,7 +11,9 @@ For each consecutive pair (t, t+1) we estimate H with H·x_t ≈ x_{t+1} (pixel 
    says which was used.
 3. **Robust fit**: ``cv2.findHomography`` with LO-RANSAC (USAC_DEFAULT) at
    :data:`RANSAC_PX`, on grey images brightness-matched first (:func:`brightness_matched`:
-   an exposure change breaks tracking otherwise). A fit is refused — and the next
+   an exposure change breaks tracking otherwise); where a second plane fits what the first
+   left out (a far tree's many features can outnumber the wall's), the one that leaves the
+   images less misaligned is taken. A fit is refused — and the next
    method tried, or :class:`RegistrationError` raised — with fewer than :data:`MIN_INLIERS`
    inliers, an inlier ratio below :data:`MIN_INLIER_RATIO`, or a degenerate or wildly
    scaled H (see :func:`homography_problem`).
@@ -175,23 +177,48 @@ def homography_problem(h: FloatArray, shape: tuple[int, ...]) -> str | None:
 
 
 def _fit(
-    src: FloatArray, dst: FloatArray, shape: tuple[int, ...]
+    src: FloatArray,
+    dst: FloatArray,
+    shape: tuple[int, ...],
+    images: tuple[Image, Image] | None = None,
 ) -> tuple[FloatArray, int, float] | str:
+    """The robust homography of the matches, or why there is none. With ``images`` (the two
+    frames), a second plane fitted to what the first left out — a far tree with many features
+    can outnumber the wall's — is taken instead when it has at least a quarter of the first's
+    inliers and leaves the images less misaligned (:func:`local_misalignment` weighs by area)."""
     if len(src) < MIN_INLIERS:
         return f"{len(src)} matches, fewer than {MIN_INLIERS}"
-    h, mask = cv2.findHomography(src, dst, FIT_METHOD, RANSAC_PX, maxIters=5000, confidence=0.999)
-    if h is None or mask is None:
-        return "no homography fits the matches"
-    inl = mask.ravel().astype(bool)
+    first = _plane(src, dst, shape)
+    if isinstance(first, str):
+        return first
+    h, inl = first
     n = int(inl.sum())
     if n < MIN_INLIERS or n < MIN_INLIER_RATIO * len(src):
         return f"{n} inliers of {len(src)} matches"
+    if images is not None and (~inl).sum() >= max(MIN_INLIERS, n // 4):
+        second = _plane(src[~inl], dst[~inl], shape)
+        if not isinstance(second, str) and second[1].sum() >= max(MIN_INLIERS, n // 4):
+            a, b = images
+            if local_misalignment(a, b, second[0])[0] < local_misalignment(a, b, h)[0]:
+                h, inl = second[0], np.zeros_like(inl)
+                inl[np.flatnonzero(~first[1])[second[1]]] = True
+                n = int(inl.sum())
+    proj = cv2.perspectiveTransform(src[inl].reshape(-1, 1, 2), h).reshape(-1, 2)
+    residual = float(np.median(np.hypot(*(proj - dst[inl]).T)))
+    return h, n, residual
+
+
+def _plane(
+    src: FloatArray, dst: FloatArray, shape: tuple[int, ...]
+) -> tuple[FloatArray, npt.NDArray[np.bool_]] | str:
+    """One robust homography fit and its inlier mask, or why it failed."""
+    h, mask = cv2.findHomography(src, dst, FIT_METHOD, RANSAC_PX, maxIters=5000, confidence=0.999)
+    if h is None or mask is None:
+        return "no homography fits the matches"
     problem = homography_problem(h, shape)
     if problem:
         return problem
-    proj = cv2.perspectiveTransform(src[inl].reshape(-1, 1, 2), h).reshape(-1, 2)
-    residual = float(np.median(np.hypot(*(proj - dst[inl]).T)))
-    return h / h[2, 2], n, residual
+    return h / h[2, 2], mask.ravel().astype(bool)
 
 
 def klt_matches(a: Image, b: Image) -> tuple[FloatArray, FloatArray]:
@@ -246,7 +273,7 @@ def match_pair(a: Image, b: Image, *, method: str = "auto", i: int = 0, j: int =
     reasons = []
     for name in methods:
         src, dst = klt_matches(ga, gb) if name == "klt" else sift_matches(ga, gb)
-        fit = _fit(src, dst, ga.shape)
+        fit = _fit(src, dst, ga.shape, (ga, gb))
         if isinstance(fit, str):
             reasons.append(f"{name}: {fit}")
             continue
