@@ -195,13 +195,15 @@ def _fit(
     n = int(inl.sum())
     if n < MIN_INLIERS or n < MIN_INLIER_RATIO * len(src):
         return f"{n} inliers of {len(src)} matches"
-    if images is not None and (~inl).sum() >= max(MIN_INLIERS, n // 4):
+    enough = max(MIN_INLIERS, n // 4)
+    if images is not None and (~inl).sum() >= enough:
         second = _plane(src[~inl], dst[~inl], shape)
-        if not isinstance(second, str) and second[1].sum() >= max(MIN_INLIERS, n // 4):
+        if not isinstance(second, str) and second[1].sum() >= enough:
             a, b = images
             if local_misalignment(a, b, second[0])[0] < local_misalignment(a, b, h)[0]:
+                rest = ~inl
                 h, inl = second[0], np.zeros_like(inl)
-                inl[np.flatnonzero(~first[1])[second[1]]] = True
+                inl[rest] = second[1]
                 n = int(inl.sum())
     proj = cv2.perspectiveTransform(src[inl].reshape(-1, 1, 2), h).reshape(-1, 2)
     residual = float(np.median(np.hypot(*(proj - dst[inl]).T)))
