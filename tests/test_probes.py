@@ -21,6 +21,7 @@ import pytest
 from facadebot.drivers.mock.pty_device import PtyDevice
 from facadebot.drivers.mock.visca_camera import MockViscaCamera
 
+from .host_traffic import TEST_CAN_GROUPS
 from .test_camera_driver import write_video
 
 
@@ -129,16 +130,15 @@ def test_probe_ptz_refuses_half_a_move(tmp_path: Path) -> None:
     assert "--pan-deg and --tilt-deg go together" in err
 
 
-GROUP = "239.74.163.7"
+GROUP = TEST_CAN_GROUPS[0]
 
 
 def mock_can_nodes(state: dict[str, Any]) -> Callable[[], Coroutine[Any, Any, None]]:
     async def serve() -> None:
-        import can
-
+        from facadebot.drivers.can_bus import open_can_bus
         from facadebot.drivers.mock.dronecan_nodes import MockNode, run_nodes
 
-        bus = can.Bus(interface="udp_multicast", channel=GROUP)
+        bus = open_can_bus("udp_multicast", GROUP)
         esc, servo = MockNode(bus, 20), MockNode(bus, 21)
         state.update(esc=esc, servo=servo)
         try:

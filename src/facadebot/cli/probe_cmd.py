@@ -151,6 +151,13 @@ def register(commands: Any) -> None:
         help="bus bit rate (socketcan, slcan)",
     )
     esc.add_argument(
+        "--hop-limit",
+        type=_hop_limit,
+        default=0,
+        help="udp_multicast: TTL of the frames; 0 (the default) keeps them on this host, "
+        "raise it only to reach another machine's bus on purpose",
+    )
+    esc.add_argument(
         "--node-id", type=_node_id, default=100, help="our own DroneCAN node id (1 … 127)"
     )
     esc.add_argument(
@@ -207,6 +214,13 @@ def _node_id(text: str) -> int:
     value = int(text)
     if not 1 <= value <= 127:
         raise argparse.ArgumentTypeError(f"a DroneCAN node id is 1 … 127 (got {text})")
+    return value
+
+
+def _hop_limit(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"a multicast TTL is 0 … 255 (got {text})")
     return value
 
 
@@ -518,6 +532,7 @@ def _esc(args: argparse.Namespace) -> int:
         node_id=args.node_id,
         esc_index=args.esc_index,
         servo_actuator_id=args.servo_id,
+        hop_limit=args.hop_limit,
         publish_node_status=True,
         timeout_s=args.timeout,
     )

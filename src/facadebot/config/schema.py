@@ -166,6 +166,9 @@ class ZenohSection(Section):
     listen: list[str] = Field(default_factory=list)
     key_prefix: str = "facadebot"
     """Prefix of every key expression we publish; plain chunks, no wildcards."""
+    multicast_scouting: bool = False
+    """Find peers by UDP multicast on every interface (zenoh's default). Off: the session
+    meets only the endpoints named in ``connect``/``listen``, and sends nothing else."""
 
     @model_validator(mode="after")
     def _keys(self) -> Self:
@@ -352,6 +355,9 @@ class CanBusDevice(Section):
     command_rate_hz: Annotated[float, Field(ge=10.0, le=400.0)] = 50.0
     node_timeout_s: PositiveFloat = 3.0
     """A node whose NodeStatus is older than this is lost."""
+    hop_limit: Annotated[int, Field(ge=0, le=255)] = 0
+    """``udp_multicast`` only: the frames' IPv4 TTL / IPv6 hop limit. 0 keeps them on this
+    host; raise it only to bridge CAN between machines on a LAN on purpose."""
 
 
 class MavlinkDevice(Section):

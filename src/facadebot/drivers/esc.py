@@ -24,6 +24,7 @@ from facadebot.messages import EscStatus, NodeStatus
 
 from . import dronecan_codec as codec
 from .base import Driver, Health, LinkError
+from .can_bus import DEFAULT_HOP_LIMIT, open_can_bus
 
 MAX_SEND_FAILURES = 25
 _SEND_FAILING: Any = object()
@@ -46,6 +47,7 @@ class EscDriver(Driver):
         node_timeout_s: float = 3.0,
         publish_node_status: bool = False,
         slcan_open_delay_s: float = 2.0,
+        hop_limit: int = DEFAULT_HOP_LIMIT,
         **kw: Any,
     ) -> None:
         super().__init__(**kw)
@@ -57,6 +59,8 @@ class EscDriver(Driver):
         """Also put every node's NodeStatus on the queue (``probe esc``), not only esc.Status."""
         self.slcan_open_delay_s = slcan_open_delay_s
         """slcan: wait after opening the serial port (USB adapters that reset on open)."""
+        self.hop_limit = hop_limit
+        """udp_multicast: 0 keeps the frames on this host (see :mod:`.can_bus`)."""
         self.throttle = 0.0
         self.steering = 0.0
         self.nodes: dict[int, tuple[int, NodeStatus]] = {}
@@ -93,13 +97,15 @@ class EscDriver(Driver):
         import can
 
         try:
-            kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
-            if self.interface in ("socketcan", "slcan"):
-                kwargs["bitrate"] = self.bitrate
-            if self.interface == "slcan":
-                kwargs["sleep_after_open"] = self.slcan_open_delay_s
             # In a thread: opening can block (slcan waits for an adapter that resets on open).
-            self._bus = await asyncio.to_thread(can.Bus, **kwargs)
+            self._bus = await asyncio.to_thread(
+                open_can_bus,
+                self.interface,
+                self.channel,
+                bitrate=self.bitrate,
+                hop_limit=self.hop_limit,
+                slcan_open_delay_s=self.slcan_open_delay_s,
+            )
         except (can.CanError, OSError, ValueError, ImportError) as err:
             raise LinkError(f"{self.interface}:{self.channel}: {err}") from err
         import dronecan  # noqa: F401 - load the DSDL now, not inside the first 20 ms period

@@ -48,6 +48,7 @@ def drivers_from_config(devices: DevicesSection) -> RobotDrivers:
             servo_actuator_id=can.servo_actuator_id,
             command_rate_hz=can.command_rate_hz,
             node_timeout_s=can.node_timeout_s,
+            hop_limit=can.hop_limit,
         ),
         imu=ImuDriver(imu.url, timeout_s=imu.timeout_s),
         camera=CameraDriver(video.source),

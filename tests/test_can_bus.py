@@ -1,0 +1,92 @@
+"""The CAN buses facadebot opens keep their frames on this host unless told otherwise."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from facadebot.config.schema import DevicesSection
+from facadebot.drivers.can_bus import can_bus_kwargs, open_can_bus
+from facadebot.drivers.setup import drivers_from_config
+
+from .host_traffic import TEST_CAN_GROUPS
+
+GROUP = TEST_CAN_GROUPS[2]
+
+
+def multicast_ttl(bus: Any) -> int:
+    """The IPv4 multicast TTL the bus's socket sends with, read back from the kernel."""
+    sock: socket.socket = bus._multicast._socket  # python-can 4.x: GeneralPurposeUdpMulticastBus
+    return sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL)
+
+
+def test_udp_multicast_defaults_to_ttl_zero_and_still_delivers_on_this_host() -> None:
+    sender, receiver = open_can_bus("udp_multicast", GROUP), open_can_bus("udp_multicast", GROUP)
+    try:
+        assert multicast_ttl(sender) == 0
+        frame = can.Message(arbitration_id=0x1E04060A, data=b"\x00\x01\x02", is_extended_id=True)
+        sender.send(frame)
+        got = receiver.recv(timeout=2.0)
+        assert got is not None
+        assert (got.arbitration_id, bytes(got.data)) == (0x1E04060A, b"\x00\x01\x02")
+    finally:
+        sender.shutdown()
+        receiver.shutdown()
+
+
+def test_hop_limit_is_passed_only_to_udp_multicast() -> None:
+    assert can_bus_kwargs("udp_multicast", GROUP, hop_limit=3)["hop_limit"] == 3
+    assert "hop_limit" not in can_bus_kwargs("socketcan", "can0", hop_limit=3)
+    assert can_bus_kwargs("slcan", "/dev/ttyACM0", bitrate=500_000)["bitrate"] == 500_000
+    with pytest.raises(ValueError, match="unknown CAN interface 'pcan'"):
+        can_bus_kwargs("pcan", "x")
+
+
+@pytest.mark.parametrize(("configured", "expected"), [(None, 0), (2, 2)])
+def test_the_esc_driver_opens_its_bus_with_the_configured_hop_limit(
+    configured: int | None, expected: int
+) -> None:
+    can_section: dict[str, Any] = {"interface": "udp_multicast", "channel": GROUP}
+    if configured is not None:
+        can_section["hop_limit"] = configured
+    esc = drivers_from_config(DevicesSection.model_validate({"can": can_section})).esc
+
+    async def open_and_read() -> int:
+        await esc.open()
+        try:
+            return multicast_ttl(esc._bus)
+        finally:
+            esc.close()
+
+    assert asyncio.run(open_and_read()) == expected
+
+
+def test_the_host_traffic_guard_counts_every_interface_but_loopback(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from . import host_traffic
+
+    def counters(**tx: int) -> None:
+        for name, n in tx.items():
+            (tmp_path / name / "statistics").mkdir(parents=True, exist_ok=True)
+            (tmp_path / name / "statistics" / "tx_packets").write_text(f"{n}\n")
+
+    monkeypatch.setattr(host_traffic, "NET", tmp_path)
+    monkeypatch.setattr(host_traffic, "TEST_CAN_GROUPS", ())
+    counters(lo=10, eth0=100, wlan0=7)
+    guard = host_traffic.HostTrafficGuard()
+    guard.begin()
+    counters(lo=90_000, eth0=100 + host_traffic.SLACK_PACKETS, wlan0=7)
+    assert guard.grown() == {"eth0": host_traffic.SLACK_PACKETS}
+    assert guard.end() is None  # loopback traffic and the IGMP slack are fine
+    guard.begin()
+    counters(eth0=100 + 2 * host_traffic.SLACK_PACKETS, wlan0=8)
+    problem = guard.end()
+    assert problem is not None
+    assert f"sent {host_traffic.SLACK_PACKETS + 1} packets off this machine" in problem
+    assert "eth0 +6, wlan0 +1" in problem
