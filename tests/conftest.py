@@ -3,6 +3,10 @@
 Real recorded data lives outside the repository and is found through ``FACADEBOT_DATA``.
 Tests that need it skip, saying why, where it is absent; under CI (``CI`` set) a missing
 folder is a failure instead, so CI can never pass by skipping the real-data tests.
+
+The whole run must send nothing off this machine: :mod:`tests.host_traffic` reads the
+interfaces' transmit counters when the session starts and ends, and fails the run when they
+grew (beyond the kernel's IGMP reports for the test multicast groups).
 """
 
 from __future__ import annotations
@@ -17,10 +21,28 @@ from hypothesis import settings
 
 from facadebot.cli import main
 
+from .host_traffic import HostTrafficGuard
+
 # Deterministic property tests: the same examples on every run and machine (no example
 # database carried between runs), so CI cannot fail on an example a developer never saw.
 settings.register_profile("facadebot", derandomize=True, database=None)
 settings.load_profile("facadebot")
+
+
+_traffic = HostTrafficGuard()
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    _traffic.begin()
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    problem = _traffic.end()
+    if problem is not None:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.write_line(f"FAILED host traffic guard: {problem}", red=True, bold=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 def _data_root() -> Path | None:
