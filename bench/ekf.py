@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from facadebot.config import EkfSection, load_config
+from facadebot.estimation.ekf import PoseEkf
+from facadebot.estimation.log_readers import read_log
+from facadebot.estimation.replay import compare_to_reference, heading_offset_deg, replay
 from facadebot.messages import Attitude, FixQuality, GpsFix, WheelSpeed, YawRate
-from facadebot.planning.projection import LocalFrame
-from facadebot.runtime.ekf import PoseEkf
-from facadebot.runtime.logs import read_log
-from facadebot.runtime.replay import compare_to_reference, heading_offset_deg, replay
+from facadebot.world.local_frame import LocalFrame
 
 REPO = Path(__file__).resolve().parents[1]
 S = 1_000_000_000

@@ -1,6 +1,6 @@
 """Benchmark: mosaicing and occlusion removal against ground truth, and on real sequences.
 
-- CMP facade photos rendered into 17-frame 360×240 sequences (facadebot.sim.camera: a near
+- CMP facade photos rendered into 17-frame 360×240 sequences (facadebot.sim.sequence: a near
   tree, a far tree covering the same wall in most frames, a sign): PSNR and SSIM against the
   clean reference view, over the wall and inside the majority-occluded region, for the median
   mosaic, cv2.inpaint (Telea) on the outlier mask, plain CPT on it, and timeline inpainting;
@@ -43,7 +43,7 @@ from facadebot.mosaic.registration import (
     match_pair,
     sift_matches,
 )
-from facadebot.sim.camera import SequenceSpec, render_sequence
+from facadebot.sim.sequence import SequenceSpec, render_sequence
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "mosaic"
 
@@ -358,7 +358,7 @@ def _memory_case() -> None:
 
     from facadebot.mosaic.background import BackgroundModel
     from facadebot.mosaic.canvas import Canvas, outlier_mask
-    from facadebot.sim.camera import procedural_facade
+    from facadebot.sim.sequence import procedural_facade
 
     rng = np.random.default_rng(7)
     wall = procedural_facade(6000, 800, rng)

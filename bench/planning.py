@@ -32,13 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.refere
 from tests.reference import bruteforce_cast, reference_cast
 
 from facadebot.config import CameraSection, PlanningSection
-from facadebot.planning.footprints import geojson_footprints
 from facadebot.planning.greedy import stratified_samples
 from facadebot.planning.plan import plan_scan
 from facadebot.planning.raycast import cast_rays
-from facadebot.planning.sample_world import sample_world
 from facadebot.planning.scene import build_scene
-from facadebot.planning.world import World, build_world, load_world
+from facadebot.world.buildings import World, build_world, load_world
+from facadebot.world.footprints import geojson_footprints
+from facadebot.world.sample import sample_world
 
 N_RAYS = 360
 D_MAX = 50.0

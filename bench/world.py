@@ -28,10 +28,10 @@ import shapely
 from pyproj import Transformer
 from shapely.geometry import Polygon
 
-from facadebot.planning.footprints import geojson_footprints
-from facadebot.planning.projection import LocalFrame
-from facadebot.planning.sample_world import sample_world
-from facadebot.planning.world import build_world, load_world
+from facadebot.world.buildings import build_world, load_world
+from facadebot.world.footprints import geojson_footprints
+from facadebot.world.local_frame import LocalFrame
+from facadebot.world.sample import sample_world
 
 
 def timed(fn: Callable[[], Any], repeat: int = 5) -> tuple[float, float, Any]:

@@ -12,7 +12,7 @@ import pytest
 
 from facadebot.config.schema import DevicesSection
 from facadebot.drivers.can_bus import can_bus_kwargs, open_can_bus
-from facadebot.drivers.setup import drivers_from_config
+from facadebot.drivers.factory import drivers_from_config
 
 from .host_traffic import TEST_CAN_GROUPS
 

@@ -9,9 +9,22 @@ import numpy as np
 import pytest
 
 from facadebot.config import EkfSection
+from facadebot.estimation.ekf import (
+    BG,
+    BH,
+    N_STATE,
+    PX,
+    PY,
+    VX,
+    VY,
+    YAW,
+    PoseEkf,
+    W,
+    _Ekf,
+    wrap_angle,
+)
 from facadebot.messages import Attitude, FixQuality, GpsFix, WheelSpeed, YawRate
-from facadebot.planning.projection import LocalFrame
-from facadebot.runtime.ekf import BG, BH, N_STATE, PX, PY, VX, VY, YAW, PoseEkf, W, _Ekf, wrap_angle
+from facadebot.world.local_frame import LocalFrame
 
 FRAME = LocalFrame(47.0, 8.0)
 S = 1_000_000_000

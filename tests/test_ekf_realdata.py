@@ -11,9 +11,14 @@ import numpy as np
 import pytest
 
 from facadebot.config import EkfSection, load_config
+from facadebot.estimation.log_readers import LogData, read_log
+from facadebot.estimation.replay import (
+    ReplayResult,
+    compare_to_reference,
+    heading_offset_deg,
+    replay,
+)
 from facadebot.messages import Attitude, FixQuality, GpsFix, YawRate
-from facadebot.runtime.logs import LogData, read_log
-from facadebot.runtime.replay import ReplayResult, compare_to_reference, heading_offset_deg, replay
 
 from .conftest import require_data
 

@@ -312,7 +312,7 @@ def test_probe_gps_fails_when_the_device_never_answers(tmp_path: Path) -> None:
 def test_drivers_are_built_from_the_robot_config(tmp_path: Path) -> None:
     """config/robot.toml's [devices] sections reach the drivers' settings."""
     from facadebot.config import RobotConfig, load_config
-    from facadebot.drivers.setup import drivers_from_config
+    from facadebot.drivers.factory import drivers_from_config
 
     root = Path(__file__).resolve().parents[1]
     cfg = load_config(root / "config" / "robot.toml")

@@ -21,7 +21,7 @@ from facadebot.mosaic.registration import (
     reference_index,
     register,
 )
-from facadebot.sim.camera import SequenceSpec, render_sequence
+from facadebot.sim.sequence import SequenceSpec, render_sequence
 from tests.conftest import require_data
 
 

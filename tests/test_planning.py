@@ -16,17 +16,17 @@ from shapely.geometry import box
 from facadebot.config import CameraSection, PlanningSection
 from facadebot.errors import InputError
 from facadebot.planning.coverage import Coverage
-from facadebot.planning.footprints import geojson_footprints
 from facadebot.planning.goodness import GoodnessParams, bucket_contributions, evaluate_rays
 from facadebot.planning.greedy import goodness_greedy, stratified_samples
 from facadebot.planning.particle import ParticleParams, ParticlePlanner
 from facadebot.planning.plan import plan_scan
-from facadebot.planning.projection import LocalFrame
 from facadebot.planning.raycast import cast_rays
-from facadebot.planning.sample_world import sample_world
 from facadebot.planning.scene import Scene, build_scene
 from facadebot.planning.tour import catmull_rom_piece, mst_order, smooth_path, two_opt
-from facadebot.planning.world import World, build_world
+from facadebot.world.buildings import World, build_world
+from facadebot.world.footprints import geojson_footprints
+from facadebot.world.local_frame import LocalFrame
+from facadebot.world.sample import sample_world
 
 from .reference import reference_cast
 

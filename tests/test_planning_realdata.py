@@ -8,7 +8,7 @@ import pytest
 
 from facadebot.config import CameraSection, PlanningSection
 from facadebot.planning.plan import plan_scan
-from facadebot.planning.world import load_world
+from facadebot.world.buildings import load_world
 
 from .test_planning import assert_path_is_free
 

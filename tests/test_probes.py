@@ -22,7 +22,7 @@ from facadebot.drivers.mock.pty_device import PtyDevice
 from facadebot.drivers.mock.visca_camera import MockViscaCamera
 
 from .host_traffic import TEST_CAN_GROUPS
-from .test_camera_driver import write_video
+from .test_video_driver import write_video
 
 
 @contextmanager

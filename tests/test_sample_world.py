@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from facadebot.planning.footprints import geojson_footprints
-from facadebot.planning.sample_world import SAMPLE_ORIGIN, sample_world
-from facadebot.planning.world import World, build_world, load_world
+from facadebot.world.buildings import World, build_world, load_world
+from facadebot.world.footprints import geojson_footprints
+from facadebot.world.sample import SAMPLE_ORIGIN, sample_world
 
 
 def campus(seed: int = 0) -> World:

@@ -16,9 +16,7 @@ from pyproj import Geod
 from shapely.geometry import Point, Polygon
 
 from facadebot.errors import InputError, TargetSelectionError, WorldError
-from facadebot.planning.footprints import Issue, RawFootprint, RawPolygon, read_footprints
-from facadebot.planning.projection import LocalFrame
-from facadebot.planning.world import (
+from facadebot.world.buildings import (
     building_height,
     load_world,
     merge_blocks,
@@ -27,6 +25,8 @@ from facadebot.planning.world import (
     repair_footprint,
     select_target,
 )
+from facadebot.world.footprints import Issue, RawFootprint, RawPolygon, read_footprints
+from facadebot.world.local_frame import LocalFrame
 
 FRAME = LocalFrame(47.0, 8.0)
 IDENTITY = FRAME.transformer_from(FRAME.crs)

@@ -13,8 +13,8 @@ import shapely
 from pyproj import Transformer
 from shapely.geometry import Polygon
 
-from facadebot.planning.footprints import read_footprints
-from facadebot.planning.world import load_world
+from facadebot.world.buildings import load_world
+from facadebot.world.footprints import read_footprints
 
 DRAPER = "way/29716669"
 FOOTPRINT_FILES = [

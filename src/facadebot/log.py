@@ -1,6 +1,6 @@
 """One logging format for every facadebot process.
 
-Text lines for people (``2026-12-13T09:50:43.123Z INFO facadebot.planning.world: message``)
+Text lines for people (``2026-12-13T09:50:43.123Z INFO facadebot.world.buildings: message``)
 or JSON lines for machines (``--log-json``): one object per line with ``ts`` (UTC, ISO 8601),
 ``level``, ``logger``, ``msg`` and any ``extra`` fields the call passed.
 """

@@ -85,8 +85,8 @@ def _ekf_config(args: argparse.Namespace) -> EkfSection:
 def _replay(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from facadebot.runtime.logs import read_log
-    from facadebot.runtime.replay import compare_to_reference, heading_offset_deg, replay
+    from facadebot.estimation.log_readers import read_log
+    from facadebot.estimation.replay import compare_to_reference, heading_offset_deg, replay
 
     config = _ekf_config(args)
     sensors = (

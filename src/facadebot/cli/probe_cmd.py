@@ -589,7 +589,7 @@ def _imu(args: argparse.Namespace) -> int:
 
 
 def _camera(args: argparse.Namespace) -> int:
-    from facadebot.drivers.camera import CameraDriver
+    from facadebot.drivers.video import CameraDriver
 
     if args.save is not None and args.save.suffix.lower() not in (".png", ".jpg", ".jpeg"):
         raise InputError(f"--save {args.save}: give a .png or .jpg file name")

@@ -16,8 +16,8 @@ from facadebot.config import (
     validate_config,
 )
 from facadebot.errors import InputError
-from facadebot.planning.footprints import read_footprints
-from facadebot.planning.world import World, build_world
+from facadebot.world.buildings import World, build_world
+from facadebot.world.footprints import read_footprints
 
 from .common import EXIT_OK, HelpFormatter, print_json, table
 
@@ -176,8 +176,8 @@ def open_world(args: argparse.Namespace) -> tuple[World, ToolsConfig]:
         else (world_cfg.origin_lat_deg, world_cfg.origin_lon_deg)
     )
     if path is None:  # no file anywhere: the generated sample campus, as the schema documents
-        from facadebot.planning.footprints import geojson_footprints
-        from facadebot.planning.sample_world import sample_world
+        from facadebot.world.footprints import geojson_footprints
+        from facadebot.world.sample import sample_world
 
         footprints = geojson_footprints(sample_world(), "sample campus (seed 0)")
     else:
@@ -302,7 +302,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _sample(args: argparse.Namespace) -> int:
-    from facadebot.planning.sample_world import sample_world
+    from facadebot.world.sample import sample_world
 
     write_json(args.output, sample_world(args.seed))
     print(f"wrote {args.output}")

@@ -191,8 +191,8 @@ DRIVERS: dict[str, tuple[str, str]] = {
     "visca_ptz": ("facadebot.drivers.ptz", "PtzDriver"),
     "dronecan_esc": ("facadebot.drivers.esc", "EscDriver"),
     "mavlink_imu": ("facadebot.drivers.imu", "ImuDriver"),
-    "video": ("facadebot.drivers.camera", "CameraDriver"),
-    "sim_video": ("facadebot.drivers.camera", "SimulatedCamera"),
+    "video": ("facadebot.drivers.video", "CameraDriver"),
+    "sim_video": ("facadebot.drivers.video", "SimulatedCamera"),
 }
 """Config names → (module, class), imported only when used."""
 

@@ -64,7 +64,8 @@ def plan_to_json(plan: Plan) -> dict[str, Any]:
             "normal": np.round(w.normal, 6).tolist(),
             "length_m": round(w.length_m, 3),
             "lonlat": _lonlat(plan, np.array([w.start, w.end])),
-            "buckets": w.n_buckets,
+            "height_m": round(w.height_m, 3),
+            "buckets": scene.wall_buckets[w.id].count,
         }
         for w in scene.walls
     ]
@@ -136,7 +137,7 @@ def _fill_color(fraction: float) -> str:
 
 
 def plan_to_geojson(plan: Plan) -> dict[str, Any]:
-    from .world import feature_to_geojson
+    from facadebot.world.buildings import feature_to_geojson
 
     frame = plan.world.frame
     target = plan.world.target

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .world import Building, World, polygon_walls
+from facadebot.world.buildings import Building, World, polygon_walls
 
 
 def draw_world(

@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from facadebot.config import CameraSection, PlanningSection
 from facadebot.errors import InputError
+from facadebot.world.buildings import World
 
 from .coverage import Coverage
 from .goodness import GoodnessParams, bucket_contributions, evaluate_rays
@@ -34,7 +35,6 @@ from .tour import (
     tour_polyline,
     two_opt,
 )
-from .world import World
 
 FloatArray = npt.NDArray[np.float64]
 Progress = Callable[[str, int, int], None]

@@ -5,10 +5,9 @@ and the free space the robot may stand in.
   within 2·d_max of the target: a sight line from a position within d_max of the target that
   reaches a target wall within d_max never leaves that disc. Walls shared inside a block are
   left out; no ray from free space can reach them.
-- **Facade walls** are the target's exposed walls with consecutive collinear pieces joined
-  (OSM ways often put extra nodes on a straight wall): one planar facade section each, and
-  one mosaic each later on. Walls keep the footprint's direction, so the building is on
-  their left and ``normal`` points out.
+- **Facade walls** are the world's (:func:`facadebot.world.facade_walls`): the target's
+  exposed walls with consecutive collinear pieces joined, one planar section and one mosaic
+  each.
 - **Buckets**: each facade wall of length L is cut into ⌈L / b⌉ equal buckets (b the bucket
   width), so a bucket never spans a corner and is at most b long.
 - **Free space**: the disc of radius d_max around the target, minus every block grown by the
@@ -28,36 +27,20 @@ import shapely
 from shapely.geometry import Polygon
 
 from facadebot.errors import InputError
-
-from .world import World
+from facadebot.world import FacadeWall, World, facade_walls
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-COLLINEAR_COS = math.cos(math.radians(1.0))
-"""Consecutive facade pieces whose normals differ by less than 1° form one wall."""
-JOIN_TOL_M = 0.02
-
 
 @dataclass(frozen=True)
-class FacadeWall:
-    """One planar section of the target's facade."""
+class WallBuckets:
+    """Where one facade wall's buckets are in :class:`Buckets`: ``count`` equal buckets from
+    index ``first``."""
 
-    id: int
-    start: FloatArray
-    end: FloatArray
-    normal: FloatArray
-    """Outward unit normal (into free space)."""
-    first_bucket: int
-    n_buckets: int
-
-    @property
-    def length_m(self) -> float:
-        return float(np.hypot(*(self.end - self.start)))
-
-    @property
-    def bucket_width_m(self) -> float:
-        return self.length_m / self.n_buckets
+    first: int
+    count: int
+    width_m: float
 
 
 @dataclass(frozen=True)
@@ -97,6 +80,8 @@ class Scene:
     edge_offset_m: FloatArray
     """Distance along its facade wall from the wall's start to the edge's start."""
     walls: tuple[FacadeWall, ...]
+    wall_buckets: tuple[WallBuckets, ...]
+    """Per wall (by id): its buckets."""
     buckets: Buckets
     free: Any
     """Shapely (Multi)Polygon: where the robot's centre may be."""
@@ -113,9 +98,9 @@ class Scene:
     def bucket_of(self, edge: npt.NDArray[np.int64], u: FloatArray) -> IntArray:
         """Bucket index hit at parameter ``u`` along occluding ``edge`` (which must be a target edge)."""
         wall_ids = self.edge_wall[edge]
-        first = np.array([w.first_bucket for w in self.walls], dtype=np.int64)
-        count = np.array([w.n_buckets for w in self.walls], dtype=np.int64)
-        width = np.array([w.bucket_width_m for w in self.walls])
+        first = np.array([w.first for w in self.wall_buckets], dtype=np.int64)
+        count = np.array([w.count for w in self.wall_buckets], dtype=np.int64)
+        width = np.array([w.width_m for w in self.wall_buckets])
         length = np.hypot(*(self.edge_end[edge] - self.edge_start[edge]).T)
         s = self.edge_offset_m[edge] + u * length
         local = np.clip(np.floor(s / width[wall_ids]).astype(np.int64), 0, count[wall_ids] - 1)
@@ -132,14 +117,10 @@ def build_scene(
     """The planner's view of ``world``'s target (see the module docstring)."""
     target = world.target
     facade = world.target_facade()
-    if len(facade) == 0:
-        raise InputError(
-            f"{target.label}: has no wall facing free space (it is enclosed by its block)"
-        )
-    walls, piece_wall, piece_offset = _join_walls(
-        facade.start, facade.end, facade.normal, bucket_width_m
-    )
-    buckets = _buckets(walls)
+    joined = facade_walls(world)
+    walls, piece_wall, piece_offset = joined.walls, joined.piece_wall, joined.piece_offset_m
+    wall_buckets = _wall_buckets(walls, bucket_width_m)
+    buckets = _buckets(walls, wall_buckets)
 
     reach = target.footprint.buffer(2.0 * d_max_m)
     starts, ends, normals, wall_ids, offsets = (
@@ -178,6 +159,7 @@ def build_scene(
         edge_wall=np.concatenate(wall_ids).astype(np.int32),
         edge_offset_m=np.concatenate(offsets),
         walls=walls,
+        wall_buckets=wall_buckets,
         buckets=buckets,
         free=free,
         keep_out=keep_out,
@@ -187,67 +169,23 @@ def build_scene(
     )
 
 
-def _join_walls(
-    start: FloatArray, end: FloatArray, normal: FloatArray, bucket_width_m: float
-) -> tuple[tuple[FacadeWall, ...], npt.NDArray[np.int32], FloatArray]:
-    """Join consecutive collinear facade pieces; return walls and each piece's wall and offset."""
-    n = len(start)
-    groups: list[list[int]] = []
-    for i in range(n):
-        if groups:
-            j = groups[-1][-1]
-            if (
-                np.hypot(*(start[i] - end[j])) < JOIN_TOL_M
-                and float(normal[i] @ normal[groups[-1][0]]) > COLLINEAR_COS
-            ):
-                groups[-1].append(i)
-                continue
-        groups.append([i])
-    # A ring's first and last pieces may be one straight wall cut at the ring's start vertex.
-    merged = True
-    while merged and len(groups) > 1:
-        merged = False
-        for gi, group in enumerate(groups):
-            last = group[-1]
-            for gj, other in enumerate(groups):
-                if gj == gi:
-                    continue
-                head = other[0]
-                if (
-                    np.hypot(*(start[head] - end[last])) < JOIN_TOL_M
-                    and float(normal[head] @ normal[group[0]]) > COLLINEAR_COS
-                ):
-                    groups[gi] = group + other
-                    del groups[gj]
-                    merged = True
-                    break
-            if merged:
-                break
-    walls = []
-    piece_wall = np.zeros(n, dtype=np.int32)
-    piece_offset = np.zeros(n)
-    first = 0
-    for wid, group in enumerate(groups):
-        a, b = start[group[0]], end[group[-1]]
-        length = float(np.hypot(*(b - a)))
-        direction = (b - a) / length if length > 0 else np.array([1.0, 0.0])
-        wall_normal = np.array([direction[1], -direction[0]])
-        for i in group:
-            piece_wall[i] = wid
-            piece_offset[i] = float((start[i] - a) @ direction)
-        count = max(1, math.ceil(length / bucket_width_m - 1e-9))
-        walls.append(FacadeWall(wid, a.copy(), b.copy(), wall_normal, first, count))
+def _wall_buckets(walls: tuple[FacadeWall, ...], bucket_width_m: float) -> tuple[WallBuckets, ...]:
+    """⌈L / b⌉ equal buckets per wall, numbered along the facade."""
+    out, first = [], 0
+    for w in walls:
+        count = max(1, math.ceil(w.length_m / bucket_width_m - 1e-9))
+        out.append(WallBuckets(first, count, w.length_m / count))
         first += count
-    return tuple(walls), piece_wall, piece_offset
+    return tuple(out)
 
 
-def _buckets(walls: tuple[FacadeWall, ...]) -> Buckets:
+def _buckets(walls: tuple[FacadeWall, ...], wall_buckets: tuple[WallBuckets, ...]) -> Buckets:
     wall, s0, s1, p0, p1, centers, normals = [], [], [], [], [], [], []
     along = 0.0
-    for w in walls:
-        width = w.bucket_width_m
-        direction = (w.end - w.start) / w.length_m
-        for k in range(w.n_buckets):
+    for w, wb in zip(walls, wall_buckets, strict=True):
+        width = wb.width_m
+        direction = w.direction
+        for k in range(wb.count):
             wall.append(w.id)
             s0.append(k * width)
             s1.append((k + 1) * width)
@@ -267,4 +205,4 @@ def _buckets(walls: tuple[FacadeWall, ...]) -> Buckets:
     )
 
 
-__all__ = ["Buckets", "FacadeWall", "Scene", "build_scene"]
+__all__ = ["Buckets", "FacadeWall", "Scene", "WallBuckets", "build_scene"]

@@ -1,2 +1,3 @@
-"""The onboard runtime: state estimation now; the supervisor, navigator, capture and GCS
-link as they land. Logic here is plain classes; processes wire them to I/O."""
+"""The onboard daemon: the supervisor and its task table, the in-process topics, and the
+tasks that wire the drivers, the pose EKF, the planner, the navigator, capture, the
+failsafes and the ground-station link to each other."""

@@ -1,1 +1,2 @@
-"""The simulated world: for now the camera renderer that makes facade sequences with ground truth."""
+"""The simulator: for now the renderer of facade sequences with ground truth
+(:mod:`.sequence`)."""

@@ -1,7 +1,7 @@
 """Running the pose EKF over a recorded log: the library behind ``facadebot ekf replay``.
 
-:func:`replay` feeds every message of a :class:`~facadebot.runtime.logs.LogData` to a
-:class:`~facadebot.runtime.ekf.PoseEkf` in time order and samples the estimate at most every
+:func:`replay` feeds every message of a :class:`~facadebot.estimation.log_readers.LogData` to a
+:class:`~facadebot.estimation.ekf.PoseEkf` in time order and samples the estimate at most every
 ``sample_dt_s``, recording health changes on the way. Nothing here reads a clock: the log's
 timestamps are the time.
 """
@@ -19,10 +19,10 @@ import numpy.typing as npt
 from facadebot.config import EkfSection
 from facadebot.errors import InputError
 from facadebot.messages import Attitude, GpsFix, ReferencePose, WheelSpeed, YawRate
-from facadebot.planning.projection import LocalFrame
+from facadebot.world.local_frame import LocalFrame
 
 from .ekf import PoseEkf
-from .logs import LogData
+from .log_readers import LogData
 
 FloatArray = npt.NDArray[np.float64]
 SENSOR_TYPES: dict[str, type] = {

@@ -37,7 +37,7 @@ from pyproj.exceptions import CRSError
 
 from facadebot.errors import WorldError
 
-from .projection import LocalFrame
+from .local_frame import LocalFrame
 
 FloatArray = npt.NDArray[np.float64]
 CRS84 = CRS.from_user_input("OGC:CRS84")

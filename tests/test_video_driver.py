@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 
 from facadebot.drivers.base import Health
-from facadebot.drivers.camera import CameraDriver, SimulatedCamera
+from facadebot.drivers.video import CameraDriver, SimulatedCamera
 from facadebot.messages import CameraFrame
-from facadebot.sim.camera import SequenceSpec, render_sequence
+from facadebot.sim.sequence import SequenceSpec, render_sequence
 
 
 def write_video(path: Path, n: int = 12) -> None:

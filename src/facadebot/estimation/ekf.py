@@ -3,7 +3,7 @@
 A pure class: no asyncio and no clock of its own. Every measurement carries its time and
 the filter predicts to it; replaying a log and running live are the same code.
 
-**State** (8, ENU local frame of :class:`~facadebot.planning.projection.LocalFrame`)::
+**State** (8, ENU local frame of :class:`~facadebot.world.local_frame.LocalFrame`)::
 
     x = [ px  py   vx   vy   ψ    ω      b_g    b_ψ ]
           m   m    m/s  m/s  rad  rad/s  rad/s  rad
@@ -75,7 +75,7 @@ from scipy.stats import chi2
 
 from facadebot.config import EkfSection
 from facadebot.messages import Attitude, FixQuality, GpsFix, ReferencePose, WheelSpeed, YawRate
-from facadebot.planning.projection import LocalFrame
+from facadebot.world.local_frame import LocalFrame
 
 FloatArray = npt.NDArray[np.float64]
 PX, PY, VX, VY, YAW, W, BG, BH = range(8)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from facadebot.drivers.gps import ReceiverDecoder
+from facadebot.drivers.gps_decoder import ReceiverDecoder
 from facadebot.errors import InputError
 from facadebot.messages import (
     Attitude,

@@ -6,7 +6,7 @@ giving frames for ``timeout_s``, is *lost* and reopened with backoff (a USB came
 a stream that dropped). Frames carry our monotonic time, a sequence number and the source's
 own timestamp where it has one.
 
-:class:`SimulatedCamera` serves pre-rendered frames (from :mod:`facadebot.sim.camera`) through
+:class:`SimulatedCamera` serves pre-rendered frames (from :mod:`facadebot.sim.sequence`) through
 the same driver interface, for the simulator.
 """
 

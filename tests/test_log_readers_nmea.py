@@ -11,14 +11,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from facadebot.drivers.gps import ReceiverDecoder
+from facadebot.drivers.gps_decoder import ReceiverDecoder
 from facadebot.drivers.nmea import FixAssembler, NmeaFramer, checksum, parse_sentence
 from facadebot.drivers.ubx import frame as ubx_frame
 from facadebot.drivers.ubx import nav_pvt
 from facadebot.errors import InputError
+from facadebot.estimation.log_readers import read_log
+from facadebot.estimation.replay import replay
 from facadebot.messages import Attitude, FixQuality, GpsFix, ReferencePose, YawRate
-from facadebot.runtime.logs import read_log
-from facadebot.runtime.replay import replay
 
 from .conftest import require_data
 

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 
 from facadebot.config.schema import DevicesSection
 
-from .camera import CameraDriver
 from .esc import EscDriver
 from .gps import GpsDriver
 from .imu import ImuDriver
 from .ptz import PtzDriver
+from .video import CameraDriver
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """The building world: footprints in the local metric frame, repaired, merged and oriented.
 
-:func:`load_world` turns a footprint file (see :mod:`facadebot.planning.footprints`) into a
+:func:`load_world` turns a footprint file (see :mod:`facadebot.world.footprints`) into a
 :class:`World`:
 
 1. the target is selected by OSM id, ``#index`` or name (:func:`select_target`);
@@ -9,7 +9,7 @@
 3. each footprint is repaired: open rings closed; rings with fewer than 4 coordinates or zero
    area dropped; invalid polygons repaired by ``make_valid`` (only the polygonal parts kept);
    coordinates snapped to a 1 mm grid so that shared walls union exactly. Each action is an
-   :class:`~facadebot.planning.footprints.Issue` naming the feature;
+   :class:`~facadebot.world.footprints.Issue` naming the feature;
 4. rings are oriented: exteriors counter-clockwise, holes clockwise. The building is then on
    the left of every directed edge, so each wall's outward normal (into free space) is its
    right-hand normal ``(dy, -dx) / length``;
@@ -41,7 +41,7 @@ from shapely.geometry.polygon import orient
 from facadebot.errors import TargetSelectionError, WorldError
 
 from .footprints import FootprintFile, Issue, RawFootprint, RawPolygon, read_footprints
-from .projection import WGS84, LocalFrame
+from .local_frame import WGS84, LocalFrame
 
 log = logging.getLogger(__name__)
 
