@@ -23,8 +23,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from .local_frame import LocalFrame
 from .buildings import feature_to_geojson
+from .local_frame import LocalFrame
 
 SAMPLE_ORIGIN = (47.40825, 8.50780)
 """(lat_deg, lon_deg) the sample campus is centred on."""
