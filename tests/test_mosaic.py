@@ -597,7 +597,7 @@ def test_any_frames_json_is_read_or_refused_clearly(tmp_path: Path) -> None:
     from hypothesis import given
     from hypothesis import strategies as st
 
-    from facadebot.cli.mosaic_cmd import read_frames
+    from facadebot.mosaic.frames import read_frames
 
     frames = tmp_path / "frames"
     frames.mkdir()
@@ -684,7 +684,7 @@ def test_nan_median_matches_numpy() -> None:
 def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> None:
     from types import SimpleNamespace
 
-    from facadebot.cli.mosaic_cmd import mosaic_warnings
+    from facadebot.mosaic.outputs import mosaic_warnings
 
     count = np.ones((100, 100), np.int32)
 

@@ -1,0 +1,142 @@
+"""What a mosaic leaves in its output folder: ``median.png``, ``mad.png`` (colour-mapped, scaled
+to its 99th percentile), ``outliers.png``, ``stage1.png``, ``mosaic.png`` and ``mosaic.json``
+(canvas, reference, every frame's homography, exposure gain, error against its metadata and
+metadata, dropped frames, pairs, inpainting counts, timings, warnings, the config). Used by
+``facadebot mosaic`` and the worker."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from facadebot.config import MosaicSection
+from facadebot.errors import InputError
+
+from .frames import FrameSet
+from .pipeline import MosaicResult
+from .registration import grid_error
+
+REBUILT_WARN = 0.05
+"""Warn when exemplar inpainting (stage 2) rebuilt more than this share of the canvas."""
+MISALIGNED_WARN_PX = 1.0
+"""Warn when a registered pair still disagrees by more than this on the images."""
+
+
+def mosaic_warnings(result: MosaicResult) -> list[str]:
+    """What a person should look at before trusting ``mosaic.png``."""
+    seen = int((result.robust.count > 0).sum())
+    rebuilt = result.inpaint.waiting - result.inpaint.kept if result.inpaint.steps else 0
+    out = []
+    if seen and rebuilt / seen > REBUILT_WARN:
+        out.append(
+            f"{100 * rebuilt / seen:.1f} % of the canvas was rebuilt from other parts of the "
+            "wall (stage 2: no frame saw it clearly); where the scene is not one plane this can "
+            "be parallax rather than occlusion — compare mosaic.png with median.png"
+        )
+    for pair in result.registration.pairs:
+        if pair.misalignment_px > MISALIGNED_WARN_PX:  # NaN (nothing to measure) compares False
+            out.append(
+                f"frames {pair.i} and {pair.j} still disagree by {pair.misalignment_px:.1f} px "
+                f"after registration (median over {pair.misalignment_patches} windows): the "
+                "scene is not one plane there, or the registration is off — look at mad.png"
+            )
+    return out
+
+
+def metadata_error_px(
+    to_reference: list[np.ndarray],
+    meta: list[dict[str, Any]],
+    reference: int,
+    shape: tuple[int, ...],
+) -> list[float | None]:
+    """Per frame, the median distance over a grid of the frame between our H_{t→ref} and the
+    ``to_reference`` its metadata gives (a simulator's truth, a robot's pose prediction);
+    ``None`` where there is none, or where the metadata's reference frame is not ours (its own
+    ``to_reference`` is not the identity)."""
+    given = meta[reference].get("to_reference")
+    if given is None or not np.allclose(np.asarray(given, float), np.eye(3), atol=1e-6):
+        return [None] * len(meta)
+    out: list[float | None] = []
+    for h, m in zip(to_reference, meta, strict=True):
+        truth = m.get("to_reference")
+        out.append(
+            None
+            if truth is None
+            else round(grid_error(h, np.asarray(truth, float), shape, shape), 4)
+        )
+    return out
+
+
+def write_outputs(
+    result: MosaicResult, frame_set: FrameSet, cfg: MosaicSection, out: Path
+) -> dict[str, Any]:
+    """Write the images and ``mosaic.json`` into ``out`` (which exists); return the summary."""
+    frames, names = frame_set.frames, frame_set.names
+    _write_image(str(out / "median.png"), np.clip(result.robust.median, 0, 255).astype(np.uint8))
+    mad = result.robust.mad
+    scale = (
+        float(np.quantile(mad[result.robust.count > 0], 0.99))
+        if (result.robust.count > 0).any()
+        else 1.0
+    )
+    mad8 = np.clip(mad / max(scale, 1e-6) * 255, 0, 255).astype(np.uint8)
+    _write_image(str(out / "mad.png"), cv2.applyColorMap(mad8, cv2.COLORMAP_INFERNO))
+    _write_image(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
+    _write_image(str(out / "stage1.png"), result.stage1)
+    _write_image(str(out / "mosaic.png"), result.mosaic)
+    reg = result.registration
+    used_names = [names[i] for i in reg.frames]
+    used_meta = [frame_set.meta[i] for i in reg.frames]
+    truth_px = metadata_error_px(reg.to_reference, used_meta, reg.reference, frames[0].shape)
+    dropped = [{"file": names[i], "reason": reason} for i, reason in sorted(reg.dropped.items())]
+    summary: dict[str, Any] = {
+        "canvas": {"width": result.canvas.width, "height": result.canvas.height},
+        "reference": {"index": reg.reference, "file": used_names[reg.reference]},
+        "frames": [
+            {
+                "file": n,
+                "to_canvas": np.round(h, 10).tolist(),
+                "direct": d,
+                "exposure_gain": np.round(g, 5).tolist(),
+                "metadata_error_px": e,
+                "meta": m,
+            }
+            for n, h, d, g, e, m in zip(
+                used_names,
+                result.to_canvas,
+                reg.direct,
+                result.exposure_gains,
+                truth_px,
+                used_meta,
+                strict=True,
+            )
+        ],
+        "dropped_frames": dropped,
+        "pairs": [{**p.to_dict(), "files": [names[p.i], names[p.j]]} for p in reg.pairs],
+        "outlier_fraction": round(result.outlier_fraction, 5),
+        "inpainting": {
+            "timeline_steps": result.inpaint.timeline_steps,
+            "cpt_steps": result.inpaint.steps,
+            "left_for_stage2_px": result.inpaint.waiting,
+            "kept_median_px": result.inpaint.kept,
+        },
+        "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
+        "warnings": [
+            f"{d['file']}: left out of the mosaic, it could not be registered ({d['reason']})"
+            for d in dropped
+        ]
+        + mosaic_warnings(result),
+        "config": cfg.model_dump(mode="json"),
+        "frames_json": str(frame_set.meta_path) if frame_set.meta_path else None,
+    }
+    (out / "mosaic.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def _write_image(path: str, image: np.ndarray) -> None:
+    if not cv2.imwrite(path, image):
+        raise InputError(f"{path}: cannot write the image")
