@@ -21,11 +21,15 @@ from __future__ import annotations
 
 import socket
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-TEST_CAN_GROUPS = ("239.74.163.7", "239.74.163.8", "239.74.163.9")
-"""The IPv4 multicast groups the tests' udp_multicast CAN buses use (held for the session)."""
+_CHECKOUT = zlib.crc32(str(Path(__file__).resolve().parent.parent).encode()) % 200 + 20
+TEST_CAN_GROUPS = tuple(f"239.74.{_CHECKOUT}.{k}" for k in (7, 8, 9))
+"""The IPv4 multicast groups the tests' udp_multicast CAN buses use (held for the session).
+The third byte comes from the checkout's path, so that two checkouts testing at once on one
+machine do not hear each other's frames."""
 
 SLACK_PACKETS = 6
 """The anchor membership's IGMP reports (≤ 2, measured 1–2) and an answered router query,
