@@ -14,11 +14,13 @@ from pathlib import Path
 import facadebot
 
 SRC = Path(facadebot.__file__).parent
-EVERYWHERE = {"errors", "log"}
+EVERYWHERE = {"errors", "log", "camera_geometry"}
+"""Leaf modules any package may use (camera_geometry: numpy only)."""
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "messages": set(),
     "log": set(),
+    "camera_geometry": set(),
     "config": set(),
     "world": {"config"},
     "planning": {"world", "config", "messages"},

@@ -92,6 +92,10 @@ class CameraSection(Section):
     """Vertical field of view φ (full angle)."""
     width_px: Annotated[int, Field(ge=16)] = 640
     height_px: Annotated[int, Field(ge=16)] = 480
+    mount_height_m: Annotated[float, Field(gt=0.0, le=10.0)] = 0.5
+    """Height of the camera's optical centre (on the pan and tilt axes) above the ground."""
+    mount_forward_m: Annotated[float, Field(ge=-2.0, le=2.0)] = 0.0
+    """How far ahead of the vehicle's reference point (its rear axle) the camera sits."""
 
 
 class PlanningSection(Section):
