@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from typing import Any
 
@@ -78,13 +79,11 @@ def test_a_missing_field_and_a_non_finite_pose_are_refused() -> None:
         CaptureMeta.from_json(json.dumps(doc))
     doc = sample_meta()
     doc["pose"]["x_m"] = float("nan")
-    with pytest.raises(CaptureMetaError, match="pose.x_m"):
+    with pytest.raises(CaptureMetaError, match=r"pose\.x_m"):
         CaptureMeta.from_json(json.dumps(doc))
 
 
 @given(st.binary(max_size=300))
 def test_any_bytes_are_parsed_or_refused_with_a_capture_meta_error(data: bytes) -> None:
-    try:
+    with contextlib.suppress(CaptureMetaError):
         CaptureMeta.from_json(data)
-    except CaptureMetaError:
-        pass

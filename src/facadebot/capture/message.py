@@ -21,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from facadebot.camera_geometry import Intrinsics
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 """Version of :class:`CaptureMeta`'s layout; a receiver refuses any other."""
 
 
