@@ -133,4 +133,42 @@ class CameraFrame:
     """The source's own timestamp (CAP_PROP_POS_MSEC) where it gives one."""
 
 
+@dataclass(frozen=True, slots=True)
+class VehiclePose:
+    """The fused pose the onboard EKF publishes (local ENU metres, yaw 0 east CCW)."""
+
+    t_ns: int
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    speed_mps: float
+    yaw_rate_radps: float
+    covariance: tuple[tuple[float, float, float], ...]
+    """3 × 3 over (x, y, yaw): m², m·rad, rad²."""
+    lat_deg: float | None
+    lon_deg: float | None
+    health: str
+    """The EKF's position health: ``healthy``, ``degraded`` or ``failed``."""
+    health_reason: str = ""
+
+    @property
+    def position_sigma_m(self) -> float:
+        """The larger 1-σ axis of the position error ellipse."""
+        (a, b, _), (_, d, _), _ = self.covariance
+        half_trace, det = (a + d) / 2.0, a * d - b * b
+        return float(max(half_trace + max(half_trace**2 - det, 0.0) ** 0.5, 0.0) ** 0.5)
+
+
+@dataclass(frozen=True, slots=True)
+class DriveCommand:
+    """What the daemon commands the ESC and steering servo: −1 … 1 each, 0 neutral;
+    throttle positive forward, steering positive to the left (counter-clockwise)."""
+
+    t_ns: int
+    throttle: float
+    steering: float
+    reason: str
+    """Who decided: ``navigator``, ``neutral: <why>``, ``manual``."""
+
+
 SensorMessage = GpsFix | Attitude | YawRate | WheelSpeed | ReferencePose

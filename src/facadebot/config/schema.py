@@ -449,6 +449,90 @@ class SimSection(Section):
         return self
 
 
+# --------------------------------------------------------------------------- onboard daemon
+
+
+class ScanSection(Section):
+    """How the daemon runs the scan: when it starts, how it frames and captures each span."""
+
+    start: Literal["auto", "operator"] = "auto"
+    """``auto``: arm and start scanning once every input is healthy; ``operator``: wait for
+    an arm and AUTO command from the ground station."""
+    overlap: Annotated[float, Field(ge=0.0, lt=0.9)] = 0.5
+    """Shots across a span wider than the field of view overlap by this fraction of it."""
+    frames_per_shot: Annotated[int, Field(ge=1, le=50)] = 3
+    """Frames grabbed at each PTZ position (a short burst: people walking through differ)."""
+    settle_s: Annotated[float, Field(ge=0.0, le=10.0)] = 0.3
+    """Wait after the PTZ reports completion before the first frame (the head rings)."""
+    zoom: Annotated[int, Field(ge=0, le=0x4000)] = 0
+    """Lens position used for scanning (VISCA counts; the [camera] fields of view are at it)."""
+    pan_limit_deg: Annotated[float, Field(gt=0.0, le=180.0)] = 170.0
+    """The head's pan range (±); a shot beyond it is clamped to it, with a warning."""
+    shot_retries: Annotated[int, Field(ge=0, le=10)] = 2
+    """A shot whose PTZ move or frame fails is tried this many more times, then its guard is skipped."""
+
+
+class NavigationSection(Section):
+    """Path following: pure pursuit on the bicycle model, speed profile, arrival, stuck."""
+
+    lookahead_min_m: PositiveFloat = 0.8
+    lookahead_time_s: Annotated[float, Field(ge=0.0)] = 1.0
+    """Look-ahead distance = max(lookahead_min_m, speed × lookahead_time_s)."""
+    arrival_tolerance_m: PositiveFloat = 0.5
+    decel_mps2: PositiveFloat = 0.5
+    """Speed profile into the guard: v ≤ √(2 · decel · remaining distance)."""
+    lateral_accel_mps2: PositiveFloat = 1.0
+    """Speed in curves: v ≤ √(lateral_accel / curvature)."""
+    min_speed_mps: PositiveFloat = 0.15
+    """Crawl speed near the guard, so that the last centimetres are driven."""
+    speed_gain: Annotated[float, Field(ge=0.0)] = 0.5
+    """Throttle correction per m/s of speed error (feedforward: speed / max_speed)."""
+    stuck_time_s: PositiveFloat = 10.0
+    stuck_progress_m: PositiveFloat = 0.3
+    """No progress of this much along the path within stuck_time_s is stuck."""
+    max_replans: Annotated[int, Field(ge=0, le=10)] = 2
+    """Stuck: re-plan the path this many times, then skip the guard with the reason."""
+
+
+DriverName = Literal["gps", "imu", "esc", "ptz", "camera"]
+
+
+def _every_driver() -> list[DriverName]:
+    return ["gps", "imu", "esc", "ptz", "camera"]
+
+
+class FailsafeSection(Section):
+    """When the robot holds (ArduPilot-like defaults), and when it may go on."""
+
+    required_drivers: list[DriverName] = Field(default_factory=_every_driver)
+    """Drivers whose loss (link lost or silent) puts the robot in hold."""
+    ekf_failed: bool = True
+    """Hold while the EKF's position health is failed."""
+    geofence_tolerance_m: Annotated[float, Field(ge=0.0)] = 0.25
+    """Hold when the pose is closer to a building than planning.clearance_m less this, or
+    further outside the site (the free space around the target) than this."""
+    loop_stall_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.2
+    """A main loop that has not run for this long is stalled (seen by a watchdog thread)."""
+    resume_after_s: Annotated[float, Field(ge=0.0)] = 2.0
+    """A condition must be healthy this long before the robot may go on."""
+    resume: Literal["auto", "operator"] = "auto"
+    """``auto``: resume by itself; ``operator``: stay in hold until a continue command."""
+
+
+class RuntimeSection(Section):
+    """The onboard process itself."""
+
+    state_dir: FilePath = Path("/var/lib/facadebot/state")
+    """Coverage, planner, guards and mission history, rewritten atomically after each change."""
+    startup_timeout_s: PositiveFloat = 10.0
+    """READY=1 is sent once every driver has made its first connection attempt, or after this."""
+    pose_rate_hz: Annotated[float, Field(ge=20.0, le=200.0)] = 50.0
+    """The EKF publishes the pose at most this often (after fused measurements, and at
+    least at 20 Hz by prediction when measurements are sparse)."""
+    shutdown_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)] = 1.5
+    """SIGTERM: neutral, PTZ stop and the capture in progress must finish within this."""
+
+
 # --------------------------------------------------------------------------- processes
 
 
@@ -466,6 +550,10 @@ class RobotConfig(Section):
     camera: CameraSection = CameraSection()
     vehicle: VehicleSection = VehicleSection()
     ekf: EkfSection = EkfSection()
+    scan: ScanSection = ScanSection()
+    navigation: NavigationSection = NavigationSection()
+    failsafe: FailsafeSection = FailsafeSection()
+    runtime: RuntimeSection = RuntimeSection()
     devices: DevicesSection = DevicesSection()
     gcs: GcsSection = GcsSection()
     zenoh: ZenohSection = ZenohSection()

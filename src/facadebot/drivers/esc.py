@@ -17,6 +17,7 @@ our code only awaits ``AsyncBufferedReader``.
 from __future__ import annotations
 
 import asyncio
+import threading
 from typing import Any
 
 from facadebot.errors import InputError
@@ -74,6 +75,8 @@ class EscDriver(Driver):
         self._notifier: Any = None
         self._reader: Any = None
         self._tids: dict[str, int] = {}
+        self._send_lock = threading.RLock()
+        """Serialises sends of the loop and of :meth:`neutral_from_thread`."""
         self._started_ns = self.clock()
 
     # ----------------------------------------------------------------------- API
@@ -88,8 +91,18 @@ class EscDriver(Driver):
     def neutral(self) -> None:
         """Neutral now: set zero and send the commands immediately, not at the next period."""
         self.throttle = self.steering = 0.0
+        self.send_now()
+
+    def send_now(self) -> None:
+        """Send the current throttle and steering at once (the stream goes on at its period)."""
         if self._bus is not None:
             self._send_commands()
+
+    def neutral_from_thread(self) -> None:
+        """Neutral from another thread, while the event loop may be stalled (the daemon's
+        loop-stall watchdog): the send is serialised with the loop's by a lock."""
+        self.throttle = self.steering = 0.0
+        self.send_now()
 
     # ----------------------------------------------------------------------- Driver
 
@@ -209,25 +222,32 @@ class EscDriver(Driver):
             self._set_health(Health.OK, "all nodes heard")
 
     def _send_commands(self) -> None:
-        raw = [0] * (self.esc_index + 1)
-        raw[self.esc_index] = round(self.throttle * codec.RAW_COMMAND_MAX)
-        self._send(codec.esc_raw_command(raw, node_id=self.node_id, transfer_id=self._tid("esc")))
-        self._send(
-            codec.actuator_array_command(
-                self.servo_actuator_id,
-                self.steering,
-                node_id=self.node_id,
-                transfer_id=self._tid("servo"),
+        with self._send_lock:  # transfer ids too: the loop-stall thread may send at once
+            raw = [0] * (self.esc_index + 1)
+            raw[self.esc_index] = round(self.throttle * codec.RAW_COMMAND_MAX)
+            self._send(
+                codec.esc_raw_command(raw, node_id=self.node_id, transfer_id=self._tid("esc"))
             )
-        )
+            self._send(
+                codec.actuator_array_command(
+                    self.servo_actuator_id,
+                    self.steering,
+                    node_id=self.node_id,
+                    transfer_id=self._tid("servo"),
+                )
+            )
 
     def _send(self, frames: list[tuple[int, bytes]]) -> None:
         import can
 
         try:
-            for can_id, data in frames:
-                self._bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
-                self.sent_frames += 1
+            with self._send_lock:
+                bus = self._bus
+                if bus is None:
+                    return
+                for can_id, data in frames:
+                    bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
+                    self.sent_frames += 1
             self.send_failures = 0
         except (can.CanError, OSError) as err:
             self.send_failures += 1

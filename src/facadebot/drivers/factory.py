@@ -24,6 +24,16 @@ class RobotDrivers:
     def all(self) -> list[GpsDriver | PtzDriver | EscDriver | ImuDriver | CameraDriver]:
         return [self.gps, self.ptz, self.esc, self.imu, self.camera]
 
+    def named(self) -> dict[str, GpsDriver | PtzDriver | EscDriver | ImuDriver | CameraDriver]:
+        """Driver by its name in ``[failsafe] required_drivers`` (gps, imu, esc, ptz, camera)."""
+        return {
+            "gps": self.gps,
+            "imu": self.imu,
+            "esc": self.esc,
+            "ptz": self.ptz,
+            "camera": self.camera,
+        }
+
 
 def drivers_from_config(devices: DevicesSection) -> RobotDrivers:
     """One driver per device section, with the section's settings (nothing is opened yet)."""

@@ -359,6 +359,13 @@ class PoseEkf:
             )
         return fused
 
+    def predict_to(self, t_s: float) -> None:
+        """Predict the state to ``t_s`` without a measurement (a pose published between
+        sparse measurements); earlier times are ignored."""
+        if self.t_s is not None and t_s > self.t_s:
+            self._predict(t_s - self.t_s)
+            self.t_s = t_s
+
     # ----------------------------------------------------------------------- outputs
 
     def pose(self) -> Pose:

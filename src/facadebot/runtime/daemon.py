@@ -1,0 +1,845 @@
+"""The onboard daemon: the parts of the robot, wired together and run under one supervisor.
+
+``facadebot onboard --config robot.toml`` builds an :class:`Onboard` and awaits :meth:`run`.
+Everything the robot does is a row of :meth:`Onboard.task_table` (the drivers with the pumps
+that put their messages on the topics, the EKF, the control loop, the failsafe, the scan, the
+capture stream, the systemd watchdog, the status reporter) run by the
+:class:`~facadebot.runtime.supervisor.Supervisor`. The data flows:
+
+- drivers → topics ``gps/fix``, ``imu/attitude``, ``imu/yaw_rate``, ``esc/status``,
+  ``camera/frame``; the EKF task fuses the first three and publishes ``pose`` (≤ 50 Hz after
+  measurements, ≥ 20 Hz by prediction);
+- the control task turns every pose into a command: the navigator's while DRIVING, neutral
+  otherwise, sent to the ESC at once (and streamed at 50 Hz by the driver);
+- the failsafe task checks the condition table at 50 Hz and whenever a driver's health
+  changes; a tripped condition sends neutral in the same loop iteration and moves the
+  mission to FAILSAFE;
+- the scan task walks the mission: picks the next guard (planner), plans the path, waits for
+  arrival, captures every shot of every span (PTZ, settle, frames, spool), deposits coverage,
+  saves the state, and says which walls' passes are complete.
+
+A watchdog *thread* sees a stalled loop (nothing ran for ``[failsafe] loop_stall_s``) and
+sends neutral on the CAN bus from the thread itself; the loop then enters FAILSAFE when it
+runs again. systemd: READY=1 once every driver made its first connection attempt, WATCHDOG=1
+only while the supervisor is healthy (the pings come from a loop task, so a wedged loop stops
+them), STATUS= what the robot is doing. SIGTERM/SIGINT: neutral, PTZ stop, the capture in
+progress finishes its write, exit 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import shapely
+
+from facadebot.camera_geometry import Intrinsics
+from facadebot.capture.message import (
+    CameraRef,
+    CaptureMeta,
+    PoseEstimate,
+    PtzState,
+    WallRef,
+)
+from facadebot.config.schema import RobotConfig
+from facadebot.drivers.base import Driver
+from facadebot.drivers.factory import RobotDrivers, drivers_from_config
+from facadebot.errors import FacadebotError, GiveUpError, RetryLaterError
+from facadebot.estimation.ekf import PoseEkf
+from facadebot.messages import (
+    Attitude,
+    CameraFrame,
+    DriveCommand,
+    EscStatus,
+    GpsFix,
+    VehiclePose,
+    YawRate,
+)
+from facadebot.planning.guards import Guard
+from facadebot.world import FacadeWall, World, facade_walls, load_world
+
+from .failsafe import Failsafe, FailsafeInputs
+from .mission import MissionState, State
+from .navigator import Navigator, NavStatus, plan_path
+from .scan import ScanSource, build_source, scene_fingerprint, walls_complete
+from .sd_notify import SdNotify
+from .shots import Shot, plan_shots
+from .state_store import StateStore
+from .supervisor import Restart, Supervisor, TaskSpec
+from .topics import Topics
+
+log = logging.getLogger(__name__)
+
+CONTROL_PERIOD_S = 0.02
+"""The failsafe check and the watchdog heartbeat run at 50 Hz."""
+STATUS_PERIOD_S = 5.0
+
+
+class CaptureSink(Protocol):
+    """Where captures go: the onboard spool (durable before anything else sees a frame)."""
+
+    def next_seq(self) -> int: ...
+    def write(self, image: bytes, meta: CaptureMeta) -> None: ...
+    def mark_pass_complete(self, wall_id: int) -> None: ...
+
+
+Encoder = Callable[[Any], bytes]
+"""A BGR frame → the bytes the spool stores (JPEG or PNG)."""
+
+
+@dataclass
+class CurrentGuard:
+    """The guard being driven to or captured at, with the shots already on disk."""
+
+    guard: Guard
+    shots_done: list[tuple[int, int]] = field(default_factory=list)
+    """(span index, shot index) already written to the spool."""
+    replans: int = 0
+    failures: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "x_m": self.guard.x_m,
+            "y_m": self.guard.y_m,
+            "gain": self.guard.gain,
+            "shots_done": [list(s) for s in self.shots_done],
+            "replans": self.replans,
+        }
+
+
+class Onboard:
+    """The daemon's parts (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: RobotConfig,
+        *,
+        sink: CaptureSink,
+        encode: Encoder,
+        robot_id: str,
+        drivers: RobotDrivers | None = None,
+        extra_tasks: list[TaskSpec] | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+        environ: dict[str, str] | None = None,
+    ) -> None:
+        self.cfg = config
+        self.clock = clock
+        self.sink, self.encode, self.robot_id = sink, encode, robot_id
+        w = config.world
+        origin = (
+            (w.origin_lat_deg, w.origin_lon_deg)
+            if w.origin_lat_deg is not None and w.origin_lon_deg is not None
+            else None
+        )
+        self.world: World = load_world(
+            w.footprints,
+            target=w.target,
+            origin=origin,
+            default_height_m=w.default_height_m,
+            level_height_m=w.level_height_m,
+        )
+        self.walls: tuple[FacadeWall, ...] = facade_walls(self.world).walls
+        self.source: ScanSource
+        self.source, _params = build_source(self.world, config.planning, config.camera)
+        self.scene = self.source.scene
+        self.intrinsics = Intrinsics.from_fov(
+            config.camera.fov_h_deg,
+            config.camera.fov_v_deg,
+            config.camera.width_px,
+            config.camera.height_px,
+        )
+        self.drivers = drivers if drivers is not None else drivers_from_config(config.devices)
+        self.ekf = PoseEkf(config.ekf, self.world.frame)
+        self.topics = Topics(clock=clock)
+        self.mission = MissionState()
+        self.navigator = Navigator(config.vehicle, config.navigation)
+        self.failsafe = Failsafe(config.failsafe)
+        self.store = StateStore(
+            config.runtime.state_dir, scene_fingerprint(self.scene, config.planning)
+        )
+        self.notify = SdNotify(environ)
+        self.current: CurrentGuard | None = None
+        self.passes_sent: set[int] = set()
+        self.walls_captured: set[int] = set()
+        self.captures = 0
+        self.skipped_guards: list[dict[str, Any]] = []
+        self._state_changed = asyncio.Event()
+        self._health_event = asyncio.Event()
+        """Set by the drivers' health listeners."""
+        self._stop = asyncio.Event()
+        self._beat_ns = clock()
+        self._stall_s: float | None = None
+        self._stall_lock = threading.Lock()
+        self._writing = asyncio.Lock()
+        self._keep_out = shapely.unary_union(list(self.world.blocks))
+        self._site = self.scene.free.buffer(config.planning.clearance_m)
+        self.extra_tasks = extra_tasks or []
+        self.supervisor = Supervisor(self.task_table(), on_critical=self._on_critical)
+        self._restore()
+
+    # ----------------------------------------------------------------------- the task table
+
+    def task_table(self) -> list[TaskSpec]:
+        """Every task of the daemon (name, factory, restart policy, critical, health)."""
+        d = self.drivers
+
+        def driver_row(name: str, driver: Driver, critical: bool = False) -> TaskSpec:
+            return TaskSpec(
+                name,
+                lambda: self._run_driver(driver),
+                Restart.ALWAYS,
+                critical,
+                lambda: (driver.health.value, driver.health_reason),
+                f"the {name} driver and the pump from its queue to the topics",
+            )
+
+        rows = [
+            driver_row("gps", d.gps),
+            driver_row("imu", d.imu),
+            driver_row("esc", d.esc, critical=True),
+            driver_row("ptz", d.ptz),
+            driver_row("camera", d.camera),
+            TaskSpec(
+                "ekf", self._ekf_task, Restart.ALWAYS, False, self._ekf_health, "GPS + IMU → pose"
+            ),
+            TaskSpec(
+                "control", self._control_task, Restart.ALWAYS, True, None, "pose → ESC command"
+            ),
+            TaskSpec(
+                "failsafe", self._failsafe_task, Restart.ALWAYS, True, None, "condition table"
+            ),
+            TaskSpec(
+                "scan", self._scan_task, Restart.ON_FAILURE, False, None, "guards, driving, capture"
+            ),
+            TaskSpec(
+                "watchdog", self._watchdog_task, Restart.ALWAYS, True, None, "systemd, stall thread"
+            ),
+            TaskSpec(
+                "status", self._status_task, Restart.ALWAYS, False, None, "STATUS= and a log line"
+            ),
+        ]
+        return rows + list(self.extra_tasks)
+
+    # ----------------------------------------------------------------------- running
+
+    async def run(self) -> int:
+        """Run until SIGTERM/SIGINT (exit 0) or a critical task fails (exit 1)."""
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, self.request_stop, sig.name)
+        for driver in d_all(self.drivers):
+            add = getattr(driver, "add_health_listener", None)
+            if add is not None:
+                add(self._on_driver_health)
+        stall = threading.Thread(target=self._stall_watch, name="loop-stall-watch", daemon=True)
+        stall.start()
+        code = 0
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self.supervisor.run(), name="supervisor")
+                tg.create_task(self._ready_when_started(), name="ready")
+                await self._stop.wait()
+                await self._shutdown()
+                raise _StopRequestedError
+        except* _StopRequestedError:
+            code = 0
+        except* FacadebotError as group:
+            log.critical("onboard daemon stops: %s", "; ".join(str(e) for e in group.exceptions))
+            code = 1
+        finally:
+            self._stop.set()
+            self.drivers.esc.neutral()
+            self.notify.close()
+        return code
+
+    def _on_driver_health(self, _driver: Driver) -> None:
+        self._health_event.set()
+        self._check_failsafe()
+
+    def request_stop(self, why: str = "stop requested") -> None:
+        log.info("onboard: %s; stopping", why)
+        self.notify.stopping(f"stopping ({why})")
+        self.drivers.esc.neutral()
+        self._stop.set()
+
+    async def _shutdown(self) -> None:
+        """Neutral now, PTZ stopped, the capture write in progress finished — within the timeout."""
+        self.drivers.esc.neutral()
+        try:
+            async with asyncio.timeout(self.cfg.runtime.shutdown_timeout_s):
+                async with self._writing:  # a frame being written to the spool completes
+                    pass
+                if self.drivers.ptz.health.value in ("ok", "degraded"):
+                    with contextlib.suppress(FacadebotError):
+                        await self.drivers.ptz.stop()
+        except TimeoutError:
+            log.warning("shutdown: PTZ stop or a capture write did not finish in time")
+        self._save()
+
+    async def _ready_when_started(self) -> None:
+        """READY=1 once every driver made its first connection attempt (or the timeout passed)."""
+        try:
+            async with asyncio.timeout(self.cfg.runtime.startup_timeout_s):
+                while not all(_attempted(drv) for drv in d_all(self.drivers)):
+                    self._health_event.clear()
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(self._health_event.wait(), 0.1)
+        except TimeoutError:
+            log.warning(
+                "not every driver answered within %g s; ready anyway",
+                self.cfg.runtime.startup_timeout_s,
+            )
+        self.notify.ready(self.status_line())
+        log.info("onboard ready: %s", self.status_line())
+        if self.cfg.scan.start == "auto" and self.mission.state == State.IDLE:
+            self._fire("arm", "autostart ([scan] start = auto)")
+
+    def _on_critical(self, name: str, err: BaseException) -> None:
+        self.drivers.esc.neutral()
+        self.mission.try_fire("failsafe", f"critical task {name} failed: {err}", self._now_s())
+        self.notify.status(f"critical task {name} failed: {err}")
+
+    # ----------------------------------------------------------------------- drivers and EKF
+
+    async def _run_driver(self, driver: Driver) -> None:
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(driver.run())
+            tg.create_task(self._pump(driver))
+
+    async def _pump(self, driver: Driver) -> None:
+        while True:
+            msg = await driver.queue.get()
+            if isinstance(msg, GpsFix):
+                self.topics.publish("gps/fix", msg)
+            elif isinstance(msg, Attitude):
+                self.topics.publish("imu/attitude", msg)
+            elif isinstance(msg, YawRate):
+                self.topics.publish("imu/yaw_rate", msg)
+            elif isinstance(msg, EscStatus):
+                self.topics.publish("esc/status", msg)
+            elif isinstance(msg, CameraFrame):
+                self.topics.publish("camera/frame", msg)
+
+    def _ekf_health(self) -> tuple[str, str]:
+        h = self.ekf.health(self._now_s())
+        return {"healthy": "ok", "degraded": "degraded"}.get(h.status, "lost"), h.reason
+
+    async def _ekf_task(self) -> None:
+        subs = [self.topics.subscribe(n, 64) for n in ("gps/fix", "imu/attitude", "imu/yaw_rate")]
+        min_period = 1.0 / self.cfg.runtime.pose_rate_hz
+        last_pub = -math.inf
+        queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=256)
+
+        async def merge(sub: Any) -> None:
+            while True:
+                msg = await sub.get()
+                if queue.full():
+                    queue.get_nowait()
+                queue.put_nowait(msg)
+
+        async with asyncio.TaskGroup() as tg:
+            for sub in subs:
+                tg.create_task(merge(sub))
+            while True:
+                try:
+                    async with asyncio.timeout(0.05):  # ≥ 20 Hz by prediction
+                        msg = await queue.get()
+                    self.ekf.process(msg)
+                except TimeoutError:
+                    if self.ekf.t_s is not None:
+                        self.ekf.predict_to(self._now_s())
+                now = self._now_s()
+                if self.ekf.position_initialized and now - last_pub >= min_period:
+                    last_pub = now
+                    self.topics.publish("pose", self._pose_message())
+
+    def _pose_message(self) -> VehiclePose:
+        p = self.ekf.pose()
+        cov = self.ekf.covariance
+        idx = (0, 1, 4)  # px, py, yaw in the EKF's state
+        rows = [(float(cov[i, idx[0]]), float(cov[i, idx[1]]), float(cov[i, idx[2]])) for i in idx]
+        c3 = (rows[0], rows[1], rows[2])
+        h = self.ekf.health(self._now_s())
+        return VehiclePose(
+            self.clock(),
+            p.x_m,
+            p.y_m,
+            p.yaw_rad,
+            p.speed_mps,
+            p.yaw_rate_radps,
+            c3,
+            p.lat_deg,
+            p.lon_deg,
+            h.status,
+            h.reason,
+        )
+
+    # ----------------------------------------------------------------------- control
+
+    async def _control_task(self) -> None:
+        poses = self.topics.subscribe("pose", 2)
+        while True:
+            try:
+                async with asyncio.timeout(0.1):
+                    pose: VehiclePose = await poses.get()
+            except TimeoutError:
+                self._command(0.0, 0.0, "neutral: no pose for 0.1 s")
+                continue
+            self._control(pose)
+
+    def _control(self, pose: VehiclePose) -> None:
+        if self.mission.state != State.DRIVING or self.failsafe.tripped:
+            self._command(0.0, 0.0, f"neutral: {self.mission.state.value}")
+            return
+        t = self._now_s()
+        cmd = self.navigator.step(pose.x_m, pose.y_m, pose.yaw_rad, pose.speed_mps, t)
+        if cmd.status == NavStatus.ARRIVED:
+            self._command(0.0, 0.0, "neutral: arrived")
+            self._fire(
+                "arrived", f"within {self.cfg.navigation.arrival_tolerance_m:g} m of the guard"
+            )
+            return
+        if cmd.status == NavStatus.STUCK:
+            self._command(0.0, 0.0, "neutral: stuck")
+            self._stuck(pose)
+            return
+        self._command(cmd.throttle, cmd.steering, "navigator")
+
+    def _stuck(self, pose: VehiclePose) -> None:
+        cur = self.current
+        if cur is None:
+            return
+        if cur.replans < self.cfg.navigation.max_replans:
+            cur.replans += 1
+            log.warning(
+                "stuck on the way to the guard; re-planning (%d of %d)",
+                cur.replans,
+                self.cfg.navigation.max_replans,
+            )
+            try:
+                self.navigator.set_path(
+                    plan_path(self.scene, (pose.x_m, pose.y_m), cur.guard.xy), self._now_s()
+                )
+                return
+            except GiveUpError as err:
+                log.warning("re-planning failed: %s", err)
+        self._skip_guard(
+            f"stuck {self.cfg.navigation.stuck_time_s:g} s without progress after {cur.replans} re-plans"
+        )
+
+    def _command(self, throttle: float, steering: float, reason: str) -> None:
+        esc = self.drivers.esc
+        if throttle == 0.0 and steering == 0.0:
+            esc.neutral()
+        else:
+            esc.set(throttle, steering)
+            esc.send_now()
+        self.topics.publish("drive/command", DriveCommand(self.clock(), throttle, steering, reason))
+
+    # ----------------------------------------------------------------------- failsafe
+
+    async def _failsafe_task(self) -> None:
+        while True:
+            self._check_failsafe()
+            await asyncio.sleep(CONTROL_PERIOD_S)
+
+    def _check_failsafe(self) -> None:
+        t = self._now_s()
+        tripped = self.failsafe.evaluate(self._failsafe_inputs(), t)
+        state = self.mission.state
+        if tripped:
+            if state != State.IDLE:
+                self.drivers.esc.neutral()
+            if state not in (State.IDLE, State.FAILSAFE):
+                self._fire("failsafe", self.failsafe.reason())
+        elif state == State.FAILSAFE and self.failsafe.may_resume(t):
+            if self.cfg.failsafe.resume == "auto":
+                self._fire("cleared", f"healthy for {self.cfg.failsafe.resume_after_s:g} s")
+            else:
+                self._fire("cleared_hold", "healthy; waiting for the operator to continue")
+
+    def _failsafe_inputs(self) -> FailsafeInputs:
+        pose: VehiclePose | None = self.topics.latest("pose")
+        distance = outside = None
+        if pose is not None:
+            pt = shapely.Point(pose.x_m, pose.y_m)
+            distance = float(self._keep_out.distance(pt))
+            outside = float(self._site.distance(pt))
+        with self._stall_lock:
+            stalled, self._stall_s = self._stall_s, None
+        h = self.ekf.health(self._now_s())
+        return FailsafeInputs(
+            drivers={
+                n: (drv.health.value, drv.health_reason) for n, drv in self.drivers.named().items()
+            },
+            gps_fix_alive=self.topics.alive("gps/fix"),
+            ekf_health=h.status,
+            ekf_reason=h.reason,
+            gcs_enabled=False,
+            gcs_lost_reason=None,
+            building_distance_m=distance,
+            outside_site_m=outside or 0.0,
+            clearance_m=self.cfg.planning.clearance_m,
+            loop_stalled_s=stalled,
+        )
+
+    def _stall_watch(self) -> None:
+        """Thread: neutral from here when the loop has not beaten for loop_stall_s."""
+        limit_ns = int(self.cfg.failsafe.loop_stall_s * 1e9)
+        tripped = False
+        while not self._stop.is_set():
+            time.sleep(limit_ns * 1e-9 / 4)
+            age = self.clock() - self._beat_ns
+            if age > limit_ns and not tripped:
+                tripped = True
+                self.drivers.esc.neutral_from_thread()
+                log.error(
+                    "main loop stalled for %.2f s: neutral sent from the watchdog thread",
+                    age * 1e-9,
+                )
+            elif age <= limit_ns and tripped:
+                tripped = False
+                with self._stall_lock:
+                    self._stall_s = age * 1e-9 if self._stall_s is None else self._stall_s
+            if tripped:
+                with self._stall_lock:
+                    self._stall_s = max(self._stall_s or 0.0, age * 1e-9)
+
+    # ----------------------------------------------------------------------- the scan
+
+    async def _scan_task(self) -> None:
+        while True:
+            state = self.mission.state
+            if state == State.ARMED and self.cfg.scan.start == "auto" and not self.failsafe.tripped:
+                if self.failsafe.may_resume(self._now_s()):
+                    self._fire("start", "every input healthy")
+            elif state == State.PLANNING:
+                await self._plan_next()
+            elif state == State.CAPTURING:
+                await self._capture_next()
+            else:
+                self._state_changed.clear()
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(0.2):
+                        await self._state_changed.wait()
+                continue
+            await asyncio.sleep(0)
+
+    async def _plan_next(self) -> None:
+        pose: VehiclePose | None = self.topics.latest("pose")
+        if pose is None:
+            await asyncio.sleep(0.1)
+            return
+        if self.current is None:
+            guard = await asyncio.to_thread(self.source.next_guard, (pose.x_m, pose.y_m))
+            if self.mission.state != State.PLANNING:
+                return
+            if guard is None:
+                for wall in sorted(self.walls_captured - self.passes_sent):
+                    await self._pass_complete(wall)
+                self._fire("done", f"coverage {100 * self.source.coverage.fraction:.1f} %")
+                self._save()
+                return
+            self.current = CurrentGuard(guard)
+            log.info(
+                "next guard (%.1f, %.1f) m, gain %.2f, %d spans",
+                guard.x_m,
+                guard.y_m,
+                guard.gain,
+                len(guard.spans),
+            )
+        try:
+            path = await asyncio.to_thread(
+                plan_path, self.scene, (pose.x_m, pose.y_m), self.current.guard.xy
+            )
+        except GiveUpError as err:
+            self._skip_guard(f"no path: {err}")
+            return
+        self.navigator.set_path(path, self._now_s())
+        self._save()
+        self._fire(
+            "guard",
+            f"({self.current.guard.x_m:.1f}, {self.current.guard.y_m:.1f}) m, path {self.navigator.length_m:.1f} m",
+        )
+
+    async def _capture_next(self) -> None:
+        cur = self.current
+        pose: VehiclePose | None = self.topics.latest("pose")
+        if cur is None or pose is None:
+            self._fire("skip", "no guard or no pose at capture")
+            return
+        shots = plan_shots(
+            cur.guard,
+            self.walls,
+            x_m=pose.x_m,
+            y_m=pose.y_m,
+            yaw_rad=pose.yaw_rad,
+            fov_h_deg=self.cfg.camera.fov_h_deg,
+            overlap=self.cfg.scan.overlap,
+            pan_limit_deg=self.cfg.scan.pan_limit_deg,
+            mount_height_m=self.cfg.camera.mount_height_m,
+            mount_forward_m=self.cfg.camera.mount_forward_m,
+        )
+        todo = [s for s in shots if (s.span_index, s.shot) not in cur.shots_done]
+        if not todo:
+            added = await asyncio.to_thread(self.source.deposit, cur.guard)
+            log.info(
+                "guard captured: %d shots, coverage +%.2f → %.1f %%",
+                len(shots),
+                added,
+                100 * self.source.coverage.fraction,
+            )
+            self.current = None
+            complete = walls_complete(self.scene, self.source.coverage) & self.walls_captured
+            self._save()
+            for wall in sorted(complete - self.passes_sent):
+                await self._pass_complete(wall)
+            self._fire("captured", f"{len(shots)} shots")
+            return
+        shot = todo[0]
+        try:
+            await self._take_shot(shot, cur)
+        except (RetryLaterError, OSError) as err:
+            cur.failures += 1
+            log.warning(
+                "shot %s of wall %d failed (%d): %s", shot.shot, shot.wall_id, cur.failures, err
+            )
+            if cur.failures > self.cfg.scan.shot_retries:
+                self._skip_guard(f"shot failed {cur.failures} times: {err}")
+            return
+        cur.failures = 0
+        cur.shots_done.append((shot.span_index, shot.shot))
+        self._save()
+
+    async def _take_shot(self, shot: Shot, cur: CurrentGuard) -> None:
+        ptz = self.drivers.ptz
+        if shot.clamped:
+            log.warning(
+                "wall %d span %d: pan beyond ±%g°, clamped",
+                shot.wall_id,
+                shot.span_index,
+                self.cfg.scan.pan_limit_deg,
+            )
+        await ptz.move_to(math.degrees(shot.pan_rad), math.degrees(shot.tilt_rad))
+        await asyncio.sleep(self.cfg.scan.settle_s)
+        pan_deg, tilt_deg = await ptz.position()
+        frames = self.topics.subscribe("camera/frame", 2 * self.cfg.scan.frames_per_shot)
+        wall = next(w for w in self.walls if w.id == shot.wall_id)
+        for _k in range(self.cfg.scan.frames_per_shot):
+            async with asyncio.timeout(2.0):
+                frame: CameraFrame = await frames.get()
+            if self.mission.state != State.CAPTURING:
+                raise RetryLaterError(f"capture interrupted ({self.mission.state.value})")
+            pose: VehiclePose = self.topics.latest("pose")
+            image = await asyncio.to_thread(self.encode, frame.image)
+            async with self._writing:
+                seq = self.sink.next_seq()
+                meta = self._meta(seq, frame, pose, shot, wall, cur.guard, pan_deg, tilt_deg)
+                await asyncio.to_thread(self.sink.write, image, meta)
+            self.captures += 1
+            self.walls_captured.add(wall.id)
+
+    def _meta(
+        self,
+        seq: int,
+        frame: CameraFrame,
+        pose: VehiclePose,
+        shot: Shot,
+        wall: FacadeWall,
+        guard: Guard,
+        pan_deg: float,
+        tilt_deg: float,
+    ) -> CaptureMeta:
+        k = self.intrinsics
+        lat = pose.lat_deg if pose.lat_deg is not None else guard.lat_deg
+        lon = pose.lon_deg if pose.lon_deg is not None else guard.lon_deg
+        utc = time.time() - (self.clock() - frame.t_ns) * 1e-9
+        cov = pose.covariance
+        return CaptureMeta(
+            robot_id=self.robot_id,
+            seq=seq,
+            wall=WallRef(
+                id=wall.id,
+                start_m=(float(wall.start[0]), float(wall.start[1])),
+                end_m=(float(wall.end[0]), float(wall.end[1])),
+                height_m=wall.height_m,
+            ),
+            span_m=shot.span_m,
+            guard_id=len(self.source_guards()),
+            shot=shot.shot,
+            t_mono_ns=frame.t_ns,
+            t_utc_s=utc,
+            pose=PoseEstimate(
+                x_m=pose.x_m,
+                y_m=pose.y_m,
+                yaw_rad=pose.yaw_rad,
+                covariance=(cov[0], cov[1], cov[2]),
+                lat_deg=lat,
+                lon_deg=lon,
+            ),
+            ptz=PtzState(pan_deg=pan_deg, tilt_deg=tilt_deg, zoom=self.cfg.scan.zoom),
+            camera=CameraRef(
+                fx=k.fx,
+                fy=k.fy,
+                cx=k.cx,
+                cy=k.cy,
+                width=k.width,
+                height=k.height,
+                mount_height_m=self.cfg.camera.mount_height_m,
+                mount_forward_m=self.cfg.camera.mount_forward_m,
+            ),
+            encoding="jpeg",
+        )
+
+    def source_guards(self) -> list[Guard]:
+        guards: list[Guard] = getattr(self.source, "guards", [])
+        return guards
+
+    async def _pass_complete(self, wall_id: int) -> None:
+        await asyncio.to_thread(self.sink.mark_pass_complete, wall_id)
+        self.passes_sent.add(wall_id)
+        self._save()
+        log.info("wall %d: pass complete", wall_id)
+
+    def _skip_guard(self, reason: str) -> None:
+        cur = self.current
+        if cur is not None:
+            self.skipped_guards.append(
+                {"x_m": cur.guard.x_m, "y_m": cur.guard.y_m, "reason": reason}
+            )
+            log.warning("guard (%.1f, %.1f) skipped: %s", cur.guard.x_m, cur.guard.y_m, reason)
+            skip = getattr(self.source, "skip", None)
+            if skip is not None:  # a tour would serve the same guard again
+                skip(cur.guard)
+        self.current = None
+        self._save()
+        self.mission.try_fire("skip", reason, self._now_s())
+        self._state_changed.set()
+
+    # ----------------------------------------------------------------------- state
+
+    def _save(self) -> None:
+        self.store.save(
+            {
+                "source": self.source.save(),
+                "current": self.current.to_dict() if self.current is not None else None,
+                "passes_sent": sorted(self.passes_sent),
+                "walls_captured": sorted(self.walls_captured),
+                "skipped_guards": self.skipped_guards,
+                "history": [c.to_dict() for c in self.mission.history],
+            }
+        )
+
+    def _restore(self) -> None:
+        state = self.store.load()
+        if state is None:
+            return
+        self.source.restore(state["source"])
+        self.passes_sent = set(state.get("passes_sent", []))
+        self.walls_captured = set(state.get("walls_captured", []))
+        self.skipped_guards = list(state.get("skipped_guards", []))
+        cur = state.get("current")
+        if cur is not None:
+            from facadebot.planning.guards import make_guard
+            from facadebot.planning.plan import goodness_params
+
+            guard = make_guard(
+                self.scene,
+                goodness_params(self.cfg.planning, self.cfg.camera),
+                (cur["x_m"], cur["y_m"]),
+                cur["gain"],
+            )
+            done = [(int(a), int(b)) for a, b in cur["shots_done"]]
+            self.current = CurrentGuard(guard, done, int(cur.get("replans", 0)))
+        log.info(
+            "resumed from %s: coverage %.1f %%, %d guards done%s",
+            self.store.path,
+            100 * self.source.coverage.fraction,
+            len(self.source_guards()),
+            f", guard in progress with {len(self.current.shots_done)} shots on disk"
+            if self.current
+            else "",
+        )
+
+    # ----------------------------------------------------------------------- watchdog and status
+
+    async def _watchdog_task(self) -> None:
+        period = CONTROL_PERIOD_S
+        ping_every = (self.notify.watchdog_s or 0.0) / 2.0
+        last_ping = -math.inf
+        while True:
+            self._beat_ns = self.clock()
+            now = self._now_s()
+            healthy, _why = self.supervisor.healthy()
+            if ping_every and healthy and now - last_ping >= ping_every:
+                self.notify.watchdog()
+                last_ping = now
+            await asyncio.sleep(period)
+
+    async def _status_task(self) -> None:
+        last = ""
+        while True:
+            line = self.status_line()
+            if line != last:
+                self.notify.status(line)
+                last = line
+            await asyncio.sleep(STATUS_PERIOD_S)
+
+    def status_line(self) -> str:
+        s = self.mission.state.value
+        cov = 100 * self.source.coverage.fraction
+        extra = f"; {self.failsafe.reason()}" if self.failsafe.tripped else ""
+        return f"{s}: coverage {cov:.1f} %, {self.captures} captures{extra}"
+
+    def status(self) -> dict[str, Any]:
+        """Everything a person or the ground station wants to know, as JSON-able values."""
+        healthy, why = self.supervisor.healthy()
+        return {
+            "state": self.mission.state.value,
+            "healthy": healthy,
+            "healthy_reason": why,
+            "coverage": round(self.source.coverage.fraction, 4),
+            "captures": self.captures,
+            "failsafe": dict(self.failsafe.tripped),
+            "tasks": self.supervisor.snapshot(),
+            "topics": self.topics.snapshot(),
+            "history": [c.to_dict() for c in self.mission.history][-20:],
+        }
+
+    # ----------------------------------------------------------------------- helpers
+
+    def _fire(self, event: str, reason: str) -> None:
+        if self.mission.try_fire(event, reason, self._now_s()) is not None:
+            self._state_changed.set()
+            if not self.mission.moves:
+                self.drivers.esc.neutral()
+
+    def _now_s(self) -> float:
+        return self.clock() * 1e-9
+
+
+class _StopRequestedError(Exception):
+    """Raised inside the TaskGroup to end it after a clean shutdown."""
+
+
+def d_all(drivers: RobotDrivers) -> list[Driver]:
+    return list(drivers.all())
+
+
+def _attempted(driver: Driver) -> bool:
+    """The driver opened its link or failed to: its first connection attempt is made."""
+    return (
+        driver.health.value != "starting" or driver.health_reason == "link open, waiting for data"
+    )
+
+
+__all__ = ["CaptureSink", "Onboard"]

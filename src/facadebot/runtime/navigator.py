@@ -1,0 +1,179 @@
+"""Driving to a guard: a free-space path, pure pursuit on the bicycle model, a speed profile.
+
+Pure (no asyncio, no clock): :meth:`Navigator.step` takes the pose and its time and returns
+the throttle and steering to command.
+
+- **Path** (:func:`plan_path`): the shortest path over the planner's visibility roadmap
+  (:mod:`facadebot.planning.tour`: guards and the convex corners of every block grown by the
+  clearance) from the pose to the guard, smoothed where the spline stays in free space. A
+  pose outside the free space (GPS noise near a wall) first goes to the nearest free point.
+- **Steering**: pure pursuit — the look-ahead point L = max(L_min, v·t_L) ahead along the
+  path from the closest point; with α the angle to it in the vehicle frame (rear axle) and
+  wheelbase b, the steering angle is δ = atan(2 b sin α / L) (Coulter 1992), clipped to the
+  truck's limit and sent as δ / δ_max (positive left).
+- **Speed**: cruise, capped by √(2 a_dec · remaining) into the guard, by √(a_lat / κ) in
+  curves (κ = 2 sin α / L, the arc pure pursuit drives), floored at a crawl until arrival;
+  throttle = v / v_max (feedforward) + k (v − v_measured), clipped to 0 … 1 (no reversing).
+- **Arrival**: the remaining distance along the path (or straight to the goal) within the
+  tolerance. **Stuck**: the truck has not moved ``stuck_progress_m`` in ``stuck_time_s``
+  (wedged, wheels spinning), or the remaining distance has not shrunk by that much in three
+  times as long (circling; a U-turn takes a while but moves).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+from shapely.geometry import Point
+
+from facadebot.config.schema import NavigationSection, VehicleSection
+from facadebot.errors import GiveUpError
+from facadebot.planning.scene import Scene
+from facadebot.planning.tour import build_roadmap, smooth_path
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def plan_path(scene: Scene, start: npt.ArrayLike, goal: npt.ArrayLike) -> FloatArray:
+    """(k, 2) a drivable path from ``start`` to ``goal`` through the scene's free space;
+    :class:`GiveUpError` when the roadmap has none."""
+    s = np.asarray(start, dtype=float).reshape(2)
+    g = np.asarray(goal, dtype=float).reshape(2)
+    lead: list[FloatArray] = []
+    if not scene.in_free_space(s)[0]:
+        nearest = shapely.ops.nearest_points(scene.free, Point(*s))[0]
+        inside = np.array([nearest.x, nearest.y])
+        # Step a little further in so the roadmap's segments start inside, not on the edge.
+        inward = inside - s
+        norm = float(np.hypot(*inward))
+        if norm > 0:
+            inside = inside + inward / norm * 0.05
+        lead, s = [np.asarray(start, dtype=float).reshape(2)], inside
+    roadmap = build_roadmap(scene, np.array([s, g]))
+    raw = roadmap.path(0, 1)
+    path, _fallbacks = smooth_path(raw, scene.free)
+    if lead:
+        path = np.concatenate([np.array(lead), path])
+    return np.asarray(path, dtype=float)
+
+
+class NavStatus(enum.StrEnum):
+    DRIVING = "driving"
+    ARRIVED = "arrived"
+    STUCK = "stuck"
+
+
+@dataclass(frozen=True)
+class NavCommand:
+    throttle: float
+    steering: float
+    status: NavStatus
+    target_speed_mps: float
+    remaining_m: float
+    cross_track_m: float
+
+
+class Navigator:
+    """Follows one path at a time (see the module docstring)."""
+
+    def __init__(self, vehicle: VehicleSection, nav: NavigationSection) -> None:
+        self.vehicle = vehicle
+        self.nav = nav
+        self.max_steer_rad = math.radians(vehicle.max_steer_deg)
+        self.path: FloatArray = np.zeros((0, 2))
+        self._cum: FloatArray = np.zeros(0)
+        self._progress_s = 0.0
+        self._best_remaining = math.inf
+        self._best_t_s: float | None = None
+        self._anchor = np.zeros(2)
+        self._anchor_t_s: float | None = None
+
+    def set_path(self, path: npt.ArrayLike, t_s: float) -> None:
+        pts = np.asarray(path, dtype=float).reshape(-1, 2)
+        keep = np.r_[True, np.hypot(*np.diff(pts, axis=0).T) > 1e-6]
+        self.path = pts[keep]
+        seg = np.hypot(*np.diff(self.path, axis=0).T)
+        self._cum = np.r_[0.0, np.cumsum(seg)]
+        self._progress_s = 0.0
+        self._best_remaining, self._best_t_s = math.inf, t_s
+        self._anchor_t_s = None
+
+    @property
+    def length_m(self) -> float:
+        return float(self._cum[-1]) if len(self._cum) else 0.0
+
+    def step(
+        self, x_m: float, y_m: float, yaw_rad: float, speed_mps: float, t_s: float
+    ) -> NavCommand:
+        """The command for the pose at ``t_s`` (requires :meth:`set_path`)."""
+        if len(self.path) == 0:
+            raise GiveUpError("navigator has no path")
+        p = np.array([x_m, y_m])
+        s_here, cross = self._project(p)
+        self._progress_s = max(self._progress_s, s_here)
+        goal = self.path[-1]
+        remaining = max(self.length_m - self._progress_s, 0.0)
+        straight = float(np.hypot(*(goal - p)))
+        if min(remaining, straight) <= self.nav.arrival_tolerance_m:
+            return NavCommand(0.0, 0.0, NavStatus.ARRIVED, 0.0, remaining, cross)
+        if self._stuck(p, remaining, t_s):
+            return NavCommand(0.0, 0.0, NavStatus.STUCK, 0.0, remaining, cross)
+
+        lookahead = max(self.nav.lookahead_min_m, abs(speed_mps) * self.nav.lookahead_time_s)
+        target = self._point_at(self._progress_s + lookahead) if remaining > lookahead else goal
+        d = target - p
+        alpha = math.atan2(d[1], d[0]) - yaw_rad
+        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+        dist = max(float(np.hypot(*d)), 1e-3)
+        curvature = 2.0 * math.sin(alpha) / dist
+        steer = math.atan(self.vehicle.wheelbase_m * curvature)
+        steer = float(np.clip(steer, -self.max_steer_rad, self.max_steer_rad))
+
+        v = self.vehicle.cruise_speed_mps
+        v = min(v, math.sqrt(2.0 * self.nav.decel_mps2 * remaining))
+        if abs(curvature) > 1e-6:
+            v = min(v, math.sqrt(self.nav.lateral_accel_mps2 / abs(curvature)))
+        if abs(alpha) > math.pi / 2:  # the path is behind: turn round slowly
+            v = min(v, 0.5 * self.vehicle.cruise_speed_mps)
+        v = max(v, self.nav.min_speed_mps)
+        throttle = v / self.vehicle.max_speed_mps + self.nav.speed_gain * (v - speed_mps)
+        throttle = float(np.clip(throttle, 0.0, 1.0))
+        return NavCommand(
+            throttle, steer / self.max_steer_rad, NavStatus.DRIVING, v, remaining, cross
+        )
+
+    def _stuck(self, p: FloatArray, remaining: float, t_s: float) -> bool:
+        limit, step = self.nav.stuck_time_s, self.nav.stuck_progress_m
+        if remaining < self._best_remaining - step or self._best_t_s is None:
+            self._best_remaining, self._best_t_s = remaining, t_s
+        if self._anchor_t_s is None or float(np.hypot(*(p - self._anchor))) >= step:
+            self._anchor, self._anchor_t_s = p.copy(), t_s
+        return t_s - self._anchor_t_s > limit or t_s - self._best_t_s > 3.0 * limit
+
+    def _project(self, p: FloatArray) -> tuple[float, float]:
+        """(arc length of the closest path point at or after the progress so far, distance)."""
+        a, b = self.path[:-1], self.path[1:]
+        if len(a) == 0:
+            return 0.0, float(np.hypot(*(p - self.path[0])))
+        ab = b - a
+        seg2 = np.maximum((ab**2).sum(axis=1), 1e-12)
+        u = np.clip(((p - a) * ab).sum(axis=1) / seg2, 0.0, 1.0)
+        closest = a + ab * u[:, None]
+        dist = np.hypot(*(closest - p).T)
+        s = self._cum[:-1] + u * np.sqrt(seg2)
+        # Only look a little behind the progress so a path that doubles back is not skipped.
+        dist = np.where(s >= self._progress_s - 1.0, dist, np.inf)
+        k = int(np.argmin(dist))
+        return float(s[k]), float(dist[k])
+
+    def _point_at(self, s: float) -> FloatArray:
+        s = float(np.clip(s, 0.0, self.length_m))
+        k = int(np.clip(np.searchsorted(self._cum, s, side="right") - 1, 0, len(self.path) - 2))
+        seg = self._cum[k + 1] - self._cum[k]
+        u = 0.0 if seg <= 0 else (s - self._cum[k]) / seg
+        return np.asarray(self.path[k] + u * (self.path[k + 1] - self.path[k]), dtype=float)

@@ -1,0 +1,150 @@
+"""Where the next guard comes from: the online particle planner, or a greedy plan's tour.
+
+Both sources answer the same three calls the daemon makes — :meth:`next_guard` from the
+pose on arrival, :meth:`deposit` once a guard's frames are on disk, and :meth:`save` /
+:meth:`restore` for a restart — over one :class:`~facadebot.planning.coverage.Coverage`:
+
+- ``particle`` (``[planning] method = "particle"``): :class:`ParticlePlanner`, the paper's
+  online planner, deciding guard by guard from where the robot is;
+- ``greedy``: GOODNESSGREEDY's guards in the roadmap tour's order (the same plan
+  ``facadebot plan`` writes), served one after the other; a guard whose buckets another
+  capture already filled is skipped.
+
+Which buckets belong to which wall is the scene's; :meth:`ScanSource.walls_complete` tells the
+daemon which walls' passes are done (every coverable bucket of the wall full).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.config.schema import CameraSection, PlanningSection
+from facadebot.planning.coverage import Coverage, buckets_fingerprint
+from facadebot.planning.goodness import GoodnessParams, bucket_contributions, evaluate_rays
+from facadebot.planning.greedy import stratified_samples
+from facadebot.planning.guards import Guard
+from facadebot.planning.particle import ParticleParams, ParticlePlanner
+from facadebot.planning.plan import goodness_params, plan_scan
+from facadebot.planning.scene import Scene, build_scene
+from facadebot.world import World
+
+
+class ScanSource(Protocol):
+    scene: Scene
+    coverage: Coverage
+
+    def next_guard(self, pose: npt.ArrayLike) -> Guard | None: ...
+    def deposit(self, guard: Guard) -> float: ...
+    def save(self) -> dict[str, Any]: ...
+    def restore(self, state: dict[str, Any]) -> None: ...
+
+
+class TourSource:
+    """A greedy plan's guards in tour order (see the module docstring)."""
+
+    def __init__(
+        self, scene: Scene, params: GoodnessParams, coverage: Coverage, guards: list[Guard]
+    ) -> None:
+        self.scene, self.params, self.coverage = scene, params, coverage
+        self.tour = guards
+        self.done: list[int] = []
+        self.guards: list[Guard] = []
+
+    def next_guard(self, pose: npt.ArrayLike) -> Guard | None:
+        for i, guard in enumerate(self.tour):
+            if i in self.done:
+                continue
+            rays = evaluate_rays(self.scene, guard.xy[None, :], self.params)
+            gain = self.coverage.gain(bucket_contributions(rays, len(self.scene.buckets)))
+            if float(gain[0]) > 1e-9:
+                return guard
+            self.done.append(i)  # others already filled its buckets
+        return None
+
+    def deposit(self, guard: Guard) -> float:
+        rays = evaluate_rays(self.scene, guard.xy[None, :], self.params)
+        added = self.coverage.deposit(bucket_contributions(rays, len(self.scene.buckets))[0])
+        self.done.append(self._index(guard))
+        self.guards.append(guard)
+        return added
+
+    def skip(self, guard: Guard) -> None:
+        """Never serve ``guard`` again (it could not be reached or captured)."""
+        self.done.append(self._index(guard))
+
+    def _index(self, guard: Guard) -> int:
+        return next(i for i, g in enumerate(self.tour) if g.xy.tolist() == guard.xy.tolist())
+
+    def save(self) -> dict[str, Any]:
+        return {"coverage": self.coverage.to_dict(), "done": list(self.done)}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.coverage = Coverage.from_dict(state["coverage"], self.scene.buckets)
+        self.done = [int(i) for i in state["done"]]
+        self.guards = [self.tour[i] for i in self.done]
+
+
+def build_source(
+    world: World, planning: PlanningSection, camera: CameraSection
+) -> tuple[ScanSource, GoodnessParams]:
+    """The configured guard source for ``world``'s target, and its goodness parameters."""
+    params = goodness_params(planning, camera)
+    if planning.method == "greedy":
+        plan = plan_scan(world, planning, camera, method="greedy", baseline=False)
+        fresh = Coverage.for_candidates(
+            plan.scene.buckets,
+            bucket_contributions(
+                evaluate_rays(plan.scene, plan.samples, params), len(plan.scene.buckets)
+            ),
+            planning.bucket_goodness,
+        )
+        return TourSource(plan.scene, params, fresh, plan.guards), params
+    scene = build_scene(
+        world,
+        d_max_m=planning.d_max_m,
+        clearance_m=planning.clearance_m,
+        bucket_width_m=planning.bucket_width_m,
+    )
+    samples = stratified_samples(
+        scene, planning.sample_spacing_m, np.random.default_rng(planning.seed)
+    )
+    contributions = bucket_contributions(evaluate_rays(scene, samples, params), len(scene.buckets))
+    coverage = Coverage.for_candidates(scene.buckets, contributions, planning.bucket_goodness)
+    planner = ParticlePlanner(
+        scene,
+        params,
+        coverage,
+        samples,
+        contributions,
+        ParticleParams(
+            n_particles=planning.particles,
+            variance_m2=planning.particle_variance_m2,
+            min_gain=planning.particle_min_gain,
+            max_widen=planning.particle_max_widen,
+            coverage_target=planning.coverage_target,
+        ),
+        seed=planning.seed,
+    )
+    return planner, params
+
+
+def walls_complete(scene: Scene, coverage: Coverage) -> set[int]:
+    """Walls all of whose coverable buckets are full (their pass is complete)."""
+    out = set()
+    full, coverable = coverage.full, coverage.coverable
+    for wall in scene.walls:
+        mask = scene.buckets.wall == wall.id
+        if not (mask & coverable).any() or bool(full[mask & coverable].all()):
+            out.add(wall.id)
+    return out
+
+
+def scene_fingerprint(scene: Scene, planning: PlanningSection) -> str:
+    """The buckets' fingerprint and the planning method: a saved state fits only these."""
+    return f"{buckets_fingerprint(scene.buckets)}-{planning.method}-{planning.seed}"
+
+
+__all__ = ["ScanSource", "TourSource", "build_source", "scene_fingerprint", "walls_complete"]

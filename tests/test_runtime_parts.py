@@ -1,0 +1,354 @@
+"""The onboard daemon's parts on their own: mission table, topics, supervisor, navigator,
+failsafe table, shots, the state store and sd_notify."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from facadebot.config.schema import FailsafeSection, NavigationSection, VehicleSection
+from facadebot.errors import InputError
+from facadebot.messages import FixQuality, GpsFix
+from facadebot.planning.guards import Guard, Span
+from facadebot.planning.scene import build_scene
+from facadebot.runtime.failsafe import CONDITIONS, Failsafe, FailsafeInputs
+from facadebot.runtime.mission import MissionState, State, TransitionError
+from facadebot.runtime.navigator import Navigator, NavStatus, plan_path
+from facadebot.runtime.sd_notify import SdNotify
+from facadebot.runtime.shots import plan_shots
+from facadebot.runtime.state_store import StateStore
+from facadebot.runtime.supervisor import CriticalTaskError, Restart, Supervisor, TaskSpec
+from facadebot.runtime.topics import Topics
+from facadebot.world import FacadeWall, build_world
+from facadebot.world.footprints import geojson_footprints
+from facadebot.world.sample import sample_world
+
+# --------------------------------------------------------------------------- mission table
+
+
+def test_the_mission_walks_its_table_and_refuses_what_is_not_in_it() -> None:
+    m = MissionState()
+    for event, expected in [
+        ("arm", State.ARMED),
+        ("start", State.PLANNING),
+        ("guard", State.DRIVING),
+        ("arrived", State.CAPTURING),
+        ("captured", State.PLANNING),
+        ("done", State.COMPLETE),
+    ]:
+        assert m.fire(event, "test", 0.0).target == expected
+    with pytest.raises(TransitionError, match="'guard' is not allowed in state complete"):
+        m.fire("guard", "test", 1.0)
+    assert [c.event for c in m.history] == ["arm", "start", "guard", "arrived", "captured", "done"]
+
+
+def test_resume_and_cleared_return_to_what_was_interrupted() -> None:
+    m = MissionState(State.DRIVING)
+    m.fire("pause", "operator", 0.0)
+    m.fire("failsafe", "GPS lost", 1.0)  # a failsafe during a pause ...
+    assert m.fire("cleared", "healthy", 2.0).target == State.HOLD  # ... returns to the pause
+    assert m.fire("resume", "operator", 3.0).target == State.DRIVING
+    m.fire("failsafe", "EKF failed", 4.0)
+    assert not m.moves
+    assert m.fire("cleared_hold", "healthy", 5.0).target == State.HOLD
+    assert m.fire("resume", "operator", 6.0).target == State.DRIVING
+    assert m.moves
+
+
+# --------------------------------------------------------------------------- topics
+
+
+class FakeClock:
+    """An injected monotonic clock (ns) that tests move by hand."""
+
+    def __init__(self) -> None:
+        self.ns = 1_000_000_000
+
+    def __call__(self) -> int:
+        return self.ns
+
+    def advance(self, s: float) -> None:
+        self.ns += int(s * 1e9)
+
+
+def fix(t_ns: int) -> GpsFix:
+    return GpsFix(t_ns, 42.0, -71.0, FixQuality.AUTONOMOUS)
+
+
+def test_a_full_subscriber_loses_its_oldest_message_and_the_topic_ages() -> None:
+    clock = FakeClock()
+    topics = Topics(clock=clock)
+    sub = topics.subscribe("gps/fix", maxsize=2)
+    for k in range(5):
+        topics.publish("gps/fix", fix(k))
+    assert sub.dropped == 3
+    assert [sub.get_nowait().t_ns, sub.get_nowait().t_ns] == [3, 4]  # type: ignore[union-attr]
+    assert topics.latest("gps/fix").t_ns == 4
+    assert topics.alive("gps/fix")
+    clock.advance(2.01)  # the GPS topic's staleness budget is 2 s
+    assert not topics.alive("gps/fix")
+    with pytest.raises(TypeError, match="carries GpsFix"):
+        topics.publish("gps/fix", "not a fix")
+    with pytest.raises(KeyError, match="unknown topic 'gps'"):
+        topics.latest("gps")
+
+
+# --------------------------------------------------------------------------- supervisor
+
+
+def test_a_failing_task_is_restarted_and_counted_and_a_critical_one_ends_the_group() -> None:
+    runs: list[str] = []
+    critical_calls: list[str] = []
+
+    third_run = asyncio.Event()
+
+    async def flaky() -> None:
+        runs.append("flaky")
+        if len(runs) < 3:
+            raise RuntimeError("boom")
+        third_run.set()
+        await asyncio.sleep(3600)
+
+    async def once() -> None:
+        raise ValueError("bad")
+
+    async def critical() -> None:
+        await third_run.wait()
+        raise RuntimeError("critical boom")
+
+    sup = Supervisor(
+        [
+            TaskSpec("flaky", flaky, Restart.ALWAYS, False),
+            TaskSpec("once", once, Restart.NEVER, False),
+            TaskSpec("crit", critical, Restart.ALWAYS, True),
+        ],
+        on_critical=lambda name, err: critical_calls.append(name),
+        backoff_initial_s=0.001,
+    )
+
+    async def main() -> None:
+        with pytest.raises(ExceptionGroup) as info:
+            await sup.run()
+        assert info.group_contains(CriticalTaskError)
+
+    asyncio.run(main())
+    assert runs == ["flaky"] * 3
+    assert sup.states["flaky"].failures == 2
+    assert sup.states["once"].status == "failed"
+    assert critical_calls == ["crit"]
+    healthy, why = sup.healthy()
+    assert not healthy
+    assert "crit" in why
+
+
+def test_the_supervisor_is_healthy_while_everything_runs() -> None:
+    async def forever() -> None:
+        await asyncio.sleep(3600)
+
+    sup = Supervisor([TaskSpec("a", forever, Restart.ALWAYS, True)])
+
+    async def main() -> tuple[bool, str]:
+        started = asyncio.Event()
+        task = asyncio.create_task(sup.run(started))
+        await started.wait()
+        await asyncio.sleep(0)
+        result = sup.healthy()
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return result
+
+    assert asyncio.run(main()) == (True, "all tasks running")
+
+
+# --------------------------------------------------------------------------- navigator
+
+
+@pytest.fixture(scope="module")
+def campus_scene():  # type: ignore[no-untyped-def]
+    world = build_world(geojson_footprints(sample_world(0), "sample"), target="Hall A")
+    return build_scene(world, d_max_m=50.0, clearance_m=1.0, bucket_width_m=2.0)
+
+
+def drive(nav: Navigator, x: float, y: float, yaw: float, steps: int, dt: float = 0.05):  # type: ignore[no-untyped-def]
+    """A kinematic bicycle (rear axle) following the navigator's commands; returns the last
+    command and the track."""
+    v, track, cmd = 0.0, [(x, y)], None
+    veh = nav.vehicle
+    for k in range(steps):
+        cmd = nav.step(x, y, yaw, v, k * dt)
+        if cmd.status != NavStatus.DRIVING:
+            break
+        v += np.clip(cmd.throttle * veh.max_speed_mps - v, -1.0 * dt, 1.0 * dt)  # accel limit
+        delta = cmd.steering * math.radians(veh.max_steer_deg)
+        x += v * math.cos(yaw) * dt
+        y += v * math.sin(yaw) * dt
+        yaw += v / veh.wheelbase_m * math.tan(delta) * dt
+        track.append((x, y))
+    return cmd, np.array(track)
+
+
+def test_the_navigator_drives_a_bicycle_around_a_building_to_the_guard(campus_scene) -> None:  # type: ignore[no-untyped-def]
+    scene = campus_scene
+    start = np.array([0.0, 46.0])  # north of Hall A (x −44.7 … 42.5, y −34.4 … 40.1)
+    goal = np.array([-48.0, 12.0])  # west of it, between Lab C and the Tower: round a corner
+    assert scene.in_free_space(start)[0]
+    assert scene.in_free_space(goal)[0]
+    path = plan_path(scene, start, goal)
+    assert shapely.covers(scene.free.buffer(1e-6), shapely.LineString(path))
+    nav = Navigator(VehicleSection(), NavigationSection())
+    nav.set_path(path, 0.0)
+    cmd, track = drive(nav, *start, yaw=0.0, steps=4000)
+    assert cmd is not None
+    assert cmd.status == NavStatus.ARRIVED
+    assert np.hypot(*(track[-1] - goal)) <= NavigationSection().arrival_tolerance_m + 0.05
+    # The truck never entered the buildings (it follows the path within a small error).
+    keep_out = shapely.unary_union(list(scene.world.blocks))
+    assert min(keep_out.distance(shapely.Point(p)) for p in track) > 0.3
+
+
+def test_a_truck_that_does_not_move_is_stuck_after_the_configured_time(campus_scene) -> None:  # type: ignore[no-untyped-def]
+    nav = Navigator(VehicleSection(), NavigationSection(stuck_time_s=5.0))
+    nav.set_path(np.array([[0.0, 0.0], [20.0, 0.0]]), 0.0)
+    statuses = [nav.step(0.0, 0.0, 0.0, 0.0, t).status for t in (0.0, 2.0, 4.9, 5.1)]
+    assert statuses == [NavStatus.DRIVING] * 3 + [NavStatus.STUCK]
+
+
+# --------------------------------------------------------------------------- failsafe table
+
+
+def inputs(**changes: object) -> FailsafeInputs:
+    base: dict[str, object] = {
+        "drivers": dict.fromkeys(("gps", "imu", "esc", "ptz", "camera"), ("ok", "receiving")),
+        "gps_fix_alive": True,
+        "ekf_health": "healthy",
+        "ekf_reason": "",
+        "gcs_enabled": False,
+        "gcs_lost_reason": None,
+        "building_distance_m": 5.0,
+        "outside_site_m": 0.0,
+        "clearance_m": 1.0,
+        "loop_stalled_s": None,
+    }
+    base.update(changes)
+    return FailsafeInputs(**base)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("changes", "name", "words"),
+    [
+        ({"gps_fix_alive": False}, "gps_lost", "no fix"),
+        ({"drivers": {"gps": ("lost", "link lost: EIO")}}, "gps_lost", "EIO"),
+        ({"ekf_health": "failed", "ekf_reason": "σ 30 m"}, "ekf_failed", "σ 30 m"),
+        ({"drivers": {"esc": ("lost", "node 20 silent")}}, "driver_lost", "node 20 silent"),
+        ({"gcs_enabled": True, "gcs_lost_reason": "no heartbeat 5 s"}, "gcs_lost", "5 s"),
+        ({"building_distance_m": 0.6}, "geofence", "0.60 m from a building"),
+        ({"outside_site_m": 1.0}, "geofence", "outside the site"),
+        ({"loop_stalled_s": 0.31}, "loop_stall", "0.31 s"),
+    ],
+)
+def test_each_condition_trips_with_its_reason(
+    changes: dict[str, object], name: str, words: str
+) -> None:
+    fs = Failsafe(FailsafeSection())
+    tripped = fs.evaluate(inputs(**changes), 0.0)
+    assert list(tripped) == [name]
+    assert words in tripped[name]
+
+
+def test_resumption_waits_for_the_configured_healthy_time() -> None:
+    fs = Failsafe(FailsafeSection(resume_after_s=2.0))
+    assert fs.evaluate(inputs(gps_fix_alive=False), 0.0)
+    assert not fs.may_resume(0.5)
+    assert fs.evaluate(inputs(), 1.0) == {}
+    assert not fs.may_resume(2.9)
+    assert fs.may_resume(3.0)
+    assert fs.events == 1
+    assert {c.name for c in CONDITIONS} == {
+        "gps_lost",
+        "ekf_failed",
+        "driver_lost",
+        "gcs_lost",
+        "geofence",
+        "loop_stall",
+    }
+
+
+def test_an_unused_driver_does_not_hold_the_robot() -> None:
+    fs = Failsafe(FailsafeSection(required_drivers=["gps", "imu", "esc"]))
+    assert fs.evaluate(inputs(drivers={"ptz": ("lost", "unplugged")}), 0.0) == {}
+
+
+# --------------------------------------------------------------------------- shots
+
+
+def test_a_wide_span_gets_overlapping_shots_that_cover_it_and_a_narrow_one_one() -> None:
+    wall = FacadeWall(
+        0, np.array([10.0, -20.0]), np.array([10.0, 20.0]), np.array([1.0, 0.0]), 15.0
+    )
+    wide = Span(0, 0.0, 40.0, 0.0, 90.0, 120.0, 0.8)
+    narrow = Span(0, 18.0, 22.0, 0.0, 90.0, 20.0, 0.8)
+    guard = Guard(0.0, 0.0, 0.0, 0.0, 1.0, 0.5, 15.0, (wide, narrow))
+    yaw = math.radians(30.0)
+    shots = plan_shots(
+        guard,
+        (wall,),
+        x_m=0.0,
+        y_m=0.0,
+        yaw_rad=yaw,
+        fov_h_deg=60.0,
+        overlap=0.5,
+        pan_limit_deg=170.0,
+        mount_height_m=0.5,
+    )
+    wide_shots = [s for s in shots if s.span_index == 0]
+    # The wide span subtends 2·atan(20/10) = 126.9°: 1 + ⌈(126.9 − 60) / 30⌉ = 4 shots.
+    assert len(wide_shots) == 4
+    azimuths = sorted(math.degrees(s.pan_rad + yaw) for s in wide_shots)
+    assert np.allclose(np.diff(azimuths), 30.0)
+    assert azimuths[0] - 30.0 <= -63.4  # both ends of the span inside a frame
+    assert azimuths[-1] + 30.0 >= 63.4
+    (one,) = [s for s in shots if s.span_index == 1]
+    assert math.degrees(one.pan_rad) == pytest.approx(-30.0, abs=1e-9)  # straight east, yaw 30°
+    assert one.tilt_rad == pytest.approx(math.radians(15.0))
+
+
+# --------------------------------------------------------------------------- state and systemd
+
+
+def test_the_state_is_written_atomically_and_refused_for_another_scene(tmp_path: Path) -> None:
+    store = StateStore(tmp_path / "state", "abc")
+    assert store.load() is None
+    store.save({"coverage": [1, 2]})
+    assert store.load() == {"coverage": [1, 2]}
+    assert [p.name for p in (tmp_path / "state").iterdir()] == ["mission.json"]  # no temporaries
+    with pytest.raises(InputError, match="another building"):
+        StateStore(tmp_path / "state", "other").load()
+    (tmp_path / "state" / "mission.json").write_text("{half")
+    with pytest.raises(InputError, match="unreadable state"):
+        store.load()
+
+
+def test_sd_notify_reaches_a_test_owned_socket(tmp_path: Path) -> None:
+    path = tmp_path / "notify"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as server:
+        server.bind(str(path))
+        notify = SdNotify({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "2000000"})
+        assert notify.watchdog_s == 2.0
+        notify.ready("armed: coverage 0.0 %")
+        notify.watchdog()
+        got = [server.recv(4096).decode() for _ in range(2)]
+    assert got == ["READY=1\nSTATUS=armed: coverage 0.0 %", "WATCHDOG=1"]
+    assert not SdNotify({}).enabled
+    assert (
+        SdNotify({"NOTIFY_SOCKET": "x", "WATCHDOG_USEC": "5", "WATCHDOG_PID": "1"}).watchdog_s
+        is None
+    )
+    assert json.dumps(notify.sent)
