@@ -112,6 +112,47 @@ def test_a_silent_node_is_lost() -> None:
     run(body, node_timeout_s=0.4)
 
 
+def test_one_silent_node_of_two_keeps_the_driver_lost_without_flapping() -> None:
+    """The servo falls off the bus while the ESC keeps talking: lost, naming the servo, and
+    lost it stays (no ok in between, however many frames the ESC sends) until the servo is
+    back. A health listener — the daemon's failsafe hook — commands neutral at the change."""
+    lost_at: list[int] = []
+
+    def failsafe(d: EscDriver) -> None:
+        if d.health == Health.LOST:
+            lost_at.append(len(d.health_changes))
+            d.neutral()
+
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.OK)
+            while not {20, 21} <= set(driver.nodes):
+                await driver.queue.get()
+        driver.add_health_listener(failsafe)
+        driver.set(0.3, 0.1)
+        await commands_reach(esc, 0.3)
+        servo.silent = True
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        assert driver.health_reason.startswith("node 21 silent for "), driver.health_reason
+        assert "(timeout 1.5 s)" in driver.health_reason
+        await commands_reach(esc, 0.0)  # the listener's neutral reached the ESC node
+        changes = len(driver.health_changes)
+        telemetry = 0
+        async with asyncio.timeout(5.0):
+            while telemetry < 25:  # > 2 s of the ESC's 10 Hz esc.Status, and its NodeStatus
+                telemetry += isinstance(await driver.queue.get(), EscStatus)
+        assert driver.health == Health.LOST
+        assert len(driver.health_changes) == changes  # no flapping to ok and back
+        assert lost_at == [changes]
+        servo.silent = False
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.OK)
+        assert driver.throttle == 0.0  # neutral holds until someone commands again
+
+    run(body, node_timeout_s=1.5)  # NodeStatus comes at 1 Hz
+
+
 def failing_sends(bus: can.BusABC, failures: int | None) -> list[int]:
     """Make ``bus.send`` raise ENOBUFS (what a full socketcan queue gives) ``failures`` times,
     or always; returns a list that counts the failed sends."""

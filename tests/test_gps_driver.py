@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -124,21 +125,114 @@ def test_unplug_and_replug_reconnects(tmp_path: Path) -> None:
     run_with_device(tmp_path, body)
 
 
-def test_silence_marks_the_receiver_lost_until_data_returns(tmp_path: Path) -> None:
+def test_silence_marks_the_receiver_lost_while_running_until_data_returns(tmp_path: Path) -> None:
+    """Nobody calls a check: the running driver's own timer sees the silence (injected clock)."""
     clock = FakeClock()
 
     async def body(driver: GpsDriver, device: PtyDevice) -> None:
         device.write(RMC + GGA)
         await next_fix(driver)
-        clock.ns += 3_000_000_000  # three silent seconds, with a 2 s timeout
-        driver.check_silence()
-        assert driver.health == Health.LOST
-        assert "no data for 3.0 s" in driver.health_reason
+        assert driver.health == Health.OK
+        clock.ns += 1_500_000_000  # 1.5 silent seconds: within the 2 s timeout
+        assert driver.check_health() == pytest.approx(0.5)  # the timer wakes again in 0.5 s
+        assert driver.health == Health.OK
+        checks = driver.stats.health_checks
+        clock.ns += 1_500_000_000  # 3 s: past it
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        assert driver.health_reason == "no data for 3.0 s (timeout 2 s)"
+        assert driver.stats.health_checks > checks  # the running driver's timer saw it
         device.write(GGA2)
         await next_fix(driver)
         assert driver.health == Health.OK
+        assert [h for _, h, _ in driver.health_changes] == [Health.OK, Health.LOST, Health.OK]
 
     run_with_device(tmp_path, body, clock)
+
+
+def test_a_receiver_that_never_speaks_is_lost_after_its_timeout(tmp_path: Path) -> None:
+    clock = FakeClock()
+
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        assert driver.health == Health.STARTING
+        assert driver.health_reason == "link open, waiting for data"
+        clock.ns += 2_500_000_000
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        assert driver.health_reason == "no data for 2.5 s since the link opened (timeout 2 s)"
+
+    run_with_device(tmp_path, body, clock)
+
+
+def test_health_listeners_are_called_in_the_loop_on_every_change(tmp_path: Path) -> None:
+    clock = FakeClock()
+    seen: list[tuple[Health, str]] = []
+
+    def listener(driver: Any) -> None:
+        asyncio.get_running_loop()  # raises unless called in the event loop
+        seen.append((driver.health, driver.health_reason))
+
+    def broken(driver: Any) -> None:
+        raise RuntimeError("a listener with a bug")
+
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        driver.add_health_listener(broken)
+        driver.add_health_listener(listener)
+        device.write(RMC + GGA)
+        await next_fix(driver)
+        clock.ns += 3_000_000_000
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        device.write(GGA2)
+        await next_fix(driver)
+        assert seen == [
+            (Health.OK, "receiving"),
+            (Health.LOST, "no data for 3.0 s (timeout 2 s)"),
+            (Health.OK, "receiving"),
+        ]
+        assert driver.stats.listener_errors == 3  # the broken one raised each time, harmlessly
+        driver.remove_health_listener(listener)
+
+    run_with_device(tmp_path, body, clock)
+
+
+def test_the_health_history_is_bounded() -> None:
+    from facadebot.drivers.base import HEALTH_HISTORY
+
+    driver = GpsDriver("/dev/null-unused")
+    for k in range(HEALTH_HISTORY + 40):
+        driver._set_health(Health.LOST if k % 2 else Health.OK, f"change {k}")
+    assert len(driver.health_changes) == HEALTH_HISTORY
+    assert driver.health_changes[-1][2] == f"change {HEALTH_HISTORY + 39}"
+
+
+def test_a_cancelled_driver_lets_go_of_the_port(tmp_path: Path) -> None:
+    """The daemon restarts a driver task: the new driver must find the port free (it is opened
+    with an exclusive lock), so leaving run() closes it."""
+    device = PtyDevice(tmp_path / "gps0")
+
+    async def one_fix() -> GpsDriver:
+        driver = GpsDriver(str(device.path), backoff_initial_s=0.02, backoff_max_s=0.05)
+        started = asyncio.Event()
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(driver.run(started))
+            async with asyncio.timeout(5.0):
+                await started.wait()
+            device.write(RMC + GGA)
+            assert (await next_fix(driver)).quality == FixQuality.DGPS
+            task.cancel()
+        assert driver.stats.reconnects == 0  # the second driver never met a busy port
+        return driver
+
+    async def main() -> None:
+        first = await one_fix()
+        await one_fix()  # while the first driver object is still alive
+        assert not first.link_up
+
+    try:
+        asyncio.run(main())
+    finally:
+        device.close()
 
 
 def test_full_queue_drops_the_oldest(tmp_path: Path) -> None:

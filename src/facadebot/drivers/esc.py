@@ -5,7 +5,9 @@ While it runs, the driver streams ``esc.RawCommand`` (throttle) and ``actuator.A
 own command timeout stops the truck; :meth:`neutral` sends explicit neutral commands at
 once, and so does leaving :meth:`run`. Our own ``NodeStatus`` goes out at 1 Hz. Every node's
 ``NodeStatus`` is watched: one silent for ``node_timeout_s`` (3 s) makes the driver ``lost``
-with the node named; ``esc.Status`` telemetry is published as
+with the node named, and it stays ``lost`` (however much the other nodes talk) until that node
+is heard again — the driver's health is the worst of its nodes'; ``esc.Status`` telemetry is
+published as
 :class:`~facadebot.messages.EscStatus`. A send that fails (``CanOperationError``, e.g.
 ENOBUFS on a full socketcan queue) is retried on the next period; ``MAX_SEND_FAILURES`` in a
 row is a lost link, and the bus is reopened with backoff.
@@ -17,7 +19,7 @@ our code only awaits ``AsyncBufferedReader``.
 from __future__ import annotations
 
 import asyncio
-from typing import Any
+from typing import TYPE_CHECKING, Any, Self
 
 from facadebot.errors import InputError
 from facadebot.messages import EscStatus, NodeStatus
@@ -26,9 +28,21 @@ from . import dronecan_codec as codec
 from .base import Driver, Health, LinkError
 from .can_bus import DEFAULT_HOP_LIMIT, open_can_bus
 
+if TYPE_CHECKING:
+    from facadebot.config.schema import CanBusDevice
+
 MAX_SEND_FAILURES = 25
 _SEND_FAILING: Any = object()
 """Put on the reader's queue when sends keep failing: the reading loop reopens the bus."""
+
+
+def check_command(
+    throttle: float, steering: float, names: tuple[str, str] = ("throttle", "steering")
+) -> None:
+    """:class:`InputError` unless both are within −1 … 1 (``names`` say what to call them)."""
+    for name, v in zip(names, (throttle, steering), strict=True):
+        if not -1.0 <= v <= 1.0:  # NaN fails this too
+            raise InputError(f"{name} must be within −1 … 1 (got {v})")
 
 
 class EscDriver(Driver):
@@ -76,13 +90,27 @@ class EscDriver(Driver):
         self._tids: dict[str, int] = {}
         self._started_ns = self.clock()
 
+    @classmethod
+    def from_config(cls, section: CanBusDevice, **kw: Any) -> Self:
+        """The driver for ``[devices.can]``; ``kw`` adds or overrides constructor arguments."""
+        settings: dict[str, Any] = {
+            "interface": section.interface,
+            "channel": section.channel,
+            "bitrate": section.bitrate,
+            "node_id": section.node_id,
+            "esc_index": section.esc_index,
+            "servo_actuator_id": section.servo_actuator_id,
+            "command_rate_hz": section.command_rate_hz,
+            "node_timeout_s": section.node_timeout_s,
+            "hop_limit": section.hop_limit,
+        }
+        return cls(**{**settings, **kw})
+
     # ----------------------------------------------------------------------- API
 
     def set(self, throttle: float, steering: float) -> None:
         """Throttle and steering in −1 … 1 (0 is neutral); streamed from the next period on."""
-        for name, v in (("throttle", throttle), ("steering", steering)):
-            if not -1.0 <= v <= 1.0:
-                raise InputError(f"{name} must be within −1 … 1 (got {v})")
+        check_command(throttle, steering)
         self.throttle, self.steering = throttle, steering
 
     def neutral(self) -> None:
@@ -141,9 +169,10 @@ class EscDriver(Driver):
         except codec.DroneCanError as err:
             self.rejected(1, str(err))
             return
+        if isinstance(msg, NodeStatus):
+            self.nodes[msg.node_id] = (self.clock(), msg)  # before accepted(): it re-judges health
         self.accepted()
         if isinstance(msg, NodeStatus):
-            self.nodes[msg.node_id] = (self.clock(), msg)
             if self.publish_node_status:
                 self.publish(msg)
         elif isinstance(msg, EscStatus):
@@ -151,15 +180,54 @@ class EscDriver(Driver):
 
     async def run(self, started: asyncio.Event | None = None) -> None:
         """Read and stream at once; neutral commands go out when this is cancelled."""
-        try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(super().run(started))
-                tg.create_task(self._stream())
-        finally:
-            if self._bus is not None:
-                self.throttle = self.steering = 0.0
-                self._send_commands()
-            self.close()
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(super().run(started))
+            tg.create_task(self._stream())
+
+    def on_stop(self) -> None:
+        """Leaving :meth:`run`: neutral on the bus before it closes."""
+        self.throttle = self.steering = 0.0
+        if self._bus is not None:
+            self._send_commands()
+
+    # ----------------------------------------------------------------------- node health
+
+    def faults(self, now_ns: int) -> list[tuple[Health, str]]:
+        """Lost while sends keep failing, or while any node we have heard from is silent for
+        more than node_timeout_s."""
+        found: list[tuple[Health, str]] = []
+        if self.send_failures >= MAX_SEND_FAILURES:
+            found.append(
+                (
+                    Health.LOST,
+                    f"CAN send failing ({self.send_failures} in a row: {self.last_send_error})",
+                )
+            )
+        silent = sorted(
+            (nid, (now_ns - seen) * 1e-9)
+            for nid, (seen, _s) in self.nodes.items()
+            if (now_ns - seen) * 1e-9 > self.node_timeout_s
+        )
+        if silent:
+            which = (
+                f"node {silent[0][0]} silent for {silent[0][1]:.1f} s"
+                if len(silent) == 1
+                else "nodes " + ", ".join(f"{nid} ({age:.1f} s)" for nid, age in silent) + " silent"
+            )
+            found.append((Health.LOST, f"{which} (timeout {self.node_timeout_s:g} s)"))
+        return found
+
+    def next_fault_s(self, now_ns: int) -> float | None:
+        left = [
+            self.node_timeout_s - (now_ns - seen) * 1e-9
+            for seen, _s in self.nodes.values()
+            if (now_ns - seen) * 1e-9 <= self.node_timeout_s
+        ]
+        return min(left) if left else None
+
+    def check_nodes(self) -> float | None:
+        """The same as :meth:`check_health` (the node rule is one of its conditions)."""
+        return self.check_health()
 
     # ----------------------------------------------------------------------- streaming
 
@@ -189,24 +257,6 @@ class EscDriver(Driver):
                         uptime, node_id=self.node_id, transfer_id=self._tid("status"), health=health
                     )
                 )
-            self.check_nodes()
-
-    def check_nodes(self) -> None:
-        """Lost when a node we have heard from has been silent for node_timeout_s."""
-        now = self.clock()
-        silent = [
-            (nid, (now - seen) * 1e-9)
-            for nid, (seen, _s) in self.nodes.items()
-            if (now - seen) * 1e-9 > self.node_timeout_s
-        ]
-        if silent:
-            nid, age = max(silent, key=lambda x: x[1])
-            self._set_health(
-                Health.LOST,
-                f"node {nid} silent for {age:.1f} s (timeout {self.node_timeout_s:g} s)",
-            )
-        elif self.health == Health.LOST and self.nodes and self._bus is not None:
-            self._set_health(Health.OK, "all nodes heard")
 
     def _send_commands(self) -> None:
         raw = [0] * (self.esc_index + 1)
@@ -233,7 +283,7 @@ class EscDriver(Driver):
             self.send_failures += 1
             self.last_send_error = str(err)
             if self.send_failures == MAX_SEND_FAILURES:
-                self._set_health(Health.LOST, f"CAN send failing: {err}")
+                self._update_health(self.clock())  # lost now (a fault), before the reopen
                 if self._reader is not None:  # wake the reading loop: it reopens the bus
                     self._reader.on_message_received(_SEND_FAILING)
 

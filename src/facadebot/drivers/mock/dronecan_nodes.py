@@ -2,7 +2,8 @@
 
 Each publishes its NodeStatus at 1 Hz; the ESC also publishes esc.Status at 10 Hz. Each obeys
 its own command timeout (0.5 s, like a VESC): with no command for that long the output goes
-to neutral by itself.
+to neutral by itself. A node made ``silent`` has fallen off the bus: it sends nothing and hears
+nothing until it is made talkative again.
 """
 
 from __future__ import annotations
@@ -27,15 +28,21 @@ class MockNode:
     timed_out: asyncio.Event = field(default_factory=asyncio.Event)
     got_command: asyncio.Event = field(default_factory=asyncio.Event)
     history: list[float] = field(default_factory=list)
+    silent: bool = False
+    """Off the bus: no frames out, no commands in."""
     _tid: int = 0
 
     def _send(self, frames: list[tuple[int, bytes]]) -> None:
         import can
 
+        if self.silent:
+            return
         for cid, data in frames:
             self.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=True))
 
     def command(self, value: float, now: float) -> None:
+        if self.silent:
+            return
         self.output = value
         self.commands += 1
         self.last_command_t = now
