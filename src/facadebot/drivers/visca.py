@@ -280,6 +280,15 @@ class ViscaSession:
         self.awaiting_ack.append(pending)
         return pending
 
+    def forget(self, pending: Pending) -> None:
+        """Stop waiting for the ACK or answer of ``pending`` (its caller gave up on it), so a
+        camera that never answered it does not shift every later reply onto the wrong command.
+        A command already running keeps its socket: the camera's completion for it will come."""
+        for k, p in enumerate(self.awaiting_ack):
+            if p is pending:
+                del self.awaiting_ack[k]
+                return
+
     def received(self, data: bytes) -> list[tuple[Pending, Outcome]]:
         """Feed reply bytes; returns the commands that finished (or must be resent), in order."""
         done: list[tuple[Pending, Outcome]] = []
