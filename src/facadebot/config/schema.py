@@ -368,7 +368,14 @@ class MavlinkDevice(Section):
 
 class VideoDevice(Section):
     source: str = "/dev/video0"
-    """V4L2 device or stream URL."""
+    """V4L2 device, device index, video file or stream URL (``http://…/stream.mjpg``, ``rtsp://…``)."""
+    timeout_s: PositiveFloat = 2.0
+    """No frame for this long marks the camera lost (and the source is reopened)."""
+    open_timeout_s: PositiveFloat = 3.0
+    """Stream URLs: FFMPEG's open timeout (CAP_PROP_OPEN_TIMEOUT_MSEC)."""
+    read_timeout_s: PositiveFloat = 2.0
+    """Stream URLs: FFMPEG's read timeout (CAP_PROP_READ_TIMEOUT_MSEC); a frozen server costs
+    this long, not FFMPEG's default 30 s."""
 
 
 class DevicesSection(Section):

@@ -26,30 +26,12 @@ class RobotDrivers:
 
 
 def drivers_from_config(devices: DevicesSection) -> RobotDrivers:
-    """One driver per device section, with the section's settings (nothing is opened yet)."""
-    gps, ptz, can, imu, video = devices.gps, devices.ptz, devices.can, devices.imu, devices.video
+    """One driver per device section, with the section's settings (nothing is opened yet);
+    each driver's ``from_config`` reads its section (the probes use the same)."""
     return RobotDrivers(
-        gps=GpsDriver(gps.port, gps.baud, timeout_s=gps.timeout_s),
-        ptz=PtzDriver(
-            ptz.port,
-            ptz.baud,
-            address=ptz.address,
-            pan_counts_per_deg=ptz.pan_counts_per_deg,
-            tilt_counts_per_deg=ptz.tilt_counts_per_deg,
-            move_timeout_s=ptz.move_timeout_s,
-            timeout_s=ptz.timeout_s,
-        ),
-        esc=EscDriver(
-            interface=can.interface,
-            channel=can.channel,
-            bitrate=can.bitrate,
-            node_id=can.node_id,
-            esc_index=can.esc_index,
-            servo_actuator_id=can.servo_actuator_id,
-            command_rate_hz=can.command_rate_hz,
-            node_timeout_s=can.node_timeout_s,
-            hop_limit=can.hop_limit,
-        ),
-        imu=ImuDriver(imu.url, timeout_s=imu.timeout_s),
-        camera=CameraDriver(video.source),
+        gps=GpsDriver.from_config(devices.gps),
+        ptz=PtzDriver.from_config(devices.ptz),
+        esc=EscDriver.from_config(devices.can),
+        imu=ImuDriver.from_config(devices.imu),
+        camera=CameraDriver.from_config(devices.video),
     )
