@@ -226,7 +226,88 @@ def test_probe_camera_reads_frames_and_saves_the_last(tmp_path: Path) -> None:
     assert image.shape == (120, 160, 3)
 
 
-def test_probe_camera_fails_on_a_missing_source(tmp_path: Path) -> None:
-    code, _, err = probe("camera", "--url", str(tmp_path / "none.avi"), "--timeout", "0.5")
+def test_probe_camera_reads_an_mjpeg_stream_over_http() -> None:
+    """The simulator's camera transport: MJPEG over HTTP on loopback, read through FFMPEG."""
+    from facadebot.drivers.mock.mjpeg_server import MjpegServer, pattern_frame
+
+    stop = threading.Event()
+    with MjpegServer() as server:
+
+        def pump() -> None:
+            k = 0
+            while not stop.wait(0.02):
+                server.push(pattern_frame(k, 320, 240))
+                k += 1
+
+        pusher = threading.Thread(target=pump, daemon=True)
+        pusher.start()
+        try:
+            code, records, err = probe("camera", "--url", server.url, "--count", "5", "--json")
+        finally:
+            stop.set()
+            pusher.join()
+    assert code == 0, err
+    frames = [r for r in records if r["type"] == "camera_frame"]
+    assert len(frames) == 5
+    assert (frames[0]["width"], frames[0]["height"]) == (320, 240)
+
+
+def test_probe_camera_fails_when_a_stream_never_answers() -> None:
+    with socket.socket() as s:  # a port that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    code, _, err = probe("camera", "--url", f"http://127.0.0.1:{port}/x.mjpg", "--timeout", "1")
     assert code == 1
     assert "no answer from" in err
+
+
+@pytest.mark.parametrize(
+    ("args", "problem"),
+    [
+        (
+            ("gps", "--port", "/dev/ttyNOPE", "--timeout", "60"),
+            "--port /dev/ttyNOPE: no such device",
+        ),
+        (("ptz", "--port", "/dev/ttyNOPE"), "--port /dev/ttyNOPE: no such device"),
+        (("imu", "--port", "/dev/ttyNOPE"), "--port /dev/ttyNOPE: no such device"),
+        (("imu", "--url", "bogus"), "'bogus': not a MAVLink connection"),
+        (("imu", "--url", "tcp:127.0.0.1:5760"), "tcp: links are not supported"),
+        (("esc", "--interface", "slcan", "--channel", "/dev/ttyNOPE"), "no such device"),
+        (("esc", "--channel", "nocan7"), "--channel nocan7: no such CAN interface"),
+        (("camera", "--url", "/dev/video-nope"), "--url /dev/video-nope: no such device or file"),
+    ],
+)
+def test_probes_refuse_devices_that_are_not_there_at_once(
+    cli: Callable[..., Any], args: tuple[str, ...], problem: str
+) -> None:
+    """Bad input, exit 2 and one line — not a wait for a device that cannot answer."""
+    result = cli("probe", *args)
+    assert result.code == 2, result.err
+    assert problem in result.err
+    assert len(result.err.strip().splitlines()) == 1
+
+
+def test_probe_gps_refuses_what_is_not_a_serial_port_and_a_nonstandard_baud(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    plain = tmp_path / "not-a-tty"
+    plain.write_text("")
+    result = cli("probe", "gps", "--port", plain)
+    assert result.code == 2
+    assert "not a serial device" in result.err
+    device = PtyDevice(tmp_path / "gps0")
+    try:
+        result = cli("probe", "gps", "--port", device.path, "--baud", "9601")
+    finally:
+        device.close()
+    assert result.code == 2
+    assert "--baud: must be one of 1200, 2400" in result.err
+
+
+def test_probe_gps_help_names_every_format_it_decodes(cli: Callable[..., Any]) -> None:
+    result = cli("probe", "gps", "--help")
+    assert result.code == 0
+    text = " ".join(result.out.split())
+    assert "NMEA 0183 sentences, u-blox UBX NAV-PVT and SiRF binary frames" in text
+    listing = " ".join(cli("probe", "--help").out.split())
+    assert "(NMEA 0183, u-blox UBX or SiRF binary)" in listing

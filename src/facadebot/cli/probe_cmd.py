@@ -3,7 +3,10 @@
 Every probe runs the production driver (the code the robot runs) against the device named on
 the command line, prints each decoded message — a line of text, or with ``--json`` one JSON
 object per message with a ``type`` field — and stops after ``--count`` messages, or when the
-device stays silent for ``--timeout`` seconds (exit 1 if it never answered at all).
+device stays silent for ``--timeout`` seconds (exit 1 if it never answered at all). The
+driver is built with its ``from_config`` from the config section the options make, as the
+daemon builds it from the file; a device path that does not exist, a bad URL or a value the
+schema refuses is bad input (exit 2, at once).
 """
 
 from __future__ import annotations
@@ -14,12 +17,26 @@ import dataclasses
 import datetime as dt
 import json
 import math
+import os
+import stat
 import sys
 import time
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
+from pydantic import ValidationError
+
+from facadebot.config.loader import explain
+from facadebot.config.schema import (
+    CanBusDevice,
+    GpsDevice,
+    MavlinkDevice,
+    PtzDevice,
+    Section,
+    VideoDevice,
+)
 from facadebot.errors import FacadebotError, InputError
 from facadebot.messages import (
     Attitude,
@@ -42,12 +59,24 @@ examples:
   facadebot probe esc --channel can0 --throttle 0.1 --duration 1 --yes
   facadebot probe imu --url udpin:0.0.0.0:14552 --count 20
   facadebot probe camera --url /dev/video0 --count 30 --save frame.png
+  facadebot probe camera --url http://127.0.0.1:8090/stream.mjpg --count 30
 
 exit codes: 0 when the device answered, 1 when it never did within --timeout,
-2 bad arguments
+2 bad arguments or a device that is not there (no such port, file or CAN interface)
 """
 
 MAX_THROTTLE_S = 5.0
+
+
+@dataclass(frozen=True)
+class Probe:
+    """One ``probe DEVICE``: its help, its own arguments and the function that runs it."""
+
+    name: str
+    help: str
+    description: str
+    arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
 
 
 def register(commands: Any) -> None:
@@ -60,147 +89,159 @@ def register(commands: Any) -> None:
         epilog=EPILOG,
     )
     sub = probe.add_subparsers(dest="probe_command", metavar="DEVICE", required=True)
-
-    def device(name: str, help_: str, description: str) -> argparse.ArgumentParser:
-        p: argparse.ArgumentParser = sub.add_parser(
-            name,
-            help=help_,
+    for spec in PROBES:
+        parser: argparse.ArgumentParser = sub.add_parser(
+            spec.name,
+            help=spec.help,
             formatter_class=HelpFormatter,
-            description=description,
+            description=spec.description,
             epilog=EPILOG,
         )
-        p.add_argument(
-            "--json", action="store_true", help="one JSON object per message, with a 'type' field"
-        )
-        p.add_argument("--count", type=_positive_int, help="stop after this many messages")
-        p.add_argument(
-            "--timeout",
-            type=_positive_float,
-            default=10.0,
-            help="stop when nothing arrives for this long (s); exit 1 if nothing ever did",
-        )
-        return p
+        _common_arguments(parser)
+        spec.arguments(parser)
+        parser.set_defaults(run=spec.run)
 
-    gps = device(
-        "gps",
-        "a GPS receiver (NMEA 0183 or u-blox UBX) on a serial port",
-        "Read NMEA sentences and UBX NAV-PVT frames from a serial port and print each fix.",
-    )
-    gps.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyACM0")
-    gps.add_argument("--baud", type=_positive_int, default=9600, help="serial speed, bit/s")
-    gps.set_defaults(run=_gps)
 
-    ptz = device(
-        "ptz",
-        "a Sony VISCA pan-tilt-zoom camera on a serial port",
-        "Report the pan/tilt and zoom position (inquiries every --interval s); optionally "
-        "move first (--pan-deg/--tilt-deg, --home, --zoom) and report the completion.",
+def _common_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--json", action="store_true", help="one JSON object per message, with a 'type' field"
     )
-    ptz.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
-    ptz.add_argument("--baud", type=_positive_int, default=9600, help="serial speed, bit/s")
-    ptz.add_argument(
+    p.add_argument("--count", type=_positive_int, help="stop after this many messages")
+    p.add_argument(
+        "--timeout",
+        type=_positive_float,
+        default=10.0,
+        help="stop when nothing arrives for this long (s); exit 1 if nothing ever did",
+    )
+
+
+def _default(section: type[Section], key: str) -> Any:
+    """A probe option's default: the config schema's, so the two cannot drift apart."""
+    return section.model_fields[key].default
+
+
+def _gps_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyACM0")
+    p.add_argument(
+        "--baud",
+        type=_positive_int,
+        default=_default(GpsDevice, "baud"),
+        help="serial speed, bit/s",
+    )
+
+
+def _ptz_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
+    p.add_argument(
+        "--baud",
+        type=_positive_int,
+        default=_default(PtzDevice, "baud"),
+        help="serial speed, bit/s",
+    )
+    p.add_argument(
         "--address",
         type=int,
-        default=1,
+        default=_default(PtzDevice, "address"),
         choices=range(1, 8),
         metavar="1-7",
         help="VISCA camera address",
     )
-    ptz.add_argument(
-        "--pan-counts-per-deg",
-        type=_positive_float,
-        default=14.4,
-        help="the head's pan position counts per degree",
-    )
-    ptz.add_argument(
-        "--tilt-counts-per-deg",
-        type=_positive_float,
-        default=14.4,
-        help="the head's tilt position counts per degree",
-    )
-    ptz.add_argument("--pan-deg", type=float, help="move to this pan angle (positive left)")
-    ptz.add_argument("--tilt-deg", type=float, help="move to this tilt angle (positive up)")
-    ptz.add_argument("--speed", type=float, default=1.0, help="move speed, 0 … 1 of the maximum")
-    ptz.add_argument("--home", action="store_true", help="move home before reporting")
-    ptz.add_argument("--zoom", type=int, help="zoom to this lens position (0 = wide)")
-    ptz.add_argument(
+    for axis in ("pan", "tilt"):
+        p.add_argument(
+            f"--{axis}-counts-per-deg",
+            type=_positive_float,
+            default=_default(PtzDevice, f"{axis}_counts_per_deg"),
+            help=f"the head's {axis} position counts per degree",
+        )
+    p.add_argument("--pan-deg", type=float, help="move to this pan angle (positive left)")
+    p.add_argument("--tilt-deg", type=float, help="move to this tilt angle (positive up)")
+    p.add_argument("--speed", type=float, default=1.0, help="move speed, 0 … 1 of the maximum")
+    p.add_argument("--home", action="store_true", help="move home before reporting")
+    p.add_argument("--zoom", type=int, help="zoom to this lens position (0 = wide)")
+    p.add_argument(
         "--interval", type=_positive_float, default=0.5, help="seconds between inquiries"
     )
-    ptz.set_defaults(run=_ptz)
 
-    esc = device(
-        "esc",
-        "the drive ESC and steering servo on a DroneCAN bus",
-        "Show every node's NodeStatus and the ESC's esc.Status telemetry; with --throttle "
-        "and --yes, command the motor briefly, then neutral.",
-    )
-    esc.add_argument(
+
+def _esc_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
         "--interface",
-        default="socketcan",
+        default=_default(CanBusDevice, "interface"),
         choices=["socketcan", "slcan", "virtual", "udp_multicast"],
         help="python-can interface",
     )
-    esc.add_argument(
-        "--channel", default="can0", help="can0, a serial port (slcan) or a multicast group"
+    p.add_argument(
+        "--channel",
+        default=_default(CanBusDevice, "channel"),
+        help="can0, a serial port (slcan) or a multicast group",
     )
-    esc.add_argument(
+    p.add_argument(
         "--bitrate",
         type=int,
-        default=1_000_000,
+        default=_default(CanBusDevice, "bitrate"),
         choices=[125_000, 250_000, 500_000, 1_000_000],
         help="bus bit rate (socketcan, slcan)",
     )
-    esc.add_argument(
+    p.add_argument(
         "--hop-limit",
         type=_hop_limit,
-        default=0,
+        default=_default(CanBusDevice, "hop_limit"),
         help="udp_multicast: TTL of the frames; 0 (the default) keeps them on this host, "
         "raise it only to reach another machine's bus on purpose",
     )
-    esc.add_argument(
-        "--node-id", type=_node_id, default=100, help="our own DroneCAN node id (1 … 127)"
+    p.add_argument(
+        "--node-id",
+        type=_node_id,
+        default=_default(CanBusDevice, "node_id"),
+        help="our own DroneCAN node id (1 … 127)",
     )
-    esc.add_argument(
-        "--esc-index", type=int, default=0, help="the drive ESC's index in esc.RawCommand"
+    p.add_argument(
+        "--esc-index",
+        type=int,
+        default=_default(CanBusDevice, "esc_index"),
+        help="the drive ESC's index in esc.RawCommand",
     )
-    esc.add_argument("--servo-id", type=int, default=0, help="the steering actuator id")
-    esc.add_argument("--throttle", type=float, help="command this throttle (−1 … 1)")
-    esc.add_argument("--steering", type=float, default=0.0, help="with --throttle (−1 … 1)")
-    esc.add_argument(
+    p.add_argument(
+        "--servo-id",
+        type=int,
+        default=_default(CanBusDevice, "servo_actuator_id"),
+        help="the steering actuator id",
+    )
+    p.add_argument("--throttle", type=float, help="command this throttle (−1 … 1)")
+    p.add_argument("--steering", type=float, default=0.0, help="with --throttle (−1 … 1)")
+    p.add_argument(
         "--duration",
         type=_positive_float,
         default=1.0,
         help=f"how long --throttle is held (s, at most {MAX_THROTTLE_S:g})",
     )
-    esc.add_argument(
+    p.add_argument(
         "--yes",
         action="store_true",
         help="confirm that the wheels may turn (required with --throttle)",
     )
-    esc.set_defaults(run=_esc)
 
-    imu = device(
-        "imu",
-        "the orientation sensor and compass on MAVLink",
-        "Request the attitude, IMU and heading streams and print them (ENU yaw: 0 east, "
-        "counter-clockwise; compass heading is shown as well).",
+
+def _imu_arguments(p: argparse.ArgumentParser) -> None:
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--url",
+        help="udpin:HOST:PORT (listen) or udpout:HOST:PORT (send to); default "
+        + _default(MavlinkDevice, "url"),
     )
-    where = imu.add_mutually_exclusive_group()
-    where.add_argument("--url", help="udpin:HOST:PORT or udpout:HOST:PORT")
     where.add_argument("--port", help="serial device, e.g. /dev/ttyACM1")
-    imu.add_argument(
+    p.add_argument(
         "--baud", type=_positive_int, default=115200, help="serial speed, bit/s (serial URLs only)"
     )
-    imu.set_defaults(run=_imu)
 
-    cam = device(
-        "camera",
-        "the camera (a V4L2 device, an index, a stream URL or a video file)",
-        "Grab frames through cv2.VideoCapture and print their size, timestamps and rate.",
+
+def _camera_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--url",
+        required=True,
+        help="/dev/video0, 0, a video file, or a stream: http://HOST:PORT/stream.mjpg, rtsp://…",
     )
-    cam.add_argument("--url", required=True, help="/dev/video0, 0, rtsp://…, or a file")
-    cam.add_argument("--save", type=Path, help="write the last frame to this image file")
-    cam.set_defaults(run=_camera)
+    p.add_argument("--save", type=Path, help="write the last frame to this image file")
 
 
 def _positive_int(text: str) -> int:
@@ -229,6 +270,60 @@ def _positive_float(text: str) -> float:
     if not value > 0 or not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a positive number (got {text})")
     return value
+
+
+# --------------------------------------------------------------------------- checked input
+
+S = TypeVar("S", bound=Section)
+
+
+def _section(model: type[S], options: dict[str, str], **values: Any) -> S:
+    """The config section the probe's options make (the driver is built from it, as the
+    daemon builds it from the file); a value the schema refuses is an InputError naming the
+    option, e.g. ``--baud: must be one of 1200, … (got 9601)``."""
+    try:
+        return model.model_validate(values)
+    except ValidationError as err:
+        lines = []
+        for line in explain(model, err.errors()):
+            key, _, problem = line.partition(": ")
+            lines.append(f"{options.get(key, key)}: {problem}")
+        raise InputError("\n".join(lines)) from err
+
+
+def _serial_device(option: str, port: str) -> None:
+    """A serial port named on the command line must exist and be usable now: bad input
+    (exit 2 at once), not a device that never answers. pyserial URLs (``socket://``,
+    ``rfc2217://``) are left to pyserial."""
+    if "://" in port:
+        return
+    path = Path(port)
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise InputError(
+            f"{option} {port}: no such device (plugged in? serial ports are /dev/ttyUSB*, "
+            "/dev/ttyACM*, /dev/serial/by-id/*)"
+        ) from None
+    except OSError as err:
+        raise InputError(f"{option} {port}: {err.strerror or err}") from err
+    if not stat.S_ISCHR(mode):
+        raise InputError(f"{option} {port}: not a serial device (not a character device)")
+    if not os.access(path, os.R_OK | os.W_OK):
+        raise InputError(
+            f"{option} {port}: permission denied (add your user to the group that owns it, "
+            "usually dialout, and log in again)"
+        )
+
+
+def _can_channel(interface: str, channel: str) -> None:
+    """``--channel`` must name something that exists for the interfaces that open one."""
+    if interface == "slcan":
+        _serial_device("--channel", channel)
+    elif interface == "socketcan" and not Path("/sys/class/net", channel).exists():
+        raise InputError(
+            f"--channel {channel}: no such CAN interface (ip link shows the ones there are)"
+        )
 
 
 # --------------------------------------------------------------------------- message output
@@ -417,7 +512,15 @@ async def _stream(driver: Any, args: argparse.Namespace, printer: Printer) -> in
 def _gps(args: argparse.Namespace) -> int:
     from facadebot.drivers.gps import GpsDriver
 
-    driver = GpsDriver(args.port, args.baud, timeout_s=args.timeout)
+    _serial_device("--port", args.port)
+    section = _section(
+        GpsDevice,
+        {"port": "--port", "baud": "--baud", "timeout_s": "--timeout"},
+        port=args.port,
+        baud=args.baud,
+        timeout_s=args.timeout,
+    )
+    driver = GpsDriver.from_config(section)
     printer = Printer(driver, args.json)
 
     async def body() -> int:
@@ -436,15 +539,19 @@ def _ptz(args: argparse.Namespace) -> int:
         raise InputError(f"--speed must be within 0 … 1 (got {args.speed})")
     if (args.pan_deg is None) != (args.tilt_deg is None):
         raise InputError("--pan-deg and --tilt-deg go together (the move is absolute)")
-    driver = PtzDriver(
-        args.port,
-        args.baud,
+    _serial_device("--port", args.port)
+    section = _section(
+        PtzDevice,
+        {"port": "--port", "baud": "--baud", "timeout_s": "--timeout"},
+        port=args.port,
+        baud=args.baud,
         address=args.address,
         pan_counts_per_deg=args.pan_counts_per_deg,
         tilt_counts_per_deg=args.tilt_counts_per_deg,
         move_timeout_s=max(args.timeout, 1.0),
         timeout_s=args.timeout,
     )
+    driver = PtzDriver.from_config(section)
     printer = Printer(driver, args.json)
 
     async def report() -> None:
@@ -506,6 +613,8 @@ def _ptz(args: argparse.Namespace) -> int:
                 f"{args.port}: the camera stopped answering (no reply for {args.timeout:g} s)"
             ) from None
         except (PtzCommandError, LinkError) as err:
+            if reported == 0:
+                return _never_answered(args.port, driver, args.timeout)
             raise FacadebotError(f"{args.port}: {err}") from err
         return EXIT_OK
 
@@ -513,7 +622,7 @@ def _ptz(args: argparse.Namespace) -> int:
 
 
 def _esc(args: argparse.Namespace) -> int:
-    from facadebot.drivers.esc import EscDriver
+    from facadebot.drivers.esc import EscDriver, check_command
 
     if args.throttle is not None:
         if not args.yes:
@@ -522,10 +631,11 @@ def _esc(args: argparse.Namespace) -> int:
             )
         if args.duration > MAX_THROTTLE_S:
             raise InputError(f"--duration is at most {MAX_THROTTLE_S:g} s (got {args.duration})")
-        for name, v in (("--throttle", args.throttle), ("--steering", args.steering)):
-            if not -1.0 <= v <= 1.0:
-                raise InputError(f"{name} must be within −1 … 1 (got {v})")
-    driver = EscDriver(
+        check_command(args.throttle, args.steering, ("--throttle", "--steering"))
+    _can_channel(args.interface, args.channel)
+    section = _section(
+        CanBusDevice,
+        {"esc_index": "--esc-index", "servo_actuator_id": "--servo-id"},
         interface=args.interface,
         channel=args.channel,
         bitrate=args.bitrate,
@@ -533,9 +643,8 @@ def _esc(args: argparse.Namespace) -> int:
         esc_index=args.esc_index,
         servo_actuator_id=args.servo_id,
         hop_limit=args.hop_limit,
-        publish_node_status=True,
-        timeout_s=args.timeout,
     )
+    driver = EscDriver.from_config(section, publish_node_status=True, timeout_s=args.timeout)
     printer = Printer(driver, args.json)
     where = f"{args.interface}:{args.channel}"
 
@@ -576,8 +685,13 @@ def _esc(args: argparse.Namespace) -> int:
 def _imu(args: argparse.Namespace) -> int:
     from facadebot.drivers.imu import ImuDriver
 
-    url = args.port or args.url or "udpin:0.0.0.0:14552"
-    driver = ImuDriver(url, args.baud, timeout_s=args.timeout)
+    if args.port is not None:
+        _serial_device("--port", args.port)
+    url = args.port or args.url or _default(MavlinkDevice, "url")
+    section = _section(
+        MavlinkDevice, {"url": "--url", "timeout_s": "--timeout"}, url=url, timeout_s=args.timeout
+    )
+    driver = ImuDriver.from_config(section, baud=args.baud)  # InputError for a bad --url
     printer = Printer(driver, args.json)
 
     async def body() -> int:
@@ -589,11 +703,19 @@ def _imu(args: argparse.Namespace) -> int:
 
 
 def _camera(args: argparse.Namespace) -> int:
-    from facadebot.drivers.video import CameraDriver
+    from facadebot.drivers.video import CameraDriver, is_stream_url
 
     if args.save is not None and args.save.suffix.lower() not in (".png", ".jpg", ".jpeg"):
         raise InputError(f"--save {args.save}: give a .png or .jpg file name")
-    driver = CameraDriver(args.url, timeout_s=args.timeout, queue_size=64)
+    if not (is_stream_url(args.url) or args.url.isdigit() or Path(args.url).exists()):
+        raise InputError(f"--url {args.url}: no such device or file")
+    section = _section(
+        VideoDevice,
+        {"source": "--url", "timeout_s": "--timeout"},
+        source=args.url,
+        timeout_s=args.timeout,
+    )
+    driver = CameraDriver.from_config(section, queue_size=64)
     printer = Printer(driver, args.json)
 
     async def body() -> int:
@@ -614,3 +736,48 @@ def _camera(args: argparse.Namespace) -> int:
         return EXIT_OK
 
     return _with_driver(driver, body, args.url, args.timeout)
+
+
+PROBES = (
+    Probe(
+        "gps",
+        "a GPS receiver (NMEA 0183, u-blox UBX or SiRF binary) on a serial port",
+        "Read NMEA 0183 sentences, u-blox UBX NAV-PVT and SiRF binary frames from a serial "
+        "port (all three on the same port) and print each fix.",
+        _gps_arguments,
+        _gps,
+    ),
+    Probe(
+        "ptz",
+        "a Sony VISCA pan-tilt-zoom camera on a serial port",
+        "Report the pan/tilt and zoom position (inquiries every --interval s); optionally "
+        "move first (--pan-deg/--tilt-deg, --home, --zoom) and report the completion.",
+        _ptz_arguments,
+        _ptz,
+    ),
+    Probe(
+        "esc",
+        "the drive ESC and steering servo on a DroneCAN bus",
+        "Show every node's NodeStatus and the ESC's esc.Status telemetry; with --throttle "
+        "and --yes, command the motor briefly, then neutral.",
+        _esc_arguments,
+        _esc,
+    ),
+    Probe(
+        "imu",
+        "the orientation sensor and compass on MAVLink",
+        "Request the attitude, IMU and heading streams and print them (ENU yaw: 0 east, "
+        "counter-clockwise; compass heading is shown as well).",
+        _imu_arguments,
+        _imu,
+    ),
+    Probe(
+        "camera",
+        "the camera (a V4L2 device, an index, a video file or a stream URL)",
+        "Grab frames through cv2.VideoCapture (streams through FFMPEG, with its open and read "
+        "timeouts) and print their size, timestamps and rate.",
+        _camera_arguments,
+        _camera,
+    ),
+)
+"""Every probe, in the order ``probe --help`` lists them."""

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import queue
 import threading
 from collections.abc import Callable, Sequence
@@ -195,6 +196,20 @@ class CameraDriver(_FrameSource):
             await super().run(started)
         finally:
             self._thread.stop()  # after the release that closing queued
+            await self._drain_thread()
+
+    async def _drain_thread(self) -> None:
+        """Wait, bounded, until the camera thread has run what is queued (a read in flight,
+        then the release). The process must not exit with that thread inside OpenCV: a daemon
+        thread that comes back to Python while the interpreter shuts down is unwound through
+        OpenCV's C++ frames, which aborts the process ("FATAL: exception not rethrown")."""
+        last = self._last_call
+        if last is None or last.done():
+            return
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(max(self.timeout_s, self.read_timeout_s) + 1.0):
+                # shield: on timeout, leave the queued release to run, not cancelled
+                await asyncio.shield(asyncio.wrap_future(last))
 
     async def open(self) -> None:
         if self._busy():
