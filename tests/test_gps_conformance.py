@@ -167,3 +167,24 @@ def test_every_log_matches_gpsd_through_a_pty(tmp_path: Path) -> None:
         assert set(positions) - set(gpsd) == EXTRA.get(path.name, set()), path.name
         report.append(f"{path.name}: {len(gpsd)} gpsd fixes matched")
     assert len(report) == len(logs)
+
+
+def test_bad_checksums_are_counted_once_against_an_independent_scan() -> None:
+    """firefly-II's log has sentences with wrong checksums: the decoder's counts equal a plain
+    XOR over each line (each bad sentence one reject; they were once counted twice)."""
+    log = require_data("logs", "nmea", "firefly-II.log")
+    good = bad = 0
+    for line in log_bytes(log).splitlines():
+        body, star, given = line.strip()[1:].rpartition(b"*")
+        assert line.startswith(b"$"), line  # this log has only complete sentences
+        assert star, line
+        xor = 0
+        for byte in body:
+            xor ^= byte
+        good += xor == int(given, 16)
+        bad += xor != int(given, 16)
+    dec = ReceiverDecoder()
+    dec.feed(log_bytes(log), 0)
+    dec.flush()
+    assert (good, bad) == (46, 23)
+    assert dec.take_counts() == (good, bad)

@@ -164,6 +164,28 @@ def test_a_receiver_that_never_speaks_is_lost_after_its_timeout(tmp_path: Path) 
     run_with_device(tmp_path, body, clock)
 
 
+def test_mostly_garbage_is_degraded_until_good_input_outweighs_it(tmp_path: Path) -> None:
+    bad = sentence("GPGGA,132819.60,4134.49,N,09345.03,W,2,10,0.9,278.1,M,-31.4,M,6.6,0133")
+    bad = bad.replace(bad[-4:-2], b"00" if bad[-4:-2] != b"00" else b"11")  # a wrong checksum
+
+    async def body(driver: GpsDriver, device: PtyDevice) -> None:
+        device.write(RMC + GGA)
+        await next_fix(driver)
+        device.write(bad * 20)
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.DEGRADED)
+        assert driver.health_reason.startswith("20 of the last 22 inputs rejected"), (
+            driver.health_reason
+        )
+        for k in range(20, 40):  # 40 good sentences: the rejects fall to a quarter of the window
+            device.write(gga_at(f"1328{k}.70") * 2)
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.OK)
+        assert driver.stats.recent.count(False) <= len(driver.stats.recent) / 4
+
+    run_with_device(tmp_path, body)
+
+
 def test_health_listeners_are_called_in_the_loop_on_every_change(tmp_path: Path) -> None:
     clock = FakeClock()
     seen: list[tuple[Health, str]] = []

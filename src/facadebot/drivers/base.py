@@ -20,9 +20,11 @@ Health is the worst of the conditions that hold now, each with its reason:
 | none of these | ``ok`` |
 
 It is re-evaluated on every input and, while :meth:`run` runs, by a timer task that wakes at
-the moment the next time-based condition can fire (at most ``health_check_period_s`` apart),
-reading the injected ``clock``: a device that goes silent is ``lost`` within one check period
-of its timeout, not when a test happens to look. Because health is derived from all the
+the moment the next time-based condition can fire (a millisecond after it), and at least every
+``health_check_period_s`` (default: 0.25 s or a quarter of ``timeout_s``, whichever is less —
+the safety net for a clock that jumps, as an injected test clock does), reading the injected
+``clock``: a device that goes silent is ``lost`` as its timeout passes, not when a test
+happens to look. Because health is derived from all the
 conditions at once, one fault cannot be masked by other good input (an ESC stays ``lost``
 while one of its two nodes is silent, however much the other one talks).
 
@@ -123,13 +125,16 @@ class Driver(ABC):
         queue_size: int = 64,
         backoff_initial_s: float = 0.1,
         backoff_max_s: float = 5.0,
-        health_check_period_s: float = 0.05,
+        health_check_period_s: float | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         self.timeout_s = timeout_s
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
-        self.health_check_period_s = health_check_period_s
+        self.health_check_period_s = (
+            min(0.25, timeout_s / 4) if health_check_period_s is None else health_check_period_s
+        )
+        """The longest the health timer sleeps; it wakes earlier, at the next deadline."""
         self.clock = clock
         self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=queue_size)
         self.stats = DriverStats()
@@ -235,7 +240,7 @@ class Driver(ABC):
             self.stats.health_checks += 1
             period = self.health_check_period_s
             # Wake when the next condition can fire (plus a hair, so it has), but at least
-            # once a period: the injected clock may jump (tests) or run slow.
+            # once a period: an injected clock may jump (tests).
             delay = period if due_s is None else min(period, max(due_s, 0.0) + 1e-3)
             await asyncio.sleep(delay)
 
@@ -351,7 +356,10 @@ class Driver(ABC):
         self.stats.last_message_ns = now
         self._awaiting_data = False
         self._recent(True, n, "")
-        self._update_health(now)
+        if self.health is not Health.OK or self._degraded is not None:
+            self._update_health(now)
+        # else: a good message cannot make an ok driver worse (it resets the silence; the
+        # link is up since we decode), and any deadline passing is the timer's to see.
 
     def rejected(self, n: int = 1, reason: str = "") -> None:
         self.stats.rejects += n
@@ -361,6 +369,8 @@ class Driver(ABC):
     def _recent(self, good: bool, n: int, reason: str) -> None:
         recent = self.stats.recent
         recent.extend([good] * min(n, self.RECENT))
+        if good and self._degraded is None:
+            return  # good input cannot degrade: skip the count (the per-message path)
         bad = recent.count(False)
         if len(recent) >= 10 and bad > len(recent) / 2:
             self._degraded = f"{bad} of the last {len(recent)} inputs rejected" + (

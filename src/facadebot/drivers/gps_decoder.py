@@ -57,8 +57,7 @@ class ReceiverDecoder:
     def take_counts(self) -> tuple[int, int]:
         """(accepted, rejected) inputs since the previous call."""
         bad_total = (
-            self.framer.rejected
-            + self.framer.bad_checksum
+            self.framer.rejected  # bad checksums included (framer.bad_checksum is a part)
             + self.assembler.decode_errors
             + self.ubx.rejected
             + self.sirf.rejected
