@@ -8,13 +8,18 @@
 - mock → driver latency (median, p99) of GPS fixes over a real pty and of esc.Status over a
   python-can virtual bus;
 - period jitter of the 50 Hz ESC command stream on a python-can virtual bus (p50, p99,
-  max deviation from 20 ms), and CPU time per 1000 command periods.
+  max deviation from 20 ms), and CPU time per 1000 command periods;
+- the CPU cost of judging health while running: an idle GPS driver (no data: its health
+  timer and its epoch-gap read timeout are all that wake it) against the same event loop
+  only sleeping.
 
-Run: ``make bench`` (or ``python bench/drivers.py``).
+Run: ``make bench`` (or ``python bench/drivers.py``); ``--quick`` runs a few iterations of
+each, to prove that the benchmark starts (CI), not to measure.
 """
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import os
 import statistics
@@ -63,10 +68,10 @@ def _rows(n: int, runs: list[tuple[str, Callable[[], object]]]) -> list[list[str
     return rows
 
 
-def nmea_rows() -> list[list[str]]:
+def nmea_rows(n_sentences: int) -> list[list[str]]:
     import pynmea2
 
-    data = sentences(20000)
+    data = sentences(n_sentences)
     n = data.count(b"\n")
 
     def ours() -> None:
@@ -90,7 +95,7 @@ def nmea_rows() -> list[list[str]]:
     )
 
 
-def ubx_rows() -> list[list[str]]:
+def ubx_rows(n: int) -> list[list[str]]:
     import struct
 
     from facadebot.drivers.ubx import frame
@@ -100,21 +105,20 @@ def ubx_rows() -> list[list[str]]:
         *(291019000, 2017, 7, 19, 8, 50, 1, 0x37, 3, -100231, 3, 0x03, 10, 14, 1386081199),
         *(-349062266, 25378, 28849, 1133, 1603, 16, -4, 11, 16, 3147178, 172, 876409, 145),
     ) + bytes(14)
-    data = frame(0x01, 0x07, payload) * 20000
+    data = frame(0x01, 0x07, payload) * n
 
     def ours() -> None:
         dec = ReceiverDecoder()
         for k in range(0, len(data), 4096):
             dec.feed(data[k : k + 4096], 0)
 
-    rate, cpu = _rate(20000, ours)
+    rate, cpu = _rate(n, ours)
     return [["UBX NAV-PVT: our splitter + decoder", f"{rate:,.0f}", f"{cpu:.1f}"]]
 
 
-def visca_rows() -> list[list[str]]:
+def visca_rows(n: int) -> list[list[str]]:
     from facadebot.drivers import visca
 
-    n = 10000
     replies = [bytes.fromhex(f"90 4{1 + k % 2} FF 90 5{1 + k % 2} FF") for k in range(n)]
     command = visca.pan_tilt_absolute(1, 100, 50, 0x18, 0x14)
 
@@ -128,7 +132,7 @@ def visca_rows() -> list[list[str]]:
     return [["VISCA replies: framing + ACK/Completion bookkeeping", f"{rate:,.0f}", f"{cpu:.1f}"]]
 
 
-def dronecan_rows() -> list[list[str]]:
+def dronecan_rows(n_transfers: int) -> list[list[str]]:
     from dronecan.transport import Frame, Transfer
 
     from facadebot.drivers import dronecan_codec as codec
@@ -136,7 +140,7 @@ def dronecan_rows() -> list[list[str]]:
 
     transfers = [
         codec.esc_status(EscStatus(0, 20, 0, 1000 + k, 12.0, 3.0, 310.0, 0, 40), transfer_id=k % 32)
-        for k in range(3000)
+        for k in range(n_transfers)
     ]
     n = len(transfers)
 
@@ -161,13 +165,12 @@ def dronecan_rows() -> list[list[str]]:
     )
 
 
-def mavlink_rows() -> list[list[str]]:
+def mavlink_rows(n: int) -> list[list[str]]:
     from pymavlink.dialects.v20 import common as mavlink
 
     from facadebot.drivers.imu import ImuDriver
 
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    n = 10000
     data = b"".join(
         mavlink.MAVLink_attitude_message(k, 0.01, 0.02, 0.3, 0.0, 0.0, 0.1).pack(mav)
         for k in range(n)
@@ -177,6 +180,7 @@ def mavlink_rows() -> list[list[str]]:
     def ours() -> None:
         driver = ImuDriver("udpin:127.0.0.1:0", queue_size=n * 2 + 10)
         driver._mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        driver._link_opened()  # as after open(): an ok driver, the steady state measured
         for chunk in chunks:
             driver.decode(chunk)
 
@@ -194,14 +198,14 @@ def mavlink_rows() -> list[list[str]]:
     )
 
 
-def gps_latency() -> list[float]:
+def gps_latency(n_sentences: int) -> list[float]:
     async def main() -> list[float]:
         folder = Path(tempfile.mkdtemp())
         device = PtyDevice(folder / "gps0")
         driver = GpsDriver(str(device.path), 9600)
         started = asyncio.Event()
         lat: list[float] = []
-        data = sentences(420).splitlines(keepends=True)
+        data = sentences(n_sentences).splitlines(keepends=True)
         async with asyncio.TaskGroup() as tg:
             task = tg.create_task(driver.run(started))
             await started.wait()
@@ -221,7 +225,7 @@ def gps_latency() -> list[float]:
     return asyncio.run(main())
 
 
-def can_latency() -> list[float]:
+def can_latency(n: int) -> list[float]:
     import can
 
     from facadebot.drivers import dronecan_codec as codec
@@ -235,7 +239,7 @@ def can_latency() -> list[float]:
         async with asyncio.TaskGroup() as tg:
             task = tg.create_task(driver.run(started))
             await started.wait()
-            for k in range(300):
+            for k in range(n):
                 frames = codec.esc_status(
                     EscStatus(0, 20, 0, k, 12.0, 1.0, 300.0, 0, 10), transfer_id=k % 32
                 )
@@ -252,7 +256,7 @@ def can_latency() -> list[float]:
     return asyncio.run(main())
 
 
-def esc_jitter(seconds: float = 4.0) -> tuple[list[float], float]:
+def esc_jitter(seconds: float) -> tuple[list[float], float]:
     import can
 
     async def main() -> tuple[list[float], float]:
@@ -271,23 +275,74 @@ def esc_jitter(seconds: float = 4.0) -> tuple[list[float], float]:
     return asyncio.run(main())
 
 
-def main() -> None:
+def health_timer_cpu(seconds: float) -> list[list[str]]:
+    """CPU ms per second: an idle GPS driver (default settings, nothing to read) and, as the
+    baseline, the same event loop only sleeping."""
+
+    async def idle() -> float:
+        c0 = time.process_time()
+        await asyncio.sleep(seconds)
+        return time.process_time() - c0
+
+    async def with_driver() -> tuple[float, int]:
+        folder = Path(tempfile.mkdtemp())
+        device = PtyDevice(folder / "gps0")
+        driver = GpsDriver(str(device.path), 9600)
+        started = asyncio.Event()
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(driver.run(started))
+            await started.wait()
+            checks0 = driver.stats.health_checks
+            cpu = await idle()
+            checks = driver.stats.health_checks - checks0
+            task.cancel()
+        device.close()
+        return cpu, checks
+
+    base = asyncio.run(idle())
+    cpu, checks = asyncio.run(with_driver())
+    return [
+        ["event loop sleeping (baseline)", "0", f"{base / seconds * 1000:.2f}"],
+        [
+            "one idle GPS driver (health timer, epoch-gap timeout)",
+            f"{checks / seconds:.1f}",
+            f"{cpu / seconds * 1000:.2f}",
+        ],
+    ]
+
+
+FULL = {"nmea": 20000, "ubx": 20000, "visca": 10000, "dronecan": 3000, "mavlink": 10000}
+FULL |= {"gps_sentences": 420, "can": 300, "jitter_s": 4.0, "idle_s": 5.0}
+QUICK = {"nmea": 1000, "ubx": 1000, "visca": 500, "dronecan": 150, "mavlink": 500}
+QUICK |= {"gps_sentences": 60, "can": 30, "jitter_s": 0.5, "idle_s": 0.3}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--quick", action="store_true", help="a few iterations of each: proves it starts (CI)"
+    )
+    n = QUICK if parser.parse_args(argv).quick else FULL
     print("## Decode throughput and CPU per protocol\n")
     print("| decoder | messages/s | CPU ms per 1000 messages |\n|---|---|---|")
     for name, rate, cpu in (
-        nmea_rows() + ubx_rows() + visca_rows() + dronecan_rows() + mavlink_rows()
+        nmea_rows(int(n["nmea"]))
+        + ubx_rows(int(n["ubx"]))
+        + visca_rows(int(n["visca"]))
+        + dronecan_rows(int(n["dronecan"]))
+        + mavlink_rows(int(n["mavlink"]))
     ):
         print(f"| {name} | {rate} | {cpu} |")
     print("\n## Latency, mock device → driver queue\n")
     print("| link | samples | median ms | p99 ms |\n|---|---|---|---|")
     for name, lat in (
-        ("GPS fix over a pty (GGA ends the epoch)", gps_latency()),
-        ("esc.Status (2-frame transfer) over a virtual CAN bus", can_latency()),
+        ("GPS fix over a pty (GGA ends the epoch)", gps_latency(int(n["gps_sentences"]))),
+        ("esc.Status (2-frame transfer) over a virtual CAN bus", can_latency(int(n["can"]))),
     ):
         print(
             f"| {name} | {len(lat)} | {statistics.median(lat):.3f} | {np.percentile(lat, 99):.3f} |"
         )
-    periods, cpu_ms_per_1000 = esc_jitter()
+    periods, cpu_ms_per_1000 = esc_jitter(n["jitter_s"])
     dev = np.abs(np.array(periods) - 20.0)
     print("\n## ESC command stream at 50 Hz on a virtual CAN bus\n")
     print(
@@ -298,6 +353,10 @@ def main() -> None:
         f"| {len(periods)} | {statistics.median(periods):.3f} | {np.percentile(dev, 99):.3f} | {dev.max():.3f} | "
         f"{cpu_ms_per_1000:.0f} |"
     )
+    print("\n## Health judged while running: the timer's cost\n")
+    print("| process | health checks/s | CPU ms per s |\n|---|---|---|")
+    for row in health_timer_cpu(n["idle_s"]):
+        print("| " + " | ".join(row) + " |")
     print(f"\n(machine: {os.cpu_count()} cores)")
 
 
