@@ -440,4 +440,11 @@ def test_drivers_are_built_from_the_robot_config(tmp_path: Path) -> None:
     assert drivers.esc.period_s == 1.0 / cfg.devices.can.command_rate_hz
     assert drivers.imu.url == cfg.devices.imu.url
     assert drivers.camera.source == cfg.devices.video.source
+    assert drivers.camera.read_timeout_s == cfg.devices.video.read_timeout_s
+    assert drivers.gps.timeout_s == cfg.devices.gps.timeout_s
+    assert drivers.ptz.move_timeout_s == cfg.devices.ptz.move_timeout_s
+    assert drivers.esc.node_timeout_s == cfg.devices.can.node_timeout_s
+    assert drivers.imu.timeout_s == cfg.devices.imu.timeout_s
+    # A key of the section that no constructor takes would be a TypeError here.
+    assert GpsDriver.from_config(cfg.devices.gps, timeout_s=9.0).timeout_s == 9.0
     assert len({type(d) for d in drivers.all()}) == 5

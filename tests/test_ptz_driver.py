@@ -15,7 +15,7 @@ from facadebot.drivers.ptz import PtzCommandError, PtzDriver
 from .polling import until
 
 
-def run(tmp_path: Path, body) -> None:
+def run(tmp_path: Path, body, **settings: float) -> None:
     device = PtyDevice(tmp_path / "ptz0")
     camera = MockViscaCamera(device)
 
@@ -25,7 +25,7 @@ def run(tmp_path: Path, body) -> None:
             9600,
             pan_counts_per_deg=10.0,
             tilt_counts_per_deg=10.0,
-            move_timeout_s=5.0,
+            **{"move_timeout_s": 5.0, **settings},
         )
         started = asyncio.Event()
         async with asyncio.TaskGroup() as tg:
@@ -147,47 +147,10 @@ def test_commands_pending_on_a_lost_link_fail_at_once(tmp_path: Path) -> None:
     run(tmp_path, body)
 
 
-def run_idle(tmp_path: Path, body) -> None:
-    """A driver with a short silence timeout (0.3 s, so a keepalive every 0.1 s) and a camera
-    whose serving task the body may stop and restart (``serve``)."""
-    device = PtyDevice(tmp_path / "ptz0")
-    camera = MockViscaCamera(device)
-
-    async def main() -> None:
-        driver = PtzDriver(str(device.path), pan_counts_per_deg=10.0, tilt_counts_per_deg=10.0)
-        driver.timeout_s, driver.keepalive_s = 0.3, 0.1
-        started = asyncio.Event()
-        async with asyncio.TaskGroup() as tg:
-            drv = tg.create_task(driver.run(started))
-            tasks = [tg.create_task(camera.run())]
-
-            def serve(on: bool) -> None:
-                if on:
-                    while camera.device.read():
-                        pass  # what was sent to a camera that was off is gone
-                    tasks.append(tg.create_task(camera.run()))
-                else:
-                    tasks.pop().cancel()
-
-            async with asyncio.timeout(5.0):
-                await started.wait()
-            try:
-                await body(driver, camera, serve)
-            finally:
-                drv.cancel()
-                for t in tasks:
-                    t.cancel()
-
-    try:
-        asyncio.run(main())
-    finally:
-        device.close()
-
-
 def test_an_idle_camera_is_kept_checked_and_one_that_stops_answering_is_lost(
     tmp_path: Path,
 ) -> None:
-    async def body(driver: PtzDriver, camera: MockViscaCamera, serve) -> None:
+    async def body(driver: PtzDriver, camera: MockViscaCamera) -> None:
         await driver.move_to(3.0, 1.0)
         keepalives = driver.keepalives
         lapses: list[Health] = []
@@ -196,11 +159,11 @@ def test_an_idle_camera_is_kept_checked_and_one_that_stops_answering_is_lost(
         assert lapses == []  # the inquiries kept it ok all along
         assert driver.last_position_deg == (3.0, 1.0)
         assert driver.health == Health.OK
-        serve(False)  # the camera is switched off; the serial adapter stays
+        camera.powered = False  # the camera is switched off; the serial adapter stays
         async with asyncio.timeout(5.0):
             await driver.wait_for_health(Health.LOST)
         assert driver.health_reason.startswith("no data for ")
-        serve(True)
+        camera.powered = True
         async with asyncio.timeout(5.0):
             await driver.wait_for_health(Health.OK)
         # The inquiries the dead camera never answered were given up, not left waiting to
@@ -212,4 +175,5 @@ def test_an_idle_camera_is_kept_checked_and_one_that_stops_answering_is_lost(
             assert await driver.position(timeout_s=2.0) == (pan_deg, 1.0)
         assert driver.stats.reconnects == 0
 
-    run_idle(tmp_path, body)
+    # A short silence timeout (0.3 s), so a keepalive every 0.1 s.
+    run(tmp_path, body, timeout_s=0.3, keepalive_s=0.1)

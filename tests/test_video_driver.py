@@ -6,7 +6,7 @@ import asyncio
 import itertools
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 import cv2
@@ -139,21 +139,16 @@ def test_a_stream_is_drained_continuously_and_the_newest_frame_kept() -> None:
     asyncio.run(main())
 
 
-def test_a_frozen_stream_is_ended_by_the_ffmpeg_read_timeout() -> None:
-    """The server stays connected but sends nothing: FFMPEG's read timeout (0.3 s here, passed
-    as an open parameter) returns the read, long before the driver's own 5 s guard; when frames
-    flow again the driver reopens and is ok."""
+def freeze_and_resume(
+    while_frozen: Callable[[CameraDriver], Awaitable[None]], **settings: float
+) -> CameraDriver:
+    """A driver (``settings``) reads a stream; the server freezes (connected, sending nothing)
+    while ``while_frozen(driver)`` runs; then frames flow again and the driver must be ok with
+    a new frame. Returns the driver, stopped."""
 
-    async def main() -> None:
+    async def main() -> CameraDriver:
         with MjpegServer() as server:
-            driver = CameraDriver(
-                server.url,
-                timeout_s=5.0,
-                open_timeout_s=1.0,
-                read_timeout_s=0.3,
-                backoff_initial_s=0.05,
-                backoff_max_s=0.2,
-            )
+            driver = CameraDriver(server.url, backoff_initial_s=0.02, backoff_max_s=0.2, **settings)
             started, frozen = asyncio.Event(), asyncio.Event()
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(push_until(server, 1, frozen.is_set))
@@ -162,17 +157,29 @@ def test_a_frozen_stream_is_ended_by_the_ffmpeg_read_timeout() -> None:
                     await started.wait()
                     await driver.next_frame()
                 frozen.set()
-                async with asyncio.timeout(4.0):  # within the driver's guard: FFMPEG returned
-                    await driver.wait_for_health(Health.LOST)
-                assert driver.health_reason.endswith("the source stopped giving frames")
+                await while_frozen(driver)
                 tg.create_task(push_until(server, 2, task.done))
                 async with asyncio.timeout(10.0):
                     await driver.wait_for_health(Health.OK)
                     frame = await driver.next_frame()
                 assert marker_of(frame) == 2
                 task.cancel()
+        return driver
 
-    asyncio.run(main())
+    return asyncio.run(main())
+
+
+def test_a_frozen_stream_is_ended_by_the_ffmpeg_read_timeout() -> None:
+    """The server stays connected but sends nothing: FFMPEG's read timeout (0.3 s here, passed
+    as an open parameter) returns the read, long before the driver's own 5 s guard; when frames
+    flow again the driver reopens and is ok."""
+
+    async def frozen(driver: CameraDriver) -> None:
+        async with asyncio.timeout(4.0):  # within the driver's guard: FFMPEG returned
+            await driver.wait_for_health(Health.LOST)
+        assert driver.health_reason.endswith("the source stopped giving frames")
+
+    freeze_and_resume(frozen, timeout_s=5.0, open_timeout_s=1.0, read_timeout_s=0.3)
 
 
 def test_a_read_that_outlasts_the_timeout_is_not_released_under() -> None:
@@ -180,38 +187,15 @@ def test_a_read_that_outlasts_the_timeout_is_not_released_under() -> None:
     still runs in the camera thread: the capture is released only after that read returned,
     and the source is not reopened before — then the stream is back."""
 
-    async def main() -> None:
-        with MjpegServer() as server:
-            driver = CameraDriver(
-                server.url,
-                timeout_s=0.3,
-                open_timeout_s=1.0,
-                read_timeout_s=1.5,
-                backoff_initial_s=0.02,
-                backoff_max_s=0.05,
-            )
-            started, frozen = asyncio.Event(), asyncio.Event()
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(push_until(server, 1, frozen.is_set))
-                task = tg.create_task(driver.run(started))
-                async with asyncio.timeout(10.0):
-                    await started.wait()
-                    await driver.next_frame()
-                frozen.set()
-                async with asyncio.timeout(5.0):
-                    await driver.wait_for_health(Health.LOST)
-                    assert driver.health_reason.endswith("no frame for 0.3 s")
-                # The reopen is refused while that read runs.
-                await until(lambda: "the last read has not returned yet" in driver.health_reason)
-                tg.create_task(push_until(server, 2, task.done))
-                async with asyncio.timeout(10.0):
-                    await driver.wait_for_health(Health.OK)
-                    frame = await driver.next_frame()
-                assert marker_of(frame) == 2
-                assert driver.stats.reconnects >= 2
-                task.cancel()
+    async def frozen(driver: CameraDriver) -> None:
+        async with asyncio.timeout(5.0):
+            await driver.wait_for_health(Health.LOST)
+        assert driver.health_reason.endswith("no frame for 0.3 s")
+        # The reopen is refused while that read runs.
+        await until(lambda: "the last read has not returned yet" in driver.health_reason)
 
-    asyncio.run(main())
+    driver = freeze_and_resume(frozen, timeout_s=0.3, open_timeout_s=1.0, read_timeout_s=1.5)
+    assert driver.stats.reconnects >= 2
 
 
 def start_mjpeg_process(port: int = 0) -> tuple[subprocess.Popen[str], str]:

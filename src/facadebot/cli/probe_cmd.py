@@ -24,7 +24,7 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar, get_args, get_origin
 
 from pydantic import ValidationError
 
@@ -120,38 +120,36 @@ def _default(section: type[Section], key: str) -> Any:
     return section.model_fields[key].default
 
 
+def _schema_option(
+    p: argparse.ArgumentParser, flag: str, section: type[Section], key: str, help_: str, **kw: Any
+) -> None:
+    """An option for the schema key ``section.key``: its default and, for a Literal, its
+    choices come from the schema."""
+    annotation = section.model_fields[key].annotation
+    if get_origin(annotation) is Literal:
+        kw.setdefault("choices", list(get_args(annotation)))
+    p.add_argument(flag, default=_default(section, key), help=help_, **kw)
+
+
 def _gps_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyACM0")
-    p.add_argument(
-        "--baud",
-        type=_positive_int,
-        default=_default(GpsDevice, "baud"),
-        help="serial speed, bit/s",
-    )
+    _schema_option(p, "--baud", GpsDevice, "baud", "serial speed, bit/s", type=_positive_int)
 
 
 def _ptz_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyUSB0")
-    p.add_argument(
-        "--baud",
-        type=_positive_int,
-        default=_default(PtzDevice, "baud"),
-        help="serial speed, bit/s",
-    )
-    p.add_argument(
-        "--address",
-        type=int,
-        default=_default(PtzDevice, "address"),
-        choices=range(1, 8),
-        metavar="1-7",
-        help="VISCA camera address",
+    _schema_option(p, "--baud", PtzDevice, "baud", "serial speed, bit/s", type=_positive_int)
+    _schema_option(
+        p, "--address", PtzDevice, "address", "VISCA camera address", type=int, metavar="1-7"
     )
     for axis in ("pan", "tilt"):
-        p.add_argument(
+        _schema_option(
+            p,
             f"--{axis}-counts-per-deg",
+            PtzDevice,
+            f"{axis}_counts_per_deg",
+            f"the head's {axis} position counts per degree",
             type=_positive_float,
-            default=_default(PtzDevice, f"{axis}_counts_per_deg"),
-            help=f"the head's {axis} position counts per degree",
         )
     p.add_argument("--pan-deg", type=float, help="move to this pan angle (positive left)")
     p.add_argument("--tilt-deg", type=float, help="move to this tilt angle (positive up)")
@@ -164,49 +162,28 @@ def _ptz_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _esc_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--interface",
-        default=_default(CanBusDevice, "interface"),
-        choices=["socketcan", "slcan", "virtual", "udp_multicast"],
-        help="python-can interface",
+    bus = CanBusDevice
+    _schema_option(p, "--interface", bus, "interface", "python-can interface")
+    _schema_option(
+        p, "--channel", bus, "channel", "can0, a serial port (slcan) or a multicast group"
     )
-    p.add_argument(
-        "--channel",
-        default=_default(CanBusDevice, "channel"),
-        help="can0, a serial port (slcan) or a multicast group",
-    )
-    p.add_argument(
-        "--bitrate",
-        type=int,
-        default=_default(CanBusDevice, "bitrate"),
-        choices=[125_000, 250_000, 500_000, 1_000_000],
-        help="bus bit rate (socketcan, slcan)",
-    )
-    p.add_argument(
+    _schema_option(p, "--bitrate", bus, "bitrate", "bus bit rate (socketcan, slcan)", type=int)
+    _schema_option(
+        p,
         "--hop-limit",
-        type=_hop_limit,
-        default=_default(CanBusDevice, "hop_limit"),
-        help="udp_multicast: TTL of the frames; 0 (the default) keeps them on this host, "
+        bus,
+        "hop_limit",
+        "udp_multicast: TTL of the frames; 0 (the default) keeps them on this host, "
         "raise it only to reach another machine's bus on purpose",
+        type=_hop_limit,
     )
-    p.add_argument(
-        "--node-id",
-        type=_node_id,
-        default=_default(CanBusDevice, "node_id"),
-        help="our own DroneCAN node id (1 … 127)",
+    _schema_option(
+        p, "--node-id", bus, "node_id", "our own DroneCAN node id (1 … 127)", type=_node_id
     )
-    p.add_argument(
-        "--esc-index",
-        type=int,
-        default=_default(CanBusDevice, "esc_index"),
-        help="the drive ESC's index in esc.RawCommand",
+    _schema_option(
+        p, "--esc-index", bus, "esc_index", "the drive ESC's index in esc.RawCommand", type=int
     )
-    p.add_argument(
-        "--servo-id",
-        type=int,
-        default=_default(CanBusDevice, "servo_actuator_id"),
-        help="the steering actuator id",
-    )
+    _schema_option(p, "--servo-id", bus, "servo_actuator_id", "the steering actuator id", type=int)
     p.add_argument("--throttle", type=float, help="command this throttle (−1 … 1)")
     p.add_argument("--steering", type=float, default=0.0, help="with --throttle (−1 … 1)")
     p.add_argument(
@@ -277,17 +254,19 @@ def _positive_float(text: str) -> float:
 S = TypeVar("S", bound=Section)
 
 
-def _section(model: type[S], options: dict[str, str], **values: Any) -> S:
+def _section(model: type[S], options: dict[str, str] | None = None, **values: Any) -> S:
     """The config section the probe's options make (the driver is built from it, as the
     daemon builds it from the file); a value the schema refuses is an InputError naming the
-    option, e.g. ``--baud: must be one of 1200, … (got 9601)``."""
+    option, e.g. ``--baud: must be one of 1200, … (got 9601)`` (``options`` maps the keys
+    whose option is not ``--key-with-dashes``; ``timeout_s`` is ``--timeout``)."""
+    flags = {"timeout_s": "--timeout", **(options or {})}
     try:
         return model.model_validate(values)
     except ValidationError as err:
         lines = []
         for line in explain(model, err.errors()):
             key, _, problem = line.partition(": ")
-            lines.append(f"{options.get(key, key)}: {problem}")
+            lines.append(f"{flags.get(key, '--' + key.replace('_', '-'))}: {problem}")
         raise InputError("\n".join(lines)) from err
 
 
@@ -515,7 +494,6 @@ def _gps(args: argparse.Namespace) -> int:
     _serial_device("--port", args.port)
     section = _section(
         GpsDevice,
-        {"port": "--port", "baud": "--baud", "timeout_s": "--timeout"},
         port=args.port,
         baud=args.baud,
         timeout_s=args.timeout,
@@ -532,8 +510,7 @@ def _gps(args: argparse.Namespace) -> int:
 
 
 def _ptz(args: argparse.Namespace) -> int:
-    from facadebot.drivers.base import LinkError
-    from facadebot.drivers.ptz import PtzCommandError, PtzDriver
+    from facadebot.drivers.ptz import PtzDriver
 
     if not 0.0 < args.speed <= 1.0:
         raise InputError(f"--speed must be within 0 … 1 (got {args.speed})")
@@ -542,7 +519,6 @@ def _ptz(args: argparse.Namespace) -> int:
     _serial_device("--port", args.port)
     section = _section(
         PtzDevice,
-        {"port": "--port", "baud": "--baud", "timeout_s": "--timeout"},
         port=args.port,
         baud=args.baud,
         address=args.address,
@@ -553,72 +529,83 @@ def _ptz(args: argparse.Namespace) -> int:
     )
     driver = PtzDriver.from_config(section)
     printer = Printer(driver, args.json)
+    return _with_driver(
+        driver, lambda: _ptz_session(driver, printer, args), args.port, args.timeout
+    )
 
-    async def report() -> None:
-        pan, tilt = await driver.position()
-        zoom = await driver.zoom_position()
-        printer.record(
-            {
-                "type": "ptz_position",
-                "pan_deg": pan,
-                "tilt_deg": tilt,
-                "zoom": zoom,
-                "health": driver.health.value,
-            },
-            f"pan {pan:8.2f}°  tilt {tilt:7.2f}°  zoom {zoom:5d}  [{driver.health.value}; "
-            f"{driver.stats.messages} replies, {driver.resends} resends]",
-        )
 
-    async def move(name: str, command: Awaitable[None], **fields: Any) -> None:
-        t0 = time.monotonic()
-        await command
-        took = time.monotonic() - t0
-        printer.record(
-            {"type": "ptz_move", "command": name, **fields, "completed": True, "seconds": took},
-            f"{name} {fields or ''} completed in {took:.2f} s",
-        )
+async def _ptz_report(driver: Any, printer: Printer) -> None:
+    """One ``ptz_position`` record from the pan-tilt and zoom inquiries."""
+    pan, tilt = await driver.position()
+    zoom = await driver.zoom_position()
+    printer.record(
+        {
+            "type": "ptz_position",
+            "pan_deg": pan,
+            "tilt_deg": tilt,
+            "zoom": zoom,
+            "health": driver.health.value,
+        },
+        f"pan {pan:8.2f}°  tilt {tilt:7.2f}°  zoom {zoom:5d}  [{driver.health.value}; "
+        f"{driver.stats.messages} replies, {driver.resends} resends]",
+    )
 
-    async def body() -> int:
-        reported = 0
-        try:
+
+async def _ptz_move(printer: Printer, name: str, command: Awaitable[None], **fields: Any) -> None:
+    """Run one move to its completion and record it (``ptz_move``) with the time it took."""
+    t0 = time.monotonic()
+    await command
+    took = time.monotonic() - t0
+    printer.record(
+        {"type": "ptz_move", "command": name, **fields, "completed": True, "seconds": took},
+        f"{name} {fields or ''} completed in {took:.2f} s",
+    )
+
+
+async def _ptz_session(driver: Any, printer: Printer, args: argparse.Namespace) -> int:
+    """Report, make the moves asked for, then report every --interval up to --count."""
+    from facadebot.drivers.base import LinkError
+    from facadebot.drivers.ptz import PtzCommandError
+
+    reported = 0
+    try:
+        async with asyncio.timeout(args.timeout):
+            await _ptz_report(driver, printer)  # the camera answers at all?
+        reported = 1
+        if args.home:
+            await _ptz_move(printer, "home", driver.home())
+        if args.pan_deg is not None:
+            await _ptz_move(
+                printer,
+                "pan-tilt absolute",
+                driver.move_to(args.pan_deg, args.tilt_deg, args.speed),
+                pan_deg=args.pan_deg,
+                tilt_deg=args.tilt_deg,
+            )
+        if args.zoom is not None:
+            await _ptz_move(printer, "zoom direct", driver.zoom_to(args.zoom), zoom=args.zoom)
+        moved = args.home or args.pan_deg is not None or args.zoom is not None
+        count = args.count if args.count is not None else (1 if moved else None)
+        if moved:
             async with asyncio.timeout(args.timeout):
-                await report()  # the camera answers at all?
+                await _ptz_report(driver, printer)
             reported = 1
-            if args.home:
-                await move("home", driver.home())
-            if args.pan_deg is not None:
-                await move(
-                    "pan-tilt absolute",
-                    driver.move_to(args.pan_deg, args.tilt_deg, args.speed),
-                    pan_deg=args.pan_deg,
-                    tilt_deg=args.tilt_deg,
-                )
-            if args.zoom is not None:
-                await move("zoom direct", driver.zoom_to(args.zoom), zoom=args.zoom)
-            moved = args.home or args.pan_deg is not None or args.zoom is not None
-            count = args.count if args.count is not None else (1 if moved else None)
-            if moved:
-                async with asyncio.timeout(args.timeout):
-                    await report()
-                reported = 1
-            while count is None or reported < count:
-                await asyncio.sleep(args.interval)
-                async with asyncio.timeout(args.timeout):
-                    await report()
-                reported += 1
-        except TimeoutError:
-            if reported == 0:
-                return _never_answered(args.port, driver, args.timeout)
-            raise FacadebotError(
-                f"{args.port}: the camera stopped answering (no reply for {args.timeout:g} s)"
-            ) from None
-        except (PtzCommandError, LinkError) as err:
-            if reported == 0:
-                return _never_answered(args.port, driver, args.timeout)
-            raise FacadebotError(f"{args.port}: {err}") from err
-        return EXIT_OK
-
-    return _with_driver(driver, body, args.port, args.timeout)
+        while count is None or reported < count:
+            await asyncio.sleep(args.interval)
+            async with asyncio.timeout(args.timeout):
+                await _ptz_report(driver, printer)
+            reported += 1
+    except TimeoutError:
+        if reported == 0:
+            return _never_answered(args.port, driver, args.timeout)
+        raise FacadebotError(
+            f"{args.port}: the camera stopped answering (no reply for {args.timeout:g} s)"
+        ) from None
+    except (PtzCommandError, LinkError) as err:
+        if reported == 0:
+            return _never_answered(args.port, driver, args.timeout)
+        raise FacadebotError(f"{args.port}: {err}") from err
+    return EXIT_OK
 
 
 def _esc(args: argparse.Namespace) -> int:
@@ -635,7 +622,7 @@ def _esc(args: argparse.Namespace) -> int:
     _can_channel(args.interface, args.channel)
     section = _section(
         CanBusDevice,
-        {"esc_index": "--esc-index", "servo_actuator_id": "--servo-id"},
+        {"servo_actuator_id": "--servo-id"},
         interface=args.interface,
         channel=args.channel,
         bitrate=args.bitrate,
@@ -688,9 +675,7 @@ def _imu(args: argparse.Namespace) -> int:
     if args.port is not None:
         _serial_device("--port", args.port)
     url = args.port or args.url or _default(MavlinkDevice, "url")
-    section = _section(
-        MavlinkDevice, {"url": "--url", "timeout_s": "--timeout"}, url=url, timeout_s=args.timeout
-    )
+    section = _section(MavlinkDevice, url=url, timeout_s=args.timeout)
     driver = ImuDriver.from_config(section, baud=args.baud)  # InputError for a bad --url
     printer = Printer(driver, args.json)
 
@@ -711,7 +696,7 @@ def _camera(args: argparse.Namespace) -> int:
         raise InputError(f"--url {args.url}: no such device or file")
     section = _section(
         VideoDevice,
-        {"source": "--url", "timeout_s": "--timeout"},
+        {"source": "--url"},
         source=args.url,
         timeout_s=args.timeout,
     )

@@ -48,7 +48,10 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Self
+
+if TYPE_CHECKING:
+    from facadebot.config.schema import Section
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +154,13 @@ class Driver(ABC):
         self._degraded: str | None = None
         self._listeners: list[HealthListener] = []
         self._health_changed = asyncio.Event()
+
+    @classmethod
+    def from_config(cls, section: Section, **kw: Any) -> Self:
+        """The driver for its ``[devices.*]`` section (nothing is opened yet): each key of the
+        section is the constructor argument of the same name; ``kw`` adds or overrides
+        arguments (the probes' ``publish_node_status``, a test's clock)."""
+        return cls(**{**dict(section), **kw})
 
     # ----------------------------------------------------------------------- subclasses
 

@@ -19,7 +19,7 @@ our code only awaits ``AsyncBufferedReader``.
 from __future__ import annotations
 
 import asyncio
-from typing import TYPE_CHECKING, Any, Self
+from typing import Any
 
 from facadebot.errors import InputError
 from facadebot.messages import EscStatus, NodeStatus
@@ -27,9 +27,6 @@ from facadebot.messages import EscStatus, NodeStatus
 from . import dronecan_codec as codec
 from .base import Driver, Health, LinkError
 from .can_bus import DEFAULT_HOP_LIMIT, open_can_bus
-
-if TYPE_CHECKING:
-    from facadebot.config.schema import CanBusDevice
 
 MAX_SEND_FAILURES = 25
 _SEND_FAILING: Any = object()
@@ -89,22 +86,6 @@ class EscDriver(Driver):
         self._reader: Any = None
         self._tids: dict[str, int] = {}
         self._started_ns = self.clock()
-
-    @classmethod
-    def from_config(cls, section: CanBusDevice, **kw: Any) -> Self:
-        """The driver for ``[devices.can]``; ``kw`` adds or overrides constructor arguments."""
-        settings: dict[str, Any] = {
-            "interface": section.interface,
-            "channel": section.channel,
-            "bitrate": section.bitrate,
-            "node_id": section.node_id,
-            "esc_index": section.esc_index,
-            "servo_actuator_id": section.servo_actuator_id,
-            "command_rate_hz": section.command_rate_hz,
-            "node_timeout_s": section.node_timeout_s,
-            "hop_limit": section.hop_limit,
-        }
-        return cls(**{**settings, **kw})
 
     # ----------------------------------------------------------------------- API
 

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Self
+from typing import Any
 
 from .base import Driver
 from .gps_decoder import ReceiverDecoder
 from .serial_link import SerialLink
-
-if TYPE_CHECKING:
-    from facadebot.config.schema import GpsDevice
 
 
 class GpsDriver(Driver):
@@ -40,11 +37,6 @@ class GpsDriver(Driver):
         self.epoch_gap_s = epoch_gap_s
         self.week_reference_utc_s = week_reference_utc_s
         self.decoder = ReceiverDecoder(week_reference_utc_s=week_reference_utc_s)
-
-    @classmethod
-    def from_config(cls, section: GpsDevice, **kw: Any) -> Self:
-        """The driver for ``[devices.gps]``; ``kw`` adds or overrides constructor arguments."""
-        return cls(section.port, section.baud, **{"timeout_s": section.timeout_s, **kw})
 
     async def open(self) -> None:
         self.link.open()

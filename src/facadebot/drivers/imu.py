@@ -24,16 +24,13 @@ import asyncio
 import math
 import socket
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal, Self
+from typing import Any, Literal
 
 from facadebot.errors import InputError
 from facadebot.messages import Attitude, YawRate
 
 from .base import Driver, DriverStats, Health, LinkError
 from .serial_link import SerialLink
-
-if TYPE_CHECKING:
-    from facadebot.config.schema import MavlinkDevice
 
 MISSED_HEARTBEATS = 5
 HEARTBEAT_PERIOD_S = 1.0
@@ -121,11 +118,6 @@ class ImuDriver(Driver):
         self.board: tuple[int, int] | None = None
         self.last_heartbeat_ns: int | None = None
         self.streams_requested = 0
-
-    @classmethod
-    def from_config(cls, section: MavlinkDevice, **kw: Any) -> Self:
-        """The driver for ``[devices.imu]``; ``kw`` adds or overrides constructor arguments."""
-        return cls(section.url, **{"timeout_s": section.timeout_s, **kw})
 
     async def open(self) -> None:
         from pymavlink.dialects.v20 import common as mavlink

@@ -19,7 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Self
+from typing import Any
 
 from facadebot.errors import RetryLaterError
 
@@ -27,9 +27,6 @@ from . import visca
 from .base import Driver, Health, LinkError
 from .serial_link import SerialLink
 from .visca import Outcome, Pending, ViscaProtocolError, ViscaSession
-
-if TYPE_CHECKING:
-    from facadebot.config.schema import PtzDevice
 
 
 class PtzCommandError(RetryLaterError):
@@ -69,18 +66,6 @@ class PtzDriver(Driver):
         """Position inquiries sent because the camera had been quiet for keepalive_s."""
         self.last_position_deg: tuple[float, float] | None = None
         """(pan_deg, tilt_deg) of the last position inquiry answered (ours or the keepalive's)."""
-
-    @classmethod
-    def from_config(cls, section: PtzDevice, **kw: Any) -> Self:
-        """The driver for ``[devices.ptz]``; ``kw`` adds or overrides constructor arguments."""
-        settings: dict[str, Any] = {
-            "address": section.address,
-            "pan_counts_per_deg": section.pan_counts_per_deg,
-            "tilt_counts_per_deg": section.tilt_counts_per_deg,
-            "move_timeout_s": section.move_timeout_s,
-            "timeout_s": section.timeout_s,
-        }
-        return cls(section.port, section.baud, **{**settings, **kw})
 
     # ----------------------------------------------------------------------- Driver
 

@@ -30,14 +30,11 @@ import contextlib
 import queue
 import threading
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, Self, TypeVar
+from typing import Any, TypeVar
 
 from facadebot.messages import CameraFrame
 
 from .base import Driver, LinkError
-
-if TYPE_CHECKING:
-    from facadebot.config.schema import VideoDevice
 
 T = TypeVar("T")
 
@@ -132,16 +129,6 @@ class CameraDriver(_FrameSource):
         self._cap: Any = None
         self._thread = CallThread(f"facadebot camera {source}")
         self._last_call: concurrent.futures.Future[Any] | None = None
-
-    @classmethod
-    def from_config(cls, section: VideoDevice, **kw: Any) -> Self:
-        """The driver for ``[devices.video]``; ``kw`` adds or overrides constructor arguments."""
-        settings: dict[str, Any] = {
-            "timeout_s": section.timeout_s,
-            "open_timeout_s": section.open_timeout_s,
-            "read_timeout_s": section.read_timeout_s,
-        }
-        return cls(section.source, **{**settings, **kw})
 
     # ----------------------------------------------------------------------- camera thread
 

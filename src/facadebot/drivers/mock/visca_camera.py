@@ -4,7 +4,8 @@ It answers as the protocol says: AddressSet and IF_Clear broadcasts, ACK then Co
 pan-tilt moves (absolute, relative, home, stop) and zoom direct, *buffer full* when both
 sockets are busy, *syntax error* for anything it does not know, and the pan-tilt and zoom
 position inquiries at once. Moves take time: pan and tilt advance by ``counts_per_s × speed
-byte / 0x18`` per second, so completions arrive when the head gets there.
+byte / 0x18`` per second, so completions arrive when the head gets there. A camera that is
+not ``powered`` answers nothing, and what is sent to it meanwhile is lost.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class MockViscaCamera:
     pan: float = 0.0
     tilt: float = 0.0
     zoom: int = 0
+    powered: bool = True
     moves: dict[int, Move] = field(default_factory=dict)
     received: list[bytes] = field(default_factory=list)
     framer: ViscaFramer = field(default_factory=ViscaFramer)
@@ -106,7 +108,12 @@ class MockViscaCamera:
     async def run(self, dt: float = 0.01) -> None:
         """Serve until cancelled: read commands, answer, move."""
         while True:
-            for frame in self.framer.feed(self.device.read()):
+            data = self.device.read()
+            if not self.powered:
+                self.framer.buffer.clear()  # switched off: the bytes sent to it are gone
+                await asyncio.sleep(dt)
+                continue
+            for frame in self.framer.feed(data):
                 self.handle(frame)
             self.step(dt)
             await asyncio.sleep(dt)  # the simulated head's control period
