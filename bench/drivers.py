@@ -9,6 +9,8 @@
   python-can virtual bus;
 - period jitter of the 50 Hz ESC command stream on a python-can virtual bus (p50, p99,
   max deviation from 20 ms), and CPU time per 1000 command periods;
+- a silent GPS's silence deadline → its health listener → the ESC driver's neutral read
+  back from a virtual CAN bus (the onboard failsafe's path, without the daemon);
 - the CPU cost of judging health while running: an idle GPS driver (no data: its health
   timer and its epoch-gap read timeout are all that wake it) against the same event loop
   only sleeping.
@@ -311,10 +313,70 @@ def health_timer_cpu(seconds: float) -> list[list[str]]:
     ]
 
 
+def failsafe_latency(n: int, timeout_s: float = 0.2) -> tuple[list[float], list[float]]:
+    """A GPS on a pty stops talking while the ESC driver streams throttle on a virtual CAN
+    bus; a health listener on the GPS driver (the daemon's failsafe hook) calls
+    ``esc.neutral()``. Per fault: ms from the silence deadline (last fix + timeout_s) to the
+    listener, and to the neutral RawCommand read back from the bus."""
+    import can
+
+    from facadebot.drivers.base import Health
+    from facadebot.drivers.dronecan_codec import ESC_RAW_COMMAND_DTID
+
+    async def main() -> tuple[list[float], list[float]]:
+        loop = asyncio.get_running_loop()
+        device = PtyDevice(Path(tempfile.mkdtemp()) / "gps0")
+        gps = GpsDriver(str(device.path), 9600, timeout_s=timeout_s)
+        esc = EscDriver(interface="virtual", channel="bench-failsafe")
+        bus = can.Bus(interface="virtual", channel="bench-failsafe")
+        reader = can.AsyncBufferedReader()
+        notifier = can.Notifier(bus, [reader], loop=loop)
+        heard: list[int] = []
+
+        def failsafe(driver: object) -> None:
+            if gps.health == Health.LOST:
+                heard.append(time.monotonic_ns())
+                esc.neutral()
+
+        gps.add_health_listener(failsafe)
+        to_listener: list[float] = []
+        to_bus: list[float] = []
+        epochs = sentences(2 * n).splitlines(keepends=True)
+        gps_up, esc_up = asyncio.Event(), asyncio.Event()
+        async with asyncio.TaskGroup() as tg:
+            tasks = [tg.create_task(gps.run(gps_up)), tg.create_task(esc.run(esc_up))]
+            await gps_up.wait()
+            await esc_up.wait()
+            for k in range(n):
+                esc.set(0.2, 0.0)
+                device.write(epochs[2 * k + 1] + epochs[2 * k])  # RMC, then the GGA
+                async with asyncio.timeout(5.0):
+                    await gps.wait_for_health(Health.OK)
+                assert gps.stats.last_message_ns is not None
+                deadline = gps.stats.last_message_ns + round(timeout_s * 1e9)
+                while True:  # the first neutral RawCommand after the deadline
+                    async with asyncio.timeout(5.0):
+                        msg = await reader.get_message()
+                    at = time.monotonic_ns()
+                    raw = (msg.arbitration_id >> 8) & 0xFFFF == ESC_RAW_COMMAND_DTID
+                    if raw and not any(msg.data[:-1]) and at >= deadline:
+                        break
+                to_listener.append((heard[-1] - deadline) / 1e6)
+                to_bus.append((at - deadline) / 1e6)
+            for task in tasks:
+                task.cancel()
+        notifier.stop()
+        bus.shutdown()
+        device.close()
+        return to_listener, to_bus
+
+    return asyncio.run(main())
+
+
 FULL = {"nmea": 20000, "ubx": 20000, "visca": 10000, "dronecan": 3000, "mavlink": 10000}
-FULL |= {"gps_sentences": 420, "can": 300, "jitter_s": 4.0, "idle_s": 5.0}
+FULL |= {"gps_sentences": 420, "can": 300, "jitter_s": 4.0, "idle_s": 5.0, "faults": 40}
 QUICK = {"nmea": 1000, "ubx": 1000, "visca": 500, "dronecan": 150, "mavlink": 500}
-QUICK |= {"gps_sentences": 60, "can": 30, "jitter_s": 0.5, "idle_s": 0.3}
+QUICK |= {"gps_sentences": 60, "can": 30, "jitter_s": 0.5, "idle_s": 0.3, "faults": 3}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -357,6 +419,17 @@ def main(argv: list[str] | None = None) -> None:
     print("| process | health checks/s | CPU ms per s |\n|---|---|---|")
     for row in health_timer_cpu(n["idle_s"]):
         print("| " + " | ".join(row) + " |")
+    to_listener, to_bus = failsafe_latency(int(n["faults"]))
+    print("\n## A silent GPS → the health listener → neutral on the CAN bus\n")
+    print("| from the silence deadline (last fix + 0.2 s) to | samples | median ms | p99 ms |")
+    print("|---|---|---|---|")
+    for name, lat in (
+        ("the health listener (GPS lost)", to_listener),
+        ("the neutral RawCommand read from a virtual CAN bus", to_bus),
+    ):
+        print(
+            f"| {name} | {len(lat)} | {statistics.median(lat):.3f} | {np.percentile(lat, 99):.3f} |"
+        )
     print(f"\n(machine: {os.cpu_count()} cores)")
 
 
