@@ -428,15 +428,79 @@ class ShardSection(Section):
 
 
 class SimSection(Section):
-    """The simulated world's sensor models and clock."""
+    """The simulator (``facadebot sim devices``): its world, sensor models, devices and clock."""
 
     seed: int = 0
+    scenario: str = "nominal"
+    """A name of ``facadebot.sim.scenarios.SCENARIOS``: occluders and scheduled faults."""
     dt_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.02
+    """The vehicle model's step."""
+    realtime_factor: Annotated[float, Field(gt=0.0)] = 1.0
+    """Simulated seconds per real second; only 1.0 is implemented (devices run on the
+    monotonic clock, as the daemon's drivers do)."""
+    truth_rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
+    """Lines per second of ``truth.jsonl`` (events are written when they happen)."""
+    # world and renderer
+    render_range_m: PositiveFloat = 150.0
+    """Buildings within this distance of the target are drawn."""
+    texture_m_per_px: Annotated[float, Field(ge=0.002, le=0.5)] = 0.02
+    """The target's facade textures (the truth for scoring)."""
+    context_texture_m_per_px: Annotated[float, Field(ge=0.002, le=1.0)] = 0.05
+    """The other buildings' facade textures."""
+    camera_rate_hz: Annotated[float, Field(gt=0.0, le=60.0)] = 10.0
+    camera_noise_sigma: Annotated[float, Field(ge=0.0, le=50.0)] = 2.0
+    """Sensor noise, grey levels (1 σ)."""
+    camera_jpeg_quality: Annotated[int, Field(ge=10, le=100)] = 85
+    illumination_sigma: Annotated[float, Field(ge=0.0, le=1.0)] = 0.08
+    """Drift of the light (log gain, 1 σ) as clouds pass; auto-exposure follows it."""
+    auto_exposure_s: PositiveFloat = 0.6
+    """Time constant of the camera's auto-exposure."""
+    # GPS
     gps_rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 5.0
     gps_noise_m: Annotated[float, Field(ge=0.0)] = 1.5
+    """White noise per axis (1 σ) under open sky; grows with HDOP in street canyons."""
+    gps_bias_sigma_m: Annotated[float, Field(ge=0.0)] = 1.0
+    """Slowly varying error per axis (1 σ of a Gauss–Markov process)."""
+    gps_bias_time_s: PositiveFloat = 60.0
+    gps_multipath_range_m: Annotated[float, Field(ge=0.0)] = 10.0
+    """Closer than this to a building, reflections pull the fix away from it …"""
+    gps_multipath_max_m: Annotated[float, Field(ge=0.0)] = 3.0
+    """… by up to this at the wall."""
+    gps_dropout_per_min: Annotated[float, Field(ge=0.0)] = 0.0
+    """Random losses of fix per minute (besides injected ones)."""
+    gps_dropout_s: PositiveFloat = 3.0
+    gps_altitude_m: float = 400.0
+    # orientation board
     imu_rate_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 50.0
+    """ATTITUDE and SCALED_IMU2 until the driver asks for other rates."""
+    attitude_noise_deg: Annotated[float, Field(ge=0.0)] = 0.3
+    gyro_noise_dps: Annotated[float, Field(ge=0.0)] = 0.2
+    gyro_bias_dps: Annotated[float, Field(ge=0.0)] = 0.3
+    """1 σ of the gyro's constant bias (drawn once per run)."""
     compass_noise_deg: Annotated[float, Field(ge=0.0)] = 2.0
-    realtime_factor: Annotated[float, Field(gt=0.0)] = 1.0
+    compass_bias_deg: Annotated[float, Field(ge=0.0)] = 2.0
+    """1 σ of the compass's constant error (drawn once per run)."""
+    magnetic_declination_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 0.0
+    """East positive; the robot config written for the daemon gets the same ekf.declination_deg."""
+    # drive train
+    esc_timeout_s: PositiveFloat = 0.5
+    """The ESC and servo nodes' own command timeout: silence → neutral."""
+    servo_rate_dps: PositiveFloat = 300.0
+    accel_mps2: PositiveFloat = 2.0
+    brake_mps2: PositiveFloat = 4.0
+    wheel_slip: Annotated[float, Field(ge=0.0, le=0.9)] = 0.0
+    """Ground speed = wheel speed × (1 − wheel_slip)."""
+    # PTZ head
+    ptz_counts_per_s: PositiveFloat = 2000.0
+    """Pan/tilt speed at full VISCA speed, position counts per second."""
+    zoom_max_x: Annotated[float, Field(ge=1.0, le=100.0)] = 20.0
+    """Optical zoom at the tele end; the field of view shrinks by 1 … this."""
+    zoom_tele_counts: Annotated[int, Field(ge=1, le=0xFFFF)] = 0x4000
+    # CAN
+    can_channel: str = "239.74.163.2"
+    """The udp_multicast group of the simulated CAN bus (frames stay on this host: TTL 0)."""
+    esc_node_id: Annotated[int, Field(ge=1, le=127)] = 20
+    servo_node_id: Annotated[int, Field(ge=1, le=127)] = 21
 
     @model_validator(mode="after")
     def _rates(self) -> Self:
@@ -446,6 +510,10 @@ class SimSection(Section):
                     name,
                     f"must be at most 1 / sim.dt_s = {1.0 / self.dt_s:g} Hz (got {rate:g})",
                 )
+        if self.esc_node_id == self.servo_node_id:
+            raise rule(
+                "servo_node_id", f"must differ from sim.esc_node_id (both {self.esc_node_id})"
+            )
         return self
 
 
