@@ -42,12 +42,10 @@ def test_a_wall_is_drawn_exactly_where_camera_geometry_projects_its_corners(tmp_
         wall.point_at(0, wall.height_m),
     ]
     uv, z = project(K, pose, corners)
-    assert (
-        (z > 0).all()
-        and (uv >= 0).all()
-        and (uv[:, 0] < K.width).all()
-        and (uv[:, 1] < K.height).all()
-    )
+    assert (z > 0).all()
+    assert (uv >= 0).all()
+    assert (uv[:, 0] < K.width).all()
+    assert (uv[:, 1] < K.height).all()
     expected = np.zeros((K.height, K.width), np.uint8)
     cv2.fillConvexPoly(expected, np.round(uv * 16).astype(np.int32), 1, cv2.LINE_8, 4)
     drawn = out.ids == scene.truth[wall.id].surface

@@ -21,7 +21,7 @@ from facadebot.sim.control import FAULTS, ControlServer, parse_request
 from facadebot.sim.gnss import GnssParams, GnssReceiver, Satellite, dops, nmea_epoch
 from facadebot.sim.imu_board import BodyTruth, ImuNoise, SimImuBoard
 
-from .sim_worlds import box_world, campus
+from .sim_worlds import box_world
 
 
 def xor(body: bytes) -> int:
@@ -42,14 +42,17 @@ def test_every_sentence_of_an_epoch_is_well_formed_nmea_with_its_checksum(tmp_pa
         assert lines[-1] == b""
         kinds = []
         for line in lines[:-1]:
-            assert line.startswith(b"$") and len(line) <= 82
+            assert line.startswith(b"$")
+            assert len(line) <= 82
             body, star, cs = line[1:].partition(b"*")
-            assert star and int(cs, 16) == xor(body)
+            assert star
+            assert int(cs, 16) == xor(body)
             kinds.append(body.split(b",")[0].decode())
-        assert kinds[:3] == ["GNRMC", "GNVTG", "GNGGA"] and "GPGSV" in kinds and "GAGSV" in kinds
-    assert b"GNGGA" in nmea_epoch(e) and b",0,00,99.99," in nmea_epoch(
-        e
-    )  # (5, 6) is inside the box
+        assert kinds[:3] == ["GNRMC", "GNVTG", "GNGGA"]
+        assert "GPGSV" in kinds
+        assert "GAGSV" in kinds
+    assert b"GNGGA" in nmea_epoch(e)
+    assert b",0,00,99.99," in nmea_epoch(e)
 
 
 def test_the_production_gps_driver_reads_the_epochs_off_a_pty(tmp_path: Path) -> None:
@@ -77,7 +80,8 @@ def test_the_production_gps_driver_reads_the_epochs_off_a_pty(tmp_path: Path) ->
 
     fixes = asyncio.run(main())
     for e, fix in zip(epochs, fixes, strict=True):
-        assert fix.quality == FixQuality.AUTONOMOUS and fix.mode == 3
+        assert fix.quality == FixQuality.AUTONOMOUS
+        assert fix.mode == 3
         assert fix.lat_deg == pytest.approx(e.lat_deg, abs=1e-8)
         assert fix.lon_deg == pytest.approx(e.lon_deg, abs=1e-8)
         assert fix.utc_s == pytest.approx(e.utc_s, abs=0.006)
@@ -98,7 +102,9 @@ def test_a_tall_wall_hides_the_satellites_behind_it_and_worsens_the_fix(tmp_path
         assert math.cos(math.radians(s.azimuth_deg)) > 0
         assert math.tan(math.radians(s.elevation_deg)) < (40.0 - 0.3) / 2.0
     full, part = dops(open_sky), dops(by_wall)
-    assert full is not None and part is not None and part[1] > full[1]
+    assert full is not None
+    assert part is not None
+    assert part[1] > full[1]
 
 
 def test_open_sky_noise_is_as_configured_and_multipath_pulls_the_fix_off_the_wall(
@@ -120,7 +126,9 @@ def test_a_forced_dropout_reports_no_fix_while_it_lasts(tmp_path: Path) -> None:
     e = g.epoch(0.0, 1.8e9, -30.0, -30.0, 0.0, 0.0)
     assert not e.fix
     text = nmea_epoch(e)
-    assert b"GNRMC,000000.00,V" not in text and b",V,,,,,,," in text and b"GNGST" not in text
+    assert b"GNRMC,000000.00,V" not in text
+    assert b",V,,,,,,," in text
+    assert b"GNGST" not in text
     g.forced_dropout = False
     assert g.epoch(0.2, 1.8e9, -30.0, -30.0, 0.0, 0.0).fix
 
@@ -133,7 +141,7 @@ def test_the_dops_of_a_known_geometry() -> None:
         Satellite("GP", 3, 120, 0),
         Satellite("GP", 4, 240, 0),
     ]
-    pdop, hdop, vdop = dops(sats) or (0, 0, 0)
+    _pdop, hdop, vdop = dops(sats) or (0, 0, 0)
     g = np.array(
         [
             [0, 0, 1, 1],
@@ -194,7 +202,8 @@ def test_the_imu_driver_reads_the_trucks_yaw_and_rate_and_loses_the_board_withou
                         compass.append(msg.yaw_rad)
                     elif isinstance(msg, YawRate):
                         rates.append(msg.rate_radps)
-            assert driver.streams_requested == 3 and board.intervals_s[30] == pytest.approx(0.02)
+            assert driver.streams_requested == 3
+            assert board.intervals_s[30] == pytest.approx(0.02)
             assert math.degrees(np.median(yaws)) == pytest.approx(130.0, abs=0.5)
             assert np.median(rates) == pytest.approx(0.3, abs=0.01)
             # The compass reads magnetic: true heading − declination, which the EKF adds back.
@@ -205,7 +214,8 @@ def test_the_imu_driver_reads_the_trucks_yaw_and_rate_and_loses_the_board_withou
             await asyncio.sleep(1.3)  # the board's heartbeats stop; its streams go on
             clock.ns += 6 * 10**9
             driver.check_heartbeat()
-            assert driver.health == Health.LOST and "heartbeat" in driver.health_reason
+            assert driver.health == Health.LOST
+            assert "heartbeat" in driver.health_reason
             drv.cancel()
             brd.cancel()
 
@@ -247,7 +257,9 @@ class Target:
 def test_bad_control_requests_get_an_error_naming_the_problem(line: bytes, error: str) -> None:
     server = ControlServer(Target(), Path("unused"))
     reply, watching = server.handle(line)
-    assert reply["ok"] is False and error in reply["error"] and not watching
+    assert reply["ok"] is False
+    assert error in reply["error"]
+    assert not watching
 
 
 def test_control_requests_drive_the_target() -> None:
@@ -295,8 +307,11 @@ def test_the_control_socket_survives_garbage_and_answers_each_line(tmp_path: Pat
             await server.close()
 
     replies = asyncio.run(asyncio.wait_for(main(), 10))
-    assert b'"ok": false' in replies[0] and b"JSON" in replies[0]
-    assert b'"state"' in replies[1] and b'"watching": true' in replies[2]
+    assert b'"ok": false' in replies[0]
+    assert b"JSON" in replies[0]
+    assert b'"state"' in replies[1]
+    assert b'"watching": true' in replies[2]
     assert replies[3] == b'{"event": "collision"}\n'
-    assert b"longer than" in replies[4] and replies[5] == b""
+    assert b"longer than" in replies[4]
+    assert replies[5] == b""
     assert not (tmp_path / "c.sock").exists()

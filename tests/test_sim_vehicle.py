@@ -30,7 +30,8 @@ def test_speed_ramps_at_the_acceleration_limit_to_the_throttles_set_point() -> N
     assert v.state.speed_mps == pytest.approx(1.0)
     drive(v, 2.0, 1.0, 0.0)
     assert v.state.speed_mps == pytest.approx(2.0)
-    assert v.state.y_m == pytest.approx(0.0) and v.state.yaw_rad == 0.0
+    assert v.state.y_m == pytest.approx(0.0)
+    assert v.state.yaw_rad == 0.0
     # Distance: ½·2·0.5² + 1·2 + (ramp 1→2 in 0.5 s: 0.75) + 2·1.5
     assert v.state.x_m == pytest.approx(0.25 + 2.0 + 0.75 + 3.0, abs=1e-6)
     assert v.state.driven_m == pytest.approx(v.state.x_m)
@@ -77,7 +78,8 @@ def test_the_esc_nodes_own_timeout_stops_the_truck_when_commands_stop() -> None:
         t += DT
         esc.check_timeout(t)
         v.step(DT, esc.output, 0.0, t)
-    assert esc.timed_out.is_set() and esc.output == 0.0
+    assert esc.timed_out.is_set()
+    assert esc.output == 0.0
     assert v.state.speed_mps == 0.0
     # 0.5 s of ramping toward 1 m/s (0.25 m), then braking from there at 4 m/s² (0.125 m).
     assert v.state.x_m == pytest.approx(0.375, abs=0.03)
@@ -91,9 +93,11 @@ def test_a_building_stops_the_truck_and_the_collision_is_recorded_once() -> None
     hit = v.collisions[0]
     assert hit.building == "way/1"
     front = v.state.x_m + 0.55 - 0.12
-    assert 4.9 < front <= 5.0 and v.state.speed_mps == 0.0
+    assert 4.9 < front <= 5.0
+    assert v.state.speed_mps == 0.0
     drive(v, 1.0, -0.5, 0.0, t0=10.0)  # backing off is allowed
-    assert v.state.x_m < hit.x_m - 0.1 and not v.in_contact
+    assert v.state.x_m < hit.x_m - 0.1
+    assert not v.in_contact
 
 
 def test_a_start_inside_a_building_is_refused() -> None:

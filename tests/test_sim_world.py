@@ -30,7 +30,8 @@ def test_a_facade_texture_has_the_wall_size_at_its_scale_and_the_same_seed_gives
     None
 ):
     a = texture(3)
-    assert a.shape == (600, 1500, 3) and a.dtype == np.uint8
+    assert a.shape == (600, 1500, 3)
+    assert a.dtype == np.uint8
     assert np.array_equal(a, texture(3))
     assert np.abs(a.astype(int) - texture(4).astype(int)).mean() > 10
 
@@ -71,9 +72,8 @@ def test_every_building_in_range_is_extruded_to_its_height_and_every_facade_wall
     world = scene.world
     heights = {}
     for s in scene.surfaces:
-        assert s.v[2] == -1.0 and s.origin[2] == pytest.approx(
-            s.height_m
-        )  # roof line down to the ground
+        assert s.v[2] == -1.0
+        assert s.origin[2] == pytest.approx(s.height_m)
         heights.setdefault(s.label, set()).add(round(s.height_m, 6))
     for b in world.neighbours(world.target, 150.0):
         assert heights[f"building {b.ident}"] == {round(b.height_m, 6)}
@@ -122,7 +122,8 @@ def test_the_scenario_table_has_the_mission_scenarios_and_each_event_is_a_fault_
     )
     assert SCENARIOS["link_down"].events[0].handled_by == "harness"
     assert SCENARIOS["esc_silent"].events[0].handled_by == "sim"
-    assert SCENARIOS["person"].occluders.people > 0 and SCENARIOS["nominal"].occluders.people == 0
+    assert SCENARIOS["person"].occluders.people > 0
+    assert SCENARIOS["nominal"].occluders.people == 0
     with pytest.raises(InputError, match="unknown scenario 'nope'"):
         scenario("nope")
     with pytest.raises(InputError, match="unknown scenario event"):

@@ -1,4 +1,5 @@
-"""``facadebot sim``: simulated data — rendered facade sequences with ground truth."""
+"""``facadebot sim``: simulated data — rendered facade sequences with ground truth — and the
+simulated truck's devices (``sim devices``)."""
 
 from __future__ import annotations
 
@@ -50,6 +51,7 @@ def register(commands: Any) -> None:
     )
     seq.add_argument("--person", action="store_true", help="add a walking person")
     seq.set_defaults(run=_sequence)
+    _register_devices(sub)
 
 
 def _sequence(args: argparse.Namespace) -> int:
@@ -78,4 +80,128 @@ def _sequence(args: argparse.Namespace) -> int:
         f"wrote {len(seq.frames)} frames to {out}/frames (frames.json with the true poses and homographies), "
         f"occluder masks to {out}/masks, the clean facade to {out}/clean_reference.png"
     )
+    return EXIT_OK
+
+
+SCENARIO_NAMES = "clean, nominal, person, gps_dropout, esc_silent, worker_restart, link_down"
+"""For the help text (facadebot.sim.scenarios.SCENARIOS is the table; not imported here so
+that every other command starts without the simulator's imports)."""
+
+
+def _register_devices(sub: Any) -> None:
+    dev = sub.add_parser(
+        "devices",
+        help="run the simulated truck's devices (GPS, PTZ, CAN, IMU, camera) on real transports",
+        formatter_class=HelpFormatter,
+        description="Build the world in 3-D and start the simulated truck with every device it\n"
+        "carries, on the transports the real ones use: the GPS (NMEA) and the PTZ head (VISCA)\n"
+        "on ptys, the ESC and steering servo (DroneCAN) on a udp_multicast CAN bus with TTL 0,\n"
+        "the orientation board (MAVLink) on loopback UDP, the camera as MJPEG over HTTP on\n"
+        "127.0.0.1. Then write OUT/devices.json (every endpoint) and OUT/robot.toml (a robot\n"
+        "config for the onboard daemon), print how to point each probe at its device, and run\n"
+        "until Ctrl-C or SIGTERM. OUT/truth.jsonl logs the truth; OUT/control.sock takes faults\n"
+        'as JSON lines: {"fault": "gps_unplug"}, {"fault": "gps_dropout", "duration_s": 20},\n'
+        '{"clear": "all"}, {"state": true}, {"watch": true}.',
+        epilog="examples:\n  facadebot sim devices -o out/sim\n"
+        "  facadebot sim devices map.osm --target 29716669 --scenario person -o out/sim\n"
+        "  facadebot sim devices --config config/sim.toml --start=-20,-40,90 -o out/sim --json",
+    )
+    dev.add_argument(
+        "world", type=Path, nargs="?", help="footprint file (default: the sample campus)"
+    )
+    dev.add_argument("-t", "--target", help="target building: OSM id, #index or name")
+    dev.add_argument("--config", type=Path, help="a sim config (sim.toml)")
+    dev.add_argument("--scenario", help=f"occluders and scheduled faults: {SCENARIO_NAMES}")
+    dev.add_argument("--seed", type=int, help="seeds textures, occluders and sensor noise")
+    dev.add_argument(
+        "--start",
+        metavar="X,Y,YAW",
+        help="the truck's start: local metres and ENU degrees (negative values as --start=-5,3,90); "
+        "default: in front of the target's longest wall",
+    )
+    dev.add_argument("--can-channel", help="the udp_multicast group of the CAN bus")
+    dev.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    dev.add_argument("--json", action="store_true", help="print the manifest as one JSON line")
+    dev.set_defaults(run=_devices)
+
+
+def _devices(args: argparse.Namespace) -> int:
+    import json
+
+    from facadebot.config import SimConfig, load_config, validate_config
+    from facadebot.sim.devices import Simulator, run_until_signalled
+    from facadebot.sim.manifest import probe_commands, write_atomic
+    from facadebot.sim.scenarios import scenario
+    from facadebot.sim.scene import SceneParams, build_scene
+    from facadebot.sim.site import check_start, default_start, parse_start, sim_world
+
+    config = SimConfig() if args.config is None else load_config(args.config, "sim")
+    assert isinstance(config, SimConfig)
+    overrides = {
+        k: v
+        for k, v in (
+            ("seed", args.seed),
+            ("scenario", args.scenario),
+            ("can_channel", args.can_channel),
+        )
+        if v is not None
+    }
+    if overrides:
+        data = config.model_dump(mode="json", exclude_none=True)
+        data["sim"].update(overrides)
+        config = validate_config(SimConfig, data, source="command line")
+    try:
+        chosen = scenario(config.sim.scenario)
+    except InputError as err:
+        where = "--scenario" if args.scenario is not None else f"{args.config}: sim.scenario"
+        raise InputError(f"{where}: {err}") from err
+    world = sim_world(args.world or config.world.footprints, config.world, args.target)
+    out = output_dir(args.output)
+    world_file = out / "world.geojson"
+    write_atomic(world_file, json.dumps(world.to_geojson()) + "\n")
+    sim = config.sim
+    from facadebot.world import facade_walls
+
+    start = parse_start(args.start) if args.start else default_start(world, facade_walls(world))
+    check_start(world, start)
+    scene = build_scene(
+        world,
+        chosen,
+        SceneParams(
+            sim.seed, sim.render_range_m, sim.texture_m_per_px, sim.context_texture_m_per_px
+        ),
+        keep_clear=(start[:2],),
+    )
+    simulator = Simulator(scene, config, out, start, chosen, world_file)
+
+    def ready(devices: dict[str, object]) -> None:
+        probes = probe_commands(devices)
+        if args.json:
+            print(
+                json.dumps({"ready": True, "devices": devices, "probes": dict(probes)}), flush=True
+            )
+            return
+        target = world.target
+        print(
+            f"facadebot sim devices: ready — {target.label}, scenario {chosen.name}, seed {sim.seed}\n"
+            f"  manifest      {out / 'devices.json'}\n"
+            f"  robot config  {out / 'robot.toml'}   (facadebot config check {out / 'robot.toml'})\n"
+            f"  truth log     {out / 'truth.jsonl'}\n"
+            f"  control       {out / 'control.sock'}   (JSON lines: "
+            '{"fault": "gps_unplug"}, {"clear": "all"}, {"state": true})\n'
+            "point each probe at its device:"
+        )
+        for name, command in probes:
+            print(f"  {name:<7} {command}")
+        print("Ctrl-C (or SIGTERM) stops the simulator.", flush=True)
+
+    summary = run_until_signalled(simulator, ready)
+    if args.json:
+        print(json.dumps({"stopped": True, "summary": summary}), flush=True)
+    else:
+        print(
+            f"stopped after {summary['t_s']:.1f} s: {summary['frames']} frames "
+            f"({summary['render_ms']} ms each), {summary['driven_m']} m driven, "
+            f"{summary['collisions']} collision(s)"
+        )
     return EXIT_OK

@@ -76,3 +76,14 @@ def parse_start(text: str) -> tuple[float, float, float]:
     if not all(np.isfinite([x, y, yaw])):
         raise InputError(f"--start: values must be finite (got {text!r})")
     return x, y, math.radians(yaw)
+
+
+def check_start(world: World, start: tuple[float, float, float]) -> None:
+    """An input error when the truck's reference point at ``start`` is inside a building."""
+    here = Point(start[0], start[1])
+    for b in world.buildings:
+        if b.footprint.covers(here):
+            raise InputError(
+                f"--start: ({start[0]:g}, {start[1]:g}) is inside building {b.ident}"
+                + (f" ({b.name})" if b.name else "")
+            )
