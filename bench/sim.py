@@ -20,13 +20,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import math
 import os
-import select
-import signal
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -43,6 +38,7 @@ from facadebot.drivers.imu import ImuDriver
 from facadebot.drivers.ptz import PtzDriver
 from facadebot.drivers.video import CameraDriver
 from facadebot.sim.control import request
+from facadebot.sim.launch import launch
 from facadebot.sim.render import CameraEffects, Renderer
 from facadebot.sim.scenarios import SCENARIOS
 from facadebot.sim.scene import SceneParams, build_scene
@@ -95,33 +91,11 @@ def process_rows(window_s: float) -> list[list[str]]:
     with tempfile.TemporaryDirectory() as tmp:
         config = Path(tmp) / "sim.toml"
         config.write_text(f'[sim]\ncan_channel = "{CAN_GROUP}"\nscenario = "person"\n')
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "facadebot.cli",
-                "sim",
-                "devices",
-                "--config",
-                str(config),
-                "-o",
-                str(Path(tmp) / "out"),
-                "--json",
-            ],
-            stdout=subprocess.PIPE,
-            text=True,
-        )
+        process = launch(Path(tmp) / "out", "--config", str(config), timeout_s=120.0)
         try:
-            assert proc.stdout is not None
-            ready, _, _ = select.select([proc.stdout], [], [], 120.0)
-            if not ready:
-                raise SystemExit("the simulator did not start within 120 s")
-            devices = json.loads(proc.stdout.readline())["devices"]
-            rows = asyncio.run(_measure(proc.pid, devices, window_s))
+            rows = asyncio.run(_measure(process.proc.pid, process.devices, window_s))
         finally:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(30)
-        summary = json.loads(proc.stdout.read().splitlines()[-1])["summary"]
+            summary = process.stop()
         rate = summary["frames"] / summary["t_s"]
         rows.append(
             [

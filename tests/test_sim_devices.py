@@ -9,8 +9,6 @@ import itertools
 import json
 import math
 import os
-import select
-import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -30,7 +28,7 @@ from facadebot.drivers.gps import GpsDriver
 from facadebot.drivers.imu import ImuDriver
 from facadebot.drivers.ptz import PtzDriver
 from facadebot.messages import Attitude, GpsFix
-from facadebot.sim.control import request
+from facadebot.sim.launch import SimProcess, launch
 from facadebot.sim.render import Renderer
 from facadebot.sim.scenarios import SCENARIOS
 from facadebot.sim.scene import SceneParams, build_scene
@@ -60,79 +58,43 @@ illumination_sigma = 0.0
 
 
 @dataclass
-class SimProcess:
-    proc: subprocess.Popen[str]
-    devices: dict[str, Any]
-    out: Path
+class Sim:
+    process: SimProcess
     config: Path
 
+    @property
+    def devices(self) -> dict[str, Any]:
+        return self.process.devices
+
+    @property
+    def out(self) -> Path:
+        return self.process.out
+
     def control(self, obj: dict[str, Any]) -> dict[str, Any]:
-        reply = request(Path(self.devices["control"]["socket"]), obj)
-        assert reply["ok"], reply
-        return reply
+        return self.process.control(obj)
 
     def state(self) -> dict[str, Any]:
-        state: dict[str, Any] = self.control({"state": True})["state"]
-        return state
-
-
-def read_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
-    """The process's next stdout line (the readiness handshake), or fail after ``timeout_s``."""
-    assert proc.stdout is not None
-    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
-    if not ready:
-        proc.kill()
-        raise AssertionError(
-            f"no line from the simulator in {timeout_s} s: {proc.stderr.read() if proc.stderr else ''}"
-        )
-    return proc.stdout.readline()
+        return self.process.state()
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimProcess]:
+def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sim]:
     folder = tmp_path_factory.mktemp("sim")
     config = folder / "sim.toml"
     config.write_text(SIM_TOML)
-    out = folder / "out"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "facadebot.cli",
-            "sim",
-            "devices",
-            "--config",
-            str(config),
-            "-o",
-            str(out),
-            "--json",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    process = launch(folder / "out", "--config", str(config))
     try:
-        line = read_line(proc, 60.0)
-        ready = json.loads(line)
-        assert ready["ready"] is True
-        yield SimProcess(proc, ready["devices"], out, config)
+        yield Sim(process, config)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(20)
-    errors = proc.stderr.read() if proc.stderr else ""
-    print(errors)
-    assert proc.returncode == 0, errors
-    assert proc.stdout is not None
-    last = json.loads(proc.stdout.read().splitlines()[-1])
-    assert last["stopped"] is True
-    assert last["summary"]["steps"] > 0
+        summary = process.stop()
+    assert summary["steps"] > 0
+    assert summary["frames"] > 0
     # Clean shutdown: the ptys and the control socket are gone.
     for name in ("gps", "ptz", "control.sock"):
-        assert not os.path.lexists(out / name)
+        assert not os.path.lexists(folder / "out" / name)
 
 
-def test_the_manifest_and_robot_config_point_at_the_running_devices(sim: SimProcess) -> None:
+def test_the_manifest_and_robot_config_point_at_the_running_devices(sim: Sim) -> None:
     d = sim.devices
     assert json.loads((sim.out / "devices.json").read_text()) == d
     assert Path(d["gps"]["port"]).resolve().name.isdigit()  # /dev/pts/N
@@ -162,7 +124,7 @@ def test_the_manifest_and_robot_config_point_at_the_running_devices(sim: SimProc
     assert world.frame.origin_lat_deg == d["world"]["origin_lat_deg"]
 
 
-def test_throttle_on_the_esc_moves_the_truck_and_the_gps_fixes_follow(sim: SimProcess) -> None:
+def test_throttle_on_the_esc_moves_the_truck_and_the_gps_fixes_follow(sim: Sim) -> None:
     d = sim.devices
     frame = LocalFrame(d["world"]["origin_lat_deg"], d["world"]["origin_lon_deg"])
 
@@ -200,7 +162,7 @@ def test_throttle_on_the_esc_moves_the_truck_and_the_gps_fixes_follow(sim: SimPr
     assert abs((heading - s0["yaw_deg"] + 180) % 360 - 180) < 8.0  # straight ahead
 
 
-def test_the_ptz_driver_turns_the_head_and_the_streamed_view_turns_with_it(sim: SimProcess) -> None:
+def test_the_ptz_driver_turns_the_head_and_the_streamed_view_turns_with_it(sim: Sim) -> None:
     d = sim.devices
     cap = cv2.VideoCapture(d["video"]["url"], cv2.CAP_FFMPEG)
     assert cap.isOpened()
@@ -276,7 +238,7 @@ def test_the_ptz_driver_turns_the_head_and_the_streamed_view_turns_with_it(sim: 
     assert ncc(second, view(s_first)) < 0.6
 
 
-def test_the_imu_driver_reads_the_yaw_the_truth_has(sim: SimProcess) -> None:
+def test_the_imu_driver_reads_the_yaw_the_truth_has(sim: Sim) -> None:
     async def main() -> list[float]:
         imu = ImuDriver(sim.devices["imu"]["url"])
         yaws: list[float] = []
@@ -296,7 +258,7 @@ def test_the_imu_driver_reads_the_yaw_the_truth_has(sim: SimProcess) -> None:
     assert abs(float(np.median(errors))) < 1.0
 
 
-def test_faults_on_the_control_socket_change_what_the_drivers_see(sim: SimProcess) -> None:
+def test_faults_on_the_control_socket_change_what_the_drivers_see(sim: Sim) -> None:
     d = sim.devices
 
     async def main() -> None:
