@@ -152,3 +152,23 @@ def test_any_size_renders(tmp_path: Path) -> None:
     assert out.image.shape == (48, 64, 3)
     wall_ids = {t.surface for t in scene.truth.values()}
     assert np.isin(out.ids, list(wall_ids)).mean() > 0.3
+
+
+def test_zoom_narrows_the_field_of_view_the_view_is_rendered_with(tmp_path: Path) -> None:
+    from facadebot.sim.devices import zoom_magnification, zoomed
+
+    assert zoom_magnification(0, 20.0, 0x4000) == 1.0
+    assert zoom_magnification(0x4000, 20.0, 0x4000) == pytest.approx(20.0)
+    assert zoom_magnification(0x2000, 16.0, 0x4000) == pytest.approx(4.0)
+    assert zoom_magnification(0xFFFF, 20.0, 0x4000) == pytest.approx(20.0)  # clamped
+    scene, _, pose = south_wall_view(tmp_path, distance_m=14.0)
+    r = Renderer(scene)
+    wide = r.render(pose, K).image
+    tele = r.render(pose, zoomed(K, 2.0)).image
+    assert zoomed(K, 2.0).fx == pytest.approx(2 * K.fx)
+    # At 2× the view is the middle half of the wide one, twice as large.
+    crop = wide[120:360, 160:480]
+    up = cv2.resize(crop, (640, 480), interpolation=cv2.INTER_LINEAR)
+    small = cv2.resize(tele, (320, 240), interpolation=cv2.INTER_AREA)
+    assert np.abs(small.astype(float) - crop.astype(float)).mean() < 3.0
+    assert np.abs(up.astype(float) - tele.astype(float)).mean() < 12.0

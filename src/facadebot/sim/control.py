@@ -172,9 +172,11 @@ class ControlServer:
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         events: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
-        send: Callable[[dict[str, Any]], None] = lambda obj: writer.write(  # noqa: E731
-            (json.dumps(obj) + "\n").encode()
-        )
+        """Events for this connection once it watches; a slow reader loses the oldest."""
+
+        def send(obj: dict[str, Any]) -> None:
+            writer.write((json.dumps(obj) + "\n").encode())
+
         try:
             async with asyncio.TaskGroup() as tg:
                 forward = tg.create_task(self._forward(events, send, writer))

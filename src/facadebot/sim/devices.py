@@ -302,7 +302,10 @@ class Simulator:
 
     def _apply(self, name: str, on: bool) -> None:
         if name == "gps_unplug":
-            self.gps_dev.unplug() if on else self.gps_dev.replug()
+            if on:
+                self.gps_dev.unplug()
+            else:
+                self.gps_dev.replug()
         elif name == "ptz_unplug":
             if on:
                 self.ptz_dev.unplug()

@@ -22,8 +22,9 @@ handshake; written to a temporary file and renamed, so a reader never sees half 
 those devices — the world file and target with the simulator's frame origin (so both use one
 local frame), the camera, vehicle and planning sections the simulator runs with, the GPS and
 PTZ ptys, the CAN group (udp_multicast, TTL 0), the IMU's ``udpin`` URL, the video URL, a
-loopback ground station and zenoh endpoint, and the spool inside OUT. It is validated against
-the schema before it is written.
+loopback ground station and zenoh endpoint, and the spool (and, with a ``[runtime]`` section
+in the schema, the daemon's state directory) inside OUT. It is validated against the schema
+before it is written.
 """
 
 from __future__ import annotations
@@ -159,6 +160,8 @@ def robot_config(
         "spool": {"dir": str(out / "spool")},
         "logging": {"level": "info"},
     }
+    if "runtime" in RobotConfig.model_fields:  # the daemon's own state, where it has a section
+        data["runtime"] = {"state_dir": str(out / "state")}
     return validate_config(RobotConfig, data, source=str(out / "robot.toml"))
 
 
