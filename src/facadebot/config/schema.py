@@ -324,10 +324,14 @@ class SerialDevice(Section):
 
     @model_validator(mode="after")
     def _baud(self) -> Self:
-        if self.baud not in STANDARD_BAUDS:
-            listed = ", ".join(map(str, STANDARD_BAUDS))
-            raise rule("baud", f"must be one of {listed} (got {self.baud})")
+        _check_baud(self.baud)
         return self
+
+
+def _check_baud(baud: int) -> None:
+    if baud not in STANDARD_BAUDS:
+        listed = ", ".join(map(str, STANDARD_BAUDS))
+        raise rule("baud", f"must be one of {listed} (got {baud})")
 
 
 class GpsDevice(SerialDevice):
@@ -386,14 +390,44 @@ class DevicesSection(Section):
 
 
 class GcsSection(Section):
-    """MAVLink link to the ground station; the robot shows up as a rover."""
+    """MAVLink link to the ground station; the robot shows up as a rover (README "Ground
+    station": URLs, signing, the mode, command and parameter tables, failsafe)."""
 
     url: str = "udpout:127.0.0.1:14550"
+    """``udpout:HOST:PORT`` (send to a ground station listening there, as QGroundControl
+    and MAVProxy do on 14550), ``udpin:HOST:PORT`` (listen; reply to whoever sent a valid
+    message) or a serial device of a telemetry radio (``/dev/ttyUSB0``, with ``baud``)."""
+    baud: int = 57600
+    """Serial URLs only: the telemetry radio's baud rate."""
     system_id: Annotated[int, Field(ge=1, le=255)] = 1
     component_id: Annotated[int, Field(ge=1, le=255)] = 1
+    """1 (autopilot): QGroundControl only makes a vehicle of a HEARTBEAT from component 1."""
+    autopilot: Literal["generic", "ardupilot"] = "generic"
+    """HEARTBEAT autopilot id: ``generic`` (0) or ``ardupilot`` (3; QGroundControl then
+    shows Rover mode names but expects ArduPilot's whole parameter set)."""
     heartbeat_hz: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
     link_timeout_s: PositiveFloat = 5.0
     """No GCS heartbeat for this long is a lost link (failsafe)."""
+    failsafe_enabled: bool = True
+    """Whether a lost link (after a ground station was heard once) triggers
+    ``failsafe_action``; parameter FS_GCS_ENABLE."""
+    failsafe_action: Literal["hold", "rtl"] = "hold"
+    """What the daemon does on a lost link: stop and hold, or return to the start."""
+    manual_timeout_s: PositiveFloat = 1.5
+    """In MANUAL, no MANUAL_CONTROL for this long sets throttle and steering neutral
+    (ArduPilot's FS_TIMEOUT default)."""
+    max_rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 10.0
+    """Fastest telemetry rate a ground station may ask for (SET_MESSAGE_INTERVAL,
+    REQUEST_DATA_STREAM)."""
+    signing_key: FilePath | None = None
+    """MAVLink 2 signing passphrase file (``facadebot gcs keygen``; mode 0600). Set: every
+    frame sent is signed and unsigned or wrongly signed frames are ignored and counted.
+    Unset: no signing — anyone on the link can command the robot."""
+
+    @model_validator(mode="after")
+    def _gcs_baud(self) -> Self:
+        _check_baud(self.baud)
+        return self
 
 
 class SpoolSection(Section):
