@@ -148,6 +148,22 @@ class RecordingVehicle:
                 await self.changed.wait()
 
 
+def expected_items(vehicle: RecordingVehicle) -> list[tuple[int, int, int]]:
+    """(command, lat·1e7 or 0, lon·1e7 or 0) of the route, written out independently."""
+    m = vehicle.mission_value
+    out = [(16, round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7))]
+    for wp in m.waypoints:
+        out.append((16, round(wp.lat_deg * 1e7), round(wp.lon_deg * 1e7)))
+        if wp.capture is not None:
+            if wp.capture.roi is not None:
+                roi = wp.capture.roi
+                out.append((195, round(roi.lat_deg * 1e7), round(roi.lon_deg * 1e7)))
+            else:
+                out.append((1000, 0, 0))
+            out.append((2000, 0, 0))
+    return out
+
+
 class _Udp(asyncio.DatagramProtocol):
     def __init__(self, on_data: Callable[[bytes], None]) -> None:
         self.on_data = on_data

@@ -37,7 +37,7 @@ from facadebot.runtime.gcs import (
 from facadebot.runtime.gcs_params import PARAMS
 from facadebot.runtime.gcs_signing import make_key_file, passphrase_key, read_key_file
 
-from .gcs_support import HOME, GcsClient, RecordingVehicle
+from .gcs_support import HOME, GcsClient, RecordingVehicle, expected_items
 
 
 class FakeClock:
@@ -248,22 +248,6 @@ async def download(gcs: GcsClient, use_int: bool = True) -> list[Any]:
             gcs.send(mavlink.MAVLink_mission_request_message(1, 1, seq, 0))
             items.append(await gcs.recv("MISSION_ITEM", lambda m, s=seq: m.seq == s))
     return items
-
-
-def expected_items(vehicle: RecordingVehicle) -> list[tuple[int, int, int]]:
-    """(command, lat·1e7 or 0, lon·1e7 or 0) of the route, written out independently."""
-    m = vehicle.mission_value
-    out = [(16, round(HOME.lat_deg * 1e7), round(HOME.lon_deg * 1e7))]
-    for wp in m.waypoints:
-        out.append((16, round(wp.lat_deg * 1e7), round(wp.lon_deg * 1e7)))
-        if wp.capture is not None:
-            if wp.capture.roi is not None:
-                roi = wp.capture.roi
-                out.append((195, round(roi.lat_deg * 1e7), round(roi.lon_deg * 1e7)))
-            else:
-                out.append((1000, 0, 0))
-            out.append((2000, 0, 0))
-    return out
 
 
 def test_mission_download_is_the_route_and_follows_its_generation() -> None:
