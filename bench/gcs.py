@@ -336,7 +336,7 @@ async def fuzz(total: int, key_path: str) -> list[list[str]]:
     rows = [
         ["hostile frames sent", str(total), ", ".join(f"{v} {k}" for k, v in kinds.items())],
         [
-            "seen by the link (counted)",
+            "counted by the link",
             str(processed),
             f"unsigned {d['unsigned_ignored']}, bad signature {d['bad_signature']}, bad data {d['bad_data']} (a garbage datagram can hold several), unknown id {d['unknown_ignored']}",
         ],
