@@ -22,6 +22,12 @@ from facadebot.runtime.gcs import CommandKind, GcsLink, Mode, VehicleCommand
 from .gcs_support import RecordingVehicle, expected_items
 
 MAVPROXY = importlib.util.find_spec("MAVProxy") is not None
+MODULES = (
+    "log,signing,wp,rally,fence,ftp,param,relay,tuneopt,arm,mode,calibration,rc,auxopt,misc,"
+    "cmdlong,battery,output,adsb,layout"
+)
+"""MAVProxy 1.8.75's default modules less ``terrain``, which looks up terrain.ardupilot.org
+at start (a DNS query off this machine, seen with strace)."""
 WAYPOINT_LINE = re.compile(r"^(?:\S+> )?(\d+) (\d+) (-?\d+\.\d+) (-?\d+\.\d+) (-?\d+\.\d+) p1=")
 
 
@@ -78,6 +84,7 @@ def test_mavproxy_sees_a_rover_lists_the_waypoints_and_switches_the_mode(tmp_pat
             "-m",
             "MAVProxy.mavproxy",
             f"--master=udpin:127.0.0.1:{port}",
+            f"--default-modules={MODULES}",
             cwd=tmp_path,
             env=env,
             stdin=asyncio.subprocess.PIPE,
