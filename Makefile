@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/mosaic.py
 	$(BIN)/python bench/drivers.py
 	$(BIN)/python bench/sim.py
+	$(BIN)/python bench/gcs.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench
