@@ -52,3 +52,18 @@ def test_two_sessions_on_loopback_exchange_a_sample() -> None:
                 raise AssertionError("no sample crossed the loopback link")
         finally:
             sub.undeclare()
+
+
+def test_the_reconnection_backoff_lease_and_shared_memory_come_from_config() -> None:
+    section = ZenohSection(
+        mode="router", listen=["tcp/127.0.0.1:1"], retry_init_ms=50, retry_max_ms=400
+    )
+    config = zenoh_config(section)
+    assert json.loads(config.get_json("mode")) == "router"
+    assert json.loads(config.get_json("connect/retry")) == {
+        "period_init_ms": 50,
+        "period_max_ms": 400,
+        "period_increase_factor": 1.5,
+    }
+    assert json.loads(config.get_json("transport/link/tx/lease")) == 10_000
+    assert json.loads(config.get_json("transport/shared_memory/enabled")) is False

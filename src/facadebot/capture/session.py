@@ -11,14 +11,18 @@ benchmarks and the simulator, ``tcp/127.0.0.1`` endpoints, so nothing leaves the
 from __future__ import annotations
 
 import json
+import logging
 
 import zenoh
 
 from facadebot.config.schema import ZenohSection
 
+log = logging.getLogger(__name__)
+
 
 def zenoh_config(section: ZenohSection) -> zenoh.Config:
-    """The zenoh configuration of ``section`` (mode, scouting, endpoints)."""
+    """The zenoh configuration of ``section`` (mode, scouting, endpoints, reconnection
+    backoff, link lease, shared memory)."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(section.mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(section.multicast_scouting))
@@ -26,6 +30,15 @@ def zenoh_config(section: ZenohSection) -> zenoh.Config:
         config.insert_json5("listen/endpoints", json.dumps(section.listen))
     if section.connect:
         config.insert_json5("connect/endpoints", json.dumps(section.connect))
+    # The whole object: zenoh refuses one inner key of connect/retry alone (its default is null).
+    retry = {
+        "period_init_ms": section.retry_init_ms,
+        "period_max_ms": section.retry_max_ms,
+        "period_increase_factor": section.retry_factor,
+    }
+    config.insert_json5("connect/retry", json.dumps(retry))
+    config.insert_json5("transport/link/tx/lease", json.dumps(section.lease_ms))
+    config.insert_json5("transport/shared_memory/enabled", json.dumps(section.shared_memory))
     return config
 
 
@@ -33,3 +46,11 @@ def open_session(section: ZenohSection) -> zenoh.Session:
     """Open a session (close it, or use it as a context manager: a process that exits with a
     callback subscriber still declared hangs)."""
     return zenoh.open(zenoh_config(section))
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close ``session``; one already closed, or failing to close, is logged, not raised."""
+    try:
+        session.close()  # type: ignore[no-untyped-call]
+    except zenoh.ZError as err:
+        log.warning("zenoh session close: %s", err)

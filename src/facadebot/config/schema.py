@@ -164,7 +164,11 @@ _KEY_CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
 class ZenohSection(Section):
     """The zenoh session that carries the capture stream."""
 
-    mode: Literal["peer", "client"] = "peer"
+    mode: Literal["peer", "client", "router"] = "peer"
+    """``peer``: opens whether or not its ``connect`` endpoints answer, and meets the peers it
+    learns of directly; ``client``: all traffic through the router it connects to (opening
+    fails while none answers); ``router``: relays between the sessions that connect to it
+    (``facadebot zenoh-router``)."""
     connect: list[str] = Field(default_factory=list)
     """Endpoints to connect to, e.g. ``tcp/192.0.2.10:7447``."""
     listen: list[str] = Field(default_factory=list)
@@ -173,6 +177,19 @@ class ZenohSection(Section):
     multicast_scouting: bool = False
     """Find peers by UDP multicast on every interface (zenoh's default). Off: the session
     meets only the endpoints named in ``connect``/``listen``, and sends nothing else."""
+    retry_init_ms: Annotated[int, Field(ge=10, le=60_000)] = 100
+    """Reconnection backoff to a ``connect`` endpoint: first wait, longest wait and growth
+    factor. zenoh's defaults (1000 / 4000 ms, × 2) resumed delivery up to 3.5 s after a router
+    came back; 100 / 500 ms × 1.5 within 0.35 s (research/system.md)."""
+    retry_max_ms: Annotated[int, Field(ge=10, le=600_000)] = 500
+    retry_factor: Annotated[float, Field(ge=1.0, le=10.0)] = 1.5
+    lease_ms: Annotated[int, Field(ge=500, le=600_000)] = 10_000
+    """How long a silent link (a frozen peer) lives on: its liveliness tokens vanish after
+    this. A killed process is seen at once (its TCP connection closes)."""
+    shared_memory: bool = False
+    """zenoh's shared-memory transport between processes on one host. Off by default: it
+    makes same-host benchmarks overstate a network, and killed processes leave
+    ``/dev/shm/*.zenoh`` files behind."""
 
     @model_validator(mode="after")
     def _keys(self) -> Self:
@@ -189,7 +206,34 @@ class ZenohSection(Section):
                     raise rule(name, f"endpoints are '<proto>/<address>' (got {endpoint!r})")
         if self.mode == "client" and not self.connect:
             raise rule("connect", "client mode needs at least one endpoint to connect to")
+        if self.retry_max_ms < self.retry_init_ms:
+            raise rule(
+                "retry_max_ms",
+                f"must be at least zenoh.retry_init_ms (got {self.retry_max_ms} < {self.retry_init_ms})",
+            )
         return self
+
+
+ROBOT_ID = r"^[A-Za-z0-9_\-][A-Za-z0-9_\-.]{0,63}$"
+"""A robot id: a zenoh key chunk and a folder name (so it cannot start with '.')."""
+
+
+class CaptureSection(Section):
+    """The robot's capture stream: its identity, image encoding and acknowledgement timing."""
+
+    robot_id: Annotated[str, Field(pattern=ROBOT_ID)] = "truck-1"
+    """Names the robot in every key and capture; unique among the robots sharing a network."""
+    encoding: Literal["jpeg", "png"] = "jpeg"
+    """``png`` is lossless (about 10 × the bytes of ``jpeg`` at quality 90)."""
+    jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 90
+    ack_timeout_s: Annotated[float, Field(gt=0.0, le=600.0)] = 2.0
+    """A frame sent this long ago without an acknowledgement is sent again, and the health
+    says acknowledgements are overdue."""
+    resend_interval_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 5.0
+    """How long to wait before offering again a frame the worker refused (its store full) or
+    rejected."""
+    max_in_flight: Annotated[int, Field(ge=1, le=100_000)] = 256
+    """Frames sent and not yet acknowledged, at most (the worker's queue holds 1024)."""
 
 
 class LoggingSection(Section):
@@ -412,6 +456,29 @@ class StoreSection(Section):
     """The worker's durable frame store."""
 
     dir: FilePath = Path("/var/lib/facadebot/frames")
+    max_bytes: Annotated[int, Field(gt=0)] = 200 * 1024**3
+    """Frames stored at most (image bytes); past it the worker refuses new frames, says so,
+    and the robots keep them in their spools."""
+    min_free_bytes: Annotated[int, Field(ge=0)] = 2 * 1024**3
+    """Free space the store's filesystem keeps (mosaic outputs need room too)."""
+
+
+class WorkerSection(Section):
+    """The offboard worker process: identity, queues, mosaic pool, status and health."""
+
+    id: Annotated[str, Field(pattern=ROBOT_ID)] = "worker-0"
+    """Names this worker in its liveliness token and status key."""
+    queue_frames: Annotated[int, Field(ge=16, le=100_000)] = 1024
+    """Captures received and not yet stored, at most; when full, the newest is dropped
+    unacknowledged (counted) and its robot sends it again."""
+    batch_frames: Annotated[int, Field(ge=1, le=10_000)] = 64
+    """Frames stored per group commit (one directory fsync, one SQLite commit, one ack)."""
+    processes: Annotated[int, Field(ge=1, le=64)] = 1
+    """Mosaic jobs built at once, each in its own process."""
+    mosaic_timeout_s: Annotated[float, Field(gt=0.0)] = 3600.0
+    """A mosaic job running longer than this is wedged: the watchdog stops being fed."""
+    status_period_s: Annotated[float, Field(gt=0.0, le=3600.0)] = 2.0
+    """How often the worker status is published (and STATUS= sent to systemd)."""
 
 
 class ShardSection(Section):
@@ -470,6 +537,7 @@ class RobotConfig(Section):
     gcs: GcsSection = GcsSection()
     zenoh: ZenohSection = ZenohSection()
     spool: SpoolSection = SpoolSection()
+    capture: CaptureSection = CaptureSection()
     logging: LoggingSection = LoggingSection()
 
 
@@ -490,6 +558,7 @@ class WorkerConfig(Section):
     """``worker.toml``: the offboard mosaic worker."""
 
     zenoh: ZenohSection = ZenohSection()
+    worker: WorkerSection = WorkerSection()
     store: StoreSection = StoreSection()
     shard: ShardSection = ShardSection()
     mosaic: MosaicSection = MosaicSection()
