@@ -448,6 +448,8 @@ class GcsSection(Section):
     """MAVLink link to the ground station; the robot shows up as a rover (README "Ground
     station": URLs, signing, the mode, command and parameter tables, failsafe)."""
 
+    enabled: bool = True
+    """False: no ground-station link (the robot is watched and stopped another way)."""
     url: str = "udpout:127.0.0.1:14550"
     """``udpout:HOST:PORT`` (send to a ground station listening there, as QGroundControl
     and MAVProxy do on 14550), ``udpin:HOST:PORT`` (listen; reply to whoever sent a valid
@@ -565,14 +567,17 @@ class SimSection(Section):
     """Time constant of the camera's auto-exposure."""
     # GPS
     gps_rate_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 5.0
-    gps_noise_m: Annotated[float, Field(ge=0.0)] = 1.5
-    """White noise per axis (1 σ) under open sky; grows with HDOP in street canyons."""
-    gps_bias_sigma_m: Annotated[float, Field(ge=0.0)] = 1.0
+    gps_noise_m: Annotated[float, Field(ge=0.0)] = 0.02
+    """White noise per axis (1 σ) under open sky; grows with HDOP in street canyons. The
+    default is an RTK receiver's, what a surveying robot driving ~1 m from walls carries; a
+    consumer receiver is ~1.5 m (with a 1 m bias and 3 m of multipath: give the planner a
+    clearance of several metres then)."""
+    gps_bias_sigma_m: Annotated[float, Field(ge=0.0)] = 0.02
     """Slowly varying error per axis (1 σ of a Gauss–Markov process)."""
     gps_bias_time_s: PositiveFloat = 60.0
     gps_multipath_range_m: Annotated[float, Field(ge=0.0)] = 10.0
     """Closer than this to a building, reflections pull the fix away from it …"""
-    gps_multipath_max_m: Annotated[float, Field(ge=0.0)] = 3.0
+    gps_multipath_max_m: Annotated[float, Field(ge=0.0)] = 0.3
     """… by up to this at the wall."""
     gps_dropout_per_min: Annotated[float, Field(ge=0.0)] = 0.0
     """Random losses of fix per minute (besides injected ones)."""
@@ -651,8 +656,8 @@ class ScanSection(Section):
 class NavigationSection(Section):
     """Path following: pure pursuit on the bicycle model, speed profile, arrival, stuck."""
 
-    lookahead_min_m: PositiveFloat = 0.8
-    lookahead_time_s: Annotated[float, Field(ge=0.0)] = 1.0
+    lookahead_min_m: PositiveFloat = 2.0
+    lookahead_time_s: Annotated[float, Field(ge=0.0)] = 1.5
     """Look-ahead distance = max(lookahead_min_m, speed × lookahead_time_s)."""
     arrival_tolerance_m: PositiveFloat = 0.5
     decel_mps2: PositiveFloat = 0.5
@@ -664,8 +669,9 @@ class NavigationSection(Section):
     speed_gain: Annotated[float, Field(ge=0.0)] = 0.5
     """Throttle correction per m/s of speed error (feedforward: speed / max_speed)."""
     stuck_time_s: PositiveFloat = 10.0
-    stuck_progress_m: PositiveFloat = 0.3
-    """No progress of this much along the path within stuck_time_s is stuck."""
+    stuck_progress_m: PositiveFloat = 1.0
+    """No progress of this much along the path within stuck_time_s is stuck (keep it above
+    the pose's noise)."""
     max_replans: Annotated[int, Field(ge=0, le=10)] = 2
     """Stuck: re-plan the path this many times, then skip the guard with the reason."""
 
@@ -742,7 +748,9 @@ class SimConfig(Section):
     """``sim.toml``: the simulator standing in for the robot and its world."""
 
     world: WorldSection = WorldSection()
-    planning: PlanningSection = PlanningSection()
+    planning: PlanningSection = PlanningSection(clearance_m=1.0)
+    """The simulated truck keeps 1 m from walls: its body is 0.55 × 0.30 m and the GPS is
+    pulled up to [sim] gps_multipath_max_m off near them."""
     camera: CameraSection = CameraSection()
     vehicle: VehicleSection = VehicleSection()
     ekf: EkfSection = EkfSection()

@@ -67,7 +67,7 @@ from facadebot.planning.guards import Guard
 from facadebot.world import FacadeWall, World, facade_walls, load_world
 
 from .failsafe import Failsafe, FailsafeInputs
-from .mission import MissionState, State
+from .mission import Change, MissionState, State
 from .navigator import Navigator, NavStatus, plan_path
 from .scan import ScanSource, build_source, scene_fingerprint, walls_complete
 from .sd_notify import SdNotify
@@ -89,6 +89,14 @@ class CaptureSink(Protocol):
     def next_seq(self) -> int: ...
     def write(self, image: bytes, meta: CaptureMeta) -> None: ...
     def mark_pass_complete(self, wall_id: int) -> None: ...
+
+
+class MissionListener(Protocol):
+    """Told of what the ground station shows: transitions, failsafe texts, reached guards."""
+
+    def transition(self, change: Change) -> None: ...
+    def text(self, severity: str, text: str) -> None: ...
+    def reached(self, guard_index: int) -> None: ...
 
 
 Encoder = Callable[[Any], bytes]
@@ -171,6 +179,14 @@ class Onboard:
         self.walls_captured: set[int] = set()
         self.captures = 0
         self.skipped_guards: list[dict[str, Any]] = []
+        self.home: tuple[float, float] | None = None
+        """Where the scan started: RTL drives back here."""
+        self.manual: tuple[float, float] = (0.0, 0.0)
+        """The operator's throttle and steering in MANUAL (set by the ground-station link)."""
+        self.listeners: list[MissionListener] = []
+        self.gcs_link: Any = None
+        """The ground-station link when [gcs] is used (its failsafe state)."""
+        self._return_path_for: object = None
         self._state_changed = asyncio.Event()
         self._health_event = asyncio.Event()
         """Set by the drivers' health listeners."""
@@ -227,6 +243,11 @@ class Onboard:
             ),
         ]
         return rows + list(self.extra_tasks)
+
+    def add_task(self, spec: TaskSpec) -> None:
+        """One more row of the task table (before :meth:`run`)."""
+        self.extra_tasks.append(spec)
+        self.supervisor = Supervisor(self.task_table(), on_critical=self._on_critical)
 
     # ----------------------------------------------------------------------- running
 
@@ -301,7 +322,7 @@ class Onboard:
         self.notify.ready(self.status_line())
         log.info("onboard ready: %s", self.status_line())
         if self.cfg.scan.start == "auto" and self.mission.state == State.IDLE:
-            self._fire("arm", "autostart ([scan] start = auto)")
+            self.fire("arm", "autostart ([scan] start = auto)")
 
     def _on_critical(self, name: str, err: BaseException) -> None:
         self.drivers.esc.neutral()
@@ -397,20 +418,30 @@ class Onboard:
             self._control(pose)
 
     def _control(self, pose: VehiclePose) -> None:
-        if self.mission.state != State.DRIVING or self.failsafe.tripped:
-            self._command(0.0, 0.0, f"neutral: {self.mission.state.value}")
+        state = self.mission.state
+        if self.failsafe.tripped or not self.mission.moves:
+            self._command(0.0, 0.0, f"neutral: {state.value}")
+            return
+        if state == State.MANUAL:
+            throttle, steering = self.manual
+            self._command(throttle, steering, "manual")
             return
         t = self._now_s()
         cmd = self.navigator.step(pose.x_m, pose.y_m, pose.yaw_rad, pose.speed_mps, t)
         if cmd.status == NavStatus.ARRIVED:
             self._command(0.0, 0.0, "neutral: arrived")
-            self._fire(
-                "arrived", f"within {self.cfg.navigation.arrival_tolerance_m:g} m of the guard"
-            )
+            where = "the guard" if state == State.DRIVING else "the start"
+            self.fire("arrived", f"within {self.cfg.navigation.arrival_tolerance_m:g} m of {where}")
+            if state == State.DRIVING:
+                for listener in self.listeners:
+                    listener.reached(len(self.source_guards()))
             return
         if cmd.status == NavStatus.STUCK:
             self._command(0.0, 0.0, "neutral: stuck")
-            self._stuck(pose)
+            if state == State.DRIVING:
+                self._stuck(pose)
+            else:
+                self.fire("pause", "stuck on the way back to the start")
             return
         self._command(cmd.throttle, cmd.steering, "navigator")
 
@@ -452,20 +483,41 @@ class Onboard:
             self._check_failsafe()
             await asyncio.sleep(CONTROL_PERIOD_S)
 
+    def _gcs_lost_reason(self) -> str | None:
+        if self.gcs_link is None:
+            return None
+        st = self.gcs_link.state()
+        if not st.lost:
+            return None
+        return f"no heartbeat for {st.heartbeat_age_s:.1f} s (timeout {self.cfg.gcs.link_timeout_s:g} s)"
+
     def _check_failsafe(self) -> None:
         t = self._now_s()
+        before = dict(self.failsafe.tripped)
         tripped = self.failsafe.evaluate(self._failsafe_inputs(), t)
+        for name in tripped.keys() - before.keys():
+            for listener in self.listeners:
+                listener.text("warning", f"Failsafe: {tripped[name]}")
         state = self.mission.state
+        if (
+            set(tripped) == {"gcs_lost"}
+            and self.cfg.gcs.failsafe_action == "rtl"
+            and state in (State.PLANNING, State.DRIVING, State.CAPTURING, State.HOLD, State.MANUAL)
+        ):
+            self.fire("rtl", tripped["gcs_lost"])  # ArduPilot FS_ACTION 1: return, not hold
+            return
+        if "gcs_lost" in tripped and state == State.RETURNING and len(tripped) == 1:
+            return  # already on the way back
         if tripped:
             if state != State.IDLE:
                 self.drivers.esc.neutral()
             if state not in (State.IDLE, State.FAILSAFE):
-                self._fire("failsafe", self.failsafe.reason())
+                self.fire("failsafe", self.failsafe.reason())
         elif state == State.FAILSAFE and self.failsafe.may_resume(t):
             if self.cfg.failsafe.resume == "auto":
-                self._fire("cleared", f"healthy for {self.cfg.failsafe.resume_after_s:g} s")
+                self.fire("cleared", f"healthy for {self.cfg.failsafe.resume_after_s:g} s")
             else:
-                self._fire("cleared_hold", "healthy; waiting for the operator to continue")
+                self.fire("cleared_hold", "healthy; waiting for the operator to continue")
 
     def _failsafe_inputs(self) -> FailsafeInputs:
         pose: VehiclePose | None = self.topics.latest("pose")
@@ -484,8 +536,8 @@ class Onboard:
             gps_fix_alive=self.topics.alive("gps/fix"),
             ekf_health=h.status,
             ekf_reason=h.reason,
-            gcs_enabled=False,
-            gcs_lost_reason=None,
+            gcs_enabled=self.gcs_link is not None and self.cfg.gcs.failsafe_enabled,
+            gcs_lost_reason=self._gcs_lost_reason(),
             building_distance_m=distance,
             outside_site_m=outside or 0.0,
             clearance_m=self.cfg.planning.clearance_m,
@@ -493,39 +545,44 @@ class Onboard:
         )
 
     def _stall_watch(self) -> None:
-        """Thread: neutral from here when the loop has not beaten for loop_stall_s."""
+        """Thread: neutral from here when the loop has not beaten for loop_stall_s; the stall's
+        length is handed to the failsafe once the loop runs again."""
         limit_ns = int(self.cfg.failsafe.loop_stall_s * 1e9)
-        tripped = False
+        self._beat_ns = self.clock()
+        worst_ns = 0
         while not self._stop.is_set():
             time.sleep(limit_ns * 1e-9 / 4)
             age = self.clock() - self._beat_ns
-            if age > limit_ns and not tripped:
-                tripped = True
-                self.drivers.esc.neutral_from_thread()
-                log.error(
-                    "main loop stalled for %.2f s: neutral sent from the watchdog thread",
-                    age * 1e-9,
-                )
-            elif age <= limit_ns and tripped:
-                tripped = False
+            if age > limit_ns:
+                if worst_ns == 0:
+                    self.drivers.esc.neutral_from_thread()
+                    log.error(
+                        "main loop stalled for over %.2f s: neutral sent from the watchdog thread",
+                        age * 1e-9,
+                    )
+                worst_ns = max(worst_ns, age)
+            elif worst_ns:
                 with self._stall_lock:
-                    self._stall_s = age * 1e-9 if self._stall_s is None else self._stall_s
-            if tripped:
-                with self._stall_lock:
-                    self._stall_s = max(self._stall_s or 0.0, age * 1e-9)
+                    self._stall_s = max(self._stall_s or 0.0, worst_ns * 1e-9)
+                worst_ns = 0
 
     # ----------------------------------------------------------------------- the scan
 
     async def _scan_task(self) -> None:
         while True:
             state = self.mission.state
-            if state == State.ARMED and self.cfg.scan.start == "auto" and not self.failsafe.tripped:
-                if self.failsafe.may_resume(self._now_s()):
-                    self._fire("start", "every input healthy")
+            if (
+                state == State.ARMED
+                and self.cfg.scan.start == "auto"
+                and self.failsafe.may_resume(self._now_s())
+            ):
+                self.fire("start", "every input healthy")
             elif state == State.PLANNING:
                 await self._plan_next()
             elif state == State.CAPTURING:
                 await self._capture_next()
+            elif state == State.RETURNING and self._return_path_for != self.mission.history[-1]:
+                await self._plan_return()
             else:
                 self._state_changed.clear()
                 with contextlib.suppress(TimeoutError):
@@ -533,6 +590,23 @@ class Onboard:
                         await self._state_changed.wait()
                 continue
             await asyncio.sleep(0)
+
+    async def _plan_return(self) -> None:
+        """RETURNING: a path back to where the scan started (or the robot armed)."""
+        self._return_path_for = self.mission.history[-1]
+        pose: VehiclePose | None = self.topics.latest("pose")
+        if pose is None or self.home is None:
+            self.fire("pause", "no pose or no start position to return to")
+            return
+        try:
+            path = await asyncio.to_thread(plan_path, self.scene, (pose.x_m, pose.y_m), self.home)
+        except GiveUpError as err:
+            self.fire("pause", f"no path back to the start: {err}")
+            return
+        self.navigator.set_path(path, self._now_s())
+        log.info(
+            "returning to the start (%.1f, %.1f) m: %.1f m", *self.home, self.navigator.length_m
+        )
 
     async def _plan_next(self) -> None:
         pose: VehiclePose | None = self.topics.latest("pose")
@@ -546,7 +620,7 @@ class Onboard:
             if guard is None:
                 for wall in sorted(self.walls_captured - self.passes_sent):
                     await self._pass_complete(wall)
-                self._fire("done", f"coverage {100 * self.source.coverage.fraction:.1f} %")
+                self.fire("done", f"coverage {100 * self.source.coverage.fraction:.1f} %")
                 self._save()
                 return
             self.current = CurrentGuard(guard)
@@ -566,7 +640,7 @@ class Onboard:
             return
         self.navigator.set_path(path, self._now_s())
         self._save()
-        self._fire(
+        self.fire(
             "guard",
             f"({self.current.guard.x_m:.1f}, {self.current.guard.y_m:.1f}) m, path {self.navigator.length_m:.1f} m",
         )
@@ -575,7 +649,7 @@ class Onboard:
         cur = self.current
         pose: VehiclePose | None = self.topics.latest("pose")
         if cur is None or pose is None:
-            self._fire("skip", "no guard or no pose at capture")
+            self.fire("skip", "no guard or no pose at capture")
             return
         shots = plan_shots(
             cur.guard,
@@ -603,7 +677,7 @@ class Onboard:
             self._save()
             for wall in sorted(complete - self.passes_sent):
                 await self._pass_complete(wall)
-            self._fire("captured", f"{len(shots)} shots")
+            self.fire("captured", f"{len(shots)} shots")
             return
         shot = todo[0]
         try:
@@ -735,6 +809,7 @@ class Onboard:
                 "passes_sent": sorted(self.passes_sent),
                 "walls_captured": sorted(self.walls_captured),
                 "skipped_guards": self.skipped_guards,
+                "home": list(self.home) if self.home is not None else None,
                 "history": [c.to_dict() for c in self.mission.history],
             }
         )
@@ -747,6 +822,8 @@ class Onboard:
         self.passes_sent = set(state.get("passes_sent", []))
         self.walls_captured = set(state.get("walls_captured", []))
         self.skipped_guards = list(state.get("skipped_guards", []))
+        home = state.get("home")
+        self.home = (float(home[0]), float(home[1])) if home else None
         cur = state.get("current")
         if cur is not None:
             from facadebot.planning.guards import make_guard
@@ -817,11 +894,22 @@ class Onboard:
 
     # ----------------------------------------------------------------------- helpers
 
-    def _fire(self, event: str, reason: str) -> None:
-        if self.mission.try_fire(event, reason, self._now_s()) is not None:
-            self._state_changed.set()
-            if not self.mission.moves:
-                self.drivers.esc.neutral()
+    def fire(self, event: str, reason: str) -> None:
+        """Take the mission transition of ``event`` if the state allows it (else nothing)."""
+        change = self.mission.try_fire(event, reason, self._now_s())
+        if change is None:
+            return
+        self._state_changed.set()
+        if not self.mission.moves:
+            self.drivers.esc.neutral()
+        if event in ("start", "arm") and self.home is None:
+            pose: VehiclePose | None = self.topics.latest("pose")
+            if pose is not None:
+                self.home = (pose.x_m, pose.y_m)
+        if event in ("manual", "auto", "hold"):
+            self.manual = (0.0, 0.0)
+        for listener in self.listeners:
+            listener.transition(change)
 
     def _now_s(self) -> float:
         return self.clock() * 1e-9

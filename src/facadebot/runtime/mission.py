@@ -10,13 +10,15 @@
       └──disarm── (any)              pause: PLANNING/DRIVING/CAPTURING → HOLD ──resume──► (back)
                                      failsafe: ARMED…MANUAL → FAILSAFE ──cleared──► HOLD or (back)
                                      manual: ARMED/HOLD → MANUAL ──auto──► PLANNING
+                                     rtl: (armed, not FAILSAFE) → RETURNING ──arrived──► HOLD
 
 Every transition is a row of :data:`TRANSITIONS` (from states, event, to state); anything
 else is refused with the reason. Each transition taken is logged and kept with its reason
 and time (the last :data:`HISTORY` in memory, all of them in the daemon's log). ``HOLD`` and
 ``FAILSAFE`` remember the state they interrupted, so ``resume`` (and, with automatic
-resumption, a cleared failsafe) returns there — a failsafe during a pause returns to the pause. Whenever the state is not ``DRIVING`` or
-``MANUAL`` the drive command is neutral (:attr:`MissionState.moves`).
+resumption, a cleared failsafe) returns there — a failsafe during a pause returns to the
+pause. Whenever the state is not ``DRIVING``, ``RETURNING`` or ``MANUAL`` the drive command
+is neutral (:attr:`MissionState.moves`).
 """
 
 from __future__ import annotations
@@ -44,11 +46,14 @@ class State(enum.StrEnum):
     """Held because an input or a limit failed; see the failsafe table."""
     MANUAL = "manual"
     """Driven by the operator's stick (ground station)."""
+    RETURNING = "returning"
+    """Driving back to where the scan started (RTL), then holding there."""
     COMPLETE = "complete"
     """Every coverable bucket is filled: the scan is done."""
 
 
 ACTIVE = frozenset({State.PLANNING, State.DRIVING, State.CAPTURING})
+"""The scan is going on (the ground station's AUTO)."""
 ARMED_STATES = frozenset(set(State) - {State.IDLE})
 
 
@@ -71,7 +76,7 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(frozenset({State.DRIVING}), "skip", State.PLANNING, "stuck: guard skipped"),
     Transition(frozenset({State.CAPTURING}), "captured", State.PLANNING, "spans on disk"),
     Transition(frozenset({State.CAPTURING}), "skip", State.PLANNING, "a shot kept failing"),
-    Transition(frozenset(ACTIVE), "pause", State.HOLD, "operator pauses"),
+    Transition(frozenset(ACTIVE | {State.RETURNING}), "pause", State.HOLD, "operator pauses"),
     Transition(frozenset({State.HOLD}), "resume", None, "operator continues"),
     Transition(frozenset(ARMED_STATES - {State.FAILSAFE}), "failsafe", State.FAILSAFE, "hold"),
     Transition(frozenset({State.FAILSAFE}), "cleared", None, "conditions healthy again"),
@@ -81,6 +86,13 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(frozenset({State.ARMED, State.HOLD}), "manual", State.MANUAL, "operator drives"),
     Transition(frozenset({State.MANUAL, State.HOLD}), "auto", State.PLANNING, "back to the scan"),
     Transition(frozenset({State.MANUAL}), "hold", State.HOLD, "operator stops driving"),
+    Transition(
+        frozenset(ARMED_STATES - {State.FAILSAFE, State.RETURNING}),
+        "rtl",
+        State.RETURNING,
+        "operator or failsafe: back to the start",
+    ),
+    Transition(frozenset({State.RETURNING}), "arrived", State.HOLD, "back at the start"),
 )
 """Every allowed transition (see the module docstring's diagram)."""
 
@@ -122,7 +134,7 @@ class MissionState:
     @property
     def moves(self) -> bool:
         """Whether the drive command may be anything but neutral."""
-        return self.state in (State.DRIVING, State.MANUAL)
+        return self.state in (State.DRIVING, State.MANUAL, State.RETURNING)
 
     def allowed(self, event: str) -> Transition | None:
         for row in TRANSITIONS:

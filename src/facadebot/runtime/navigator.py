@@ -15,9 +15,10 @@ the throttle and steering to command.
   curves (κ = 2 sin α / L, the arc pure pursuit drives), floored at a crawl until arrival;
   throttle = v / v_max (feedforward) + k (v − v_measured), clipped to 0 … 1 (no reversing).
 - **Arrival**: the remaining distance along the path (or straight to the goal) within the
-  tolerance. **Stuck**: the truck has not moved ``stuck_progress_m`` in ``stuck_time_s``
-  (wedged, wheels spinning), or the remaining distance has not shrunk by that much in three
-  times as long (circling; a U-turn takes a while but moves).
+  tolerance. **Stuck**: the remaining distance has not shrunk by ``stuck_progress_m`` in
+  ``stuck_time_s`` (wedged against something, wheels spinning, circling). The threshold must
+  be above the pose's noise, or a jittering estimate of a truck that stands still looks like
+  progress.
 """
 
 from __future__ import annotations
@@ -90,8 +91,6 @@ class Navigator:
         self._progress_s = 0.0
         self._best_remaining = math.inf
         self._best_t_s: float | None = None
-        self._anchor = np.zeros(2)
-        self._anchor_t_s: float | None = None
 
     def set_path(self, path: npt.ArrayLike, t_s: float) -> None:
         pts = np.asarray(path, dtype=float).reshape(-1, 2)
@@ -101,7 +100,6 @@ class Navigator:
         self._cum = np.r_[0.0, np.cumsum(seg)]
         self._progress_s = 0.0
         self._best_remaining, self._best_t_s = math.inf, t_s
-        self._anchor_t_s = None
 
     @property
     def length_m(self) -> float:
@@ -121,7 +119,7 @@ class Navigator:
         straight = float(np.hypot(*(goal - p)))
         if min(remaining, straight) <= self.nav.arrival_tolerance_m:
             return NavCommand(0.0, 0.0, NavStatus.ARRIVED, 0.0, remaining, cross)
-        if self._stuck(p, remaining, t_s):
+        if self._stuck(remaining, t_s):
             return NavCommand(0.0, 0.0, NavStatus.STUCK, 0.0, remaining, cross)
 
         lookahead = max(self.nav.lookahead_min_m, abs(speed_mps) * self.nav.lookahead_time_s)
@@ -147,13 +145,10 @@ class Navigator:
             throttle, steer / self.max_steer_rad, NavStatus.DRIVING, v, remaining, cross
         )
 
-    def _stuck(self, p: FloatArray, remaining: float, t_s: float) -> bool:
-        limit, step = self.nav.stuck_time_s, self.nav.stuck_progress_m
-        if remaining < self._best_remaining - step or self._best_t_s is None:
+    def _stuck(self, remaining: float, t_s: float) -> bool:
+        if remaining < self._best_remaining - self.nav.stuck_progress_m or self._best_t_s is None:
             self._best_remaining, self._best_t_s = remaining, t_s
-        if self._anchor_t_s is None or float(np.hypot(*(p - self._anchor))) >= step:
-            self._anchor, self._anchor_t_s = p.copy(), t_s
-        return t_s - self._anchor_t_s > limit or t_s - self._best_t_s > 3.0 * limit
+        return t_s - self._best_t_s > self.nav.stuck_time_s
 
     def _project(self, p: FloatArray) -> tuple[float, float]:
         """(arc length of the closest path point at or after the progress so far, distance)."""

@@ -7,8 +7,9 @@ pose on arrival, :meth:`deposit` once a guard's frames are on disk, and :meth:`s
 - ``particle`` (``[planning] method = "particle"``): :class:`ParticlePlanner`, the paper's
   online planner, deciding guard by guard from where the robot is;
 - ``greedy``: GOODNESSGREEDY's guards in the roadmap tour's order (the same plan
-  ``facadebot plan`` writes), served one after the other; a guard whose buckets another
-  capture already filled is skipped.
+  ``facadebot plan`` writes), served one after the other from the guard nearest to where the
+  robot is when the scan starts (the tour is a loop; it starts where the robot stands); a
+  guard whose buckets another capture already filled is skipped.
 
 Which buckets belong to which wall is the scene's; :meth:`ScanSource.walls_complete` tells the
 daemon which walls' passes are done (every coverable bucket of the wall full).
@@ -54,6 +55,10 @@ class TourSource:
         self.guards: list[Guard] = []
 
     def next_guard(self, pose: npt.ArrayLike) -> Guard | None:
+        if not self.done and self.tour:  # the first guard: the tour begins nearest the robot
+            here = np.asarray(pose, dtype=float).reshape(-1)[:2]
+            first = int(np.argmin([np.hypot(*(g.xy - here)) for g in self.tour]))
+            self.tour = self.tour[first:] + self.tour[:first]
         for i, guard in enumerate(self.tour):
             if i in self.done:
                 continue
@@ -79,10 +84,16 @@ class TourSource:
         return next(i for i, g in enumerate(self.tour) if g.xy.tolist() == guard.xy.tolist())
 
     def save(self) -> dict[str, Any]:
-        return {"coverage": self.coverage.to_dict(), "done": list(self.done)}
+        return {
+            "coverage": self.coverage.to_dict(),
+            "tour": [[g.x_m, g.y_m] for g in self.tour],
+            "done": list(self.done),
+        }
 
     def restore(self, state: dict[str, Any]) -> None:
         self.coverage = Coverage.from_dict(state["coverage"], self.scene.buckets)
+        by_xy = {(g.x_m, g.y_m): g for g in self.tour}
+        self.tour = [by_xy[(x, y)] for x, y in state["tour"]]
         self.done = [int(i) for i in state["done"]]
         self.guards = [self.tour[i] for i in self.done]
 
