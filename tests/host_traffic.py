@@ -25,11 +25,13 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-_CHECKOUT = zlib.crc32(str(Path(__file__).resolve().parent.parent).encode()) % 200 + 20
-TEST_CAN_GROUPS = tuple(f"239.74.{_CHECKOUT}.{k}" for k in (7, 8, 9))
-"""The IPv4 multicast groups the tests' udp_multicast CAN buses use (held for the session).
-The third byte comes from the checkout's path, so that two checkouts testing at once on one
-machine do not hear each other's frames."""
+_CHECKOUT = zlib.crc32(str(Path(__file__).resolve().parent.parent).encode())
+TEST_CAN_GROUPS = tuple(f"239.74.{_CHECKOUT % 200 + 20}.{k}" for k in (7, 8, 9))
+"""The IPv4 multicast groups the tests' udp_multicast CAN buses use (held for the session)."""
+TEST_CAN_PORTS = tuple(44000 + (_CHECKOUT % 300) * 3 + k for k in range(3))
+"""Their UDP ports, one per group. The port is what keeps buses apart on one host (Linux hands
+a multicast datagram to every socket bound to its port, whatever group it joined); it comes
+from the checkout's path so that two checkouts testing at once do not hear each other."""
 
 SLACK_PACKETS = 6
 """The anchor membership's IGMP reports (≤ 2, measured 1–2) and an answered router query,

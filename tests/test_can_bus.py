@@ -14,9 +14,9 @@ from facadebot.config.schema import DevicesSection
 from facadebot.drivers.can_bus import can_bus_kwargs, open_can_bus
 from facadebot.drivers.factory import drivers_from_config
 
-from .host_traffic import TEST_CAN_GROUPS
+from .host_traffic import TEST_CAN_GROUPS, TEST_CAN_PORTS
 
-GROUP = TEST_CAN_GROUPS[2]
+GROUP, PORT = TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2]
 
 
 def multicast_ttl(bus: Any) -> int:
@@ -26,7 +26,8 @@ def multicast_ttl(bus: Any) -> int:
 
 
 def test_udp_multicast_defaults_to_ttl_zero_and_still_delivers_on_this_host() -> None:
-    sender, receiver = open_can_bus("udp_multicast", GROUP), open_can_bus("udp_multicast", GROUP)
+    sender = open_can_bus("udp_multicast", GROUP, port=PORT)
+    receiver = open_can_bus("udp_multicast", GROUP, port=PORT)
     try:
         assert multicast_ttl(sender) == 0
         frame = can.Message(arbitration_id=0x1E04060A, data=b"\x00\x01\x02", is_extended_id=True)
@@ -39,8 +40,20 @@ def test_udp_multicast_defaults_to_ttl_zero_and_still_delivers_on_this_host() ->
         receiver.shutdown()
 
 
+def test_a_bus_on_another_port_does_not_hear_one_on_the_same_group() -> None:
+    sender = open_can_bus("udp_multicast", GROUP, port=PORT)
+    other = open_can_bus("udp_multicast", GROUP, port=PORT + 1000)
+    try:
+        sender.send(can.Message(arbitration_id=7, data=b"\x01", is_extended_id=True))
+        assert other.recv(timeout=0.3) is None
+    finally:
+        sender.shutdown()
+        other.shutdown()
+
+
 def test_hop_limit_is_passed_only_to_udp_multicast() -> None:
     assert can_bus_kwargs("udp_multicast", GROUP, hop_limit=3)["hop_limit"] == 3
+    assert can_bus_kwargs("udp_multicast", GROUP, port=PORT)["port"] == PORT
     assert "hop_limit" not in can_bus_kwargs("socketcan", "can0", hop_limit=3)
     assert can_bus_kwargs("slcan", "/dev/ttyACM0", bitrate=500_000)["bitrate"] == 500_000
     with pytest.raises(ValueError, match="unknown CAN interface 'pcan'"):
@@ -51,7 +64,7 @@ def test_hop_limit_is_passed_only_to_udp_multicast() -> None:
 def test_the_esc_driver_opens_its_bus_with_the_configured_hop_limit(
     configured: int | None, expected: int
 ) -> None:
-    can_section: dict[str, Any] = {"interface": "udp_multicast", "channel": GROUP}
+    can_section: dict[str, Any] = {"interface": "udp_multicast", "channel": GROUP, "port": PORT}
     if configured is not None:
         can_section["hop_limit"] = configured
     esc = drivers_from_config(DevicesSection.model_validate({"can": can_section})).esc

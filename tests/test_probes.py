@@ -21,7 +21,7 @@ import pytest
 from facadebot.drivers.mock.pty_device import PtyDevice
 from facadebot.drivers.mock.visca_camera import MockViscaCamera
 
-from .host_traffic import TEST_CAN_GROUPS
+from .host_traffic import TEST_CAN_GROUPS, TEST_CAN_PORTS
 from .test_video_driver import write_video
 
 
@@ -130,7 +130,7 @@ def test_probe_ptz_refuses_half_a_move(tmp_path: Path) -> None:
     assert "--pan-deg and --tilt-deg go together" in err
 
 
-GROUP = TEST_CAN_GROUPS[0]
+GROUP, PORT = TEST_CAN_GROUPS[0], TEST_CAN_PORTS[0]
 
 
 def mock_can_nodes(state: dict[str, Any]) -> Callable[[], Coroutine[Any, Any, None]]:
@@ -138,7 +138,7 @@ def mock_can_nodes(state: dict[str, Any]) -> Callable[[], Coroutine[Any, Any, No
         from facadebot.drivers.can_bus import open_can_bus
         from facadebot.drivers.mock.dronecan_nodes import MockNode, run_nodes
 
-        bus = open_can_bus("udp_multicast", GROUP)
+        bus = open_can_bus("udp_multicast", GROUP, port=PORT)
         esc, servo = MockNode(bus, 20), MockNode(bus, 21)
         state.update(esc=esc, servo=servo)
         try:
@@ -151,7 +151,9 @@ def mock_can_nodes(state: dict[str, Any]) -> Callable[[], Coroutine[Any, Any, No
 
 def probe_esc(*args: str) -> tuple[int, list[dict[str, Any]], str]:
     """`probe esc` on the UDP-multicast bus the mock nodes are on."""
-    return probe("esc", "--interface", "udp_multicast", "--channel", GROUP, *args)
+    return probe(
+        "esc", "--interface", "udp_multicast", "--channel", GROUP, "--port", str(PORT), *args
+    )
 
 
 def test_probe_esc_shows_nodes_and_telemetry_over_a_shared_bus() -> None:

@@ -35,7 +35,7 @@ from facadebot.sim.scene import SceneParams, build_scene
 from facadebot.sim.site import sim_world
 from facadebot.world import LocalFrame
 
-from .host_traffic import TEST_CAN_GROUPS
+from .host_traffic import TEST_CAN_GROUPS, TEST_CAN_PORTS
 from .polling import until
 
 SIM_TOML = f"""
@@ -47,6 +47,7 @@ fov_v_deg = 46.8
 scenario = "nominal"
 seed = 3
 can_channel = "{TEST_CAN_GROUPS[1]}"
+can_port = {TEST_CAN_PORTS[1]}
 texture_m_per_px = 0.05
 context_texture_m_per_px = 0.2
 gps_noise_m = 0.03
@@ -114,6 +115,7 @@ def test_the_manifest_and_robot_config_point_at_the_running_devices(sim: Sim) ->
     assert robot.devices.can.interface == "udp_multicast"
     assert robot.devices.can.hop_limit == 0
     assert robot.devices.can.channel == TEST_CAN_GROUPS[1]
+    assert robot.devices.can.port == TEST_CAN_PORTS[1]
     assert robot.devices.imu.url == d["imu"]["url"]
     assert robot.devices.video.source == d["video"]["url"]
     assert robot.world.origin_lat_deg == d["world"]["origin_lat_deg"]
@@ -134,7 +136,12 @@ def test_throttle_on_the_esc_moves_the_truck_and_the_gps_fixes_follow(sim: Sim) 
 
     async def main() -> tuple[np.ndarray, np.ndarray, dict[str, Any], dict[str, Any]]:
         gps = GpsDriver(d["gps"]["port"])
-        esc = EscDriver(interface="udp_multicast", channel=d["can"]["channel"], node_id=100)
+        esc = EscDriver(
+            interface="udp_multicast",
+            channel=d["can"]["channel"],
+            port=d["can"]["port"],
+            node_id=100,
+        )
         async with asyncio.TaskGroup() as tg:
             tasks = [tg.create_task(gps.run()), tg.create_task(esc.run())]
             async with asyncio.timeout(10):
@@ -263,7 +270,12 @@ def test_faults_on_the_control_socket_change_what_the_drivers_see(sim: Sim) -> N
 
     async def main() -> None:
         gps = GpsDriver(d["gps"]["port"], backoff_max_s=0.5)
-        esc = EscDriver(interface="udp_multicast", channel=d["can"]["channel"], node_timeout_s=1.0)
+        esc = EscDriver(
+            interface="udp_multicast",
+            channel=d["can"]["channel"],
+            port=d["can"]["port"],
+            node_timeout_s=1.0,
+        )
         async with asyncio.TaskGroup() as tg:
             tasks = [tg.create_task(gps.run()), tg.create_task(esc.run())]
             async with asyncio.timeout(20):

@@ -178,6 +178,14 @@ def _esc_arguments(p: argparse.ArgumentParser) -> None:
         type=_hop_limit,
     )
     _schema_option(
+        p,
+        "--port",
+        bus,
+        "port",
+        "udp_multicast: the UDP port (buses on one host are told apart by it)",
+        type=int,
+    )
+    _schema_option(
         p, "--node-id", bus, "node_id", "our own DroneCAN node id (1 … 127)", type=_node_id
     )
     _schema_option(
@@ -630,6 +638,7 @@ def _esc(args: argparse.Namespace) -> int:
         esc_index=args.esc_index,
         servo_actuator_id=args.servo_id,
         hop_limit=args.hop_limit,
+        port=args.port,
     )
     driver = EscDriver.from_config(section, publish_node_status=True, timeout_s=args.timeout)
     printer = Printer(driver, args.json)

@@ -120,6 +120,11 @@ def _register_devices(sub: Any) -> None:
         "default: in front of the target's longest wall",
     )
     dev.add_argument("--can-channel", help="the udp_multicast group of the CAN bus")
+    dev.add_argument(
+        "--can-port",
+        type=int,
+        help="its UDP port (what keeps it apart from other buses on this host)",
+    )
     dev.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     dev.add_argument("--json", action="store_true", help="print the manifest as one JSON line")
     dev.set_defaults(run=_devices)
@@ -143,6 +148,7 @@ def _devices(args: argparse.Namespace) -> int:
             ("seed", args.seed),
             ("scenario", args.scenario),
             ("can_channel", args.can_channel),
+            ("can_port", args.can_port),
         )
         if v is not None
     }

@@ -410,6 +410,9 @@ class CanBusDevice(Section):
     hop_limit: Annotated[int, Field(ge=0, le=255)] = 0
     """``udp_multicast`` only: the frames' IPv4 TTL / IPv6 hop limit. 0 keeps them on this
     host; raise it only to bridge CAN between machines on a LAN on purpose."""
+    port: Port = 43113
+    """``udp_multicast`` only: the UDP port. Buses on one host are told apart by it, not by
+    their group (Linux delivers a multicast datagram to every socket on its port)."""
 
 
 class MavlinkDevice(Section):
@@ -612,6 +615,8 @@ class SimSection(Section):
     # CAN
     can_channel: str = "239.74.163.2"
     """The udp_multicast group of the simulated CAN bus (frames stay on this host: TTL 0)."""
+    can_port: Port = 43114
+    """Its UDP port: what keeps it apart from other buses on this host (not the group)."""
     esc_node_id: Annotated[int, Field(ge=1, le=127)] = 20
     servo_node_id: Annotated[int, Field(ge=1, le=127)] = 21
 

@@ -7,7 +7,11 @@ One function, so that no caller can forget what the interfaces need:
   as well as to local listeners unless its hop limit is 0 — measured: 200 frames → 200
   packets out on eth0 with python-can's default of 1, 0 with ``hop_limit=0``, still delivered
   on this host. The default here is 0: frames stay on this machine. Only a user who bridges
-  two machines over a LAN on purpose raises it (``[devices.can] hop_limit``).
+  two machines over a LAN on purpose raises it (``[devices.can] hop_limit``). Its *port*
+  separates buses, not its group: Linux hands a multicast datagram to every socket bound to
+  its port on the host, whatever group that socket joined (``IP_MULTICAST_ALL``; measured:
+  a bus on 239.74.2.2 receives a frame sent to 239.74.1.1 on the same port). Two buses that
+  must not hear each other need two ports (``[devices.can] port``).
 - ``socketcan`` and ``slcan`` take a bit rate; ``slcan`` adapters that reset when the port
   opens need a pause before the first command.
 """
@@ -21,6 +25,8 @@ CAN_INTERFACES = ("socketcan", "slcan", "virtual", "udp_multicast")
 
 DEFAULT_HOP_LIMIT = 0
 """udp_multicast: IPv4 TTL / IPv6 hop limit. 0 keeps every frame on this host."""
+DEFAULT_PORT = 43113
+"""udp_multicast: python-can's default UDP port."""
 
 
 def can_bus_kwargs(
@@ -29,6 +35,7 @@ def can_bus_kwargs(
     *,
     bitrate: int = 1_000_000,
     hop_limit: int = DEFAULT_HOP_LIMIT,
+    port: int = DEFAULT_PORT,
     slcan_open_delay_s: float = 2.0,
 ) -> dict[str, Any]:
     """The keyword arguments of ``can.Bus`` for one of :data:`CAN_INTERFACES`."""
@@ -43,6 +50,7 @@ def can_bus_kwargs(
         kwargs["sleep_after_open"] = slcan_open_delay_s
     if interface == "udp_multicast":
         kwargs["hop_limit"] = hop_limit
+        kwargs["port"] = port
     return kwargs
 
 

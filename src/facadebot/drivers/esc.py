@@ -27,7 +27,7 @@ from facadebot.messages import EscStatus, NodeStatus
 
 from . import dronecan_codec as codec
 from .base import Driver, Health, LinkError
-from .can_bus import DEFAULT_HOP_LIMIT, open_can_bus
+from .can_bus import DEFAULT_HOP_LIMIT, DEFAULT_PORT, open_can_bus
 
 MAX_SEND_FAILURES = 25
 _SEND_FAILING: Any = object()
@@ -60,6 +60,7 @@ class EscDriver(Driver):
         publish_node_status: bool = False,
         slcan_open_delay_s: float = 2.0,
         hop_limit: int = DEFAULT_HOP_LIMIT,
+        port: int = DEFAULT_PORT,
         **kw: Any,
     ) -> None:
         super().__init__(**kw)
@@ -72,6 +73,8 @@ class EscDriver(Driver):
         self.slcan_open_delay_s = slcan_open_delay_s
         """slcan: wait after opening the serial port (USB adapters that reset on open)."""
         self.hop_limit = hop_limit
+        self.port = port
+        """udp_multicast: the UDP port (it, not the group, separates buses on one host)."""
         """udp_multicast: 0 keeps the frames on this host (see :mod:`.can_bus`)."""
         self.throttle = 0.0
         self.steering = 0.0
@@ -126,6 +129,7 @@ class EscDriver(Driver):
                 self.channel,
                 bitrate=self.bitrate,
                 hop_limit=self.hop_limit,
+                port=self.port,
                 slcan_open_delay_s=self.slcan_open_delay_s,
             )
         except (can.CanError, OSError, ValueError, ImportError) as err:

@@ -42,13 +42,7 @@ from typing import Any, Protocol
 import shapely
 
 from facadebot.camera_geometry import Intrinsics
-from facadebot.capture.message import (
-    CameraRef,
-    CaptureMeta,
-    PoseEstimate,
-    PtzState,
-    WallRef,
-)
+from facadebot.capture.message import CaptureMeta
 from facadebot.config.schema import RobotConfig
 from facadebot.drivers.base import Driver
 from facadebot.drivers.factory import RobotDrivers, drivers_from_config
@@ -66,12 +60,13 @@ from facadebot.messages import (
 from facadebot.planning.guards import Guard
 from facadebot.world import FacadeWall, World, facade_walls, load_world
 
+from .capture_step import Capturer, CaptureSink, Encoder
 from .failsafe import Failsafe, FailsafeInputs
 from .mission import Change, MissionState, State
 from .navigator import Navigator, NavStatus, plan_path
 from .scan import ScanSource, build_source, scene_fingerprint, walls_complete
 from .sd_notify import SdNotify
-from .shots import Shot, plan_shots
+from .shots import plan_shots
 from .state_store import StateStore
 from .supervisor import Restart, Supervisor, TaskSpec
 from .topics import Topics
@@ -83,14 +78,6 @@ CONTROL_PERIOD_S = 0.02
 STATUS_PERIOD_S = 5.0
 
 
-class CaptureSink(Protocol):
-    """Where captures go: the onboard spool (durable before anything else sees a frame)."""
-
-    def next_seq(self) -> int: ...
-    def write(self, image: bytes, meta: CaptureMeta) -> None: ...
-    def mark_pass_complete(self, wall_id: int) -> None: ...
-
-
 class MissionListener(Protocol):
     """Told of what the ground station shows: transitions, failsafe texts, reached guards."""
 
@@ -99,27 +86,26 @@ class MissionListener(Protocol):
     def reached(self, guard_index: int) -> None: ...
 
 
-Encoder = Callable[[Any], bytes]
-"""A BGR frame → the bytes the spool stores (JPEG or PNG)."""
-
-
 @dataclass
 class CurrentGuard:
     """The guard being driven to or captured at, with the shots already on disk."""
 
     guard: Guard
-    shots_done: list[tuple[int, int]] = field(default_factory=list)
-    """(span index, shot index) already written to the spool."""
+    frames_done: dict[tuple[int, int], int] = field(default_factory=dict)
+    """(span index, shot index) → frames of that shot already written to the spool."""
     replans: int = 0
     failures: int = 0
+    last_seq: int = -1
+    """The sequence number of the last frame recorded here."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "x_m": self.guard.x_m,
             "y_m": self.guard.y_m,
             "gain": self.guard.gain,
-            "shots_done": [list(s) for s in self.shots_done],
+            "frames_done": [[a, b, n] for (a, b), n in self.frames_done.items()],
             "replans": self.replans,
+            "last_seq": self.last_seq,
         }
 
 
@@ -177,7 +163,16 @@ class Onboard:
         self.current: CurrentGuard | None = None
         self.passes_sent: set[int] = set()
         self.walls_captured: set[int] = set()
-        self.captures = 0
+        self.capturer = Capturer(
+            config,
+            self.drivers.ptz,
+            self.topics,
+            sink,
+            encode,
+            robot_id=robot_id,
+            intrinsics=self.intrinsics,
+            clock=clock,
+        )
         self.skipped_guards: list[dict[str, Any]] = []
         self.home: tuple[float, float] | None = None
         """Where the scan started: RTL drives back here."""
@@ -194,7 +189,6 @@ class Onboard:
         self._beat_ns = clock()
         self._stall_s: float | None = None
         self._stall_lock = threading.Lock()
-        self._writing = asyncio.Lock()
         self._keep_out = shapely.unary_union(list(self.world.blocks))
         self._site = self.scene.free.buffer(config.planning.clearance_m)
         self.extra_tasks = extra_tasks or []
@@ -297,7 +291,7 @@ class Onboard:
         self.drivers.esc.neutral()
         try:
             async with asyncio.timeout(self.cfg.runtime.shutdown_timeout_s):
-                async with self._writing:  # a frame being written to the spool completes
+                async with self.capturer.writing:  # a frame being written to the spool completes
                     pass
                 if self.drivers.ptz.health.value in ("ok", "degraded"):
                     with contextlib.suppress(FacadebotError):
@@ -663,7 +657,8 @@ class Onboard:
             mount_height_m=self.cfg.camera.mount_height_m,
             mount_forward_m=self.cfg.camera.mount_forward_m,
         )
-        todo = [s for s in shots if (s.span_index, s.shot) not in cur.shots_done]
+        per_shot = self.cfg.scan.frames_per_shot
+        todo = [s for s in shots if cur.frames_done.get((s.span_index, s.shot), 0) < per_shot]
         if not todo:
             added = await asyncio.to_thread(self.source.deposit, cur.guard)
             log.info(
@@ -675,13 +670,30 @@ class Onboard:
             self.current = None
             complete = walls_complete(self.scene, self.source.coverage) & self.walls_captured
             self._save()
-            for wall in sorted(complete - self.passes_sent):
-                await self._pass_complete(wall)
+            for wall_id in sorted(complete - self.passes_sent):
+                await self._pass_complete(wall_id)
             self.fire("captured", f"{len(shots)} shots")
             return
         shot = todo[0]
+        key = (shot.span_index, shot.shot)
+
+        def frame_written(meta: CaptureMeta) -> None:
+            cur.frames_done[key] = cur.frames_done.get(key, 0) + 1
+            cur.last_seq = meta.seq
+            self.walls_captured.add(shot.wall_id)
+            self._save()
+
+        wall = next(w for w in self.walls if w.id == shot.wall_id)
         try:
-            await self._take_shot(shot, cur)
+            await self.capturer.take(
+                shot,
+                wall,
+                cur.guard,
+                len(self.source_guards()),
+                already=cur.frames_done.get(key, 0),
+                still_capturing=lambda: self.mission.state == State.CAPTURING,
+                on_frame=frame_written,
+            )
         except (RetryLaterError, OSError) as err:
             cur.failures += 1
             log.warning(
@@ -691,88 +703,6 @@ class Onboard:
                 self._skip_guard(f"shot failed {cur.failures} times: {err}")
             return
         cur.failures = 0
-        cur.shots_done.append((shot.span_index, shot.shot))
-        self._save()
-
-    async def _take_shot(self, shot: Shot, cur: CurrentGuard) -> None:
-        ptz = self.drivers.ptz
-        if shot.clamped:
-            log.warning(
-                "wall %d span %d: pan beyond ±%g°, clamped",
-                shot.wall_id,
-                shot.span_index,
-                self.cfg.scan.pan_limit_deg,
-            )
-        await ptz.move_to(math.degrees(shot.pan_rad), math.degrees(shot.tilt_rad))
-        await asyncio.sleep(self.cfg.scan.settle_s)
-        pan_deg, tilt_deg = await ptz.position()
-        frames = self.topics.subscribe("camera/frame", 2 * self.cfg.scan.frames_per_shot)
-        wall = next(w for w in self.walls if w.id == shot.wall_id)
-        for _k in range(self.cfg.scan.frames_per_shot):
-            async with asyncio.timeout(2.0):
-                frame: CameraFrame = await frames.get()
-            if self.mission.state != State.CAPTURING:
-                raise RetryLaterError(f"capture interrupted ({self.mission.state.value})")
-            pose: VehiclePose = self.topics.latest("pose")
-            image = await asyncio.to_thread(self.encode, frame.image)
-            async with self._writing:
-                seq = self.sink.next_seq()
-                meta = self._meta(seq, frame, pose, shot, wall, cur.guard, pan_deg, tilt_deg)
-                await asyncio.to_thread(self.sink.write, image, meta)
-            self.captures += 1
-            self.walls_captured.add(wall.id)
-
-    def _meta(
-        self,
-        seq: int,
-        frame: CameraFrame,
-        pose: VehiclePose,
-        shot: Shot,
-        wall: FacadeWall,
-        guard: Guard,
-        pan_deg: float,
-        tilt_deg: float,
-    ) -> CaptureMeta:
-        k = self.intrinsics
-        lat = pose.lat_deg if pose.lat_deg is not None else guard.lat_deg
-        lon = pose.lon_deg if pose.lon_deg is not None else guard.lon_deg
-        utc = time.time() - (self.clock() - frame.t_ns) * 1e-9
-        cov = pose.covariance
-        return CaptureMeta(
-            robot_id=self.robot_id,
-            seq=seq,
-            wall=WallRef(
-                id=wall.id,
-                start_m=(float(wall.start[0]), float(wall.start[1])),
-                end_m=(float(wall.end[0]), float(wall.end[1])),
-                height_m=wall.height_m,
-            ),
-            span_m=shot.span_m,
-            guard_id=len(self.source_guards()),
-            shot=shot.shot,
-            t_mono_ns=frame.t_ns,
-            t_utc_s=utc,
-            pose=PoseEstimate(
-                x_m=pose.x_m,
-                y_m=pose.y_m,
-                yaw_rad=pose.yaw_rad,
-                covariance=(cov[0], cov[1], cov[2]),
-                lat_deg=lat,
-                lon_deg=lon,
-            ),
-            ptz=PtzState(pan_deg=pan_deg, tilt_deg=tilt_deg, zoom=self.cfg.scan.zoom),
-            camera=CameraRef(
-                fx=k.fx,
-                fy=k.fy,
-                cx=k.cx,
-                cy=k.cy,
-                width=k.width,
-                height=k.height,
-                mount_height_m=self.cfg.camera.mount_height_m,
-                mount_forward_m=self.cfg.camera.mount_forward_m,
-            ),
-            encoding="jpeg",
-        )
 
     def source_guards(self) -> list[Guard]:
         guards: list[Guard] = getattr(self.source, "guards", [])
@@ -835,17 +765,36 @@ class Onboard:
                 (cur["x_m"], cur["y_m"]),
                 cur["gain"],
             )
-            done = [(int(a), int(b)) for a, b in cur["shots_done"]]
-            self.current = CurrentGuard(guard, done, int(cur.get("replans", 0)))
+            done = {(int(a), int(b)): int(n) for a, b, n in cur["frames_done"]}
+            self.current = CurrentGuard(
+                guard, done, int(cur.get("replans", 0)), last_seq=int(cur.get("last_seq", -1))
+            )
+            self._count_unrecorded_frames(self.current)
         log.info(
             "resumed from %s: coverage %.1f %%, %d guards done%s",
             self.store.path,
             100 * self.source.coverage.fraction,
             len(self.source_guards()),
-            f", guard in progress with {len(self.current.shots_done)} shots on disk"
+            f", guard in progress with {sum(self.current.frames_done.values())} frames on disk"
             if self.current
             else "",
         )
+
+    def _count_unrecorded_frames(self, cur: CurrentGuard) -> None:
+        """Frames of ``cur`` written to the spool after the last one the state recorded (the
+        daemon was killed between the two writes) count as taken."""
+        index = len(self.source_guards())
+        spans = {(s.s0_m, s.s1_m): k for k, s in enumerate(cur.guard.spans)}
+        for meta in self.sink.captures_after(cur.last_seq):
+            k = spans.get(meta.span_m)
+            if meta.guard_id != index or k is None:
+                continue
+            cur.frames_done[(k, meta.shot)] = cur.frames_done.get((k, meta.shot), 0) + 1
+            cur.last_seq = meta.seq
+            self.walls_captured.add(meta.wall.id)
+            log.info(
+                "frame %d of shot %d was on disk but not recorded: counted", meta.seq, meta.shot
+            )
 
     # ----------------------------------------------------------------------- watchdog and status
 
@@ -875,7 +824,7 @@ class Onboard:
         s = self.mission.state.value
         cov = 100 * self.source.coverage.fraction
         extra = f"; {self.failsafe.reason()}" if self.failsafe.tripped else ""
-        return f"{s}: coverage {cov:.1f} %, {self.captures} captures{extra}"
+        return f"{s}: coverage {cov:.1f} %, {self.capturer.frames_written} captures{extra}"
 
     def status(self) -> dict[str, Any]:
         """Everything a person or the ground station wants to know, as JSON-able values."""
@@ -885,7 +834,7 @@ class Onboard:
             "healthy": healthy,
             "healthy_reason": why,
             "coverage": round(self.source.coverage.fraction, 4),
-            "captures": self.captures,
+            "captures": self.capturer.frames_written,
             "failsafe": dict(self.failsafe.tripped),
             "tasks": self.supervisor.snapshot(),
             "topics": self.topics.snapshot(),

@@ -9,15 +9,17 @@ the spool's folder lock keeps a second daemon off the same spool.
 from __future__ import annotations
 
 import logging
-from typing import Any
+from collections.abc import Sequence
 
 import dronecan  # noqa: F401 - parsed here, before the loop runs (its DSDL takes ~0.2 s)
+import zenoh
 
 from facadebot.capture.encoding import encode_for
 from facadebot.capture.message import CaptureMeta
 from facadebot.capture.publisher import Publisher
 from facadebot.capture.session import open_session
 from facadebot.capture.spool import Spool
+from facadebot.capture.wire import decode_capture
 from facadebot.config.schema import RobotConfig
 
 from .daemon import Onboard
@@ -46,6 +48,16 @@ class SpoolSink:
         self.spool.mark_pass_complete(wall_id)
         self.publisher.wake()
 
+    def captures_after(self, seq: int) -> list[CaptureMeta]:
+        out = []
+        for entry in self.spool.pending():
+            if entry.kind != "capture" or entry.seq <= seq:
+                continue
+            data = self.spool.read(entry)
+            if data is not None:
+                out.append(decode_capture(data).meta)
+        return out
+
 
 def attach_gcs(onboard: Onboard) -> GcsLink:
     """The ground-station link as one more (non-critical) task of ``onboard``."""
@@ -73,38 +85,44 @@ def attach_gcs(onboard: Onboard) -> GcsLink:
     return link
 
 
+def build_onboard(
+    config: RobotConfig, spool: Spool, session: zenoh.Session, extra_tasks: Sequence[TaskSpec] = ()
+) -> Onboard:
+    """The daemon with its capture stream (and ground-station link when enabled) as tasks."""
+    publisher = Publisher(session, spool, config.capture, key_prefix=config.zenoh.key_prefix)
+
+    def stream_health() -> tuple[str, str]:
+        h = publisher.health()
+        return str(h.state), str(h.reason)
+
+    tasks = [
+        TaskSpec(
+            "capture-stream",
+            publisher.run,
+            Restart.ALWAYS,
+            False,
+            stream_health,
+            "spool → zenoh, acknowledgements",
+        ),
+        *extra_tasks,
+    ]
+    onboard = Onboard(
+        config,
+        sink=SpoolSink(spool, publisher),
+        encode=lambda image: encode_for(image, config.capture),
+        robot_id=config.capture.robot_id,
+        extra_tasks=tasks,
+    )
+    if config.gcs.enabled:
+        attach_gcs(onboard)
+    return onboard
+
+
 async def run_onboard(config: RobotConfig) -> int:
     """Run the daemon until SIGTERM/SIGINT (0) or a critical failure (1)."""
     spool = Spool.from_config(config.spool, config.capture.robot_id)
     try:
         with open_session(config.zenoh) as session:
-            publisher = Publisher(
-                session, spool, config.capture, key_prefix=config.zenoh.key_prefix
-            )
-
-            def stream_health() -> tuple[str, str]:
-                h: Any = publisher.health()
-                return str(h.state), str(h.reason)
-
-            tasks = [
-                TaskSpec(
-                    "capture-stream",
-                    publisher.run,
-                    Restart.ALWAYS,
-                    False,
-                    stream_health,
-                    "spool → zenoh, acknowledgements",
-                )
-            ]
-            onboard = Onboard(
-                config,
-                sink=SpoolSink(spool, publisher),
-                encode=lambda image: encode_for(image, config.capture),
-                robot_id=config.capture.robot_id,
-                extra_tasks=tasks,
-            )
-            if config.gcs.enabled:
-                attach_gcs(onboard)
-            return await onboard.run()
+            return await build_onboard(config, spool, session).run()
     finally:
         spool.close()

@@ -32,6 +32,10 @@ class SdNotify:
             except ValueError:
                 log.warning("WATCHDOG_USEC=%r is not a number; watchdog pings off", usec)
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) if self.address else None
+        if self._sock is not None:
+            # Never wait on systemd: a full receive queue drops the message (counted) rather
+            # than stalling the robot's loop (a unix datagram queue holds ~10 by default).
+            self._sock.setblocking(False)
 
     @property
     def enabled(self) -> bool:

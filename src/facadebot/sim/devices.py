@@ -534,7 +534,9 @@ class Simulator:
         self.ptz_dev = PtyDevice(self.out / "ptz")
         stack.callback(self.ptz_dev.close)
         self.ptz = MockViscaCamera(self.ptz_dev, counts_per_s=sim.ptz_counts_per_s)
-        bus = await asyncio.to_thread(open_can_bus, "udp_multicast", sim.can_channel)
+        bus = await asyncio.to_thread(
+            open_can_bus, "udp_multicast", sim.can_channel, port=sim.can_port
+        )
         stack.callback(bus.shutdown)
         self._esc_sender, self._servo_sender = _Sender(bus), _Sender(bus)
         self.esc = MockNode(self._esc_sender, sim.esc_node_id, command_timeout_s=sim.esc_timeout_s)

@@ -10,7 +10,7 @@ handshake; written to a temporary file and renamed, so a reader never sees half 
      "gps": {"port": "OUT/gps", "baud": 9600, "rate_hz": 5.0},
      "ptz": {"port": "OUT/ptz", "baud": 9600, "address": 1, "pan_counts_per_deg": 14.4,
              "tilt_counts_per_deg": 14.4},
-     "can": {"interface": "udp_multicast", "channel": "239.74.163.2", "hop_limit": 0,
+     "can": {"interface": "udp_multicast", "channel": "239.74.163.2", "port": 43114, "hop_limit": 0,
              "esc_node_id": 20, "servo_node_id": 21, "esc_index": 0, "servo_actuator_id": 0},
      "imu": {"url": "udpin:127.0.0.1:PORT"},        # the daemon listens, the board sends
      "video": {"url": "http://127.0.0.1:PORT/stream.mjpg", "rate_hz": 10.0,
@@ -92,6 +92,7 @@ def manifest(
         "can": {
             "interface": "udp_multicast",
             "channel": sim.can_channel,
+            "port": sim.can_port,
             "hop_limit": 0,
             "esc_node_id": sim.esc_node_id,
             "servo_node_id": sim.servo_node_id,
@@ -144,6 +145,7 @@ def robot_config(
             "can": {
                 "interface": "udp_multicast",
                 "channel": devices["can"]["channel"],
+                "port": devices["can"]["port"],
                 "hop_limit": 0,
                 "esc_index": devices["can"]["esc_index"],
                 "servo_actuator_id": devices["can"]["servo_actuator_id"],
@@ -195,7 +197,7 @@ def probe_commands(devices: dict[str, Any]) -> list[tuple[str, str]]:
         (
             "esc",
             f"facadebot probe esc --interface udp_multicast --channel {can['channel']} "
-            "--throttle 0.2 --duration 2 --yes",
+            f"--port {can['port']} --throttle 0.2 --duration 2 --yes",
         ),
         ("imu", f"facadebot probe imu --url {imu['url']} --count 20"),
         ("camera", f"facadebot probe camera --url {video['url']} --count 20 --save frame.png"),

@@ -1,0 +1,267 @@
+"""The onboard daemon as its own process against the simulator's devices on real transports.
+
+pty GPS and VISCA, a TTL-0 udp_multicast CAN bus with the mock ESC and servo nodes driving the
+simulated truck, the MAVLink sensor board on loopback UDP, the camera as MJPEG over HTTP. The
+scenarios of issue 12 item 11, each asserting what the daemon did from outside it (its log,
+the CAN bus, the spool, systemd's socket, the simulator's truth).
+
+One simulator and daemon serve the module's sequence (first guard, then faults in a row while
+it drives on); the kill-and-restart test has its own pair. The latencies printed here are
+indications; the figures are bench/runtime.py's.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from facadebot.camera_geometry import camera_pose, project
+
+from .onboard_harness import (
+    CanTap,
+    Daemon,
+    NotifySocket,
+    spool_captures,
+    start_daemon,
+    start_sim,
+    wait_for,
+)
+
+GROUP_INDEX = 1
+
+
+@pytest.fixture(scope="module")
+def mission(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, object]]:
+    out = tmp_path_factory.mktemp("hil")
+    sim = start_sim(out / "sim")
+    tap = CanTap(sim.devices["can"]["channel"], sim.devices["can"]["port"])
+    notify = NotifySocket(out / "notify.sock")
+    daemon = start_daemon(Path(sim.devices["robot_config"]), out / "onboard.log", notify=notify)
+    try:
+        yield {"sim": sim, "tap": tap, "notify": notify, "daemon": daemon, "out": out}
+    finally:
+        daemon.stop()
+        tap.close()
+        notify.close()
+        sim.stop()
+
+
+def driving(m: dict[str, object], timeout_s: float = 60.0) -> int:
+    """Wait until the truck drives (its speed in the simulator's truth); the time, ns."""
+    sim = m["sim"]
+    wait_for(lambda: sim.state()["speed_mps"] > 0.4, timeout_s, "the truck to drive")  # type: ignore[attr-defined]
+    return time.monotonic_ns()
+
+
+def test_ready_status_and_watchdog_reach_systemd(mission: dict[str, object]) -> None:
+    notify: NotifySocket = mission["notify"]  # type: ignore[assignment]
+    wait_for(lambda: any(m.startswith("READY=1") for m in notify.messages), 30, "READY=1")
+    wait_for(lambda: "WATCHDOG=1" in notify.messages, 10, "a watchdog ping")
+    ready = next(m for m in notify.messages if m.startswith("READY=1"))
+    assert "STATUS=" in ready
+
+
+def test_the_daemon_reaches_a_guard_and_captures_the_spans_it_covers(
+    mission: dict[str, object],
+) -> None:
+    daemon: Daemon = mission["daemon"]  # type: ignore[assignment]
+    sim = mission["sim"]
+    wait_for(lambda: daemon.reached("capturing"), 90, "arrival at the first guard")
+    wait_for(lambda: daemon.logged("guard captured"), 60, "the first guard's capture")
+    guard_msg = daemon.logged("next guard")
+    assert guard_msg is not None
+    metas = spool_captures(Path(sim.devices["robot_config"]).parent / "spool")  # type: ignore[attr-defined]
+    first = [m for m in metas if m.guard_id == 0]
+    assert first, "no capture of the first guard in the spool"
+    assert len(first) % 3 == 0  # [scan] frames_per_shot = 3
+    seqs = [m.seq for m in metas]
+    assert seqs == sorted(set(seqs))
+    for meta in first:
+        # The camera was aimed at its span: the span's centre, half-way up the wall, projects
+        # into the frame from the pose and PTZ angles the metadata records.
+        wall = meta.wall
+        a, b = np.array(wall.start_m), np.array(wall.end_m)
+        s = sum(meta.span_m) / 2.0
+        centre = a + (b - a) / np.linalg.norm(b - a) * s
+        pose = camera_pose(
+            meta.pose.x_m,
+            meta.pose.y_m,
+            meta.pose.yaw_rad,
+            math.radians(meta.ptz.pan_deg),
+            math.radians(meta.ptz.tilt_deg),
+            mount_height_m=meta.camera.mount_height_m,
+            mount_forward_m=meta.camera.mount_forward_m,
+        )
+        uv, depth = project(
+            meta.camera.intrinsics(), pose, [[*centre, min(wall.height_m / 2, 6.0)]]
+        )
+        assert depth[0] > 0
+        assert 0 <= uv[0, 0] < meta.camera.width
+        assert -0.25 * meta.camera.height <= uv[0, 1] < 1.25 * meta.camera.height
+
+
+def test_gps_unplugged_mid_drive_holds_at_once_and_resumes_when_it_returns(
+    mission: dict[str, object],
+) -> None:
+    daemon: Daemon = mission["daemon"]  # type: ignore[assignment]
+    tap: CanTap = mission["tap"]  # type: ignore[assignment]
+    sim = mission["sim"]
+    driving(mission)
+    wait_for(
+        lambda: tap.driving_since(time.monotonic_ns() - 200_000_000), 10, "throttle on the bus"
+    )
+    before = len(daemon.transitions())
+    t0 = time.monotonic_ns()
+    sim.control({"fault": "gps_unplug"})  # type: ignore[attr-defined]
+    neutral = wait_for(lambda: tap.first_neutral_after(t0), 5, "neutral on the CAN bus")
+    print(f"GPS unplug → neutral on the bus: {(neutral - t0) / 1e6:.1f} ms")
+    assert neutral - t0 < 1_000_000_000
+    reason = wait_for(lambda: daemon.reached("failsafe", before), 5, "FAILSAFE")
+    assert "GPS lost" in reason
+    sim.control({"clear": "gps_unplug"})  # type: ignore[attr-defined]
+    wait_for(lambda: daemon.reached("driving", before), 30, "driving again")
+    t1 = time.monotonic_ns()
+    wait_for(lambda: tap.driving_since(t1), 10, "throttle on the bus again")
+
+
+@pytest.mark.parametrize(
+    ("fault", "words"),
+    [("esc_silent", "esc lost"), ("imu_heartbeat_off", "imu lost")],
+)
+def test_a_silent_esc_node_or_a_lost_imu_heartbeat_holds(
+    mission: dict[str, object], fault: str, words: str
+) -> None:
+    daemon: Daemon = mission["daemon"]  # type: ignore[assignment]
+    tap: CanTap = mission["tap"]  # type: ignore[assignment]
+    sim = mission["sim"]
+    driving(mission)
+    before = len(daemon.transitions())
+    t0 = time.monotonic_ns()
+    sim.control({"fault": fault})  # type: ignore[attr-defined]
+    reason = wait_for(lambda: daemon.reached("failsafe", before), 15, f"FAILSAFE after {fault}")
+    assert words in reason
+    held = time.monotonic_ns()
+    assert tap.first_neutral_after(t0) is not None
+    # Held: every command the daemon sent after the failsafe is neutral, until it is cleared.
+    time.sleep(0.5)  # a window of commands to look at
+    assert all(v == 0.0 for _t, v in tap.since(held + 50_000_000))
+    sim.control({"clear": fault})  # type: ignore[attr-defined]
+    wait_for(lambda: daemon.reached("driving", before), 30, "driving again")
+
+
+def test_sigterm_sends_neutral_on_the_bus_before_the_daemon_exits(
+    mission: dict[str, object],
+) -> None:
+    daemon: Daemon = mission["daemon"]  # type: ignore[assignment]
+    tap: CanTap = mission["tap"]  # type: ignore[assignment]
+    driving(mission)
+    wait_for(
+        lambda: tap.driving_since(time.monotonic_ns() - 200_000_000), 10, "throttle on the bus"
+    )
+    t0 = time.monotonic_ns()
+    daemon.signal(signal.SIGTERM)
+    code = daemon.proc.wait(5)
+    exited = time.monotonic_ns()
+    assert code == 0
+    print(f"SIGTERM → exit: {(exited - t0) / 1e6:.0f} ms")
+    assert exited - t0 < 2_000_000_000
+    neutral = tap.first_neutral_after(t0)
+    assert neutral is not None
+    assert neutral <= exited
+    assert tap.since(neutral)[-1][1] == 0.0  # the last command it ever sent is neutral
+
+
+def test_sigkill_mid_capture_and_restart_resume_without_a_repeated_capture(
+    tmp_path: Path,
+) -> None:
+    sim = start_sim(tmp_path / "sim", bus=2)
+    config = Path(sim.devices["robot_config"])
+    spool = config.parent / "spool"
+    try:
+        first = start_daemon(config, tmp_path / "onboard-1.log")
+        try:
+            # Killed while capturing, once the guard's first frame is on disk.
+            wait_for(lambda: first.reached("capturing"), 90, "arrival at the first guard")
+            wait_for(lambda: spool_captures(spool), 30, "a first frame in the spool")
+            first.signal(signal.SIGKILL)
+            first.proc.wait(5)
+        finally:
+            first.stop()
+        before = spool_captures(spool)
+        second = start_daemon(config, tmp_path / "onboard-2.log")
+        try:
+            assert wait_for(lambda: second.logged("resumed from"), 30, "the resumption")
+            wait_for(lambda: second.logged("guard captured"), 60, "the guard's capture")
+            wait_for(lambda: second.reached("capturing", 0) and len(second.transitions()) > 8, 90, "more of the scan")
+        finally:
+            assert second.stop() == 0
+    finally:
+        sim.stop()
+    after = spool_captures(spool)
+    assert len(after) > len(before)
+    seqs = [m.seq for m in after]
+    assert len(set(seqs)) == len(seqs), "a sequence number was reused"
+    assert seqs == sorted(seqs)
+    shots: dict[tuple[object, ...], int] = {}
+    for m in after:
+        key = (m.guard_id, m.wall.id, m.span_m, m.shot)
+        shots[key] = shots.get(key, 0) + 1
+    # Every shot has exactly its frames: none was taken again after the restart.
+    assert set(shots.values()) == {3}, shots
+
+
+def test_a_task_that_raises_is_restarted_and_the_mission_carries_on(tmp_path: Path) -> None:
+    import asyncio
+
+    from facadebot.capture.session import open_session
+    from facadebot.capture.spool import Spool
+    from facadebot.config import load_config
+    from facadebot.runtime.main import build_onboard
+    from facadebot.runtime.mission import State
+    from facadebot.runtime.supervisor import Restart, TaskSpec
+
+    sim = start_sim(tmp_path / "sim", bus=2)
+    config = load_config(Path(sim.devices["robot_config"]), kind="robot")
+    runs: list[int] = []
+
+    async def flaky() -> None:
+        runs.append(len(runs))
+        if len(runs) == 1:
+            raise RuntimeError("a bug in a non-critical task")
+        await asyncio.Event().wait()
+
+    async def scenario() -> dict[str, object]:
+        spool = Spool.from_config(config.spool, config.capture.robot_id)  # type: ignore[attr-defined]
+        try:
+            with open_session(config.zenoh) as session:  # type: ignore[attr-defined]
+                onboard = build_onboard(
+                    config,  # type: ignore[arg-type]
+                    spool,
+                    session,
+                    [TaskSpec("flaky", flaky, Restart.ALWAYS, False)],
+                )
+                run = asyncio.create_task(onboard.run())
+                async with asyncio.timeout(120):
+                    while onboard.mission.state != State.CAPTURING:  # noqa: ASYNC110 - the mission signals nothing to a test
+                        await asyncio.sleep(0.05)
+                snapshot = onboard.supervisor.snapshot()
+                onboard.request_stop("test done")
+                return {"code": await run, "flaky": snapshot["flaky"]}
+        finally:
+            spool.close()
+
+    try:
+        result = asyncio.run(scenario())
+    finally:
+        sim.stop()
+    flaky_state = result["flaky"]
+    assert flaky_state["failures"] == 1  # type: ignore[index]
+    assert flaky_state["starts"] == 2  # type: ignore[index]
+    assert flaky_state["status"] == "running"  # type: ignore[index]
+    assert result["code"] == 0
