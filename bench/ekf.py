@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchutil import markdown_table
 from facadebot.config import EkfSection, load_config
 from facadebot.estimation.ekf import PoseEkf
 from facadebot.estimation.log_readers import read_log
@@ -30,6 +31,8 @@ from facadebot.world.local_frame import LocalFrame
 
 REPO = Path(__file__).resolve().parents[1]
 S = 1_000_000_000
+BAG1_FINAL_XY = (-40.0454, -76.9988)
+"""robot_localization's regression target for bag 1 without GPS: the final (x, y) in metres."""
 
 
 def per_update_us(filterpy_update: bool) -> dict[str, float]:
@@ -74,38 +77,26 @@ def per_update_us(filterpy_update: bool) -> dict[str, float]:
     return {name: statistics.median(v[100:]) * 1e6 for name, v in times.items()}
 
 
-def main() -> None:
+def update_cost_table() -> str:
     ours, baseline = per_update_us(False), per_update_us(True)
-    print("## Pose EKF: one predict + update (median µs; 8-state, this machine)\n")
-    print("| measurement | ours (gate S reused, Joseph) | filterpy update (baseline) | ratio |")
-    print("|---|---|---|---|")
-    for name in ours:
-        print(
-            f"| {name} | {ours[name]:.0f} | {baseline[name]:.0f} | {baseline[name] / ours[name]:.1f}× |"
-        )
+    rows = [
+        [name, f"{ours[name]:.0f}", f"{baseline[name]:.0f}", f"{baseline[name] / ours[name]:.1f}×"]
+        for name in ours
+    ]
+    header = ["measurement", "ours (gate S reused, Joseph)", "filterpy update (baseline)", "ratio"]
+    return markdown_table(header, rows)
 
-    root = os.environ.get("FACADEBOT_DATA")
-    logs = Path(root, "logs", "ekf") if root else None
-    if logs is None or not logs.is_dir():
-        print("\n(real logs skipped: FACADEBOT_DATA/logs/ekf not found)")
-        return
-    rows = []
+
+def bag_rows(logs: Path) -> list[list[str]]:
+    """robot_localization bag 1: without GPS against their regression target; with GPS against
+    the fixes and against the GPS-free run; and the replay's throughput."""
     bag = read_log(logs / "robot_localization_test1.bag", imu_mount_ypr_deg=(-90.0, 0.0, 90.0))
     t0 = time.perf_counter()
     free = replay(bag, EkfSection(), sensors={"heading", "wheel"})
     rate = free.messages / (time.perf_counter() - t0)
-    err = math.dist(free.track[-1, 1:3], (-40.0454, -76.9988))
-    rows.append(
-        (
-            "robot_localization bag 1, odometry + IMU yaw",
-            f"final error {err:.2f} m (tolerance 1.045 m)",
-        )
-    )
+    err = math.dist(free.track[-1, 1:3], BAG1_FINAL_XY)
     with_gyro = replay(bag, EkfSection(), sensors={"heading", "wheel", "gyro"})
-    err_g = math.dist(with_gyro.track[-1, 1:3], (-40.0454, -76.9988))
-    rows.append(
-        ("robot_localization bag 1, odometry + IMU yaw + gyro", f"final error {err_g:.2f} m")
-    )
+    err_g = math.dist(with_gyro.track[-1, 1:3], BAG1_FINAL_XY)
     offset = heading_offset_deg(bag) or 0.0
     gps_cfg = EkfSection(
         heading_offset_deg=round(offset, 1), heading_bias_sigma_deg=20.0, heading_bias_walk_deg=1.0
@@ -120,23 +111,29 @@ def main() -> None:
     fy = np.interp(tr[:, 0], free.track[:, 0], free.track[:, 2])
     rx, ry = c * fx - s * fy + tr[0, 1], s * fx + c * fy + tr[0, 2]
     to_free = np.hypot(tr[:, 1] - rx, tr[:, 2] - ry)
-    rows.append(
-        ("bag 1 + GPS (/fix), IMU yaw offset calibrated", f"{offset:.1f}° from the GPS course")
-    )
-    rows.append(
-        (
+    return [
+        [
+            "robot_localization bag 1, odometry + IMU yaw",
+            f"final error {err:.2f} m (tolerance 1.045 m)",
+        ],
+        ["robot_localization bag 1, odometry + IMU yaw + gyro", f"final error {err_g:.2f} m"],
+        ["bag 1 + GPS (/fix), IMU yaw offset calibrated", f"{offset:.1f}° from the GPS course"],
+        [
             "bag 1 + GPS: distance to the GPS fixes",
             f"median {np.median(to_fix):.2f} m, p95 "
             f"{np.percentile(to_fix, 95):.2f} m; {gps.counts['gps']['rejected']} fixes gated, "
             f"{gps.counts['gps']['resets']} resets",
-        )
-    )
-    rows.append(
-        (
+        ],
+        [
             "bag 1 + GPS: distance to the GPS-free run (rotated by the offset)",
             f"median {np.median(to_free):.2f} m, final {to_free[-1]:.2f} m",
-        )
-    )
+        ],
+        ["replay throughput (bag 1, odometry + IMU)", f"{rate:,.0f} measurements/s"],
+    ]
+
+
+def log171_rows(logs: Path) -> list[list[str]]:
+    """ArduCopter log171 against ArduPilot's EKF1, first good fix to the crash (239 s)."""
     flight = read_log(logs / "dronekit_la_log171.bin")
     copter = load_config(REPO / "config" / "tools-copter.toml").ekf  # type: ignore[attr-defined]
     res = replay(flight, copter, sample_dt_s=0.0)
@@ -149,24 +146,28 @@ def main() -> None:
     healthy_bad = [
         c for c in res.health_changes if c["status"] == "healthy" and 13.9 <= c["t_s"] <= 45.2
     ]
-    rows.append(
-        (
+    return [
+        [
             "log171 vs ArduPilot EKF1, first good fix → crash",
             f"RMSE {score['rmse_m']:.2f} m (target ≤ 1.5), max {score['max_m']:.2f} m",
-        )
-    )
-    rows.append(
-        (
+        ],
+        [
             "log171: healthy while the fix was bad (13.9–45.2 s)",
             "never" if not healthy_bad else f"at {healthy_bad[0]['t_s']} s",
-        )
-    )
-    rows.append(("replay throughput (bag 1, odometry + IMU)", f"{rate:,.0f} measurements/s"))
+        ],
+    ]
+
+
+def main() -> None:
+    print("## Pose EKF: one predict + update (median µs; 8-state, this machine)\n")
+    print(update_cost_table())
+    root = os.environ.get("FACADEBOT_DATA")
+    logs = Path(root, "logs", "ekf") if root else None
+    if logs is None or not logs.is_dir():
+        print("\n(real logs skipped: FACADEBOT_DATA/logs/ekf not found)")
+        return
     print("\n## Pose EKF on real logs\n")
-    print("| run | result |")
-    print("|---|---|")
-    for name, value in rows:
-        print(f"| {name} | {value} |")
+    print(markdown_table(["run", "result"], bag_rows(logs) + log171_rows(logs)))
 
 
 if __name__ == "__main__":

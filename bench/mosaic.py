@@ -14,6 +14,11 @@
   one of them at its full 1920×1080 (how the stages scale);
 - the CPT stage against a straightforward NumPy Criminisi on the same input.
 
+The settings the pipeline ships with (``mad_noise_factor``, ``mad_gradient_px``,
+``keep_background_p_app``) are chosen by ``python bench/mosaic.py --choose`` on other CMP
+textures (b0006 and b0029, three seeds each: :data:`CHOSEN_ON`) than those reported here
+(b0005, b0024, b0033: :data:`REPORTED`); the real sequences take no part in the choice.
+
 Run: ``make bench`` (or ``python bench/mosaic.py``); real images need FACADEBOT_DATA.
 """
 
@@ -23,6 +28,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -31,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.refere
 
 from tests.reference import naive_criminisi
 
+from benchutil import markdown_table
 from facadebot.config import MosaicSection
 from facadebot.mosaic.canvas import median_mad
 from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
@@ -87,89 +94,163 @@ def _comparison_figure(
     per_row = (len(tiles) + 1) // 2
     blank = np.full_like(tiles[0], 255)
     tiles += [blank] * (2 * per_row - len(tiles))
+    imwrite(path, np.vstack([np.hstack(tiles[:per_row]), np.hstack(tiles[per_row:])]))
+
+
+def imwrite(path: Path, image: np.ndarray) -> None:
+    """``cv2.imwrite``, which says only False when it fails: fail loudly instead."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.vstack([np.hstack(tiles[:per_row]), np.hstack(tiles[per_row:])]))
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"{path}: cannot write the image")
+
+
+REPORTED = (("cmp_b0005", 1), ("cmp_b0024", 2), ("cmp_b0033", 3))
+"""The CMP sequences the bench reports on. None of their textures is among those the
+settings were chosen on (:data:`CHOSEN_ON`), so the figures are not fitted to them."""
+CHOSEN_ON = tuple((name, seed) for name in ("cmp_b0006", "cmp_b0029") for seed in (11, 12, 13))
+"""The CMP sequences ``python bench/mosaic.py --choose`` chooses the outlier rule's settings
+(``mad_noise_factor``, ``mad_gradient_px``) and ``keep_background_p_app`` on."""
+
+
+def majority_occluded(seq: Any) -> np.ndarray:
+    """The reference view's pixels that an occluder hid in more than half of the frames that
+    saw them (each frame's true mask warped into the reference view by its true homography):
+    where the temporal median is wrong and only inpainting can help."""
+    h, w = seq.clean_reference.shape[:2]
+    covered = np.zeros((h, w), np.float32)
+    seen = np.zeros((h, w), np.float32)
+    for mask, hom in zip(seq.occluder_masks, seq.to_reference, strict=True):
+        covered += cv2.warpPerspective(
+            mask.astype(np.float32), hom, (w, h), flags=cv2.INTER_NEAREST
+        )
+        seen += cv2.warpPerspective(
+            np.ones_like(mask, np.float32), hom, (w, h), flags=cv2.INTER_NEAREST
+        )
+    return np.asarray((seen > 0) & (covered > seen / 2))
+
+
+def reference_view(result: Any, image: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """The part of a canvas-sized ``image`` that the reference frame covers."""
+    ox, oy = (round(v) for v in result.canvas.offset[:2, 2])
+    return np.asarray(image[oy : oy + shape[0], ox : ox + shape[1]], dtype=np.float32)
+
+
+def cmp_sequence(name: str, seed: int, data: Path, config: MosaicSection) -> dict[str, Any]:
+    """One rendered CMP sequence through the pipeline: PSNR of the median and of the mosaic
+    over the wall and in the majority-occluded region, and the same wall rendered without
+    occluders (how much of it the outlier rule flags)."""
+    texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
+    seq = render_sequence(SequenceSpec(seed=seed), texture)
+    result = build_mosaic(seq.frames, config)
+    clean = seq.clean_reference.astype(np.float32)
+    majority = majority_occluded(seq)
+    wall = np.ones_like(majority)
+    median = reference_view(result, result.robust.median, clean.shape)
+    final = reference_view(result, result.inpaint.image, clean.shape)
+    clean_seq = render_sequence(SequenceSpec(seed=seed, occluders=False), texture)
+    clean_res = build_mosaic(clean_seq.frames, config)
+    return {
+        "seq": seq,
+        "result": result,
+        "majority": majority,
+        "median_wall_db": psnr(median, clean, wall),
+        "final_wall_db": psnr(final, clean, wall),
+        "median_majority_db": psnr(median, clean, majority),
+        "final_majority_db": psnr(final, clean, majority),
+        "clean_flagged": clean_res.outlier_fraction,
+        "clean_median_db": psnr(
+            reference_view(clean_res, clean_res.robust.median, clean.shape), clean, wall
+        ),
+        "clean_final_db": psnr(
+            reference_view(clean_res, clean_res.inpaint.image, clean.shape), clean, wall
+        ),
+    }
 
 
 def cmp_rows(data: Path) -> list[list[str]]:
     rows = []
-    for name, seed in (("cmp_b0005", 1), ("cmp_b0024", 2), ("cmp_b0033", 3)):
-        texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
-        seq = render_sequence(SequenceSpec(seed=seed), texture)
-        result = build_mosaic(seq.frames, MosaicSection())
-        ox, oy = (round(v) for v in result.canvas.offset[:2, 2])
-        h, w = seq.clean_reference.shape[:2]
-
-        def view(img: np.ndarray, ox: int = ox, oy: int = oy, h: int = h, w: int = w) -> np.ndarray:
-            return np.asarray(img[oy : oy + h, ox : ox + w], dtype=np.float32)
-
-        clean = seq.clean_reference.astype(np.float32)
-        majority = np.stack(seq.occluder_masks).mean(axis=0) > 0.5
-        wall = np.ones_like(majority)
-        target = result.outliers
-        median = result.robust.median
-        seen = result.robust.count > 0
-        telea = cv2.inpaint(
-            np.clip(median, 0, 255).astype(np.uint8), target.astype(np.uint8), 3, cv2.INPAINT_TELEA
-        ).astype(np.float32)
-        t0 = time.perf_counter()
-        cpt = cpt_inpaint(median, target, source=seen & ~target).image
-        cpt_s = time.perf_counter() - t0
-        mask_view = view(target.astype(np.float32)) > 0.5
-        iou = float((mask_view & majority).sum() / max((mask_view | majority).sum(), 1))
-        methods = (
-            ("median", median),
-            ("Telea on the mask", telea),
-            ("plain CPT", cpt),
-            ("timeline (stages 1+2)", result.inpaint.image),
-        )
-        _comparison_figure(
-            OUT / f"{name}_comparison.png",
-            [("input (reference frame)", seq.frames[result.registration.reference])]
-            + [(m, view(img)) for m, img in methods]
-            + [("truth", clean)],
-            majority,
-        )
-        for method, img in methods:
-            v = view(img)
-            rows.append(
-                [
-                    name,
-                    method,
-                    f"{psnr(v, clean, wall):.2f}",
-                    f"{ssim(v, clean, wall):.3f}",
-                    f"{psnr(v, clean, majority):.2f}",
-                    f"{ssim(v, clean, majority):.3f}",
-                ]
-            )
-        # The same wall without occluders: occlusion removal must leave it as the median has it.
-        clean_seq = render_sequence(SequenceSpec(seed=seed, occluders=False), texture)
-        clean_res = build_mosaic(clean_seq.frames, MosaicSection())
-        cx, cy = (round(v) for v in clean_res.canvas.offset[:2, 2])
-        ref = clean_seq.clean_reference.astype(np.float32)
-        crop = (slice(cy, cy + h), slice(cx, cx + w))
+    for name, seed in REPORTED:
+        run = cmp_sequence(name, seed, data, MosaicSection())
+        rows += _cmp_method_rows(name, run)
         rows.append(
             [
                 name,
-                f"no occluders: {100 * clean_res.outlier_fraction:.2f} % flagged",
-                f"median {psnr(clean_res.robust.median[crop], ref, wall):.2f}",
-                f"final {psnr(clean_res.inpaint.image[crop], ref, wall):.2f}",
+                f"no occluders: {100 * run['clean_flagged']:.2f} % flagged",
+                f"median {run['clean_median_db']:.2f}",
+                f"final {run['clean_final_db']:.2f}",
                 "",
                 "",
             ]
         )
-        t = result.timings_s
-        rows.append(
-            [
-                name,
-                f"IoU {iou:.2f}; {100 * majority.mean():.0f} % majority-occluded",
-                f"reg {t['registration']:.2f} s",
-                f"median {t['median_mad']:.2f} s",
-                f"inpaint {t['inpainting']:.2f} s (CPT alone {cpt_s:.2f} s)",
-                f"total {t['total']:.2f} s",
-            ]
-        )
+        rows.append(_cmp_timing_row(name, run))
     return rows
+
+
+def _cmp_method_rows(name: str, run: dict[str, Any]) -> list[list[str]]:
+    """PSNR and SSIM of the median, Telea and plain CPT on our mask, and our timeline
+    inpainting, against the clean view; and the comparison figure."""
+    seq, result, majority = run["seq"], run["result"], run["majority"]
+    clean = seq.clean_reference.astype(np.float32)
+    target, median = result.outliers, result.robust.median
+    telea = cv2.inpaint(
+        np.clip(median, 0, 255).astype(np.uint8), target.astype(np.uint8), 3, cv2.INPAINT_TELEA
+    ).astype(np.float32)
+    t0 = time.perf_counter()
+    cpt = cpt_inpaint(median, target, source=(result.robust.count > 0) & ~target).image
+    run["cpt_s"] = time.perf_counter() - t0
+    methods = (
+        ("median", median),
+        ("Telea on the mask", telea),
+        ("plain CPT", cpt),
+        ("timeline (stages 1+2)", result.inpaint.image),
+    )
+    views = [(m, reference_view(result, img, clean.shape)) for m, img in methods]
+    _comparison_figure(
+        OUT / f"{name}_comparison.png",
+        [
+            ("input (reference frame)", seq.frames[result.registration.reference]),
+            *views,
+            ("truth", clean),
+        ],
+        majority,
+    )
+    wall = np.ones_like(majority)
+    return [
+        [
+            name,
+            method,
+            f"{psnr(v, clean, wall):.2f}",
+            f"{ssim(v, clean, wall):.3f}",
+            f"{psnr(v, clean, majority):.2f}",
+            f"{ssim(v, clean, majority):.3f}",
+        ]
+        for method, v in views
+    ]
+
+
+def _cmp_timing_row(name: str, run: dict[str, Any]) -> list[str]:
+    """Mask IoU against the majority-occluded region, registration error against the true
+    homographies, and the time per stage."""
+    seq, result, majority = run["seq"], run["result"], run["majority"]
+    mask = reference_view(result, result.outliers.astype(np.float32), majority.shape) > 0.5
+    iou = float((mask & majority).sum() / max((mask | majority).sum(), 1))
+    shape = seq.frames[0].shape
+    reg = result.registration
+    to_ours = np.linalg.inv(seq.to_reference[reg.frames[reg.reference]])
+    errors = [
+        grid_error(h, to_ours @ seq.to_reference[k], shape, shape)
+        for k, h in zip(reg.frames, reg.to_reference, strict=True)
+    ]
+    t = result.timings_s
+    return [
+        name,
+        f"IoU {iou:.2f}; {100 * majority.mean():.0f} % majority-occluded; H error "
+        f"{np.median(errors):.2f} / {max(errors):.2f} px",
+        f"reg {t['registration']:.2f} s",
+        f"median {t['median_mad']:.2f} s",
+        f"inpaint {t['inpainting']:.2f} s (CPT alone {run['cpt_s']:.2f} s)",
+        f"total {t['total']:.2f} s",
+    ]
 
 
 def oxford_rows(data: Path) -> list[list[str]]:
@@ -239,9 +320,9 @@ def obstruction_rows(data: Path) -> list[list[str]]:
         result = build_mosaic(frames, MosaicSection())
         out = OUT / name
         out.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(out / "median.png"), np.clip(result.robust.median, 0, 255).astype(np.uint8))
-        cv2.imwrite(str(out / "mosaic.png"), result.mosaic)
-        cv2.imwrite(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
+        imwrite(out / "median.png", np.clip(result.robust.median, 0, 255).astype(np.uint8))
+        imwrite(out / "mosaic.png", result.mosaic)
+        imwrite(out / "outliers.png", result.outliers.astype(np.uint8) * 255)
         closeness = "— (no reference)"
         if (folder / "ref_background_liu2020.png").exists():
             # Liu et al. 2020's background of the middle frame (our reference): a reference
@@ -378,7 +459,7 @@ def _memory_case() -> None:
     canvas = Canvas(np.eye(3), 6000, 800)
     t0 = time.perf_counter()
     robust = median_mad(frames, to_canvas, canvas, budget_mb=2048)
-    outliers = outlier_mask(robust, noise_factor=1.25, gradient_px=0.5)
+    outliers = outlier_mask(robust)  # the shipped rule
     t_median = time.perf_counter() - t0
     model = BackgroundModel(frames, to_canvas, canvas, robust, outliers, budget_mb=2048)
     t_model = time.perf_counter() - t0
@@ -387,7 +468,7 @@ def _memory_case() -> None:
         outliers,
         model,
         source=(robust.count > 0) & ~outliers,
-        keep=model.looks_like_background(robust.median),
+        keep=model.looks_like_background(robust.median, MosaicSection().keep_background_p_app),
     )
     total = time.perf_counter() - t0
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -428,112 +509,175 @@ def memory_rows() -> list[list[str]]:
     ]
 
 
-def table(header: list[str], rows: list[list[str]]) -> str:
-    return "\n".join(
-        ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        + ["| " + " | ".join(r) + " |" for r in rows]
-    )
+SECTIONS: list[tuple[str, list[str], Any]] = [
+    (
+        "CPT stage against a straightforward NumPy Criminisi (same input, same run)",
+        [
+            "input",
+            "ours: whole fill",
+            "ours ms/step",
+            "naive ms/step (first 12 steps)",
+            "speed-up per step",
+            "naive whole fill (extrapolated)",
+        ],
+        lambda data: cpt_speed_rows(data),
+    ),
+    (
+        "Memory of the timeline stages (a child process; peak RSS includes the frames)",
+        [
+            "case",
+            "peak RSS MiB",
+            "the frames themselves MiB",
+            "one float32 stack of all timelines GiB (not built)",
+            "median + MAD + outliers s",
+            "+ background model s",
+            "+ timeline inpainting, stages 1 and 2 s",
+        ],
+        lambda data: memory_rows(),
+    ),
+    (
+        "Synthetic sequences from CMP facades (17 frames, 360×240): against the clean reference "
+        "view (textures b0005, b0024, b0033: not those the settings were chosen on)",
+        [
+            "texture",
+            "method",
+            "PSNR wall dB",
+            "SSIM wall",
+            "PSNR majority-occluded dB",
+            "SSIM majority-occluded",
+        ],
+        cmp_rows,
+    ),
+    (
+        "Oxford wall registration against ground truth",
+        [
+            "pair",
+            "method",
+            "inliers",
+            "corner error px (mean of 4)",
+            "grid error px (median)",
+            "feature residual px, ours / ground truth (median)",
+            "left on the images px, ours / ground truth (median shift of 31×31 windows)",
+            "time s",
+        ],
+        oxford_rows,
+    ),
+    (
+        "Real obstruction sequences (frames halved; the 1920×1080 video quartered), whole pipeline",
+        [
+            "sequence",
+            "frames",
+            "canvas",
+            "outliers",
+            "PSNR dB to Liu 2020's background: input frame / median / ours",
+            "time s",
+            "outputs",
+        ],
+        obstruction_rows,
+    ),
+    (
+        "Full-size frames: the xue2015_00002 video at 1920×1080, whole pipeline",
+        [
+            "frames",
+            "canvas",
+            "registration s",
+            "median + MAD s",
+            "background model s",
+            "inpainting s (stage 1 + stage 2 steps)",
+            "total s",
+        ],
+        full_size_rows,
+    ),
+]
+"""(title, header, rows of FACADEBOT_DATA or None); the first two need no real data."""
 
 
 def main() -> None:
     root = os.environ.get("FACADEBOT_DATA")
     data = Path(root) if root and Path(root, "images").is_dir() else None
-    print("## CPT stage against a straightforward NumPy Criminisi (same input, same run)\n")
-    header = [
-        "input",
-        "ours: whole fill",
-        "ours ms/step",
-        "naive ms/step (first 12 steps)",
-        "speed-up per step",
-        "naive whole fill (extrapolated)",
-    ]
-    print(table(header, cpt_speed_rows(data)))
-    print("\n## Memory of the timeline stages (a child process; peak RSS includes the frames)\n")
-    print(
-        table(
+    for k, (title, header, rows) in enumerate(SECTIONS):
+        if k >= 2 and data is None:
+            print("\n(real images skipped: FACADEBOT_DATA/images not found)")
+            return
+        print(f"{'' if k == 0 else chr(10)}## {title}\n")
+        print(markdown_table(header, rows(data)))
+
+
+# --------------------------------------------------------------------------- choosing settings
+
+NOISE_RULES = [(f, g) for f in (0.75, 1.0, 1.25, 1.5) for g in (0.5, 0.75, 1.0)]
+KEEP_P_APP = (0.08, 0.15, 0.25)
+CLEAN_FLAGGED_MAX = 1e-4
+"""A setting is admissible only if it flags at most this share of every clean wall."""
+
+
+def choose(data: Path) -> None:
+    """Choose the outlier rule and then ``keep_background_p_app`` on :data:`CHOSEN_ON` only.
+
+    The rule, fixed before looking: among the settings that flag at most
+    :data:`CLEAN_FLAGGED_MAX` of every occluder-free version, the highest mean PSNR gain over
+    the median in the majority-occluded region; a setting within 0.1 dB of the best that
+    flags less (a higher threshold) is preferred. The bench's reported sequences
+    (:data:`REPORTED`) and the real ones take no part."""
+    base = MosaicSection()
+    print(f"## Choosing on {', '.join(f'{n}/{s}' for n, s in CHOSEN_ON)}\n")
+    rows, scores = [], {}
+    for factor, gradient in NOISE_RULES:
+        cfg = base.model_copy(update={"mad_noise_factor": factor, "mad_gradient_px": gradient})
+        runs = [cmp_sequence(n, s, data, cfg) for n, s in CHOSEN_ON]
+        gains = [r["final_majority_db"] - r["median_majority_db"] for r in runs]
+        flagged = max(r["clean_flagged"] for r in runs)
+        scores[(factor, gradient)] = (float(np.mean(gains)), flagged)
+        rows.append(
             [
-                "case",
-                "peak RSS MiB",
-                "the frames themselves MiB",
-                "one float32 stack of all timelines GiB (not built)",
-                "median + MAD + outliers s",
-                "+ background model s",
-                "+ timeline inpainting, stages 1 and 2 s",
-            ],
-            memory_rows(),
+                f"{factor:g} / {gradient:g} px",
+                f"{np.mean(gains):+.2f} (min {min(gains):+.2f})",
+                f"{np.mean([r['final_wall_db'] for r in runs]):.2f}",
+                f"{100 * flagged:.3f} %",
+            ]
         )
-    )
-    if data is None:
-        print("\n(real images skipped: FACADEBOT_DATA/images not found)")
-        return
-    print(
-        "\n## Synthetic sequences from CMP facades (17 frames, 360×240): against the clean reference view\n"
-    )
-    print(
-        table(
-            [
-                "texture",
-                "method",
-                "PSNR wall dB",
-                "SSIM wall",
-                "PSNR majority-occluded dB",
-                "SSIM majority-occluded",
-            ],
-            cmp_rows(data),
+    header = ["noise factor / gradient", "gain dB majority-occluded, mean", "wall PSNR dB mean"]
+    print(markdown_table([*header, "clean wall flagged, worst"], rows))
+    factor, gradient = _best(scores)
+    print(f"\nchosen: mad_noise_factor = {factor:g}, mad_gradient_px = {gradient:g}\n")
+    rows, keep_scores = [], {}
+    for p in KEEP_P_APP:
+        cfg = base.model_copy(
+            update={
+                "mad_noise_factor": factor,
+                "mad_gradient_px": gradient,
+                "keep_background_p_app": p,
+            }
         )
-    )
-    print("\n## Oxford wall registration against ground truth\n")
-    print(
-        table(
-            [
-                "pair",
-                "method",
-                "inliers",
-                "corner error px (mean of 4)",
-                "grid error px (median)",
-                "feature residual px, ours / ground truth (median)",
-                "left on the images px, ours / ground truth (median shift of 31×31 windows)",
-                "time s",
-            ],
-            oxford_rows(data),
-        )
-    )
-    print(
-        "\n## Real obstruction sequences (frames halved; the 1920×1080 video quartered), whole pipeline\n"
-    )
-    print(
-        table(
-            [
-                "sequence",
-                "frames",
-                "canvas",
-                "outliers",
-                "PSNR dB to Liu 2020's background: input frame / median / ours",
-                "time s",
-                "outputs",
-            ],
-            obstruction_rows(data),
-        )
-    )
-    print("\n## Full-size frames: the xue2015_00002 video at 1920×1080, whole pipeline\n")
-    print(
-        table(
-            [
-                "frames",
-                "canvas",
-                "registration s",
-                "median + MAD s",
-                "background model s",
-                "inpainting s (stage 1 + stage 2 steps)",
-                "total s",
-            ],
-            full_size_rows(data),
-        )
-    )
+        runs = [cmp_sequence(n, s, data, cfg) for n, s in CHOSEN_ON]
+        gains = [r["final_majority_db"] - r["median_majority_db"] for r in runs]
+        keep_scores[p] = float(np.mean(gains))
+        rows.append([f"{p:g}", f"{np.mean(gains):+.2f} (min {min(gains):+.2f})"])
+    print(markdown_table(["keep_background_p_app", "gain dB majority-occluded, mean"], rows))
+    best = max(keep_scores.values())
+    # Rebuilding invents texture: of the settings within 0.1 dB, the one that rebuilds least.
+    chosen = min(p for p, v in keep_scores.items() if v >= best - 0.1)
+    print(f"\nchosen: keep_background_p_app = {chosen:g}")
+
+
+def _best(scores: dict[tuple[float, float], tuple[float, float]]) -> tuple[float, float]:
+    """(gain, clean flagged) per setting → the setting :func:`choose` names."""
+    admissible = {k: v for k, v in scores.items() if v[1] <= CLEAN_FLAGGED_MAX}
+    if not admissible:
+        raise SystemExit("no setting leaves every clean wall alone")
+    best = max(v[0] for v in admissible.values())
+    near = {k: v for k, v in admissible.items() if v[0] >= best - 0.1}
+    # Of the near-best, the one that flags least of the clean walls, then the higher gain.
+    return min(near, key=lambda k: (near[k][1], -near[k][0]))
 
 
 if __name__ == "__main__":
     if sys.argv[1:] == ["--memory-case"]:
         _memory_case()
+    elif sys.argv[1:] == ["--choose"]:
+        root = os.environ.get("FACADEBOT_DATA")
+        if not root or not Path(root, "images", "cmp_facade").is_dir():
+            raise SystemExit("--choose needs FACADEBOT_DATA/images/cmp_facade")
+        choose(Path(root))
     else:
         main()

@@ -6,8 +6,10 @@ d_max 50 m, 300 particles with variance 150 m². For each scene, in the same run
 - ray–edge tests per second of the fast caster (angular z-buffer), of the obvious
   brute-force NumPy caster and of the per-ray shapely reference (tests/reference.py), counted
   as positions × rays × occluding edges so the figures compare, and the speed-ups;
-- the greedy plan end to end (scene, candidates, guards, tour; figures excluded), the world
-  load before it, and the particle planner's per-step time (median and p95);
+- the greedy plan end to end as ``facadebot plan`` runs it (scene, candidates, guards, tour
+  and the binary GREEDY baseline beside it; figures excluded), the world load before it, the
+  command itself in a fresh process (imports, load, plan, exports, plan.png), and the
+  particle planner's per-step time (median and p95);
 - coverage, guards, tour length (MST walk and its 2-opt improvement), path length;
 - peak traced memory of the greedy plan (tracemalloc: Python and NumPy allocations).
 
@@ -17,9 +19,9 @@ Run: ``make bench`` (or ``python bench/planning.py``); real targets need FACADEB
 from __future__ import annotations
 
 import os
-import statistics
+import subprocess
 import sys
-import time
+import tempfile
 import tracemalloc
 from collections.abc import Callable
 from pathlib import Path
@@ -31,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.refere
 
 from tests.reference import bruteforce_cast, reference_cast
 
+from benchutil import markdown_table, median_time
 from facadebot.config import CameraSection, PlanningSection
 from facadebot.planning.greedy import stratified_samples
 from facadebot.planning.plan import plan_scan
@@ -44,20 +47,13 @@ N_RAYS = 360
 D_MAX = 50.0
 
 
-def median_time(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
-    times, result = [], None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), result
-
-
-def scenes() -> list[tuple[str, Callable[[], World]]]:
-    out: list[tuple[str, Callable[[], World]]] = [
+def scenes() -> list[tuple[str, Callable[[], World], list[str]]]:
+    """(name, how to build its world, the ``facadebot plan`` arguments that plan the same)."""
+    out: list[tuple[str, Callable[[], World], list[str]]] = [
         (
             "sample campus: Hall A",
             lambda: build_world(geojson_footprints(sample_world(0), "sample"), target="Hall A"),
+            ["--target", "Hall A"],
         ),
     ]
     root = os.environ.get("FACADEBOT_DATA")
@@ -68,11 +64,32 @@ def scenes() -> list[tuple[str, Callable[[], World]]]:
             ("Novartis", "way/29552462"),
             ("NE49", "way/29740162"),
         ):
-            out.append((f"MIT: {name}", lambda ident=ident: load_world(mit, target=ident)))
+            out.append(
+                (
+                    f"MIT: {name}",
+                    lambda ident=ident: load_world(mit, target=ident),
+                    [str(mit), "--target", ident],
+                )
+            )
     return out
 
 
-def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
+def command_s(args: list[str], repeat: int = 3) -> float:
+    """Median wall time of ``facadebot plan ARGS -o TMP`` as a user runs it: a fresh process
+    (imports, world load, plan with its baseline, the exports and plan.png)."""
+    exe = Path(sys.executable).with_name("facadebot")
+    with tempfile.TemporaryDirectory() as tmp:
+
+        def run() -> None:
+            subprocess.run(
+                [str(exe), "plan", *args, "-o", tmp, "--json"], check=True, capture_output=True
+            )
+
+        seconds, _ = median_time(run, repeat)
+    return seconds
+
+
+def bench_scene(name: str, make_world: Callable[[], World], args: list[str]) -> dict[str, Any]:
     load_s, world = median_time(make_world, 3)
     planning, camera = PlanningSection(), CameraSection()
     scene = build_scene(
@@ -93,11 +110,10 @@ def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
     brute_rate = len(few) * N_RAYS * edges / brute_s
     ref_rate = len(one) * N_RAYS * edges / ref_s
 
-    greedy_s, greedy = median_time(
-        lambda: plan_scan(world, planning, camera, method="greedy", baseline=False), 5
-    )
+    # What `facadebot plan` runs: the greedy plan with the binary GREEDY baseline beside it.
+    greedy_s, greedy = median_time(lambda: plan_scan(world, planning, camera, method="greedy"), 5)
     tracemalloc.start()
-    plan_scan(world, planning, camera, method="greedy", baseline=False)
+    plan_scan(world, planning, camera, method="greedy")
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     particle = plan_scan(world, planning, camera, method="particle", baseline=False)
@@ -112,6 +128,8 @@ def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
         "ref": ref_rate,
         "load_s": load_s,
         "greedy_s": greedy_s,
+        "baseline_s": greedy.timings_s["baseline"],
+        "command_s": command_s(args),
         "step_median_ms": float(np.median(steps)),
         "step_p95_ms": float(np.percentile(steps, 95)),
         "greedy_cov": greedy.coverage.fraction,
@@ -127,31 +145,51 @@ def bench_scene(name: str, make_world: Callable[[], World]) -> dict[str, Any]:
 
 
 def main() -> None:
-    rows = [bench_scene(name, make) for name, make in scenes()]
+    rows = [bench_scene(*scene) for scene in scenes()]
     print("## View planning, paper setup (360 rays, 2 m buckets, 5 m candidates, d 1–50 m)\n")
+    header = ["scene", "candidates", "edges", "fast caster Mtests/s", "brute NumPy Mtests/s"]
+    header += ["shapely ref Mtests/s", "fast / shapely", "fast / brute"]
+    casts = [
+        [
+            r["scene"],
+            str(r["candidates"]),
+            str(r["edges"]),
+            f"{r['fast'] / 1e6:.0f}",
+            f"{r['brute'] / 1e6:.1f}",
+            f"{r['ref'] / 1e6:.3f}",
+            f"{r['fast'] / r['ref']:.0f}×",
+            f"{r['fast'] / r['brute']:.0f}×",
+        ]
+        for r in rows
+    ]
+    print(markdown_table(header, casts))
+    header = ["scene", "world load s", "greedy plan s (its baseline s)", "`facadebot plan` s"]
+    header += ["particle step ms (median / p95)", "coverage greedy / particle"]
+    header += ["guards greedy / particle", "tour MST walk m", "tour 2-opt m"]
+    header += ["path m (greedy / particle)", "peak MiB"]
+    plans = [
+        [
+            r["scene"],
+            f"{r['load_s']:.3f}",
+            f"{r['greedy_s']:.3f} ({r['baseline_s']:.3f})",
+            f"{r['command_s']:.2f}",
+            f"{r['step_median_ms']:.1f} / {r['step_p95_ms']:.1f}",
+            f"{100 * r['greedy_cov']:.1f} % / {100 * r['particle_cov']:.1f} %",
+            f"{r['greedy_guards']} / {r['particle_guards']}",
+            f"{r['mst_m']:.0f}",
+            f"{r['two_opt_m']:.0f}",
+            f"{r['path_m']:.0f} / {r['particle_path_m']:.0f}",
+            f"{r['peak_mib']:.0f}",
+        ]
+        for r in rows
+    ]
+    print()
+    print(markdown_table(header, plans))
     print(
-        "| scene | candidates | edges | fast caster Mtests/s | brute NumPy Mtests/s | shapely ref Mtests/s "
-        "| fast / shapely | fast / brute |"
+        "\ngreedy plan: plan_scan as `facadebot plan` calls it (scene, candidates, guards, tour "
+        "and the binary GREEDY baseline), median of 5; `facadebot plan`: a fresh process "
+        "(imports, world load, plan, exports, plan.png), median of 3"
     )
-    print("|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(
-            f"| {r['scene']} | {r['candidates']} | {r['edges']} | {r['fast'] / 1e6:.0f} | "
-            f"{r['brute'] / 1e6:.1f} | {r['ref'] / 1e6:.3f} | {r['fast'] / r['ref']:.0f}× | "
-            f"{r['fast'] / r['brute']:.0f}× |"
-        )
-    print(
-        "\n| scene | world load s | greedy plan s | particle step ms (median / p95) | coverage greedy / particle "
-        "| guards greedy / particle | tour MST walk m | tour 2-opt m | path m (greedy / particle) | peak MiB |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(
-            f"| {r['scene']} | {r['load_s']:.3f} | {r['greedy_s']:.3f} | {r['step_median_ms']:.1f} / "
-            f"{r['step_p95_ms']:.1f} | {100 * r['greedy_cov']:.1f} % / {100 * r['particle_cov']:.1f} % | "
-            f"{r['greedy_guards']} / {r['particle_guards']} | {r['mst_m']:.0f} | {r['two_opt_m']:.0f} | "
-            f"{r['path_m']:.0f} / {r['particle_path_m']:.0f} | {r['peak_mib']:.0f} |"
-        )
     if len(rows) == 1:
         print("\n(real MIT targets skipped: FACADEBOT_DATA/footprints not found)")
 

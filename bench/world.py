@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import time
-import tracemalloc
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from pathlib import Path
@@ -28,28 +26,11 @@ import shapely
 from pyproj import Transformer
 from shapely.geometry import Polygon
 
+from benchutil import markdown_table, median_time_and_peak
 from facadebot.world.buildings import build_world, load_world
 from facadebot.world.footprints import geojson_footprints
 from facadebot.world.local_frame import LocalFrame
 from facadebot.world.sample import sample_world
-
-
-def timed(fn: Callable[[], Any], repeat: int = 5) -> tuple[float, float, Any]:
-    """(median seconds, peak Python-heap KiB traced by tracemalloc, last result) over ``repeat`` runs.
-
-    GEOS and PROJ allocate outside the Python heap; those bytes are not in the figure.
-    """
-    times = []
-    result: Any = None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t0)
-    tracemalloc.start()
-    fn()
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    return statistics.median(times), peak / 2**10, result
 
 
 def naive_osm(path: Path) -> Any:
@@ -91,7 +72,7 @@ def world_rows(data: Path | None) -> list[list[str]]:
             (geo.name, lambda: load_world(geo, target="Draper Lab"), lambda: naive_geojson(geo)),
         ]
     for name, ours, baseline in files:
-        t, mem, world = timed(ours)
+        t, mem, world = median_time_and_peak(ours)
         row = [
             name,
             str(len(world.buildings)),
@@ -104,7 +85,7 @@ def world_rows(data: Path | None) -> list[list[str]]:
             row += ["-", "-"]
         else:
             try:
-                tb, memb, _ = timed(baseline)
+                tb, memb, _ = median_time_and_peak(baseline)
                 row += [f"{tb * 1000:.1f}", f"{memb:.0f}"]
             except shapely.errors.GEOSException as err:
                 row += [f"fails: {type(err).__name__}", "-"]
@@ -119,7 +100,7 @@ def projection_rows() -> list[list[str]]:
     for n in (1_000, 100_000, 1_000_000):
         x = rng.uniform(-500, 500, n)
         y = rng.uniform(-500, 500, n)
-        t, mem, (lon, lat) = timed(lambda x=x, y=y: frame.to_wgs84(x, y), repeat=3)
+        t, mem, (lon, lat) = median_time_and_peak(lambda x=x, y=y: frame.to_wgs84(x, y), repeat=3)
         x2, y2 = frame.from_wgs84(lon, lat)
         err_mm = float(np.max(np.hypot(x2 - x, y2 - y))) * 1000
         loop_n = min(n, 2_000)
@@ -141,18 +122,12 @@ def projection_rows() -> list[list[str]]:
     return rows
 
 
-def markdown(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
 def main() -> None:
     root = os.environ.get("FACADEBOT_DATA")
     data = Path(root) if root and Path(root, "footprints").is_dir() else None
     print("## World build (read + project + repair + merge), median of 5\n")
     print(
-        markdown(
+        markdown_table(
             [
                 "file",
                 "buildings",
@@ -170,7 +145,7 @@ def main() -> None:
         print("\n(real files skipped: FACADEBOT_DATA/footprints not found)")
     print("\n## Local frame projection, local → WGS84, median of 3\n")
     print(
-        markdown(
+        markdown_table(
             [
                 "points",
                 "vectorised ms",

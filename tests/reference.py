@@ -4,9 +4,16 @@
 wall, one ray at a time. It shares nothing with :mod:`facadebot.planning.raycast` but the
 rules: first hit with t > ε, ties to the lower wall index, a wall lying along the ray does not
 count. The benchmark imports it too, to measure the fast caster against it.
+
+:func:`pynmea2_epochs` decodes a receiver's NMEA stream with pynmea2, sentence by sentence,
+and merges each epoch's sentences the obvious way: the GPS tests compare our codec and driver
+with it where gpsd published no reference output.
 """
 
 from __future__ import annotations
+
+import calendar
+from typing import Any
 
 import numpy as np
 import shapely
@@ -121,3 +128,123 @@ def naive_criminisi(
         target[py - h : py + h + 1, px - h : px + h + 1] &= msk
         steps += 1
     return img, steps
+
+
+# --------------------------------------------------------------------------- NMEA, by pynmea2
+
+KNOT_MPS = 1852.0 / 3600.0
+POSITION_SENTENCES = ("GGA", "GNS", "RMC", "GLL")
+
+
+def nmea_sentence(body: str) -> bytes:
+    """``$BODY*CS\\r\\n`` with the NMEA checksum (XOR of the body's bytes), written out here
+    rather than taken from the codec under test."""
+    cs = 0
+    for byte in body.encode("ascii"):
+        cs ^= byte
+    return f"${body}*{cs:02X}\r\n".encode("ascii")
+
+
+def pynmea2_sentences(data: bytes) -> list[Any]:
+    """Every talker sentence of ``data`` that pynmea2 parses with a good checksum, in order
+    (proprietary ``$P…`` sentences carry no position or time we compare)."""
+    import pynmea2
+
+    out = []
+    for raw in data.splitlines():
+        line = raw.decode("ascii", "replace").strip()
+        start = line.find("$")
+        if start < 0:
+            continue
+        try:
+            sentence = pynmea2.parse(line[start:], check=True)
+        except (pynmea2.ParseError, AttributeError, ValueError):
+            continue
+        if isinstance(sentence, pynmea2.TalkerSentence):
+            out.append(sentence)
+    return out
+
+
+def seconds_of_day(sentence: Any) -> float | None:
+    ts = getattr(sentence, "timestamp", None)
+    if ts is None or not hasattr(ts, "hour"):
+        return None
+    return ts.hour * 3600 + ts.minute * 60 + ts.second + ts.microsecond / 1e6
+
+
+def has_position(sentence: Any) -> bool:
+    """pynmea2's reading of "this sentence holds a valid position"."""
+    kind = sentence.sentence_type
+    if kind not in POSITION_SENTENCES or not getattr(sentence, "lat", ""):
+        return False
+    if kind == "GGA":
+        return bool(sentence.gps_qual) and int(sentence.gps_qual) > 0
+    if kind == "GNS":
+        return any(c not in "N" for c in (sentence.mode_indicator or "N"))
+    return bool(sentence.status == "A")
+
+
+def pynmea2_epochs(data: bytes) -> list[dict[str, Any]]:
+    """The fixes a receiver's NMEA stream says, decoded by pynmea2 and merged the obvious way:
+    an epoch is a run of sentences with one UTC time (untimed sentences join the epoch they
+    arrive in); each epoch with a position sentence is one fix, its position from the first of
+    GGA, GNS, RMC, GLL that holds a valid one, altitude, satellites and HDOP from GGA (or
+    GNS), speed and course from RMC, the date from the epoch's RMC or ZDA, else the last one."""
+    epochs: list[list[Any]] = []
+    current: list[Any] = []
+    tod: float | None = None
+    for s in pynmea2_sentences(data):
+        t = seconds_of_day(s)
+        if t is not None and tod is not None and t != tod:
+            epochs.append(current)
+            current = []
+        if t is not None:
+            tod = t
+        current.append(s)
+    epochs.append(current)
+    out = []
+    date: tuple[int, int, int] | None = None
+    for sentences in epochs:
+        parts: dict[str, Any] = {}
+        for s in sentences:
+            parts.setdefault(s.sentence_type, s)
+        if not any(k in parts for k in POSITION_SENTENCES):
+            continue
+        rmc, zda = parts.get("RMC"), parts.get("ZDA")
+        if rmc is not None and rmc.datestamp is not None:
+            date = (rmc.datestamp.year, rmc.datestamp.month, rmc.datestamp.day)
+        elif zda is not None and zda.year:
+            date = (int(zda.year), int(zda.month), int(zda.day))
+        best = next(
+            (parts[k] for k in POSITION_SENTENCES if k in parts and has_position(parts[k])), None
+        )
+        fix_data = parts.get("GGA") or parts.get("GNS")
+        t = next(seconds_of_day(s) for s in sentences if seconds_of_day(s) is not None)
+        altitude = getattr(best, "altitude", None) if best is not None else None
+        out.append(
+            {
+                "utc_s": None if date is None else calendar.timegm((*date, 0, 0, 0)) + t,
+                "lat": best.latitude if best is not None else None,
+                "lon": best.longitude if best is not None else None,
+                "alt_m": None if altitude in (None, "") else float(altitude),
+                "satellites": _int_or_none(getattr(fix_data, "num_sats", None)),
+                "hdop": _float_or_none(
+                    getattr(fix_data, "horizontal_dil", getattr(fix_data, "hdop", None))
+                ),
+                "speed_mps": None
+                if rmc is None or rmc.spd_over_grnd in (None, "")
+                else float(rmc.spd_over_grnd) * KNOT_MPS,
+                "course_deg": None
+                if rmc is None or rmc.true_course in (None, "")
+                else float(rmc.true_course),
+            }
+        )
+    return out
+
+
+def _int_or_none(value: Any) -> int | None:
+    return None if value in (None, "") else int(value)
+
+
+def _float_or_none(value: Any) -> float | None:
+    return None if value in (None, "") else float(value)

@@ -11,6 +11,12 @@ The comparison (gpsd reports a TPV after every sentence, we one fix per epoch):
 - we report no position at a time gpsd does not, except the epochs listed in ``EXTRA`` with
   the reason (each checked to be exactly those).
 
+Two logs come without a ``.chk`` (gpsd publishes no reference output for them):
+``ublox-neo-m9n-nmea.log`` and ``bundg_zeus_9.log``. Their fixes through the pty are compared
+field by field (time, lat, lon, altitude, satellites, HDOP, speed, course) with an
+independent decode: pynmea2 sentence by sentence, epochs merged the obvious way
+(:func:`tests.reference.pynmea2_epochs`).
+
 The SiRF-binary captures (bu303-*) carry a 10-bit GPS week: the replay gives the driver the
 capture date from the log's ``# Date:`` header as the week reference (on the robot it is the
 system clock).
@@ -20,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import calendar
+import datetime as dt
 import json
 import os
 import re
@@ -33,6 +40,7 @@ from facadebot.drivers.gps import GpsDriver, ReceiverDecoder
 from facadebot.drivers.mock.pty_device import PtyDevice
 
 from .conftest import require_data
+from .reference import pynmea2_epochs
 
 EXTRA = {
     "garmin48.log": {
@@ -167,3 +175,46 @@ def test_every_log_matches_gpsd_through_a_pty(tmp_path: Path) -> None:
         assert set(positions) - set(gpsd) == EXTRA.get(path.name, set()), path.name
         report.append(f"{path.name}: {len(gpsd)} gpsd fixes matched")
     assert len(report) == len(logs)
+
+
+def _iso(utc_s: float | None) -> str | None:
+    if utc_s is None:
+        return None
+    when = dt.datetime.fromtimestamp(utc_s, dt.UTC)
+    return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "ublox-neo-m9n-nmea.log",
+        pytest.param(
+            "bundg_zeus_9.log",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="a chartplotter multiplexes other talkers (SDHDG, WIMWV, …) into the "
+                "stream; the driver learns SDHDG as the GPS's cycle ender and splits each GPS "
+                "epoch into 2–3 fixes with one time (257 fixes for 149 epochs): the cycle "
+                "ender must be learnt from GNSS talkers only (drivers/nmea.py FixAssembler)",
+            ),
+        ),
+    ],
+)
+def test_logs_without_gpsd_reports_match_pynmea2(name: str, tmp_path: Path) -> None:
+    path = require_data("logs", "nmea", name)
+    reference = pynmea2_epochs(log_bytes(path))
+    assert len(reference) > 50
+    ours = asyncio.run(replay(path, tmp_path, len(reference)))
+    assert len(ours) == len(reference)
+    for k, (fix, ref) in enumerate(zip(ours, reference, strict=True)):
+        where = f"{name} epoch {k} ({fix['time']})"
+        assert fix["time"] == _iso(ref["utc_s"]), where
+        assert (fix["lat"] is None) == (ref["lat"] is None), where
+        if ref["lat"] is not None:
+            assert fix["lat"] == pytest.approx(ref["lat"], abs=1e-9), where
+            assert fix["lon"] == pytest.approx(ref["lon"], abs=1e-9), where
+            assert fix["alt_m"] == ref["alt_m"], where
+        assert (fix["satellites"], fix["hdop"]) == (ref["satellites"], ref["hdop"]), where
+        if ref["speed_mps"] is not None:
+            assert fix["speed_mps"] == pytest.approx(ref["speed_mps"], abs=1e-9), where
+        assert fix["course_deg"] == ref["course_deg"], where

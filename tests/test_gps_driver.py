@@ -11,28 +11,24 @@ import pytest
 from facadebot.drivers.base import Health, driver_class
 from facadebot.drivers.gps import GpsDriver
 from facadebot.drivers.mock.pty_device import PtyDevice
-from facadebot.drivers.nmea import checksum
 from facadebot.errors import InputError
 from facadebot.messages import FixQuality, GpsFix
 
+from .reference import nmea_sentence
 
-def sentence(body: str) -> bytes:
-    return f"${body}*{checksum(body.encode()):02X}\r\n".encode()
-
-
-RMC = sentence(
+RMC = nmea_sentence(
     "GNRMC,132819.60,A,4134.49795459,N,09345.03431408,W,0.148,124.888,180320,11.5985,E,D"
 )
-GGA = sentence(
+GGA = nmea_sentence(
     "GNGGA,132819.60,4134.49795459,N,09345.03431408,W,2,10,0.9,278.161,M,-31.442,M,6.6,0133"
 )
-GGA2 = sentence(
+GGA2 = nmea_sentence(
     "GNGGA,132819.70,4134.49795443,N,09345.03431421,W,2,10,0.9,278.161,M,-31.442,M,6.6,0133"
 )
 
 
 def gga_at(tod: str) -> bytes:
-    return sentence(GGA2[1:-5].decode().replace("132819.70", tod))
+    return nmea_sentence(GGA2[1:-5].decode().replace("132819.70", tod))
 
 
 class FakeClock:

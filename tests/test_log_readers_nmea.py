@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from facadebot.drivers.gps_decoder import ReceiverDecoder
-from facadebot.drivers.nmea import FixAssembler, NmeaFramer, checksum, parse_sentence
+from facadebot.drivers.nmea import FixAssembler, NmeaFramer, parse_sentence
 from facadebot.drivers.ubx import frame as ubx_frame
 from facadebot.drivers.ubx import nav_pvt
 from facadebot.errors import InputError
@@ -21,11 +21,7 @@ from facadebot.estimation.replay import replay
 from facadebot.messages import Attitude, FixQuality, GpsFix, ReferencePose, YawRate
 
 from .conftest import require_data
-
-
-def sentence(body: str) -> bytes:
-    return f"${body}*{checksum(body.encode()):02X}\r\n".encode()
-
+from .reference import has_position, nmea_sentence, pynmea2_sentences, seconds_of_day
 
 GGA = "GNGGA,132819.60,4134.49795459,N,09345.03431408,W,4,10,0.9,278.161,M,-31.442,M,6.6,0133"
 RMC = "GNRMC,132819.60,A,4134.49795459,N,09345.03431408,W,0.148,124.888,180320,11.5985,E,D"
@@ -34,9 +30,9 @@ GST = "GPGST,132819.60,0.8,0.5,0.3,30.0,0.25,0.35,0.9"
 
 def test_checksums_and_framing_survive_garbage() -> None:
     framer = NmeaFramer()
-    good = sentence(GGA)
-    bad = sentence(RMC)[:-4] + b"00\r\n"  # wrong checksum
-    truncated = sentence(RMC)[:30]  # cut off, then the next sentence starts
+    good = nmea_sentence(GGA)
+    bad = nmea_sentence(RMC)[:-4] + b"00\r\n"  # wrong checksum
+    truncated = nmea_sentence(RMC)[:30]  # cut off, then the next sentence starts
     stream = b"\x00\xff\xb5b" + good + bad + truncated + good + b"$GPGGA,no,star\r\n" + good[:10]
     bodies = framer.feed(stream)
     assert bodies == [good[1:-5], good[1:-5]]
@@ -46,27 +42,27 @@ def test_checksums_and_framing_survive_garbage() -> None:
 
 
 def test_parse_gga_rmc_vtg_gst() -> None:
-    gga = parse_sentence(sentence(GGA)[1:-5])
+    gga = parse_sentence(nmea_sentence(GGA)[1:-5])
     assert gga is not None
     assert gga.quality == FixQuality.RTK_FIXED
     assert gga.satellites == 10
     assert gga.lat_deg == pytest.approx(41.574965910, abs=1e-9)
     assert gga.lon_deg == pytest.approx(-93.750571901, abs=1e-9)
-    rmc = parse_sentence(sentence(RMC)[1:-5])
+    rmc = parse_sentence(nmea_sentence(RMC)[1:-5])
     assert rmc is not None
     assert rmc.date == (2020, 3, 18)
     assert rmc.speed_mps == pytest.approx(0.148 * 1852 / 3600)
-    vtg = parse_sentence(sentence("GPVTG,054.7,T,034.4,M,005.5,N,010.2,K")[1:-5])
+    vtg = parse_sentence(nmea_sentence("GPVTG,054.7,T,034.4,M,005.5,N,010.2,K")[1:-5])
     assert vtg is not None
     assert vtg.course_deg == 54.7
     assert vtg.speed_mps == pytest.approx(5.5 * 1852 / 3600)
-    gst = parse_sentence(sentence(GST)[1:-5])
+    gst = parse_sentence(nmea_sentence(GST)[1:-5])
     assert gst is not None
     assert (gst.sigma_lat_m, gst.sigma_lon_m) == (0.25, 0.35)
 
 
 def bodies(*texts: str) -> list[bytes]:
-    return [sentence(t)[1:-5] for t in texts]
+    return [nmea_sentence(t)[1:-5] for t in texts]
 
 
 def feed(asm: FixAssembler, *texts: str) -> list[GpsFix]:
@@ -183,7 +179,7 @@ def ubx_pvt(**kw: int) -> bytes:
 def test_ubx_nav_pvt_decodes_between_nmea_sentences() -> None:
     dec = ReceiverDecoder()
     pvt = ubx_pvt()
-    stream = sentence(RMC) + pvt + b"\xb5\x62\x01\x07\xff\xff" + pvt[:50]
+    stream = nmea_sentence(RMC) + pvt + b"\xb5\x62\x01\x07\xff\xff" + pvt[:50]
     fixes = dec.feed(stream, 9)
     assert [(f.mode, f.quality) for f in fixes] == [(3, FixQuality.DGPS)]
     (fix,) = fixes
@@ -216,14 +212,34 @@ def test_nmea_log_replays(tmp_path: Path) -> None:
     assert result.counts["gps"]["accepted"] > 100
 
 
-def test_every_nmea_log_reads_without_an_exception() -> None:
+def test_every_nmea_log_reads_to_positions_pynmea2_agrees_with() -> None:
+    """Every dated fix with a position that the reader makes of a text log holds the position
+    of a sentence with that UTC time of day, as pynmea2 decodes it on its own."""
     folder = require_data("logs", "nmea")
+    checked = 0
     for path in sorted(folder.glob("*.log")):
         data = path.read_bytes()
         if b"$G" not in data:
             continue  # binary-only receiver captures (SiRF, UBX)
         log = read_log(path)
-        assert all(isinstance(m, GpsFix) for m in log.messages)
+        assert log.format == "nmea"
+        assert log.counts == {"GpsFix": len(log.messages)}, path.name
+        said: dict[float, list[tuple[float, float]]] = {}
+        for s in pynmea2_sentences(data):
+            tod = seconds_of_day(s)
+            if tod is not None and has_position(s):
+                said.setdefault(round(tod, 3), []).append((s.latitude, s.longitude))
+        fixes = [m for m in log.messages if m.quality != FixQuality.NONE and m.utc_s is not None]
+        assert fixes, path.name
+        for fix in fixes:
+            there = said.get(round(fix.utc_s % 86400, 3), [])
+            assert any(
+                math.isclose(lat, fix.lat_deg, abs_tol=1e-9)
+                and math.isclose(lon, fix.lon_deg, abs_tol=1e-9)
+                for lat, lon in there
+            ), f"{path.name}: {fix}"
+        checked += len(fixes)
+    assert checked > 500
 
 
 def test_ulog_reader() -> None:
@@ -334,7 +350,7 @@ def test_bad_logs_give_clear_errors(tmp_path: Path, content: bytes, message: str
 
 def test_a_log_without_usable_messages_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "quiet.nmea"
-    path.write_bytes(sentence("GPGSV,1,1,00"))
+    path.write_bytes(nmea_sentence("GPGSV,1,1,00"))
     log = read_log(path)
     with pytest.raises(InputError, match="no gps, gyro, heading, wheel messages"):
         replay(log)
@@ -422,7 +438,7 @@ def test_ros2_bag_reader(tmp_path: Path) -> None:
 @given(st.lists(st.binary(max_size=120), max_size=8), st.binary(max_size=40))
 def test_nmea_fuzz_nothing_escapes(chunks: list[bytes], tail: bytes) -> None:
     framer, asm = NmeaFramer(), FixAssembler()
-    good = sentence(GGA)
+    good = nmea_sentence(GGA)
     for chunk in [*chunks, good, tail]:
         for body in framer.feed(chunk):
             asm.push(body, 0)  # decoding errors are counted, never raised

@@ -9,9 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
+from facadebot.config import MosaicSection
 from facadebot.errors import InputError
 from facadebot.mosaic.canvas import Robust, canvas_for, majority_filter, median_mad, outlier_mask
 from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
+from facadebot.mosaic.pipeline import build_mosaic
 from facadebot.mosaic.registration import (
     RegistrationError,
     grid_error,
@@ -289,7 +291,7 @@ def test_the_noise_rule_leaves_a_clean_stack_alone_and_finds_an_occluder() -> No
     canvas = canvas_for(eye, base.shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in eye]
     clean = median_mad(frames, to_canvas, canvas)
-    assert outlier_mask(clean, noise_factor=1.25, gradient_px=0.5).mean() < 0.01
+    assert not outlier_mask(clean).any()  # the shipped rule
     assert (
         outlier_mask(clean, quantile=0.6, gradient_px=0, majority_px=1).mean() > 0.15
     )  # a share, always
@@ -298,12 +300,41 @@ def test_the_noise_rule_leaves_a_clean_stack_alone_and_finds_an_occluder() -> No
     for t in range(3):  # in 3 of 9 another block: the median is right, nothing to flag
         frames[t][45:58, 5:25] = rng.integers(0, 255, 3)
     occluded = median_mad(frames, to_canvas, canvas)
-    mask = outlier_mask(occluded, noise_factor=1.25, gradient_px=0.5)
-    assert mask[22:38, 22:48].mean() > 0.95
-    assert mask[45:58, 5:25].mean() < 0.05
-    assert mask[:15, :].mean() < 0.01
+    mask = outlier_mask(occluded)
+    assert mask[22:38, 22:48].all()
+    assert not mask[45:58, 5:25].any()
+    assert not mask[:15, :].any()
     with pytest.raises(InputError, match="noise factor must be positive"):
         outlier_mask(clean, noise_factor=0.0)
+
+
+def test_the_shipped_noise_rule_draws_its_line_where_the_config_says() -> None:
+    """A canvas whose summed MAD is the noise level N almost everywhere, with blocks just
+    above and just below the line ``[mosaic]`` draws: mad_noise_factor × N on flat median,
+    plus mad_gradient_px × |∇I| on a ramp. Each block must fall on its side of the line."""
+    cfg = MosaicSection()
+    assert outlier_mask.__kwdefaults__["noise_factor"] == cfg.mad_noise_factor
+    assert outlier_mask.__kwdefaults__["gradient_px"] == cfg.mad_gradient_px
+    h, w, noise = 40, 320, 10.0
+    median = np.full((h, w, 3), 120.0, np.float32)
+    slope = 2.0  # grey levels per px in each channel: |∇I| = 3 × slope summed over channels
+    median[:, 200:260] += slope * np.arange(60, dtype=np.float32)[None, :, None]
+    mad = np.full((h, w), noise, np.float32)
+    line = cfg.mad_noise_factor * noise
+    mad[:, 20:60] = 1.05 * line  # flat, just above
+    mad[:, 80:120] = 0.95 * line  # flat, just below
+    ramp = cfg.mad_gradient_px * 3 * slope
+    mad[:20, 200:260] = line + 1.05 * ramp  # on the ramp, just above the raised line
+    mad[20:, 200:260] = line + 0.95 * ramp  # just below it
+    robust = Robust(median, mad, np.full((h, w), 9, np.int32))
+    mask = outlier_mask(robust)
+    assert mask[5:35, 25:55].all()
+    assert not mask[:, 80:120].any()
+    assert mask[3:17, 205:255].all()
+    assert not mask[23:, 205:255].any()
+    assert not mask[:, 130:190].any()
+    # Without the gradient term both ramp blocks would be outliers.
+    assert outlier_mask(robust, gradient_px=0.0)[23:37, 205:255].all()
 
 
 def test_the_gradient_term_spares_misregistered_edges() -> None:
@@ -315,7 +346,7 @@ def test_the_gradient_term_spares_misregistered_edges() -> None:
     canvas = canvas_for(eye, edge.shape)
     robust = median_mad(frames, [canvas.frame_to_canvas(h) for h in eye], canvas)
     robust.mad[:] += 1.0  # a noise floor
-    assert outlier_mask(robust, noise_factor=1.5, majority_px=1)[:, 28:32].any()
+    assert outlier_mask(robust, noise_factor=1.5, gradient_px=0.0, majority_px=1)[:, 28:32].any()
     assert not outlier_mask(robust, noise_factor=1.5, gradient_px=1.0, majority_px=1).any()
 
 
@@ -343,6 +374,33 @@ def test_exposure_gains_are_recovered_and_applied() -> None:
 def test_a_sequence_without_occluders_is_clean() -> None:
     seq = render_sequence(SequenceSpec(seed=2, occluders=False, n_frames=5))
     assert not any(m.any() for m in seq.occluder_masks)
+    assert seq.meta["occluders"] == []
+
+
+def test_a_facade_without_occluders_comes_back_exactly_as_its_median() -> None:
+    """README: occlusion removal leaves a clean wall alone. A CMP facade rendered without
+    occluders (the bench's first texture and seed): nothing flagged, the mosaic is the median
+    to the last grey level."""
+    texture = cv2.imread(str(require_data("images", "cmp_facade", "cmp_b0005.jpg")))
+    seq = render_sequence(SequenceSpec(seed=1, occluders=False), texture)
+    result = build_mosaic(seq.frames, MosaicSection())
+    assert not result.outliers.any()
+    median = np.clip(result.robust.median, 0, 255).astype(np.uint8)
+    assert np.array_equal(result.mosaic, median)
+    assert np.array_equal(result.stage1, median)
+    assert result.inpaint.steps == 0
+
+
+def test_a_procedural_facade_without_occluders_is_left_alone_but_for_a_few_pixels() -> None:
+    """On the procedural facade (sharp synthetic brick edges) a handful of pixels pass the
+    threshold; the mosaic equals the median everywhere but a patch around them."""
+    seq = render_sequence(SequenceSpec(seed=2, occluders=False, n_frames=9))
+    result = build_mosaic(seq.frames, MosaicSection())
+    seen = result.robust.count > 0
+    assert result.outliers.sum() <= 1e-4 * seen.sum()
+    near = cv2.dilate(result.outliers.astype(np.uint8), np.ones((23, 23), np.uint8)) > 0
+    median = np.clip(result.robust.median, 0, 255).astype(np.uint8)
+    assert np.array_equal(result.mosaic[~near], median[~near])
 
 
 def test_cpt_fills_a_hole_in_a_periodic_texture_with_that_texture() -> None:
@@ -497,7 +555,27 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     assert len(summary["frames"]) == 9
     assert np.array(summary["frames"][0]["to_canvas"]).shape == (3, 3)
     assert {"registration", "median_mad", "inpainting", "total"} <= set(summary["timings_s"])
-    assert 0.0 < summary["outlier_fraction"] < 0.6
+    # The outliers against the simulator's true occluder masks, in the canvas: every flagged
+    # pixel is one that some frame saw occluded, and nearly all of what most frames saw
+    # occluded (where the median is wrong) is flagged.
+    outliers = cv2.imread(str(out / "outliers.png"), cv2.IMREAD_GRAYSCALE) > 0
+    covered = np.zeros(outliers.shape, np.float32)
+    seen = np.zeros(outliers.shape, np.float32)
+    size = (outliers.shape[1], outliers.shape[0])
+    for frame in summary["frames"]:
+        mask_file = frame["file"].replace("frame_", "mask_")
+        mask = cv2.imread(str(seq_dir / "masks" / mask_file), cv2.IMREAD_GRAYSCALE)
+        h = np.array(frame["to_canvas"])
+        covered += cv2.warpPerspective(
+            (mask > 0).astype(np.float32), h, size, flags=cv2.INTER_NEAREST
+        )
+        seen += cv2.warpPerspective(
+            np.ones_like(mask, np.float32), h, size, flags=cv2.INTER_NEAREST
+        )
+    majority = (seen > 0) & (covered > seen / 2)
+    assert (outliers & (covered > 0)).sum() >= 0.99 * outliers.sum()
+    assert (outliers & majority).sum() >= 0.95 * majority.sum()
+    assert summary["outlier_fraction"] == pytest.approx(outliers[seen > 0].mean(), abs=0.01)
     assert len(summary["frames"][0]["exposure_gain"]) == 3
     assert len(summary["pairs"]) == 8
     assert all(0.0 <= p["misalignment_px"] < 1.0 for p in summary["pairs"])

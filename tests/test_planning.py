@@ -119,15 +119,20 @@ def _grazes_an_end_point(q: np.ndarray, seg: np.ndarray, directions: np.ndarray)
     return np.asarray(np.any((np.abs(cross) < 1e-7) & (ahead > -1e-7), axis=2))
 
 
-def test_vertex_hits_are_deterministic() -> None:
-    # Two walls meeting at (10, 0); ray 0 (east) goes exactly through the shared vertex.
-    starts = np.array([[10.0, -5.0], [10.0, 0.0]])
-    ends = np.array([[10.0, 0.0], [10.0, 5.0]])
-    first = cast_rays([[0.0, 0.0]], starts, ends, 4, 50.0)
-    again = cast_rays([[0.0, 0.0]], starts, ends, 4, 50.0)
-    assert first.wall[0, 0] == again.wall[0, 0]
-    assert first.wall[0, 0] in (0, 1)
-    assert first.t_m[0, 0] == pytest.approx(10.0)
+def test_a_ray_through_a_shared_vertex_hits_the_lower_wall_index() -> None:
+    # Two walls meeting at (10, 0); ray 0 (east) goes exactly through the shared vertex, where
+    # both give t = 10 exactly: the tie goes to the lower index, whichever wall that is.
+    lower = (np.array([10.0, -5.0]), np.array([10.0, 0.0]))  # the vertex is its end (u = 1)
+    upper = (np.array([10.0, 0.0]), np.array([10.0, 5.0]))  # the vertex is its start (u = 0)
+    for walls, u in (((lower, upper), 1.0), ((upper, lower), 0.0)):
+        starts = np.array([w[0] for w in walls])
+        ends = np.array([w[1] for w in walls])
+        hits = cast_rays([[0.0, 0.0]], starts, ends, 4, 50.0)
+        assert hits.wall[0, 0] == 0
+        assert hits.t_m[0, 0] == 10.0
+        assert hits.u[0, 0] == pytest.approx(u, abs=1e-12)
+        ref_wall, ref_t = reference_cast(np.zeros((1, 2)), starts, ends, 4, 50.0)
+        assert (ref_wall[0, 0], ref_t[0, 0]) == (0, pytest.approx(10.0))
 
 
 def test_a_ray_along_a_wall_does_not_hit_it() -> None:

@@ -207,15 +207,14 @@ class MosaicSection(Section):
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0
     """MAD outliers are the pixels whose summed MAD exceeds this many times the sequence's
-    noise level (the median summed MAD over the canvas) plus the gradient term below. Chosen
-    on seven CMP sequences (bench/mosaic.py's textures with other seeds, and two more), over
-    0.75–2 × 0.25–1 px: 1.0 with 0.75 px gave +6.9 dB mean over the median in
-    majority-occluded regions and flagged none of the clean (occluder-free) versions; 0.75
-    gave +7.2 dB but flagged up to 1.1 % of a clean wall; a quantile rule flags 35–45 %.
-    Checked again after the registration became sub-pixel (LO-RANSAC at 1 px), on fifteen
-    sequences: 1.0 / 0.75 px +10.0 dB mean, 0.75 / 0.75 px +10.0, 1.0 / 0.5 px +10.1 but
-    22.4 instead of 29.0 dB on the real xue2015 sequence — kept."""
-    mad_gradient_px: Annotated[float, Field(ge=0.0)] = 0.75
+    noise level (the median summed MAD over the canvas) plus the gradient term below: a
+    multiple of the sequence's own noise, so that a clean wall stays untouched whatever the
+    camera's noise, where a quantile would flag a fixed share of it. Chosen with
+    ``mad_gradient_px`` by ``python bench/mosaic.py --choose`` on CMP textures b0006 and b0029
+    (three seeds each), which the bench does not report on: the best mean gain over the
+    median in the majority-occluded region among the settings that flag at most 0.01 % of the
+    same walls rendered without occluders."""
+    mad_gradient_px: Annotated[float, Field(ge=0.0)] = 1.0
     """The noise-level threshold grows by this × the median mosaic's gradient |∇I| (grey
     levels per px): residual misregistration of ~this many pixels raises the MAD of clean
     edges that much. (Not added to ``outlier_quantile`` or ``mad_threshold``.)"""
@@ -231,6 +230,12 @@ class MosaicSection(Section):
     as the median instead of rebuilding them by CPT: on real, not quite planar scenes parallax
     flags background that the median has right. False: plain CPT on everything left, as in
     the paper."""
+    keep_background_p_app: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.25
+    """With ``keep_background_median``: a waiting pixel keeps the median where the median's
+    colour has an appearance likelihood of background of at least this, and is rebuilt by
+    CPT only below it (0.25: three times likelier foreground than background, the evidence
+    that also adds a region to the target). Chosen by ``python bench/mosaic.py --choose`` on
+    the same sequences as the outlier rule, over 0.08–0.25."""
     tau_back: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.5
     """Timeline patches less likely than this to be background are not copied (stage 1)."""
     patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11

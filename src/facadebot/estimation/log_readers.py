@@ -207,83 +207,89 @@ def _read_mavlink(path: Path, *, tlog: bool) -> LogData:
     conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
     out: list[SensorMessage] = []
     reference = None
-    types = (
-        ["GPS_RAW_INT", "ATTITUDE", "GLOBAL_POSITION_INT"]
-        if tlog
-        else ["GPS", "ATT", "IMU", "EKF1", "NKF1", "XKF1"]
-    )
+    convert = _tlog_messages if tlog else _dataflash_messages
+    types = list(TLOG_TYPES if tlog else DATAFLASH_TYPES)
     while True:
         msg = conn.recv_match(type=types)
         if msg is None:
             break
-        kind = msg.get_type()
-        if tlog:
-            t_ns = round(float(msg._timestamp) * 1e9)
-            if kind == "GPS_RAW_INT":
-                fix = int(msg.fix_type)
-                out.append(
-                    GpsFix(
-                        t_ns,
-                        msg.lat * 1e-7,
-                        msg.lon * 1e-7,
-                        GPS_STATUS.get(fix, FixQuality.NONE),
-                        alt_m=msg.alt * 1e-3,
-                        hdop=msg.eph / 100.0 if msg.eph != 65535 else None,
-                        satellites=msg.satellites_visible
-                        if msg.satellites_visible != 255
-                        else None,
-                        speed_mps=msg.vel / 100.0 if msg.vel != 65535 else None,
-                        course_deg=msg.cog / 100.0 if msg.cog != 65535 else None,
-                    )
-                )
-            elif kind == "ATTITUDE":
-                out.append(
-                    Attitude(t_ns, math.pi / 2 - float(msg.yaw), -float(msg.pitch), float(msg.roll))
-                )
-                out.append(YawRate(t_ns, -float(msg.yawspeed)))
-            else:
-                reference = "autopilot GLOBAL_POSITION_INT"
-                out.append(
-                    ReferencePose(
-                        t_ns, lat_deg=msg.lat * 1e-7, lon_deg=msg.lon * 1e-7, source=reference
-                    )
-                )
-            continue
-        boot_ns = _dataflash_time_ns(msg, kind)
-        if boot_ns is None:
-            continue
-        t_ns = boot_ns
-        if kind == "GPS":
-            out.append(
-                GpsFix(
-                    t_ns,
-                    float(msg.Lat),
-                    float(msg.Lng),
-                    GPS_STATUS.get(int(msg.Status), FixQuality.NONE),
-                    alt_m=float(msg.Alt),
-                    hdop=float(msg.HDop),
-                    satellites=int(msg.NSats),
-                    speed_mps=float(msg.Spd),
-                    course_deg=float(msg.GCrs),
-                )
-            )
-        elif kind == "ATT":
-            out.append(
-                Attitude(
-                    t_ns,
-                    math.radians(90.0 - float(msg.Yaw)),
-                    -math.radians(float(msg.Pitch)),
-                    math.radians(float(msg.Roll)),
-                )
-            )
-        elif kind == "IMU":
-            out.append(YawRate(t_ns, -float(msg.GyrZ)))
-        else:
-            reference = f"ArduPilot {kind}"
-            out.append(
-                ReferencePose(t_ns, north_m=float(msg.PN), east_m=float(msg.PE), source=reference)
-            )
+        converted = convert(msg, msg.get_type())
+        out.extend(converted)
+        if converted and isinstance(converted[-1], ReferencePose):
+            reference = converted[-1].source
     return LogData(path, "tlog" if tlog else "dataflash", out, reference_name=reference)
+
+
+TLOG_TYPES = ("GPS_RAW_INT", "ATTITUDE", "GLOBAL_POSITION_INT")
+DATAFLASH_TYPES = ("GPS", "ATT", "IMU", "EKF1", "NKF1", "XKF1")
+
+
+def _tlog_messages(msg: Any, kind: str) -> list[SensorMessage]:
+    """Our messages from one MAVLink telemetry message (NED → ENU, MAVLink units → SI)."""
+    t_ns = round(float(msg._timestamp) * 1e9)
+    if kind == "GPS_RAW_INT":
+        return [
+            GpsFix(
+                t_ns,
+                msg.lat * 1e-7,
+                msg.lon * 1e-7,
+                GPS_STATUS.get(int(msg.fix_type), FixQuality.NONE),
+                alt_m=msg.alt * 1e-3,
+                # UINT16_MAX (UINT8_MAX for the satellites) means "unknown" in MAVLink.
+                hdop=msg.eph / 100.0 if msg.eph != 65535 else None,
+                satellites=msg.satellites_visible if msg.satellites_visible != 255 else None,
+                speed_mps=msg.vel / 100.0 if msg.vel != 65535 else None,
+                course_deg=msg.cog / 100.0 if msg.cog != 65535 else None,
+            )
+        ]
+    if kind == "ATTITUDE":
+        return [
+            Attitude(t_ns, math.pi / 2 - float(msg.yaw), -float(msg.pitch), float(msg.roll)),
+            YawRate(t_ns, -float(msg.yawspeed)),
+        ]
+    return [
+        ReferencePose(
+            t_ns,
+            lat_deg=msg.lat * 1e-7,
+            lon_deg=msg.lon * 1e-7,
+            source="autopilot GLOBAL_POSITION_INT",
+        )
+    ]
+
+
+def _dataflash_messages(msg: Any, kind: str) -> list[SensorMessage]:
+    """Our messages from one ArduPilot DataFlash message (compass degrees → ENU radians)."""
+    t_ns = _dataflash_time_ns(msg, kind)
+    if t_ns is None:
+        return []
+    if kind == "GPS":
+        return [
+            GpsFix(
+                t_ns,
+                float(msg.Lat),
+                float(msg.Lng),
+                GPS_STATUS.get(int(msg.Status), FixQuality.NONE),
+                alt_m=float(msg.Alt),
+                hdop=float(msg.HDop),
+                satellites=int(msg.NSats),
+                speed_mps=float(msg.Spd),
+                course_deg=float(msg.GCrs),
+            )
+        ]
+    if kind == "ATT":
+        return [
+            Attitude(
+                t_ns,
+                math.radians(90.0 - float(msg.Yaw)),
+                -math.radians(float(msg.Pitch)),
+                math.radians(float(msg.Roll)),
+            )
+        ]
+    if kind == "IMU":
+        return [YawRate(t_ns, -float(msg.GyrZ))]
+    return [
+        ReferencePose(t_ns, north_m=float(msg.PN), east_m=float(msg.PE), source=f"ArduPilot {kind}")
+    ]
 
 
 def _dataflash_time_ns(msg: Any, kind: str) -> int | None:

@@ -62,21 +62,7 @@ def replay(
     progress: Callable[[int, int], None] | None = None,
 ) -> ReplayResult:
     """Filter ``log`` (only the ``sensors`` named in :data:`SENSOR_TYPES`, default all)."""
-    use = set(SENSOR_TYPES) if sensors is None else set(sensors)
-    unknown = use - set(SENSOR_TYPES)
-    if unknown:
-        raise InputError(f"unknown sensors {sorted(unknown)} (known: {', '.join(SENSOR_TYPES)})")
-    kinds = tuple(SENSOR_TYPES[s] for s in use)
-    inputs = [m for m in log.messages if isinstance(m, kinds)]
-    if not inputs:
-        raise InputError(
-            f"{log.path}: no {', '.join(sorted(use))} messages to fuse "
-            f"(the log has {dict(log.counts) or 'nothing usable'})"
-        )
-    if not any(isinstance(m, GpsFix | WheelSpeed) for m in inputs):
-        raise InputError(
-            f"{log.path}: neither GPS fixes nor wheel speed: nothing gives the position"
-        )
+    inputs = _fusable(log, sensors)
     ekf = PoseEkf(config, frame)
     rows: list[tuple[float, ...]] = []
     gps_rows: list[tuple[float, float, float]] = []
@@ -133,6 +119,27 @@ def replay(
         ekf.counts(),
         total,
     )
+
+
+def _fusable(log: LogData, sensors: set[str] | None) -> list[Any]:
+    """The log's messages of the ``sensors`` (default all), refused where nothing would give
+    the filter a position."""
+    use = set(SENSOR_TYPES) if sensors is None else set(sensors)
+    unknown = use - set(SENSOR_TYPES)
+    if unknown:
+        raise InputError(f"unknown sensors {sorted(unknown)} (known: {', '.join(SENSOR_TYPES)})")
+    kinds = tuple(SENSOR_TYPES[s] for s in use)
+    inputs = [m for m in log.messages if isinstance(m, kinds)]
+    if not inputs:
+        raise InputError(
+            f"{log.path}: no {', '.join(sorted(use))} messages to fuse "
+            f"(the log has {dict(log.counts) or 'nothing usable'})"
+        )
+    if not any(isinstance(m, GpsFix | WheelSpeed) for m in inputs):
+        raise InputError(
+            f"{log.path}: neither GPS fixes nor wheel speed: nothing gives the position"
+        )
+    return inputs
 
 
 def reference_track(log: LogData, frame: LocalFrame | None) -> FloatArray | None:

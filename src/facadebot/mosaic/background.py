@@ -41,13 +41,6 @@ CACHE_OVERLAP_PX = 32
 FOREGROUND_P = 0.25
 """A colour with p_app below this is foreground enough to join the target region
 (:func:`extend_with_appearance`): three times likelier foreground than background."""
-KEEP_P = 0.15
-"""Stage 2 rebuilds a waiting pixel only where its median's p_app is below this (about six
-times likelier foreground): rebuilding by CPT invents texture, so it asks for stronger
-evidence than adding a pixel to the target. Against 0.25, on fifteen rendered CMP sequences
-(bench/mosaic.py's and twelve more) 0.15 lost at most 0.1 dB in the majority-occluded region
-and gained up to 1.5 dB, and on the two real obstruction sequences it came 1.3 and 1.5 dB
-closer to Liu et al.'s background; 0.08 lost up to 3 dB on CMP."""
 
 
 def _bin(colors: npt.NDArray[Any]) -> npt.NDArray[np.int64]:
@@ -156,7 +149,7 @@ class BackgroundModel:
         return stack, valid
 
     def looks_like_background(
-        self, image: npt.NDArray[np.float32], p_min: float = KEEP_P
+        self, image: npt.NDArray[np.float32], p_min: float
     ) -> npt.NDArray[np.bool_]:
         """Pixels whose colour is not distinctly foreground (p_app ≥ ``p_min``)."""
         return np.asarray(self.p_app[_bin(image)] >= p_min, dtype=bool)

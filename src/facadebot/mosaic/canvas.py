@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from facadebot.config import MosaicSection
 from facadebot.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
@@ -214,20 +215,25 @@ def nan_median_last(samples: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]
     return np.asarray(np.where(n > 0, mid, np.nan), dtype=np.float32)
 
 
+_SHIPPED = MosaicSection()
+"""The config's defaults, which :func:`outlier_mask`'s own defaults are."""
+
+
 def outlier_mask(
     robust: Robust,
     *,
     threshold: float | None = None,
     quantile: float | None = None,
-    noise_factor: float = 1.25,
-    gradient_px: float = 0.5,
-    majority_px: int = 5,
+    noise_factor: float = _SHIPPED.mad_noise_factor,
+    gradient_px: float = _SHIPPED.mad_gradient_px,
+    majority_px: int = _SHIPPED.majority_px,
     min_count: int = 1,
 ) -> npt.NDArray[np.bool_]:
     """MAD outliers, majority-smoothed: summed MAD above ``threshold`` when given, else above
     the ``quantile`` of the MAD when given, else above ``noise_factor`` × the median summed MAD
     (the noise level of the sequence, as long as less than half of the canvas is occluded —
-    a quantile flags a fixed share of pixels even where nothing is occluded)."""
+    a quantile flags a fixed share of pixels even where nothing is occluded), plus
+    ``gradient_px`` × the median's local gradient. The defaults are ``[mosaic]``'s."""
     seen = robust.count >= min_count
     if threshold is None:
         values = robust.mad[seen]

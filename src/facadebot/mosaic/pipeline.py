@@ -66,9 +66,7 @@ def build_mosaic(
     is over the frames used, ``result.registration.frames``."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
-    timings: dict[str, float] = {}
-    clock = time.perf_counter
-    t0 = clock()
+    lap = _Laps()
     report("registration", 0, 1)
     reg = register(
         list(frames),
@@ -77,66 +75,74 @@ def build_mosaic(
         reference=reference,
         drop_unregistrable=cfg.drop_unregistrable,
     )
-    frames = [frames[i] for i in reg.frames]
-    canvas = canvas_for(reg.to_reference, frames[0].shape)
+    used = [frames[i] for i in reg.frames]
+    canvas = canvas_for(reg.to_reference, used[0].shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
-    timings["registration"] = clock() - t0
-    t0 = clock()
-    gains = np.ones((len(frames), 1 if frames[0].ndim == 2 else frames[0].shape[2]))
+    lap("registration")
+    gains = np.ones((len(used), 1 if used[0].ndim == 2 else used[0].shape[2]))
     if cfg.exposure_compensation:
-        gains = exposure_gains(frames, to_canvas, canvas, reg.reference)
-        frames = apply_gains(frames, gains)
-    timings["exposure"] = clock() - t0
-    t0 = clock()
+        gains = exposure_gains(used, to_canvas, canvas, reg.reference)
+        used = apply_gains(used, gains)
+    lap("exposure")
     robust = median_mad(
-        frames,
+        used,
         to_canvas,
         canvas,
         tile_px=cfg.tile_px,
         budget_mb=cfg.max_memory_mb,
         progress=lambda d, n: report("median", d, n),
     )
-    timings["median_mad"] = clock() - t0
-    t0 = clock()
-    outliers = outlier_mask(
-        robust,
-        threshold=cfg.mad_threshold,
-        quantile=cfg.outlier_quantile,
-        noise_factor=cfg.mad_noise_factor,
-        gradient_px=(
-            cfg.mad_gradient_px
-            if cfg.mad_threshold is None and cfg.outlier_quantile is None
-            else 0.0
-        ),
-        majority_px=cfg.majority_px,
-    )
-    timings["outliers"] = clock() - t0
-    t0 = clock()
+    lap("median_mad")
+    outliers = _outliers(robust, cfg)
+    lap("outliers")
     model = BackgroundModel(
-        frames,
-        to_canvas,
-        canvas,
-        robust,
-        outliers,
-        tile_px=cfg.tile_px,
-        budget_mb=cfg.max_memory_mb,
+        used, to_canvas, canvas, robust, outliers, tile_px=cfg.tile_px, budget_mb=cfg.max_memory_mb
     )
     if cfg.appearance_extend:
         outliers = extend_with_appearance(model, robust, outliers)
-    timings["background_likelihood"] = clock() - t0
-    t0 = clock()
-    seen = robust.count > 0
-    result = timeline_inpaint(
+    lap("background_likelihood")
+    filled = timeline_inpaint(
         robust.median,
         outliers,
         model,
         tau_back=cfg.tau_back,
         patch=cfg.patch_size_px,
         radius=cfg.search_radius_px,
-        source=seen & ~outliers,
-        keep=model.looks_like_background(robust.median) if cfg.keep_background_median else None,
+        source=(robust.count > 0) & ~outliers,
+        keep=(
+            model.looks_like_background(robust.median, cfg.keep_background_p_app)
+            if cfg.keep_background_median
+            else None
+        ),
         progress=lambda d, n: report("inpainting", d, n),
     )
-    timings["inpainting"] = clock() - t0
-    timings["total"] = sum(timings.values())
-    return MosaicResult(reg, canvas, to_canvas, robust, outliers, result, gains, timings)
+    lap("inpainting")
+    timings = {**lap.timings, "total": sum(lap.timings.values())}
+    return MosaicResult(reg, canvas, to_canvas, robust, outliers, filled, gains, timings)
+
+
+class _Laps:
+    """Stage times: each call records the time since the previous one under its name."""
+
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def __call__(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = now - self._last
+        self._last = now
+
+
+def _outliers(robust: Robust, cfg: MosaicSection) -> npt.NDArray[np.bool_]:
+    """The MAD outlier mask by the config's rule: the noise-level rule with its gradient term,
+    or (without the gradient term) a quantile or an absolute threshold."""
+    noise_rule = cfg.mad_threshold is None and cfg.outlier_quantile is None
+    return outlier_mask(
+        robust,
+        threshold=cfg.mad_threshold,
+        quantile=cfg.outlier_quantile,
+        noise_factor=cfg.mad_noise_factor,
+        gradient_px=cfg.mad_gradient_px if noise_rule else 0.0,
+        majority_px=cfg.majority_px,
+    )

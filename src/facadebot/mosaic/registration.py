@@ -46,6 +46,7 @@ through the inverses.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -63,12 +64,12 @@ MIN_INLIERS = 12
 MIN_INLIER_RATIO = 0.25
 RANSAC_PX = 1.0
 FIT_METHOD = cv2.USAC_DEFAULT
-"""LO-RANSAC with a 1 px inlier threshold. MAGSAC at 3 px (before) marginalises over noise
-scales up to 3 px and so accepted a compromise between the wall and a far tree whose
-features move 6–7 px differently between frames — both halves "inliers" — 2–4 px off the
-wall in eleven of sixteen pairs of a rendered CMP sequence. KLT and SIFT positions are good
-to a fraction of a pixel, so 1 px separates the planes: median error against the true
-homographies on seven rendered sequences 0.03–0.16 px (was 0.09–0.43)."""
+"""LO-RANSAC with a 1 px inlier threshold. KLT and SIFT positions are good to a fraction of a
+pixel, so 1 px separates the wall's plane from a far tree's, whose features move a few pixels
+differently between frames. A threshold of several pixels — or MAGSAC, which marginalises over
+noise scales up to its threshold — counts both planes' features as inliers and returns a
+compromise between them, off the wall by pixels (``bench/mosaic.py`` measures the error
+against the true homographies)."""
 OCCLUDER_QUANTILE = 0.2
 MAX_SCALE = 6.0
 """|det| of the affine part of H outside [1/MAX_SCALE², MAX_SCALE²] is a wild scale."""
@@ -436,6 +437,29 @@ def register(
         px, patches = local_misalignment(a, b, pair.homography)
         return replace(pair, misalignment_px=px, misalignment_patches=patches)
 
+    used, pairs, dropped = _consecutive_pairs(n, pair_of, drop_unregistrable)
+    if reference is not None and reference in dropped:
+        raise RegistrationError(
+            f"the reference frame {reference} could not be registered ({dropped[reference]})"
+        )
+    subset = [greys[i] for i in used]
+    ref = reference_index(len(used)) if reference is None else used.index(reference)
+    to_ref = _chained_to_reference(pairs, ref)
+    direct = [False] * len(used)
+    if direct_to_reference:
+        for t in range(len(used)):
+            if t != ref:
+                better = _direct_if_better(subset[ref], subset[t], to_ref[t])
+                if better is not None:
+                    to_ref[t], direct[t] = better, True
+    return Registration(ref, to_ref, pairs, direct, used, dropped)
+
+
+def _consecutive_pairs(
+    n: int, pair_of: Callable[[int, int], PairResult], drop_unregistrable: bool
+) -> tuple[list[int], list[PairResult], dict[int, str]]:
+    """Each of the ``n`` frames registered to the last one kept: the frames kept, their pairs
+    and the frames dropped with the reason (see :func:`register`)."""
     used, pairs, dropped = [0], [], {}
     k = 1
     while k < n:
@@ -469,37 +493,34 @@ def register(
         raise RegistrationError(
             f"fewer than 2 of the {n} frames could be registered ({'; '.join(dropped.values())})"
         )
-    if reference is not None and reference in dropped:
-        raise RegistrationError(
-            f"the reference frame {reference} could not be registered ({dropped[reference]})"
-        )
-    subset = [greys[i] for i in used]
-    m = len(subset)
-    ref = reference_index(m) if reference is None else used.index(reference)
-    to_ref: list[FloatArray] = [np.eye(3) for _ in subset]
+    return used, pairs, dropped
+
+
+def _chained_to_reference(pairs: list[PairResult], ref: int) -> list[FloatArray]:
+    """H_{t→ref} of every frame from the consecutive pairs: forward products before the
+    reference, inverses after it."""
+    m = len(pairs) + 1
+    to_ref: list[FloatArray] = [np.eye(3) for _ in range(m)]
     for t in range(ref - 1, -1, -1):
         to_ref[t] = to_ref[t + 1] @ pairs[t].homography
     for t in range(ref + 1, m):
         to_ref[t] = to_ref[t - 1] @ np.linalg.inv(pairs[t - 1].homography)
-    to_ref = [h / h[2, 2] for h in to_ref]
-    direct: list[bool] = [False] * m
-    if direct_to_reference:
-        for t in range(m):
-            if t == ref:
-                continue
-            frame = brightness_matched(subset[t], subset[ref])
-            better = _direct_to_reference(subset[ref], frame, to_ref[t])
-            if better is not None:
-                # Chain and direct fit can each lock onto a far tree where its features
-                # outnumber the wall's; the images decide: the one that leaves less shift in a
-                # grid of windows — area, not feature count — is the wall (NaN: keep the chain).
-                left_chain = local_misalignment(subset[ref], frame, _inv(to_ref[t]))[0]
-                left_direct = local_misalignment(subset[ref], frame, _inv(better))[0]
-                if not left_direct <= left_chain:
-                    better = None
-            if better is not None:
-                to_ref[t], direct[t] = better, True
-    return Registration(ref, to_ref, pairs, direct, used, dropped)
+    return [h / h[2, 2] for h in to_ref]
+
+
+def _direct_if_better(ref_img: Image, frame_img: Image, chained: FloatArray) -> FloatArray | None:
+    """H_{t→ref} re-fitted straight against the reference, where it leaves the two images less
+    misaligned than the chained one (else ``None``)."""
+    frame = brightness_matched(frame_img, ref_img)
+    better = _direct_to_reference(ref_img, frame, chained)
+    if better is None:
+        return None
+    # Chain and direct fit can each lock onto a far tree where its features outnumber the
+    # wall's; the images decide: the one that leaves less shift in a grid of windows — area,
+    # not feature count — is the wall (NaN: keep the chain).
+    left_chain = local_misalignment(ref_img, frame, _inv(chained))[0]
+    left_direct = local_misalignment(ref_img, frame, _inv(better))[0]
+    return better if left_direct <= left_chain else None
 
 
 def _inv(h: FloatArray) -> FloatArray:

@@ -38,37 +38,9 @@ def _lonlat(plan: Plan, xy: FloatArray) -> list[list[float]]:
 
 
 def plan_to_json(plan: Plan) -> dict[str, Any]:
+    """Everything about ``plan`` as ``plan.json`` holds it (see the module docstring)."""
     scene, cov = plan.scene, plan.coverage
     target = plan.world.target
-    buckets = []
-    for b in range(len(scene.buckets)):
-        buckets.append(
-            {
-                "index": b,
-                "wall": int(scene.buckets.wall[b]),
-                "s0_m": round(float(scene.buckets.s0_m[b]), 3),
-                "s1_m": round(float(scene.buckets.s1_m[b]), 3),
-                "perimeter_start_m": round(float(scene.buckets.p0_m[b]), 3),
-                "perimeter_end_m": round(float(scene.buckets.p1_m[b]), 3),
-                "goodness": round(float(cov.total[b]), 4),
-                "threshold": round(float(cov.threshold[b]), 4),
-                "full": bool(cov.full[b]),
-                "coverable": bool(cov.coverable[b]),
-            }
-        )
-    walls = [
-        {
-            "id": w.id,
-            "start_m": np.round(w.start, 3).tolist(),
-            "end_m": np.round(w.end, 3).tolist(),
-            "normal": np.round(w.normal, 6).tolist(),
-            "length_m": round(w.length_m, 3),
-            "lonlat": _lonlat(plan, np.array([w.start, w.end])),
-            "height_m": round(w.height_m, 3),
-            "buckets": scene.wall_buckets[w.id].count,
-        }
-        for w in scene.walls
-    ]
     steps = np.array(plan.particle_steps_s) * 1000.0
     return {
         "facadebot_version": __version__,
@@ -94,20 +66,10 @@ def plan_to_json(plan: Plan) -> dict[str, Any]:
         },
         "start_m": None if plan.start is None else np.round(plan.start, 3).tolist(),
         "guards": [{"order": i, **g.to_dict()} for i, g in enumerate(plan.guards)],
-        "path": {
-            "local_m": np.round(plan.path, 3).tolist(),
-            "lonlat": _lonlat(plan, plan.path),
-            "length_m": round(plan.path_length_m, 3),
-            "unsmoothed_length_m": round(
-                float(np.hypot(*np.diff(plan.path_raw, axis=0).T).sum()), 3
-            )
-            if len(plan.path_raw) > 1
-            else 0.0,
-            "spline_fallbacks": plan.spline_fallbacks,
-        },
+        "path": _path_json(plan),
         "tour": {k: round(v, 3) for k, v in plan.tour_lengths_m.items()},
-        "walls": walls,
-        "buckets": buckets,
+        "walls": _walls_json(plan),
+        "buckets": _buckets_json(plan),
         "coverage": {
             "fraction": round(cov.fraction, 5),
             "target": plan.planning.coverage_target,
@@ -126,6 +88,55 @@ def plan_to_json(plan: Plan) -> dict[str, Any]:
         if len(steps)
         else None,
     }
+
+
+def _path_json(plan: Plan) -> dict[str, Any]:
+    raw = plan.path_raw
+    return {
+        "local_m": np.round(plan.path, 3).tolist(),
+        "lonlat": _lonlat(plan, plan.path),
+        "length_m": round(plan.path_length_m, 3),
+        "unsmoothed_length_m": round(float(np.hypot(*np.diff(raw, axis=0).T).sum()), 3)
+        if len(raw) > 1
+        else 0.0,
+        "spline_fallbacks": plan.spline_fallbacks,
+    }
+
+
+def _walls_json(plan: Plan) -> list[dict[str, Any]]:
+    scene = plan.scene
+    return [
+        {
+            "id": w.id,
+            "start_m": np.round(w.start, 3).tolist(),
+            "end_m": np.round(w.end, 3).tolist(),
+            "normal": np.round(w.normal, 6).tolist(),
+            "length_m": round(w.length_m, 3),
+            "lonlat": _lonlat(plan, np.array([w.start, w.end])),
+            "height_m": round(w.height_m, 3),
+            "buckets": scene.wall_buckets[w.id].count,
+        }
+        for w in scene.walls
+    ]
+
+
+def _buckets_json(plan: Plan) -> list[dict[str, Any]]:
+    buckets, cov = plan.scene.buckets, plan.coverage
+    return [
+        {
+            "index": b,
+            "wall": int(buckets.wall[b]),
+            "s0_m": round(float(buckets.s0_m[b]), 3),
+            "s1_m": round(float(buckets.s1_m[b]), 3),
+            "perimeter_start_m": round(float(buckets.p0_m[b]), 3),
+            "perimeter_end_m": round(float(buckets.p1_m[b]), 3),
+            "goodness": round(float(cov.total[b]), 4),
+            "threshold": round(float(cov.threshold[b]), 4),
+            "full": bool(cov.full[b]),
+            "coverable": bool(cov.coverable[b]),
+        }
+        for b in range(len(buckets))
+    ]
 
 
 def _fill_color(fraction: float) -> str:

@@ -14,23 +14,15 @@ def draw_world(
     world: World, out: str | Path, *, d_max_m: float = 50.0, title: str | None = None
 ) -> Path:
     """Draw footprints, blocks, the target with outward normals, its neighbours and the d_max band."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     out = Path(out)
     fig, ax = plt.subplots(figsize=(9, 9), dpi=120)
     has_target = world.target_index is not None
     near = {b.index for b in world.neighbours(world.target, d_max_m)} if has_target else set()
-
-    def patch(geom: Any, **kw: Any) -> None:
-        add_polygon(ax, geom, **kw)
-
     if has_target:
-        band = world.target.footprint.buffer(d_max_m)
-        patch(
-            band,
+        add_polygon(
+            ax,
+            world.target.footprint.buffer(d_max_m),
             facecolor="#dbe9f6",
             edgecolor="#4a7fb0",
             linestyle="--",
@@ -38,57 +30,26 @@ def draw_world(
             label=f"within d_max = {d_max_m:g} m",
         )
     for b in world.buildings:
-        if b.index == world.target_index:
-            continue
-        color = "#f0a050" if b.index in near else "#b8b8b8"
-        patch(b.footprint, facecolor=color, edgecolor="#555555", linewidth=0.6)
+        if b.index != world.target_index:
+            color = "#f0a050" if b.index in near else "#b8b8b8"
+            add_polygon(ax, b.footprint, facecolor=color, edgecolor="#555555", linewidth=0.6)
     if has_target:
-        target = world.target
-        patch(target.footprint, facecolor="#d64541", edgecolor="#7a1512", linewidth=1.0)
-        facade = world.target_facade()
-        mid = (facade.start + facade.end) / 2.0
-        arrow = min(6.0, max(2.0, target.perimeter_m / 80.0))
-        ax.quiver(
-            mid[:, 0],
-            mid[:, 1],
-            facade.normal[:, 0],
-            facade.normal[:, 1],
-            color="#7a1512",
-            angles="xy",
-            scale_units="xy",
-            scale=1.0 / arrow,
-            width=0.002,
-            headwidth=4,
-        )
-        shared = polygon_walls(target.footprint).length_m.sum() - facade.length_m.sum()
-        _label(
-            ax, target, f"{target.name or target.ident}\n(target, {target.height_m:g} m)", bold=True
-        )
-        if shared > 0.05:
-            ax.plot(
-                [], [], color="#7a1512", label=f"outward normals ({shared:.1f} m of wall shared)"
-            )
+        _draw_target(ax, world)
     members_per_block = np.bincount(world.block_of, minlength=len(world.blocks))
     for k, block in enumerate(world.blocks):
         if members_per_block[k] > 1:
-            patch(block, facecolor="none", edgecolor="#222222", linewidth=1.6)
+            add_polygon(ax, block, facecolor="none", edgecolor="#222222", linewidth=1.6)
     for b in world.buildings:
         if b.index != world.target_index and (b.index in near or not has_target):
             _label(ax, b, f"{b.name or b.ident}\n{b.height_m:g} m")
-
-    # Legend proxies, then a view around what matters.
+    # Legend proxies: the patches themselves carry no labels.
     ax.fill([], [], color="#d64541", label="target")
     ax.fill([], [], color="#f0a050", label="neighbours within d_max")
     ax.fill([], [], color="#b8b8b8", label="other buildings")
     ax.plot([], [], color="#222222", linewidth=1.6, label="merged block (touching footprints)")
     focus = world.target.footprint.buffer(d_max_m * 1.15) if has_target else None
     bounds = focus.bounds if focus is not None else _all_bounds(world)
-    ax.set_xlim(bounds[0], bounds[2])
-    ax.set_ylim(bounds[1], bounds[3])
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east [m]")
-    ax.set_ylabel("y north [m]")
-    ax.grid(True, linewidth=0.3, alpha=0.5)
+    _map_axes(ax, bounds)
     lat0, lon0 = world.frame.origin_lat_deg, world.frame.origin_lon_deg
     ax.set_title(
         title
@@ -98,11 +59,62 @@ def draw_world(
     )
     ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
     _scale_bar(ax, bounds)
+    return _save(fig, out)
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the off-screen Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def _map_axes(ax: Any, bounds: tuple[float, float, float, float]) -> None:
+    """Equal-aspect local-frame axes over ``bounds`` (x0, y0, x1, y1), labelled, with a grid."""
+    ax.set_xlim(bounds[0], bounds[2])
+    ax.set_ylim(bounds[1], bounds[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.grid(True, linewidth=0.3, alpha=0.5)
+
+
+def _draw_target(ax: Any, world: World) -> None:
+    """The target's footprint, its facade walls' outward normals and its label."""
+    target = world.target
+    add_polygon(ax, target.footprint, facecolor="#d64541", edgecolor="#7a1512", linewidth=1.0)
+    facade = world.target_facade()
+    mid = (facade.start + facade.end) / 2.0
+    arrow = min(6.0, max(2.0, target.perimeter_m / 80.0))
+    ax.quiver(
+        mid[:, 0],
+        mid[:, 1],
+        facade.normal[:, 0],
+        facade.normal[:, 1],
+        color="#7a1512",
+        angles="xy",
+        scale_units="xy",
+        scale=1.0 / arrow,
+        width=0.002,
+        headwidth=4,
+    )
+    shared = polygon_walls(target.footprint).length_m.sum() - facade.length_m.sum()
+    _label(ax, target, f"{target.name or target.ident}\n(target, {target.height_m:g} m)", bold=True)
+    if shared > 0.05:
+        ax.plot([], [], color="#7a1512", label=f"outward normals ({shared:.1f} m of wall shared)")
 
 
 def _label(ax: Any, b: Building, text: str, bold: bool = False) -> None:
@@ -170,12 +182,7 @@ def _footprint_patches(ax: Any, world: World, target_color: str = "#d64541") -> 
 
 def draw_plan(plan: Any, out: str | Path) -> Path:
     """Footprints, candidates shaded by Γ(q), buckets by fill, guards and the path (cf. the paper's Fig. 4)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-
+    plt = _pyplot()
     out = Path(out)
     world, scene, cov = plan.world, plan.scene, plan.coverage
     fig, ax = plt.subplots(figsize=(10, 9), dpi=120)
@@ -190,6 +197,26 @@ def draw_plan(plan: Any, out: str | Path) -> Path:
         label=f"candidates ({len(plan.samples)}), shaded by Γ(q)",
     )
     fig.colorbar(sc, ax=ax, shrink=0.6, label="Γ(q), mean goodness over the rays")
+    _draw_buckets(ax, scene, cov)
+    _draw_guards(ax, plan)
+    x0, y0, x1, y1 = scene.free.bounds
+    _map_axes(ax, (x0 - 5, y0 - 5, x1 + 5, y1 + 5))
+    target = world.target
+    ax.set_title(
+        f"{plan.method} plan for {target.name or target.ident}: coverage "
+        f"{100 * cov.fraction:.1f} % of {scene.facade_length_m - cov.uncoverable_length_m:.0f} m "
+        f"coverable ({cov.uncoverable_length_m:.1f} m uncoverable)",
+        fontsize=10,
+    )
+    ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
+    return _save(fig, out)
+
+
+def _draw_buckets(ax: Any, scene: Any, cov: Any) -> None:
+    """Each bucket as a thick line just outside its wall, red (empty) → green (full), grey
+    where no candidate sees it."""
+    from matplotlib.collections import LineCollection
+
     segments, colors = [], []
     for b in range(len(scene.buckets)):
         w = scene.walls[int(scene.buckets.wall[b])]
@@ -207,6 +234,13 @@ def draw_plan(plan: Any, out: str | Path) -> Path:
             f = float(min(1.0, cov.total[b] / cov.threshold[b]))
             colors.append((min(1.0, 2 * (1 - f)), min(1.0, 2 * f), 0.2, 1.0))
     ax.add_collection(LineCollection(segments, colors=colors, linewidths=3.5, zorder=3))
+    ax.plot([], [], color=(0.2, 1.0, 0.2), linewidth=3.5, label="bucket full")
+    ax.plot([], [], color=(1.0, 0.2, 0.2), linewidth=3.5, label="bucket empty")
+    ax.plot([], [], color=(0.5, 0.5, 0.5), linewidth=3.5, label="uncoverable")
+
+
+def _draw_guards(ax: Any, plan: Any) -> None:
+    """The path, the guards numbered in visiting order, and the particle planner's start."""
     ax.plot(
         plan.path[:, 0],
         plan.path[:, 1],
@@ -239,40 +273,13 @@ def draw_plan(plan: Any, out: str | Path) -> Path:
             zorder=6,
             label="start",
         )
-    ax.plot([], [], color=(0.2, 1.0, 0.2), linewidth=3.5, label="bucket full")
-    ax.plot([], [], color=(1.0, 0.2, 0.2), linewidth=3.5, label="bucket empty")
-    ax.plot([], [], color=(0.5, 0.5, 0.5), linewidth=3.5, label="uncoverable")
-    x0, y0, x1, y1 = scene.free.bounds
-    ax.set_xlim(x0 - 5, x1 + 5)
-    ax.set_ylim(y0 - 5, y1 + 5)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east [m]")
-    ax.set_ylabel("y north [m]")
-    ax.grid(True, linewidth=0.3, alpha=0.5)
-    target = world.target
-    ax.set_title(
-        f"{plan.method} plan for {target.name or target.ident}: coverage "
-        f"{100 * cov.fraction:.1f} % of {scene.facade_length_m - cov.uncoverable_length_m:.0f} m "
-        f"coverable ({cov.uncoverable_length_m:.1f} m uncoverable)",
-        fontsize=10,
-    )
-    ax.legend(loc="upper right", fontsize=7, framealpha=0.9)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
 
 
 def draw_goodness_terms(
     scene: Any, params: Any, out_dir: str | Path, resolution_m: float = 1.0
 ) -> list[Path]:
     """Γ(q) on a grid, with only visibility, only foreshortening, only framing, and all (cf. Fig. 2 c–e)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     from .goodness import evaluate_rays
 
     out_dir = Path(out_dir)
@@ -301,13 +308,8 @@ def draw_goodness_terms(
         )
         fig.colorbar(im, ax=ax, shrink=0.7, label="mean over rays")
         _footprint_patches(ax, scene.world, target_color="#4a7fb0")
-        ax.set_aspect("equal")
-        ax.set_xlabel("x east [m]")
-        ax.set_ylabel("y north [m]")
+        _map_axes(ax, (x0, y0, x1, y1))
+        ax.grid(False)
         ax.set_title(f"{title}, {resolution_m:g} m grid", fontsize=10)
-        fig.tight_layout()
-        path = out_dir / f"goodness_{name}.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(fig, out_dir / f"goodness_{name}.png"))
     return written

@@ -9,7 +9,8 @@ to an optional ``progress(stage, done, total)`` callback; the library itself pri
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,7 +22,7 @@ from facadebot.errors import InputError
 from facadebot.world.buildings import World
 
 from .coverage import Coverage
-from .goodness import GoodnessParams, bucket_contributions, evaluate_rays
+from .goodness import GoodnessParams, RayGoodness, bucket_contributions, evaluate_rays
 from .greedy import goodness_greedy, stratified_samples
 from .guards import Guard, make_guard
 from .particle import ParticleParams, ParticlePlanner
@@ -96,139 +97,196 @@ def plan_scan(
         raise InputError(f"unknown planning method {method!r} (greedy or particle)")
     report = progress or (lambda stage, done, total: None)
     timings: dict[str, float] = {}
-    clock = time.perf_counter
-    t_all = clock()
+    t_all = time.perf_counter()
 
-    t0 = clock()
-    report("scene", 0, 1)
-    params = goodness_params(planning, camera)
-    scene = build_scene(
-        world,
-        d_max_m=planning.d_max_m,
-        clearance_m=planning.clearance_m,
-        bucket_width_m=planning.bucket_width_m,
+    with _timed(timings, "scene"):
+        report("scene", 0, 1)
+        params = goodness_params(planning, camera)
+        scene = build_scene(
+            world,
+            d_max_m=planning.d_max_m,
+            clearance_m=planning.clearance_m,
+            bucket_width_m=planning.bucket_width_m,
+        )
+    with _timed(timings, "candidates"):
+        report("candidates", 0, 1)
+        cand = _candidates(scene, params, planning)
+    steps: list[float] = []
+    start_xy: FloatArray | None = None
+    with _timed(timings, "guards"):
+        report("guards", 0, 1)
+        if method == "greedy":
+            guards = _greedy_guards(scene, params, cand, planning)
+        else:
+            start_xy = _start_position(scene, cand, start)
+            guards = _particle_guards(scene, params, cand, planning, start_xy, steps, report)
+    if not guards:
+        raise InputError(f"{world.target.label}: no position adds any goodness; nothing to plan")
+    with _timed(timings, "tour"):
+        report("tour", 0, 1)
+        if start_xy is None:
+            guards, raw, tour_lengths = _greedy_tour(scene, guards, planning.tour)
+        else:
+            raw, tour_lengths = _sequence_tour(scene, start_xy, guards)
+        path, fallbacks = smooth_path(raw, scene.free)
+    base: dict[str, Any] = {}
+    if baseline:
+        with _timed(timings, "baseline"):
+            report("baseline", 0, 1)
+            base = binary_greedy_baseline(
+                scene,
+                planning,
+                camera,
+                cand.samples,
+                cand.contributions,
+                cand.rays.position_goodness,
+                guards,
+            )
+    timings["total"] = time.perf_counter() - t_all
+    return Plan(
+        world=world,
+        scene=scene,
+        method=method,
+        planning=planning,
+        camera=camera,
+        params=params,
+        samples=cand.samples,
+        sample_goodness=cand.rays.position_goodness,
+        guards=guards,
+        path=path,
+        path_raw=raw,
+        coverage=cand.coverage,
+        start=start_xy,
+        tour_lengths_m=tour_lengths,
+        spline_fallbacks=fallbacks,
+        baseline=base,
+        timings_s=timings,
+        particle_steps_s=steps,
     )
-    timings["scene"] = clock() - t0
 
-    t0 = clock()
-    report("candidates", 0, 1)
+
+@contextmanager
+def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = time.perf_counter() - t0
+
+
+@dataclass(frozen=True)
+class _Candidates:
+    """The stratified candidate positions, their rays, what each gives every bucket, and the
+    coverage those contributions are counted in (guards deposit into it)."""
+
+    samples: FloatArray
+    rays: RayGoodness
+    contributions: npt.NDArray[np.float32]
+    coverage: Coverage
+
+
+def _candidates(scene: Scene, params: GoodnessParams, planning: PlanningSection) -> _Candidates:
     rng = np.random.default_rng(planning.seed)
     samples = stratified_samples(scene, planning.sample_spacing_m, rng)
     rays = evaluate_rays(scene, samples, params)
     contributions = bucket_contributions(rays, len(scene.buckets))
     coverage = Coverage.for_candidates(scene.buckets, contributions, planning.bucket_goodness)
-    timings["candidates"] = clock() - t0
+    return _Candidates(samples, rays, contributions, coverage)
 
-    steps: list[float] = []
-    if method == "greedy":
-        t0 = clock()
-        report("guards", 0, 1)
-        chosen = goodness_greedy(contributions, coverage, planning.coverage_target)
-        guards = [
-            make_guard(scene, params, samples[i], gain)
-            for i, gain in zip(chosen.chosen, chosen.gains, strict=True)
-        ]
-        timings["guards"] = clock() - t0
-        start_xy = None
-    else:
-        t0 = clock()
-        start_xy = (
-            np.asarray(start, float).reshape(2)
-            if start is not None
-            else samples[int(np.argmax(rays.position_goodness))]
-        )
-        if not scene.in_free_space(start_xy)[0]:
-            raise InputError(
-                f"start position ({start_xy[0]:.1f}, {start_xy[1]:.1f}) m is not in "
-                "free space within d_max of the target"
-            )
-        planner = ParticlePlanner(
-            scene,
-            params,
-            coverage,
-            samples,
-            contributions,
-            ParticleParams(
-                n_particles=planning.particles,
-                variance_m2=planning.particle_variance_m2,
-                min_gain=planning.particle_min_gain,
-                max_widen=planning.particle_max_widen,
-                coverage_target=planning.coverage_target,
-            ),
-            seed=planning.seed,
-        )
-        pose = start_xy
-        limit = 4 * len(
-            scene.buckets
-        )  # a guard fills at least min_gain; this bound is never the stop
-        while len(planner.guards) < limit:
-            ts = clock()
-            guard = planner.next_guard(pose)
-            steps.append(clock() - ts)
-            if guard is None:
-                break
-            planner.deposit(guard)
-            pose = guard.xy
-            report("guards", int(coverage.fraction * 1000), 1000)
-        guards = planner.guards
-        timings["guards"] = clock() - t0
 
-    t0 = clock()
-    report("tour", 0, 1)
-    tour_lengths: dict[str, float] = {}
-    if not guards:
-        raise InputError(f"{world.target.label}: no position adds any goodness; nothing to plan")
-    if method == "greedy":
-        roadmap = build_roadmap(scene, np.array([g.xy for g in guards]))
-        distances = roadmap.guard_distances()
-        walk = mst_order(distances)
-        improved = two_opt(walk, distances)
-        tour_lengths = {
-            "mst_walk_m": order_length(walk, distances),
-            "two_opt_m": order_length(improved, distances),
-        }
-        order = improved if planning.tour == "2opt" else walk
-        guards = [guards[i] for i in order]
-        raw = tour_polyline(roadmap, order)
-    else:
-        assert start_xy is not None
-        nodes = np.array([start_xy, *[g.xy for g in guards]])
-        roadmap = build_roadmap(scene, nodes)
-        sequence = list(range(len(nodes)))
-        tour_lengths = {"sequence_m": order_length(sequence, roadmap.guard_distances())}
-        raw = tour_polyline(roadmap, sequence)
-    path, fallbacks = smooth_path(raw, scene.free)
-    timings["tour"] = clock() - t0
+def _greedy_guards(
+    scene: Scene, params: GoodnessParams, cand: _Candidates, planning: PlanningSection
+) -> list[Guard]:
+    chosen = goodness_greedy(cand.contributions, cand.coverage, planning.coverage_target)
+    return [
+        make_guard(scene, params, cand.samples[i], gain)
+        for i, gain in zip(chosen.chosen, chosen.gains, strict=True)
+    ]
 
-    base: dict[str, Any] = {}
-    if baseline:
-        t0 = clock()
-        report("baseline", 0, 1)
-        base = binary_greedy_baseline(
-            scene, planning, camera, samples, contributions, rays.position_goodness, guards
-        )
-        timings["baseline"] = clock() - t0
-    timings["total"] = clock() - t_all
-    return Plan(
-        world,
-        scene,
-        method,
-        planning,
-        camera,
-        params,
-        samples,
-        rays.position_goodness,
-        guards,
-        path,
-        raw,
-        coverage,
-        start_xy,
-        tour_lengths,
-        fallbacks,
-        base,
-        timings,
-        steps,
+
+def _start_position(scene: Scene, cand: _Candidates, start: npt.ArrayLike | None) -> FloatArray:
+    """The particle planner's start: ``start``, else the best candidate; in free space."""
+    xy = (
+        np.asarray(start, float).reshape(2)
+        if start is not None
+        else cand.samples[int(np.argmax(cand.rays.position_goodness))]
     )
+    if not scene.in_free_space(xy)[0]:
+        raise InputError(
+            f"start position ({xy[0]:.1f}, {xy[1]:.1f}) m is not in "
+            "free space within d_max of the target"
+        )
+    return xy
+
+
+def _particle_guards(
+    scene: Scene,
+    params: GoodnessParams,
+    cand: _Candidates,
+    planning: PlanningSection,
+    start_xy: FloatArray,
+    steps: list[float],
+    report: Progress,
+) -> list[Guard]:
+    """The online planner run from ``start_xy`` as the robot would, each guard reached in turn
+    (``steps``: the time of every ``next_guard`` call, appended)."""
+    planner = ParticlePlanner(
+        scene,
+        params,
+        cand.coverage,
+        cand.samples,
+        cand.contributions,
+        ParticleParams(
+            n_particles=planning.particles,
+            variance_m2=planning.particle_variance_m2,
+            min_gain=planning.particle_min_gain,
+            max_widen=planning.particle_max_widen,
+            coverage_target=planning.coverage_target,
+        ),
+        seed=planning.seed,
+    )
+    pose = start_xy
+    # Every guard fills at least min_gain of some bucket, so the planner ends long before this
+    # bound; it is there so that a planner bug cannot loop for ever.
+    limit = 4 * len(scene.buckets)
+    while len(planner.guards) < limit:
+        t0 = time.perf_counter()
+        guard = planner.next_guard(pose)
+        steps.append(time.perf_counter() - t0)
+        if guard is None:
+            break
+        planner.deposit(guard)
+        pose = guard.xy
+        report("guards", int(cand.coverage.fraction * 1000), 1000)
+    return planner.guards
+
+
+def _greedy_tour(
+    scene: Scene, guards: list[Guard], tour: str
+) -> tuple[list[Guard], FloatArray, dict[str, float]]:
+    """The guards in visiting order (MST walk, or its 2-opt improvement), the roadmap path
+    through them, and both tours' lengths."""
+    roadmap = build_roadmap(scene, np.array([g.xy for g in guards]))
+    distances = roadmap.guard_distances()
+    walk = mst_order(distances)
+    improved = two_opt(walk, distances)
+    lengths = {
+        "mst_walk_m": order_length(walk, distances),
+        "two_opt_m": order_length(improved, distances),
+    }
+    order = improved if tour == "2opt" else walk
+    return [guards[i] for i in order], tour_polyline(roadmap, order), lengths
+
+
+def _sequence_tour(
+    scene: Scene, start_xy: FloatArray, guards: list[Guard]
+) -> tuple[FloatArray, dict[str, float]]:
+    """The roadmap path from the start through the guards in the order they were chosen."""
+    nodes = np.array([start_xy, *[g.xy for g in guards]])
+    roadmap = build_roadmap(scene, nodes)
+    sequence = list(range(len(nodes)))
+    lengths = {"sequence_m": order_length(sequence, roadmap.guard_distances())}
+    return tour_polyline(roadmap, sequence), lengths
 
 
 def binary_greedy_baseline(

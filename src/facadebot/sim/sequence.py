@@ -147,6 +147,89 @@ def _person(size: int) -> tuple[Image, npt.NDArray[np.float32]]:
     return tex, alpha
 
 
+@dataclass(frozen=True)
+class _Occluder:
+    """A textured cut-out on its own plane: centre x, bottom y and height in metres (the camera
+    at y = 0), at ``depth_m``; ``walk_mps`` moves it along x per frame (a walking person)."""
+
+    name: str
+    texture: Image
+    alpha: npt.NDArray[np.float32]
+    x_m: float
+    bottom_m: float
+    height_m: float
+    depth_m: float
+    walk_mps: float = 0.0
+
+
+def _occluders(spec: SequenceSpec, rng: np.random.Generator) -> list[_Occluder]:
+    d = spec.wall_depth_m
+    # Drawn even for a clean sequence, so that the noise and exposure that follow from the
+    # same seed are the same with and without occluders.
+    occluders = [
+        _Occluder(
+            "far tree", *_tree(rng, 256), x_m=1.5, bottom_m=-4.5, height_m=5.5, depth_m=0.6 * d
+        ),
+        _Occluder(
+            "sign", *_sign(rng, 128), x_m=-3.0, bottom_m=-2.0, height_m=2.4, depth_m=0.55 * d
+        ),
+        _Occluder(
+            "near tree", *_tree(rng, 256), x_m=-1.0, bottom_m=-2.2, height_m=2.6, depth_m=0.27 * d
+        ),
+    ]
+    if not spec.occluders:
+        return []
+    if spec.person:
+        occluders.append(
+            _Occluder(
+                "person",
+                *_person(128),
+                x_m=-3.0,
+                bottom_m=-1.7,
+                height_m=1.8,
+                depth_m=0.6 * d,
+                walk_mps=0.25,
+            )
+        )
+    return occluders
+
+
+def _plane_homography(
+    k: FloatArray, cam_x: float, pan: float, scale: float, left: float, top: float, depth: float
+) -> FloatArray:
+    """Texture pixels of a plane at ``depth`` (its top-left corner at ``left``, ``top`` metres,
+    ``scale`` metres per pixel) → image pixels of the camera at ``cam_x`` panned by ``pan``."""
+    r = np.array([[math.cos(pan), 0, math.sin(pan)], [0, 1, 0], [-math.sin(pan), 0, math.cos(pan)]])
+    m = np.array([[scale, 0, left - cam_x], [0, -scale, top], [0, 0, depth]])
+    flip = np.diag([1.0, -1.0, 1.0])  # image y grows downwards
+    h = k @ flip @ r.T @ m
+    return np.asarray(h / h[2, 2], dtype=float)
+
+
+def _composite(
+    frame: npt.NDArray[np.float32],
+    occluders: list[_Occluder],
+    k: FloatArray,
+    cam_x: float,
+    pan: float,
+    t: int,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """``frame`` with the occluders drawn over it far to near, and their coverage (alpha)."""
+    size = (frame.shape[1], frame.shape[0])
+    mask = np.zeros(frame.shape[:2], np.float32)
+    for occ in sorted(occluders, key=lambda o: -o.depth_m):
+        scale = occ.height_m / occ.texture.shape[0]
+        left = occ.x_m + occ.walk_mps * t - occ.texture.shape[1] * scale / 2
+        hom = _plane_homography(
+            k, cam_x, pan, scale, left, occ.bottom_m + occ.height_m, occ.depth_m
+        )
+        col = cv2.warpPerspective(occ.texture, hom, size, flags=cv2.INTER_LINEAR).astype(np.float32)
+        a = cv2.warpPerspective(occ.alpha, hom, size, flags=cv2.INTER_LINEAR)[..., None]
+        frame = a * col + (1 - a) * frame
+        mask = np.maximum(mask, a[..., 0])
+    return frame, mask
+
+
 def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequence:
     """Render the sequence (see the module docstring)."""
     rng = np.random.default_rng(spec.seed)
@@ -156,103 +239,29 @@ def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequenc
     d = spec.wall_depth_m
     view_width_m = 2 * d * math.tan(math.radians(spec.fov_h_deg) / 2)
     s = spec.metres_per_px or (view_width_m + spec.travel_m) * 1.15 / wall.shape[1]
-    wall_w, wall_h = wall.shape[1] * s, wall.shape[0] * s
-    x0, y1 = -wall_w / 2, wall_h / 2
+    x0, y1 = -wall.shape[1] * s / 2, wall.shape[0] * s / 2
     cams = np.linspace(-spec.travel_m / 2, spec.travel_m / 2, spec.n_frames)
     pans = np.radians(np.linspace(-spec.pan_deg / 2, spec.pan_deg / 2, spec.n_frames))
-    # Occluders on their own planes: centre x, bottom y and height in metres (camera at y = 0).
-    occluders: list[dict[str, Any]] = [
-        {
-            "name": "far tree",
-            "img": _tree(rng, 256),
-            "x": 1.5,
-            "bottom": -4.5,
-            "height": 5.5,
-            "depth": 0.6 * d,
-        },
-        {
-            "name": "sign",
-            "img": _sign(rng, 128),
-            "x": -3.0,
-            "bottom": -2.0,
-            "height": 2.4,
-            "depth": 0.55 * d,
-        },
-        {
-            "name": "near tree",
-            "img": _tree(rng, 256),
-            "x": -1.0,
-            "bottom": -2.2,
-            "height": 2.6,
-            "depth": 0.27 * d,
-        },
-    ]
-    if not spec.occluders:
-        occluders = []
-    elif spec.person:
-        occluders.append(
-            {
-                "name": "person",
-                "img": _person(128),
-                "x": -3.0,
-                "bottom": -1.7,
-                "height": 1.8,
-                "depth": 0.6 * d,
-                "walk_mps": 0.25,
-            }
-        )
-    frames, masks, homs = [], [], []
+    occluders = _occluders(spec, rng)
+    size = (spec.width, spec.height)
     ref = max(0, math.ceil(spec.n_frames / 2) - 1)
-
-    def plane_h(
-        cx: float, pan: float, scale: float, left: float, top: float, depth: float
-    ) -> FloatArray:
-        r = np.array(
-            [[math.cos(pan), 0, math.sin(pan)], [0, 1, 0], [-math.sin(pan), 0, math.cos(pan)]]
-        )
-        m = np.array([[scale, 0, left - cx], [0, -scale, top], [0, 0, depth]])
-        flip = np.diag([1.0, -1.0, 1.0])  # image y grows downwards
-        h = k @ flip @ r.T @ m
-        return np.asarray(h / h[2, 2], dtype=float)
-
-    wall_h_of = [plane_h(c, p, s, x0, y1, d) for c, p in zip(cams, pans, strict=True)]
+    wall_h_of = [_plane_homography(k, c, p, s, x0, y1, d) for c, p in zip(cams, pans, strict=True)]
+    frames, masks, homs = [], [], []
     for t, (cx, pan) in enumerate(zip(cams, pans, strict=True)):
-        frame = cv2.warpPerspective(
-            wall,
-            wall_h_of[t],
-            (spec.width, spec.height),
-            flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REFLECT,
+        background = cv2.warpPerspective(
+            wall, wall_h_of[t], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
         ).astype(np.float32)
-        mask = np.zeros((spec.height, spec.width), np.float32)
-        for occ in sorted(occluders, key=lambda o: -o["depth"]):
-            tex, alpha = occ["img"]
-            scale = occ["height"] / tex.shape[0]
-            x_centre = occ["x"] + occ.get("walk_mps", 0.0) * t
-            left = x_centre - tex.shape[1] * scale / 2
-            hom = plane_h(cx, pan, scale, left, occ["bottom"] + occ["height"], occ["depth"])
-            col = cv2.warpPerspective(
-                tex, hom, (spec.width, spec.height), flags=cv2.INTER_LINEAR
-            ).astype(np.float32)
-            a = cv2.warpPerspective(alpha, hom, (spec.width, spec.height), flags=cv2.INTER_LINEAR)[
-                ..., None
-            ]
-            frame = a * col + (1 - a) * frame
-            mask = np.maximum(mask, a[..., 0])
+        frame, mask = _composite(background, occluders, k, float(cx), float(pan), t)
         gain = 1.0 + rng.uniform(-spec.exposure_jitter, spec.exposure_jitter)
-        frame = frame * gain + rng.normal(0, spec.noise_sigma, frame.shape)
-        img = np.clip(frame, 0, 255).astype(np.uint8)
+        noisy = frame * gain + rng.normal(0, spec.noise_sigma, frame.shape)
+        img = np.clip(noisy, 0, 255).astype(np.uint8)
         if spec.distortion_k1:
             img = _distort(img, k, spec.distortion_k1)
         frames.append(img)
         masks.append(mask > 0.5)
         homs.append(wall_h_of[ref] @ np.linalg.inv(wall_h_of[t]))
     clean = cv2.warpPerspective(
-        wall,
-        wall_h_of[ref],
-        (spec.width, spec.height),
-        flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REFLECT,
+        wall, wall_h_of[ref], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
     )
     meta = {
         "spec": asdict(spec),
@@ -263,7 +272,7 @@ def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequenc
             {"x_m": float(c), "pan_deg": float(math.degrees(p))}
             for c, p in zip(cams, pans, strict=True)
         ],
-        "occluders": [{"name": o["name"], "depth_m": o["depth"]} for o in occluders],
+        "occluders": [{"name": o.name, "depth_m": o.depth_m} for o in occluders],
     }
     return Sequence(frames, masks, clean, [h / h[2, 2] for h in homs], ref, meta)
 
@@ -273,8 +282,9 @@ def _distort(img: Image, k: FloatArray, k1: float) -> Image:
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
     xn, yn = (xs - k[0, 2]) / k[0, 0], (ys - k[1, 2]) / k[1, 1]
     r2 = xn * xn + yn * yn
-    map_x = (xn * (1 + k1 * r2)) * k[0, 0] + k[0, 2]
-    map_y = (yn * (1 + k1 * r2)) * k[1, 1] + k[1, 2]
+    # cv2.remap takes float32 maps only; the intrinsics are float64.
+    map_x = ((xn * (1 + k1 * r2)) * k[0, 0] + k[0, 2]).astype(np.float32)
+    map_y = ((yn * (1 + k1 * r2)) * k[1, 1] + k[1, 2]).astype(np.float32)
     return np.asarray(
         cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
         dtype=np.uint8,

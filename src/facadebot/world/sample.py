@@ -34,9 +34,31 @@ def _rect(x0: float, y0: float, x1: float, y1: float) -> list[tuple[float, float
     return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
 
 
+Ring = list[tuple[float, float]]
+
+
 def sample_world(seed: int = 0) -> dict[str, Any]:
     """The sample campus as a GeoJSON FeatureCollection (WGS84 lon/lat)."""
     rng = np.random.default_rng(seed)
+    buildings = _campus(rng)
+    angle_deg = 17.0 + float(rng.uniform(-5.0, 5.0))
+    c, s = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
+    frame = LocalFrame(*SAMPLE_ORIGIN)
+    features = []
+    for ident, ring, props in buildings:
+        xy = np.asarray(ring, dtype=float)
+        rotated = np.column_stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]])
+        features.append(feature_to_geojson(frame, Polygon(rotated), ident, props))
+    return {
+        "type": "FeatureCollection",
+        "name": f"facadebot sample campus (seed {seed})",
+        "features": features,
+    }
+
+
+def _campus(rng: np.random.Generator) -> list[tuple[str, Ring, dict[str, Any]]]:
+    """The campus's buildings (id, ring in metres before the campus is rotated, OSM tags),
+    their sizes and gaps varied by ``rng``."""
 
     def jitter(value: float, rel: float = 0.08) -> float:
         return round(float(value * rng.uniform(1.0 - rel, 1.0 + rel)), 2)
@@ -65,7 +87,7 @@ def sample_world(seed: int = 0) -> dict[str, Any]:
     )
     pav_y = h / 2 - cd + jitter(10.0, 0.2)
     gap_lib = jitter(12.0)
-    buildings: list[tuple[str, list[tuple[float, float]], dict[str, Any]]] = [
+    buildings: list[tuple[str, Ring, dict[str, Any]]] = [
         ("sample/hall-a", hall_a, {"name": "Hall A", "building": "university", "height": "18"}),
         (
             "sample/annex-b",
@@ -103,16 +125,4 @@ def sample_world(seed: int = 0) -> dict[str, Any]:
             {"name": "Gym", "building": "sports_hall", "building:levels": "2"},
         ),
     ]
-    angle_deg = 17.0 + float(rng.uniform(-5.0, 5.0))
-    c, s = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
-    frame = LocalFrame(*SAMPLE_ORIGIN)
-    features = []
-    for ident, ring, props in buildings:
-        xy = np.asarray(ring, dtype=float)
-        rotated = np.column_stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]])
-        features.append(feature_to_geojson(frame, Polygon(rotated), ident, props))
-    return {
-        "type": "FeatureCollection",
-        "name": f"facadebot sample campus (seed {seed})",
-        "features": features,
-    }
+    return buildings
