@@ -286,12 +286,11 @@ def test_plan_writes_every_output(cli, campus: Path, tmp_path: Path) -> None:
     assert mission["firmwareType"] == 3
     items = mission["items"]
     assert [it["doJumpId"] for it in items] == list(range(1, len(items) + 1))
-    assert all(
-        it["type"] == "SimpleItem" and it["command"] == 16 and len(it["params"]) == 7
-        for it in items
-    )
-    holds = [it for it in items if it["params"][0] > 0]
-    assert len(holds) == len(plan["guards"])
+    assert all(it["type"] == "SimpleItem" and len(it["params"]) == 7 for it in items)
+    # A waypoint held at its guard for every wall span the guard captures (then its ROI and
+    # photo: tests/test_cli_usability.py checks those against QGroundControl's loader).
+    holds = [it for it in items if it["command"] == 16 and it["params"][0] > 0]
+    assert len(holds) == sum(len(g["spans"]) for g in plan["guards"])
     assert holds[0]["params"][4] == pytest.approx(plan["guards"][0]["lat"], abs=1e-8)
     assert holds[0]["params"][5] == pytest.approx(plan["guards"][0]["lon"], abs=1e-8)
     assert mission["plannedHomePosition"][:2] == pytest.approx(plan["path"]["lonlat"][0][::-1])

@@ -388,9 +388,16 @@ def test_select_target_errors_list_the_candidates(
 
 
 def test_world_without_target_says_so(tmp_path: Path) -> None:
-    world = load_world(write_geojson(tmp_path / "w.geojson", {"A": [square(0, 0, 5)]}))
+    two = {"A": [square(0, 0, 5)], "B": [square(20, 0, 5)]}
+    world = load_world(write_geojson(tmp_path / "w.geojson", two))
     with pytest.raises(TargetSelectionError, match="no target building was selected"):
         _ = world.target
+
+
+def test_the_only_building_of_a_file_is_its_target(tmp_path: Path) -> None:
+    world = load_world(write_geojson(tmp_path / "w.geojson", {"A": [square(0, 0, 5)]}))
+    assert world.target_index == 0
+    assert world.target.name == "A"
 
 
 def test_unrepairable_target_is_an_error(tmp_path: Path) -> None:

@@ -13,10 +13,10 @@ from collections.abc import Sequence
 
 from facadebot import __version__
 from facadebot.errors import FacadebotError, InputError
-from facadebot.log import setup_logging
+from facadebot.log import native_stderr_to_log, setup_logging
 
 from . import config_cmd, ekf_cmd, mosaic_cmd, plan_cmd, probe_cmd, sim_cmd, world_cmd
-from .common import EXIT_FAILURE, EXIT_INPUT, EXIT_OK, HelpFormatter
+from .common import EXIT_FAILURE, EXIT_INPUT, EXIT_OK, HelpFormatter, Parser
 
 log = logging.getLogger("facadebot")
 
@@ -29,11 +29,13 @@ examples:
   facadebot config check config/robot.toml
 
 exit codes: 0 ok, 1 failure, 2 bad input or config
+log levels: -q errors only; (default) warnings; -v what each stage did; -vv our debug lines;
+  -vvv other libraries' debug lines too
 """
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="facadebot",
         description="Plan facade scans, drive the robot, and build facade mosaics.",
         epilog=EPILOG,
@@ -41,9 +43,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"facadebot {__version__}")
     parser.add_argument(
-        "-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)"
+        "-v",
+        "--verbose",
+        action="count",
+        default=0,
+        help="more log output: -v each stage, -vv debug, -vvv other libraries' debug too",
     )
-    parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    parser.add_argument("-q", "--quiet", action="store_true", help="only errors; no progress bars")
     parser.add_argument("--log-json", action="store_true", help="log as JSON lines on stderr")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     config_cmd.register(commands)
@@ -59,22 +65,31 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = (
-        logging.WARNING
-        if args.quiet
-        else (
-            logging.DEBUG if args.verbose > 1 else logging.INFO if args.verbose else logging.WARNING
+    with native_stderr_to_log():
+        setup_logging(
+            log_level(args.quiet, args.verbose),
+            json_lines=args.log_json,
+            third_party_level=logging.DEBUG if args.verbose > 2 else logging.WARNING,
         )
-    )
-    setup_logging(level, json_lines=args.log_json)
+        return _run(args)
+
+
+def log_level(quiet: bool, verbose: int) -> int:
+    """The level of our own loggers for ``-q`` / ``-v`` / ``-vv``."""
+    if quiet:
+        return logging.ERROR
+    return {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         code: int = args.run(args)
         return code
     except InputError as err:
-        print(f"facadebot: error: {err}", file=sys.stderr)
+        _fail(args, "error", err, EXIT_INPUT)
         return EXIT_INPUT
     except FacadebotError as err:
-        print(f"facadebot: failed: {err}", file=sys.stderr)
+        _fail(args, "failed", err, EXIT_FAILURE)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         return 130
@@ -82,4 +97,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK
 
 
-__all__ = ["build_parser", "main"]
+def _fail(args: argparse.Namespace, kind: str, err: Exception, code: int) -> None:
+    """The one line a failure ends with: text, or with ``--log-json`` a JSON record too, so
+    that every line on stderr parses."""
+    if args.log_json:
+        log.error("%s", err, extra={"exit_code": code})
+    else:
+        print(f"facadebot: {kind}: {err}", file=sys.stderr)
+
+
+__all__ = ["build_parser", "log_level", "main"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
+import math
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +14,7 @@ import numpy as np
 from facadebot.config import EkfSection, load_config, validate_config
 from facadebot.errors import InputError
 
-from .common import EXIT_OK, HelpFormatter, output_dir, print_json
+from .common import EXIT_OK, HelpFormatter, StageProgress, output_dir, print_json, shows_progress
 
 EPILOG = """\
 examples:
@@ -22,8 +22,11 @@ examples:
   facadebot ekf replay log171.bin --motion free -o out/log171
   facadebot ekf replay drive.nmea --config config/tools.toml -o out/drive --json
 
-outputs in OUT/: track.csv, track.geojson, track.png, summary.json
+outputs in OUT/: track.csv, track.geojson, track.png, summary.json (a re-run removes these
+from OUT/ first, and nothing else)
 """
+OWNED = ("track.csv", "track.geojson", "track.png", "summary.json")
+"""The files ``facadebot ekf replay`` writes into its output folder."""
 
 
 def register(commands: Any) -> None:
@@ -83,8 +86,6 @@ def _ekf_config(args: argparse.Namespace) -> EkfSection:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from facadebot.estimation.log_readers import read_log
     from facadebot.estimation.replay import compare_to_reference, heading_offset_deg, replay
 
@@ -92,19 +93,14 @@ def _replay(args: argparse.Namespace) -> int:
     sensors = (
         None if args.sensors is None else {s.strip() for s in args.sensors.split(",") if s.strip()}
     )
-    log = read_log(args.log, imu_mount_ypr_deg=config.imu_mount_ypr_deg)
-    bar = tqdm(total=1, desc="ekf", unit="msg", file=sys.stderr, disable=None, leave=False)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    try:
-        result = replay(log, config, sensors=sensors, progress=progress)
-    finally:
-        bar.close()
-    out = output_dir(args.output)
+    with StageProgress("ekf", enabled=shows_progress(args)) as progress:
+        progress("reading the log", 0, 1)
+        log = read_log(args.log, imu_mount_ypr_deg=config.imu_mount_ypr_deg)
+        out = output_dir(args.output)  # a folder that cannot be made fails before the work
+        result = replay(
+            log, config, sensors=sensors, progress=lambda d, n: progress("filtering", d, n)
+        )
+    output_dir(out, OWNED)
     _write_csv(out / "track.csv", result)
     (out / "track.geojson").write_text(json.dumps(_geojson(result)) + "\n")
     summary: dict[str, Any] = {
@@ -136,6 +132,8 @@ def _replay(args: argparse.Namespace) -> int:
             "source": log.reference_name,
             **compare_to_reference(result, result.t0_s, float(result.track[-1, 0])),
         }
+    summary["health"] = health_shares(result.health_changes, result.track)
+    summary["notes"] = replay_notes(summary, config, sensors, result)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     _draw(out / "track.png", result, summary)
     if args.json:
@@ -145,7 +143,16 @@ def _replay(args: argparse.Namespace) -> int:
     print(
         f"{args.log}: {result.messages} measurements fused over {summary['duration_s']:.1f} s; "
         f"final ({summary['final']['x_m']:.2f}, {summary['final']['y_m']:.2f}) m; "
-        f"rejected {rejected or 'none'}; {len(result.health_changes)} health change(s)"
+        f"rejected {rejected or 'none'}"
+    )
+    print(
+        "health: "
+        + "; ".join(
+            f"{h['status']} {100 * h['share']:.0f} % of the run ({', '.join(h['reasons'])})"
+            if h["reasons"]
+            else f"{h['status']} {100 * h['share']:.0f} % of the run"
+            for h in summary["health"]
+        )
     )
     if "reference" in summary:
         r = summary["reference"]
@@ -153,10 +160,73 @@ def _replay(args: argparse.Namespace) -> int:
             f"against {r['source']}: RMSE {r['rmse_m']:.2f} m (frames aligned by "
             f"{r['offset_x_m']:.2f}, {r['offset_y_m']:.2f} m)"
         )
+    for note in summary["notes"]:
+        print(f"note: {note}")
     print(
         f"wrote {out / 'track.csv'}, {out / 'track.geojson'}, {out / 'track.png'}, {out / 'summary.json'}"
     )
     return EXIT_OK
+
+
+HEADING_OFF_DEG = 10.0
+"""A heading source further than this from the GPS course is worth a note."""
+
+
+def health_shares(changes: list[dict[str, Any]], track: Any) -> list[dict[str, Any]]:
+    """Per health status, the share of the run spent in it and the reasons given, worst first."""
+    if not changes or len(track) < 2:
+        return []
+    end = float(track[-1, 0])
+    start = float(track[0, 0])
+    spent: dict[str, float] = {}
+    reasons: dict[str, list[str]] = {}
+    for k, ch in enumerate(changes):
+        until = changes[k + 1]["t_s"] if k + 1 < len(changes) else end
+        spent[ch["status"]] = spent.get(ch["status"], 0.0) + max(0.0, until - ch["t_s"])
+        if ch["reason"] and ch["reason"] not in reasons.setdefault(ch["status"], []):
+            reasons[ch["status"]].append(ch["reason"])
+    total = max(end - start, 1e-9)
+    order = {"failed": 0, "degraded": 1, "healthy": 2}
+    return [
+        {"status": st, "share": round(min(1.0, t / total), 4), "reasons": reasons.get(st, [])[:3]}
+        for st, t in sorted(spent.items(), key=lambda kv: order.get(kv[0], 3))
+    ]
+
+
+def replay_notes(
+    summary: dict[str, Any], config: EkfSection, sensors: set[str] | None, result: Any
+) -> list[str]:
+    """What a person should know to read the track: whether it is geo-referenced, and whether
+    the heading source agrees with the GPS course."""
+    notes = []
+    if result.frame is None:
+        sigma0 = float(np.sqrt(max(result.track[0, 5], result.track[0, 7])))
+        why = (
+            "--sensors leaves GPS out"
+            if sensors is not None and "gps" not in sensors
+            else "no GPS fix in the log"
+        )
+        notes.append(
+            f"no GPS fused ({why}): the track is dead reckoning from (0, 0) in the heading "
+            f"source's frame, not geo-referenced; its position σ is the unknown start "
+            f"(σ₀ = {sigma0:.0f} m) plus the drift, and the health is 'failed' for want of a "
+            "fix — track.png plots the drift alone"
+        )
+    offset = summary.get("heading_vs_gps_course_deg")
+    uses_heading = sensors is None or "heading" in sensors
+    if offset is not None and uses_heading:
+        left = math.degrees(
+            math.remainder(math.radians(offset - config.heading_offset_deg), 2 * math.pi)
+        )
+        if abs(left) > HEADING_OFF_DEG:
+            suggested = round(config.heading_offset_deg + left, 1)
+            notes.append(
+                f"the heading source is {left:+.1f}° off the GPS course (median while "
+                "moving): its mounting or declination is wrong, so the track is turned by "
+                f"that much against the GPS; --heading-offset-deg={suggested} (or [ekf] "
+                "heading_offset_deg) turns it onto the GPS"
+            )
+    return notes
 
 
 def _write_csv(path: Path, result: Any) -> None:
@@ -229,6 +299,23 @@ def _geojson(result: Any) -> dict[str, Any]:
     }
 
 
+def sigma_series(result: Any) -> tuple[str, Any, bool]:
+    """(axis label, values, log scale?) of the σ panel. With GPS: the position σ (larger axis)
+    on a log scale, from the unknown start down to metres. Without: the start is unknown for
+    the whole run (σ₀ ≈ 1000 m, flat on any scale), so the panel shows what dead reckoning
+    adds to it, √(σ² − σ₀²), on a linear scale."""
+    tr = result.track
+    if result.frame is not None:
+        return "position σ [m] (larger axis)", np.sqrt(np.maximum(tr[:, 5], tr[:, 7])), True
+    growth = np.sqrt(np.maximum(np.maximum(tr[:, 5] - tr[0, 5], tr[:, 7] - tr[0, 7]), 0.0))
+    sigma0 = float(np.sqrt(max(tr[0, 5], tr[0, 7])))
+    return (
+        f"dead-reckoning drift σ [m] (on top of the unknown start, σ₀ = {sigma0:.0f} m)",
+        growth,
+        False,
+    )
+
+
 def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
     import matplotlib
 
@@ -262,8 +349,8 @@ def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
     ax.legend(fontsize=8)
     ax.set_title(f"{Path(summary['log']).name}: track", fontsize=10)
     t = tr[:, 0] - tr[0, 0]
-    sigma = np.sqrt(np.maximum(tr[:, 5], tr[:, 7]))
-    ax2.semilogy(t, sigma, color="#1f5fbf")
+    label, sigma, log_scale = sigma_series(result)
+    (ax2.semilogy if log_scale else ax2.plot)(t, sigma, color="#1f5fbf")
     colors = {"healthy": "#c8ecc8", "degraded": "#f8e4b0", "failed": "#f4c0c0"}
     changes = result.health_changes
     for i, ch in enumerate(changes):
@@ -273,7 +360,7 @@ def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
     for status, color in colors.items():
         ax2.fill([], [], color=color, label=status)
     ax2.set_xlabel("time [s]")
-    ax2.set_ylabel("position σ [m] (larger axis)")
+    ax2.set_ylabel(label)
     ax2.legend(fontsize=8, loc="upper right")
     ax2.set_title("uncertainty and health", fontsize=10)
     ax2.grid(True, linewidth=0.3, which="both")

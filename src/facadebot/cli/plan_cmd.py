@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -12,7 +11,7 @@ import numpy as np
 
 from facadebot.errors import InputError
 
-from .common import EXIT_OK, HelpFormatter, output_dir, print_json
+from .common import EXIT_OK, HelpFormatter, StageProgress, output_dir, print_json, shows_progress
 from .world_cmd import open_world, world_args, write_json
 
 EPILOG = """\
@@ -22,8 +21,12 @@ examples:
   facadebot plan --config config/tools.toml --figures -o out/plan
 
 outputs in OUT/: plan.json (everything), plan.geojson (QGIS, geojson.io), plan.plan
-(QGroundControl mission), plan.png; with --figures also goodness_*.png
+(QGroundControl mission: waypoints, and at each guard a region of interest and a photo per
+wall span), plan.png; with --figures also goodness_*.png. A re-run removes these files
+from OUT/ first (and nothing else), so the folder never mixes two runs.
 """
+OWNED = ("plan.json", "plan.geojson", "plan.plan", "plan.png", "goodness_*.png")
+"""The files ``facadebot plan`` writes into its output folder (removed before a new run)."""
 
 
 def register(commands: Any) -> None:
@@ -71,34 +74,6 @@ def register(commands: Any) -> None:
     plan.set_defaults(run=_plan)
 
 
-class _Progress:
-    """A progress bar on stderr while planning (only when stderr is a terminal)."""
-
-    def __init__(self) -> None:
-        from tqdm import tqdm
-
-        self.bar = tqdm(
-            total=1000,
-            desc="plan",
-            unit="‰",
-            file=sys.stderr,
-            disable=None,
-            leave=False,
-            bar_format="{desc:>18} |{bar}| {percentage:3.0f}%",
-        )
-        self.stage = ""
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if stage != self.stage:
-            self.stage = stage
-            self.bar.set_description_str(stage)
-        self.bar.n = int(1000 * done / max(total, 1))
-        self.bar.refresh()
-
-    def close(self) -> None:
-        self.bar.close()
-
-
 def _plan(args: argparse.Namespace) -> int:
     from facadebot.planning.export import plan_to_geojson, plan_to_json, plan_to_qgc
     from facadebot.planning.figures import draw_goodness_terms, draw_plan
@@ -111,12 +86,10 @@ def _plan(args: argparse.Namespace) -> int:
             start = np.array([float(v) for v in args.start.split(",")], dtype=float).reshape(2)
         except ValueError as err:
             raise InputError(f"--start: expected X,Y in local metres (got {args.start!r})") from err
-    progress = _Progress()
-    try:
+    out = output_dir(args.output)  # a folder that cannot be made fails before the work
+    with StageProgress("plan", enabled=shows_progress(args)) as progress:
         plan = plan_scan(world, config.planning, config.camera, start=start, progress=progress)
-    finally:
-        progress.close()
-    out = output_dir(args.output)
+    output_dir(out, OWNED)  # the last run's files go only once this one has a plan to write
     summary = plan_to_json(plan)
     write_json(out / "plan.json", summary)
     write_json(out / "plan.geojson", plan_to_geojson(plan))

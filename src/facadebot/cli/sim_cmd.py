@@ -10,6 +10,15 @@ from facadebot.errors import InputError
 
 from .common import EXIT_OK, HelpFormatter, output_dir
 
+SEQUENCE_FILES = (
+    "frames/frame_*.png",
+    "frames/frames.json",
+    "masks/mask_*.png",
+    "clean_reference.png",
+)
+"""What ``sim sequence`` writes into its folder (removed before a new run: a shorter sequence
+must not leave the last run's frames behind)."""
+
 
 def register(commands: Any) -> None:
     sim = commands.add_parser(
@@ -72,7 +81,7 @@ def _sequence(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     seq = render_sequence(spec, texture)
-    out = output_dir(args.output)
+    out = output_dir(args.output, SEQUENCE_FILES)
     write_sequence(seq, out)
     print(
         f"wrote {len(seq.frames)} frames to {out}/frames (frames.json with the true poses and homographies), "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +17,14 @@ from facadebot.config import (
     validate_config,
 )
 from facadebot.errors import InputError
-from facadebot.world.buildings import World, build_world
+from facadebot.world.buildings import World, build_world, origin_distortion
 from facadebot.world.footprints import read_footprints
 
-from .common import EXIT_OK, HelpFormatter, print_json, table
+from .common import EXIT_OK, HelpFormatter, output_file, print_json, table
+
+log = logging.getLogger(__name__)
+ORIGIN_DISTORTION_WARN = 1e-3
+"""Warn when a given origin stretches or shrinks lengths at the buildings by more than this."""
 
 FORMATS = "GeoJSON (WGS84 or a named projected CRS), OSM XML (.osm, .osm.bz2) or local-frame JSON"
 
@@ -189,7 +194,28 @@ def open_world(args: argparse.Namespace) -> tuple[World, ToolsConfig]:
         default_height_m=world_cfg.default_height_m,
         level_height_m=world_cfg.level_height_m,
     )
+    if origin is not None:
+        _check_origin(world)
     return world, config
+
+
+def _check_origin(world: World) -> None:
+    """A given origin far from the buildings distorts every length and area: say by how much."""
+    d = origin_distortion(world)
+    if abs(d.ratio - 1.0) > ORIGIN_DISTORTION_WARN:
+        log.warning(
+            "the local frame's origin (%.6f, %.6f) is %.0f km from the buildings: lengths "
+            "there are %+.1f %% off (%s: %.1f m, against %.1f m in a frame at the "
+            "buildings) and areas about twice that; leave --origin out to put the origin "
+            "at the target",
+            world.frame.origin_lat_deg,
+            world.frame.origin_lon_deg,
+            d.distance_m / 1000.0,
+            100.0 * (d.ratio - 1.0),
+            d.measured,
+            d.length_m,
+            d.true_length_m,
+        )
 
 
 def world_summary(world: World, d_max_m: float) -> dict[str, Any]:
@@ -227,7 +253,9 @@ def world_summary(world: World, d_max_m: float) -> dict[str, Any]:
             "id": world.target.ident,
             "name": world.target.name,
             "facade_length_m": round(float(facade.length_m.sum()), 3),
-            "shared_wall_m": round(world.target.perimeter_m - float(facade.length_m.sum()), 3),
+            "shared_wall_m": round(
+                max(0.0, world.target.perimeter_m - float(facade.length_m.sum())), 3
+            ),
             "walls": len(facade),
         }
     return summary
@@ -288,13 +316,15 @@ def _info(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     from facadebot.planning.figures import draw_world
 
+    output = output_file(args.output, (".png",), "the world figure")
     world, config = open_world(args)
-    out = draw_world(world, args.output, d_max_m=config.planning.d_max_m)
+    out = draw_world(world, output, d_max_m=config.planning.d_max_m)
     print(f"wrote {out}")
     return EXIT_OK
 
 
 def _export(args: argparse.Namespace) -> int:
+    output_file(args.output, (".geojson", ".json"), "the world")
     world, _config = open_world(args)
     write_json(args.output, world.to_geojson())
     print(f"wrote {args.output} ({len(world.buildings)} buildings)")
@@ -304,6 +334,7 @@ def _export(args: argparse.Namespace) -> int:
 def _sample(args: argparse.Namespace) -> int:
     from facadebot.world.sample import sample_world
 
+    output_file(args.output, (".geojson", ".json"), "the sample campus")
     write_json(args.output, sample_world(args.seed))
     print(f"wrote {args.output}")
     return EXIT_OK

@@ -17,6 +17,9 @@ Timestamps are the log's own clock in nanoseconds.
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -39,6 +42,7 @@ from facadebot.messages import (
     YawRate,
 )
 
+log = logging.getLogger(__name__)
 ROS_SUFFIXES = {".bag", ".db3", ".mcap"}
 
 
@@ -204,19 +208,33 @@ GPS_STATUS = {
 def _read_mavlink(path: Path, *, tlog: bool) -> LogData:
     from pymavlink import mavutil
 
-    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
     out: list[SensorMessage] = []
     reference = None
     convert = _tlog_messages if tlog else _dataflash_messages
     types = list(TLOG_TYPES if tlog else DATAFLASH_TYPES)
-    while True:
-        msg = conn.recv_match(type=types)
-        if msg is None:
-            break
-        converted = convert(msg, msg.get_type())
-        out.extend(converted)
-        if converted and isinstance(converted[-1], ReferencePose):
-            reference = converted[-1].source
+    # pymavlink's Python parser prints what it skips to stdout or stderr; those lines are caught
+    # here and summed up in one log line or in the error. (Its C indexer writes "bad header"
+    # lines to file descriptor 2 itself: the command line routes those, see facadebot.log.)
+    chatter = io.StringIO()
+    with contextlib.redirect_stdout(chatter), contextlib.redirect_stderr(chatter):
+        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
+        while True:
+            msg = conn.recv_match(type=types)
+            if msg is None:
+                break
+            converted = convert(msg, msg.get_type())
+            out.extend(converted)
+            if converted and isinstance(converted[-1], ReferencePose):
+                reference = converted[-1].source
+    complaints = [line for line in chatter.getvalue().splitlines() if line.strip()]
+    if complaints and not out:
+        raise InputError(
+            f"{path}: no {', '.join(types)} message in it, and pymavlink reported damaged "
+            f"data ({complaints[0]}): not a "
+            f"{'MAVLink telemetry' if tlog else 'DataFlash'} log, or a damaged one"
+        )
+    if complaints:
+        log.warning("%s: pymavlink reported damaged data, skipped: %s", path, complaints[0])
     return LogData(path, "tlog" if tlog else "dataflash", out, reference_name=reference)
 
 

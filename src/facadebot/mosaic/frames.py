@@ -1,11 +1,19 @@
 """The input of a mosaic: a folder of frames, optionally with a ``frames.json`` that orders
 them, names the reference and carries per-frame metadata (a simulator's true homographies, a
-robot's pose prediction as ``to_reference``). Used by ``facadebot mosaic`` and the worker."""
+robot's pose prediction as ``to_reference``) — or a video file. Used by ``facadebot mosaic``
+and the worker.
+
+- :func:`read_frames`: a folder; ``pattern`` (a glob on the file name) keeps only the files
+  that match it, ``every`` keeps every n-th of those.
+- :func:`read_video`: every ``every``-th frame of a video file, each named ``FILE#INDEX``.
+"""
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,6 +24,8 @@ from facadebot.errors import InputError
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
+VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"}
+Progress = Callable[[int, int], None]
 
 
 @dataclass
@@ -74,41 +84,85 @@ def read_frames_json(path: Path) -> tuple[list[dict[str, Any]], int | None]:
     return entries, reference
 
 
-def read_frames(folder: Path) -> FrameSet:
+def read_frames(
+    folder: Path,
+    *,
+    pattern: str | None = None,
+    every: int = 1,
+    progress: Progress | None = None,
+) -> FrameSet:
     """The readable images of ``folder``: those ``frames.json`` lists, in its order, when there
-    is one, else all images in name order; unreadable ones are skipped with a warning."""
-    import cv2
-
+    is one, else all images in name order — of those, the ones whose name matches ``pattern``
+    (a glob such as ``frame_*.png``) when given, and every ``every``-th. Unreadable ones are
+    skipped with a warning."""
     if not folder.is_dir():
         raise InputError(f"{folder}: not a folder of frames")
+    if every < 1:
+        raise InputError(f"every must be at least 1 (got {every})")
     meta_path = folder / "frames.json" if (folder / "frames.json").exists() else None
     reference = None
     if meta_path is not None:
-        entries, reference = read_frames_json(meta_path)
-        for k, entry in enumerate(entries):
-            if not (folder / entry["file"]).is_file():
-                raise InputError(
-                    f"{meta_path}: frames[{k}]: {folder / entry['file']} does not exist"
-                )
-        listed = {e["file"] for e in entries}
-        unlisted = [p.name for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
-        unlisted = sorted(n for n in unlisted if n not in listed)
-        if unlisted:
-            log.info(
-                "%d image(s) not listed in %s left out: %s",
-                len(unlisted),
-                meta_path,
-                ", ".join(unlisted[:5]),
-            )
-        paths = [folder / e["file"] for e in entries]
-        metas = [{k: v for k, v in e.items() if k != "file"} for e in entries]
+        paths, metas, reference = _listed(folder, meta_path)
     else:
         paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         metas = [{} for _ in paths]
-    frames, names, kept_meta = [], [], []
     ref_name = paths[reference].name if reference is not None else None
-    for p, meta in zip(paths, metas, strict=True):
+    keep = [
+        k for k, p in enumerate(paths) if pattern is None or fnmatch.fnmatchcase(p.name, pattern)
+    ][::every]
+    if not keep:
+        raise InputError(
+            f"{folder}: none of its {len(paths)} image files "
+            + (f"matches {pattern!r}" if pattern else "is left")
+        )
+    if ref_name is not None and ref_name not in {paths[k].name for k in keep}:
+        log.info(
+            "%s: the reference %s is not among the frames kept; using the default", folder, ref_name
+        )
+        ref_name = None
+    frames, names, kept_meta = _read_images(
+        [paths[k] for k in keep], [metas[k] for k in keep], ref_name, meta_path, progress
+    )
+    _check_frames(str(folder), frames, names, f"{len(keep)} image files")
+    ref = names.index(ref_name) if ref_name is not None else None
+    return FrameSet(frames, names, kept_meta, ref, meta_path)
+
+
+def _listed(folder: Path, meta_path: Path) -> tuple[list[Path], list[dict[str, Any]], int | None]:
+    """The files ``frames.json`` lists (each checked to exist), their metadata, the reference."""
+    entries, reference = read_frames_json(meta_path)
+    for k, entry in enumerate(entries):
+        if not (folder / entry["file"]).is_file():
+            raise InputError(f"{meta_path}: frames[{k}]: {folder / entry['file']} does not exist")
+    listed = {e["file"] for e in entries}
+    unlisted = [p.name for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+    unlisted = sorted(n for n in unlisted if n not in listed)
+    if unlisted:
+        log.info(
+            "%d image(s) not listed in %s left out: %s",
+            len(unlisted),
+            meta_path,
+            ", ".join(unlisted[:5]),
+        )
+    paths = [folder / e["file"] for e in entries]
+    metas = [{k: v for k, v in e.items() if k != "file"} for e in entries]
+    return paths, metas, reference
+
+
+def _read_images(
+    paths: list[Path],
+    metas: list[dict[str, Any]],
+    ref_name: str | None,
+    meta_path: Path | None,
+    progress: Progress | None,
+) -> tuple[list[np.ndarray], list[str], list[dict[str, Any]]]:
+    import cv2
+
+    frames, names, kept_meta = [], [], []
+    for k, (p, meta) in enumerate(zip(paths, metas, strict=True)):
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if progress is not None:
+            progress(k + 1, len(paths))
         if img is None:
             if p.name == ref_name:
                 raise InputError(
@@ -119,9 +173,13 @@ def read_frames(folder: Path) -> FrameSet:
         frames.append(img)
         names.append(p.name)
         kept_meta.append(meta)
+    return frames, names, kept_meta
+
+
+def _check_frames(source: str, frames: list[np.ndarray], names: list[str], given: str) -> None:
     if len(frames) < 2:
         raise InputError(
-            f"{folder}: {len(frames)} readable frame(s) ({len(paths)} image files); a mosaic needs at least 2"
+            f"{source}: {len(frames)} readable frame(s) ({given}); a mosaic needs at least 2"
         )
     shapes = {f.shape for f in frames}
     if len(shapes) > 1:
@@ -131,7 +189,43 @@ def read_frames(folder: Path) -> FrameSet:
             if f.shape != frames[0].shape
         )
         raise InputError(
-            f"{folder}: frames differ in size ({names[0]} is {frames[0].shape[1]}×{frames[0].shape[0]}; {sizes})"
+            f"{source}: frames differ in size ({names[0]} is {frames[0].shape[1]}×{frames[0].shape[0]}; {sizes})"
         )
-    ref = names.index(ref_name) if ref_name is not None else None
-    return FrameSet(frames, names, kept_meta, ref, meta_path)
+
+
+def read_video(path: Path, *, every: int = 1, progress: Progress | None = None) -> FrameSet:
+    """Every ``every``-th frame of the video file ``path`` (the first included), named
+    ``NAME#INDEX`` with the frame's index in the video; metadata: ``video_frame`` and, where
+    the container gives it, ``video_time_s``."""
+    import cv2
+
+    if not path.is_file():
+        raise InputError(f"{path}: no such video file")
+    if every < 1:
+        raise InputError(f"every must be at least 1 (got {every})")
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise InputError(f"{path}: not a video OpenCV can read")
+    total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) or 0
+    frames, names, metas = [], [], []
+    index = 0
+    try:
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            if index % every == 0:
+                frames.append(frame)
+                names.append(f"{path.name}#{index}")
+                meta: dict[str, Any] = {"video_frame": index}
+                msec = capture.get(cv2.CAP_PROP_POS_MSEC)
+                if msec > 0:
+                    meta["video_time_s"] = round(msec / 1000.0, 4)
+                metas.append(meta)
+            index += 1
+            if progress is not None:
+                progress(index, max(total, index))
+    finally:
+        capture.release()
+    _check_frames(str(path), frames, names, f"{index} video frames, every {every}")
+    return FrameSet(frames, names, metas, None, None)

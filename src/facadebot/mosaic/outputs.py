@@ -1,5 +1,5 @@
 """What a mosaic leaves in its output folder: ``median.png``, ``mad.png`` (colour-mapped, scaled
-to its 99th percentile), ``outliers.png``, ``stage1.png``, ``mosaic.png`` and ``mosaic.json``
+to its 99th percentile, with a scale strip below the canvas), ``outliers.png``, ``stage1.png``, ``mosaic.png`` and ``mosaic.json``
 (canvas, reference, every frame's homography, exposure gain, error against its metadata and
 metadata, dropped frames, pairs, inpainting counts, timings, warnings, the config). Used by
 ``facadebot mosaic`` and the worker."""
@@ -84,7 +84,10 @@ def write_outputs(
         else 1.0
     )
     mad8 = np.clip(mad / max(scale, 1e-6) * 255, 0, 255).astype(np.uint8)
-    _write_image(str(out / "mad.png"), cv2.applyColorMap(mad8, cv2.COLORMAP_INFERNO))
+    coloured = cv2.applyColorMap(mad8, cv2.COLORMAP_INFERNO)
+    _write_image(
+        str(out / "mad.png"), np.vstack([coloured, mad_scale_strip(coloured.shape[1], scale)])
+    )
     _write_image(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
     _write_image(str(out / "stage1.png"), result.stage1)
     _write_image(str(out / "mosaic.png"), result.mosaic)
@@ -118,6 +121,11 @@ def write_outputs(
         "dropped_frames": dropped,
         "pairs": [{**p.to_dict(), "files": [names[p.i], names[p.j]]} for p in reg.pairs],
         "outlier_fraction": round(result.outlier_fraction, 5),
+        "mad_png": {
+            "full_scale": round(scale, 3),
+            "unit": "grey levels, summed over channels",
+            "scale_strip_px": SCALE_STRIP_PX,
+        },
         "inpainting": {
             "timeline_steps": result.inpaint.timeline_steps,
             "cpt_steps": result.inpaint.steps,
@@ -135,6 +143,24 @@ def write_outputs(
     }
     (out / "mosaic.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+SCALE_STRIP_PX = 28
+"""Height of the colour scale under ``mad.png``'s canvas."""
+
+
+def mad_scale_strip(width: int, full_scale: float) -> np.ndarray:
+    """A strip as wide as the canvas: the colour ramp from 0 to ``full_scale`` (the 99th
+    percentile of the summed MAD) over its left part, labelled at both ends."""
+    strip = np.full((SCALE_STRIP_PX, width, 3), 255, np.uint8)
+    ramp_w = max(2, min(width // 2, 256))
+    ramp = np.linspace(0, 255, ramp_w).astype(np.uint8)[None, :].repeat(10, axis=0)
+    strip[4:14, 4 : 4 + ramp_w] = cv2.applyColorMap(ramp, cv2.COLORMAP_INFERNO)[:, : width - 4]
+    font, size = cv2.FONT_HERSHEY_SIMPLEX, 0.35
+    cv2.putText(strip, "0", (4, 25), font, size, (0, 0, 0), 1, cv2.LINE_AA)
+    label = f"{full_scale:.1f} (summed MAD, grey levels; p99)"
+    cv2.putText(strip, label, (max(14, 4 + ramp_w - 40), 25), font, size, (0, 0, 0), 1, cv2.LINE_AA)
+    return strip
 
 
 def _write_image(path: str, image: np.ndarray) -> None:

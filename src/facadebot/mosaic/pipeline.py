@@ -74,11 +74,13 @@ def build_mosaic(
         ecc=cfg.ecc_refine,
         reference=reference,
         drop_unregistrable=cfg.drop_unregistrable,
+        progress=lambda d, n: report("registration", d, n),
     )
     used = [frames[i] for i in reg.frames]
     canvas = canvas_for(reg.to_reference, used[0].shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
     lap("registration")
+    report("exposure", 0, 1)
     gains = np.ones((len(used), 1 if used[0].ndim == 2 else used[0].shape[2]))
     if cfg.exposure_compensation:
         gains = exposure_gains(used, to_canvas, canvas, reg.reference)
@@ -93,8 +95,10 @@ def build_mosaic(
         progress=lambda d, n: report("median", d, n),
     )
     lap("median_mad")
+    report("outliers", 0, 1)
     outliers = _outliers(robust, cfg)
     lap("outliers")
+    report("background likelihood", 0, 1)
     model = BackgroundModel(
         used, to_canvas, canvas, robust, outliers, tile_px=cfg.tile_px, budget_mb=cfg.max_memory_mb
     )

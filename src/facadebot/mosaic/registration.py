@@ -412,9 +412,11 @@ def register(
     direct_to_reference: bool = True,
     reference: int | None = None,
     drop_unregistrable: bool = False,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
-    ``reference``; the paper's ⌈N/2⌉ of the frames used by default).
+    ``reference``; the paper's ⌈N/2⌉ of the frames used by default). ``progress(done,
+    total)`` is called after every pair and every direct re-fit.
 
     With ``drop_unregistrable`` a frame that cannot be registered to the one before it (motion
     blur, a thumb over the lens) is left out when the frame after it registers to that one
@@ -428,6 +430,12 @@ def register(
         raise InputError(f"reference frame {reference} is not one of the {n} frames")
 
     greys = [gray(f) for f in frames]
+    steps = [0, (n - 1) * (2 if direct_to_reference else 1)]  # done, total (an estimate)
+
+    def step() -> None:
+        steps[0] += 1
+        if progress is not None:
+            progress(min(steps[0], steps[1]), steps[1])
 
     def pair_of(i: int, j: int) -> PairResult:
         a, b = greys[i], brightness_matched(greys[j], greys[i])
@@ -435,6 +443,7 @@ def register(
         if ecc:
             pair = refine_ecc(pair, a, b)
         px, patches = local_misalignment(a, b, pair.homography)
+        step()
         return replace(pair, misalignment_px=px, misalignment_patches=patches)
 
     used, pairs, dropped = _consecutive_pairs(n, pair_of, drop_unregistrable)
@@ -452,6 +461,7 @@ def register(
                 better = _direct_if_better(subset[ref], subset[t], to_ref[t])
                 if better is not None:
                     to_ref[t], direct[t] = better, True
+                step()
     return Registration(ref, to_ref, pairs, direct, used, dropped)
 
 

@@ -5,8 +5,10 @@
   threshold), coverage, tour lengths, the GREEDY baseline and timings.
 - ``plan.geojson``: the target, guards, the path and the buckets as lines coloured by how
   full they are (simplestyle ``stroke``), for QGIS or geojson.io.
-- ``plan.plan``: a QGroundControl mission (file format version 1, mission version 2) for a
-  ground rover: the smoothed path as ``MAV_CMD_NAV_WAYPOINT`` items, holding at each guard.
+- ``plan.plan``: a QGroundControl mission (file format version 1, mission version 2, the
+  keys and types QGroundControl's ``MissionController``/``MissionItem`` loaders require) for
+  a ground rover: the smoothed path as ``MAV_CMD_NAV_WAYPOINT`` items, and at each guard the
+  camera work (see :func:`plan_to_qgc`).
 """
 
 from __future__ import annotations
@@ -18,14 +20,23 @@ import numpy.typing as npt
 
 from facadebot import __version__
 
+from .figures import PATH, TARGET, coverage_rgba
+from .guards import Guard, Span
 from .plan import Plan
 
 FloatArray = npt.NDArray[np.float64]
 
 MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_CONDITION_DELAY = 112
+MAV_CMD_DO_SET_ROI_LOCATION = 195
+MAV_CMD_DO_SET_ROI_NONE = 197
+MAV_CMD_IMAGE_START_CAPTURE = 2000
+MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_TYPE_GROUND_ROVER = 10
+ALTITUDE_MODE_RELATIVE = 1
+"""QGroundControl's ``AltitudeMode`` for altitudes relative to home (its enum: 1)."""
 WAYPOINT_SPACING_M = 2.0
 """The smoothed path is thinned to waypoints at least this far apart (guards always kept)."""
 
@@ -140,11 +151,9 @@ def _buckets_json(plan: Plan) -> list[dict[str, Any]]:
 
 
 def _fill_color(fraction: float) -> str:
-    """Red (empty) → yellow → green (full)."""
-    f = min(max(fraction, 0.0), 1.0)
-    r = round(255 * min(1.0, 2.0 * (1.0 - f)))
-    g = round(255 * min(1.0, 2.0 * f))
-    return f"#{r:02x}{g:02x}30"
+    """The buckets' colour scale of the figures (red empty → yellow → green full), as hex."""
+    r, g, b, _ = coverage_rgba(fraction)
+    return f"#{round(255 * r):02x}{round(255 * g):02x}{round(255 * b):02x}"
 
 
 def plan_to_geojson(plan: Plan) -> dict[str, Any]:
@@ -161,7 +170,7 @@ def plan_to_geojson(plan: Plan) -> dict[str, Any]:
                 "role": "target",
                 "name": target.name,
                 "height": target.height_m,
-                "fill": "#d64541",
+                "fill": TARGET,
                 "fill-opacity": 0.4,
             },
         )
@@ -198,7 +207,7 @@ def plan_to_geojson(plan: Plan) -> dict[str, Any]:
             "properties": {
                 "role": "path",
                 "length_m": round(plan.path_length_m, 2),
-                "stroke": "#1f5fbf",
+                "stroke": PATH,
                 "stroke-width": 2,
             },
         }
@@ -218,7 +227,7 @@ def plan_to_geojson(plan: Plan) -> dict[str, Any]:
                     "gain": round(g.gain, 4),
                     "goodness": round(g.goodness, 4),
                     "spans": len(g.spans),
-                    "marker-color": "#1f5fbf",
+                    "marker-color": PATH,
                     "marker-size": "small",
                 },
             }
@@ -227,36 +236,65 @@ def plan_to_geojson(plan: Plan) -> dict[str, Any]:
 
 
 def plan_to_qgc(
-    plan: Plan, *, cruise_speed_mps: float = 1.0, guard_hold_s: float = 10.0
+    plan: Plan,
+    *,
+    cruise_speed_mps: float = 1.0,
+    settle_s: float = 2.0,
+    capture_s: float = 3.0,
 ) -> dict[str, Any]:
-    """A QGroundControl ``.plan``: the path as rover waypoints, a hold at every guard."""
-    guards = {(round(g.x_m, 6), round(g.y_m, 6)) for g in plan.guards}
-    points: list[tuple[FloatArray, bool]] = []
-    for p in plan.path:
-        is_guard = (round(float(p[0]), 6), round(float(p[1]), 6)) in guards
-        if not points or is_guard or float(np.hypot(*(p - points[-1][0]))) >= WAYPOINT_SPACING_M:
-            points.append((p, is_guard))
-    if len(plan.path) and not np.array_equal(points[-1][0], plan.path[-1]):
-        points.append((plan.path[-1], False))
-    xy = np.array([p for p, _ in points]).reshape(-1, 2)
+    """A QGroundControl ``.plan`` for a rover: the path as waypoints, and at every guard, for
+    each wall span it covers, a region of interest on the span's centre and a photo.
+
+    At a guard the mission reads (ArduPilot runs the DO/CONDITION items that follow a NAV item
+    while that NAV item runs, so each span gets its own NAV item at the guard, held long
+    enough for the camera to turn and shoot):
+
+    - ``NAV_WAYPOINT`` to the guard, no hold;
+    - per span: ``NAV_WAYPOINT`` at the guard held ``settle_s + capture_s``, then
+      ``DO_SET_ROI_LOCATION`` (the span's centre on the wall, at the height the guard's tilt
+      aims at), ``CONDITION_DELAY`` ``settle_s`` (the gimbal turns), ``IMAGE_START_CAPTURE``
+      (one photo);
+    - ``DO_SET_ROI_NONE`` after the next waypoint: the camera faces forward while driving.
+
+    Pan bearings reach the vehicle as ROI locations, which need no knowledge of the vehicle's
+    heading or of the gimbal's angle convention."""
+    items: list[dict[str, Any]] = []
+    guards = {(round(g.x_m, 6), round(g.y_m, 6)): g for g in plan.guards}
+    xy = _waypoints(plan, set(guards))
     lonlat = _lonlat(plan, xy)
-    items = []
-    for seq, ((lon, lat), (_, is_guard)) in enumerate(zip(lonlat, points, strict=True), start=1):
-        items.append(
-            {
-                "AMSLAltAboveTerrain": None,
-                "Altitude": 0,
-                "AltitudeMode": 1,
-                "autoContinue": True,
-                "command": MAV_CMD_NAV_WAYPOINT,
-                "doJumpId": seq,
-                "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                # param1 hold time [s], param2 acceptance radius (0: vehicle default), param3 pass
-                # radius, param4 yaw (NaN, written as null: keep heading), then lat, lon, alt.
-                "params": [guard_hold_s if is_guard else 0, 0, 0, None, lat, lon, 0],
-                "type": "SimpleItem",
-            }
-        )
+    release_roi = False
+    for (lon, lat), p in zip(lonlat, xy, strict=True):
+        items.append(_item(MAV_CMD_NAV_WAYPOINT, [0, 0, 0, None, lat, lon, 0], located=True))
+        if release_roi:
+            items.append(_item(MAV_CMD_DO_SET_ROI_NONE, [0] * 7))
+            release_roi = False
+        guard = guards.get((round(float(p[0]), 6), round(float(p[1]), 6)))
+        if guard is None:
+            continue
+        for span in guard.spans:
+            items.append(
+                _item(
+                    MAV_CMD_NAV_WAYPOINT,
+                    [settle_s + capture_s, 0, 0, None, lat, lon, 0],
+                    located=True,
+                )
+            )
+            roi_lon, roi_lat, roi_alt = _span_target(plan, guard, span)
+            items.append(
+                _item(
+                    MAV_CMD_DO_SET_ROI_LOCATION,
+                    [0, 0, 0, 0, roi_lat, roi_lon, roi_alt],
+                    frame=MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                )
+            )
+            items.append(_item(MAV_CMD_CONDITION_DELAY, [settle_s, 0, 0, 0, 0, 0, 0]))
+            # param1 camera id 0 (all), param2 interval 0, param3 one image, param4 0 (no seq).
+            items.append(_item(MAV_CMD_IMAGE_START_CAPTURE, [0, 0, 1, 0, 0, 0, 0]))
+            release_roi = True
+    if release_roi:
+        items.append(_item(MAV_CMD_DO_SET_ROI_NONE, [0] * 7))
+    for seq, item in enumerate(items, start=1):
+        item["doJumpId"] = seq
     home = (
         lonlat[0] if lonlat else [plan.world.frame.origin_lon_deg, plan.world.frame.origin_lat_deg]
     )
@@ -267,7 +305,7 @@ def plan_to_qgc(
         "mission": {
             "cruiseSpeed": cruise_speed_mps,
             "firmwareType": MAV_AUTOPILOT_ARDUPILOTMEGA,
-            "globalPlanAltitudeMode": 1,
+            "globalPlanAltitudeMode": ALTITUDE_MODE_RELATIVE,
             "hoverSpeed": 5,
             "items": items,
             "plannedHomePosition": [home[1], home[0], 0],
@@ -277,3 +315,49 @@ def plan_to_qgc(
         "rallyPoints": {"points": [], "version": 2},
         "version": 1,
     }
+
+
+def _waypoints(plan: Plan, guards: set[tuple[float, float]]) -> FloatArray:
+    """The smoothed path thinned to :data:`WAYPOINT_SPACING_M`, every guard and the end kept."""
+    points: list[FloatArray] = []
+    for p in plan.path:
+        is_guard = (round(float(p[0]), 6), round(float(p[1]), 6)) in guards
+        if not points or is_guard or float(np.hypot(*(p - points[-1]))) >= WAYPOINT_SPACING_M:
+            points.append(p)
+    if len(plan.path) and not np.array_equal(points[-1], plan.path[-1]):
+        points.append(plan.path[-1])
+    return np.array(points).reshape(-1, 2)
+
+
+def _span_target(plan: Plan, guard: Guard, span: Span) -> tuple[float, float, float]:
+    """(lon, lat, height above the guard in m) of the span's centre on its wall, at the height
+    the guard's camera tilt aims at (capped at the wall's height)."""
+    wall = next(w for w in plan.scene.walls if w.id == span.wall_id)
+    direction = (wall.end - wall.start) / wall.length_m
+    centre = wall.start + direction * (span.s0_m + span.s1_m) / 2.0
+    distance = float(np.hypot(*(centre - guard.xy)))
+    height = min(distance * float(np.tan(np.radians(guard.tilt_deg))), wall.height_m)
+    ((lon, lat),) = _lonlat(plan, centre.reshape(1, 2))
+    return lon, lat, round(height, 2)
+
+
+def _item(
+    command: int,
+    params: list[float | None],
+    *,
+    frame: int = MAV_FRAME_MISSION,
+    located: bool = False,
+) -> dict[str, Any]:
+    """One QGroundControl ``SimpleItem``. ``located``: a NAV item with a position, which also
+    carries QGroundControl's altitude keys (relative to home, 0 m: the rover is on the ground).
+    A ``None`` param is JSON null, which QGroundControl reads as NaN ("leave unchanged")."""
+    item: dict[str, Any] = {
+        "autoContinue": True,
+        "command": command,
+        "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT if located else frame,
+        "params": params,
+        "type": "SimpleItem",
+    }
+    if located:
+        item.update(AMSLAltAboveTerrain=None, Altitude=0, AltitudeMode=ALTITUDE_MODE_RELATIVE)
+    return item

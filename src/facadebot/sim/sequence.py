@@ -292,16 +292,15 @@ def _distort(img: Image, k: FloatArray, k1: float) -> Image:
 
 
 def write_sequence(seq: Sequence, out: Path) -> None:
-    """frames/frame_XXX.png, masks/mask_XXX.png, clean_reference.png and frames.json."""
-    (out / "frames").mkdir(parents=True, exist_ok=True)
-    (out / "masks").mkdir(parents=True, exist_ok=True)
+    """frames/frame_XXX.png, masks/mask_XXX.png, clean_reference.png and frames.json; a file
+    that cannot be written is an :class:`InputError` naming it."""
     entries = []
     for t, (frame, mask, hom) in enumerate(
         zip(seq.frames, seq.occluder_masks, seq.to_reference, strict=True)
     ):
         name = f"frame_{t:03d}.png"
-        cv2.imwrite(str(out / "frames" / name), frame)
-        cv2.imwrite(str(out / "masks" / f"mask_{t:03d}.png"), mask.astype(np.uint8) * 255)
+        _imwrite(out / "frames" / name, frame)
+        _imwrite(out / "masks" / f"mask_{t:03d}.png", mask.astype(np.uint8) * 255)
         entries.append(
             {
                 "file": name,
@@ -310,7 +309,19 @@ def write_sequence(seq: Sequence, out: Path) -> None:
                 "occluded_fraction": round(float(mask.mean()), 4),
             }
         )
-    cv2.imwrite(str(out / "clean_reference.png"), seq.clean_reference)
-    (out / "frames" / "frames.json").write_text(
-        json.dumps({**seq.meta, "frames": entries}, indent=1) + "\n"
-    )
+    _imwrite(out / "clean_reference.png", seq.clean_reference)
+    path = out / "frames" / "frames.json"
+    try:
+        path.write_text(json.dumps({**seq.meta, "frames": entries}, indent=1) + "\n")
+    except OSError as err:
+        raise InputError(f"{path}: cannot write: {err.strerror or err}") from err
+
+
+def _imwrite(path: Path, image: Image | npt.NDArray[np.uint8]) -> None:
+    """``cv2.imwrite`` answers a failed write with False only: make it an error."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"{path.parent}: cannot create the folder: {err.strerror or err}") from err
+    if not cv2.imwrite(str(path), image):
+        raise InputError(f"{path}: cannot write the image")

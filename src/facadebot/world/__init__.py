@@ -12,7 +12,15 @@ state estimation, the simulator and the onboard daemon stand on.
 - :mod:`.sample` generates the sample campus the demo and tests use.
 """
 
-from .buildings import Building, Walls, World, build_world, load_world
+from .buildings import (
+    Building,
+    OriginDistortion,
+    Walls,
+    World,
+    build_world,
+    load_world,
+    origin_distortion,
+)
 from .facade import FacadeWall, FacadeWalls, facade_walls
 from .local_frame import WGS84, LocalFrame
 
@@ -22,9 +30,11 @@ __all__ = [
     "FacadeWall",
     "FacadeWalls",
     "LocalFrame",
+    "OriginDistortion",
     "Walls",
     "World",
     "build_world",
     "facade_walls",
     "load_world",
+    "origin_distortion",
 ]

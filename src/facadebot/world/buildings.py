@@ -33,7 +33,7 @@ from typing import Any, TypeAlias
 import numpy as np
 import numpy.typing as npt
 import shapely
-from pyproj import Transformer
+from pyproj import Geod, Transformer
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
@@ -223,6 +223,54 @@ class World:
 # --------------------------------------------------------------------------- loading
 
 
+@dataclass(frozen=True)
+class OriginDistortion:
+    """How far the local frame's origin is from the buildings, and what that does to lengths:
+    a transverse Mercator frame's scale grows with the distance from its origin (1 + d²/2R²
+    across its meridian, and it breaks down far away)."""
+
+    distance_m: float
+    """From the frame's origin to the centre of what was measured (geodesic)."""
+    length_m: float
+    """The measured outline's length in the world's frame."""
+    true_length_m: float
+    """The same outline's length in a frame with its origin at the outline's centre."""
+    measured: str
+    """What was measured: the target's outline, or every building's."""
+
+    @property
+    def ratio(self) -> float:
+        return self.length_m / self.true_length_m if self.true_length_m > 0 else 1.0
+
+
+def origin_distortion(world: World) -> OriginDistortion:
+    """How the world's frame distorts the target's outline (every building's without a
+    target) against a frame centred on it."""
+    subject = [world.target] if world.target_index is not None else list(world.buildings)
+    rings = [
+        np.asarray(ring.coords)
+        for b in subject
+        for poly in getattr(b.footprint, "geoms", [b.footprint])
+        for ring in (poly.exterior, *poly.interiors)
+    ]
+    centre = shapely.union_all([b.footprint for b in subject]).centroid
+    lon_c, lat_c = world.frame.to_wgs84(centre.x, centre.y)
+    centred = LocalFrame(float(lat_c), float(lon_c))
+    length = true_length = 0.0
+    for xy in rings:
+        length += float(np.hypot(*np.diff(xy, axis=0).T).sum())
+        lon, lat = world.frame.to_wgs84(xy[:, 0], xy[:, 1])
+        x, y = centred.from_wgs84(lon, lat)
+        true_length += float(np.hypot(np.diff(x), np.diff(y)).sum())
+    _, _, distance = Geod(ellps="WGS84").inv(
+        world.frame.origin_lon_deg, world.frame.origin_lat_deg, float(lon_c), float(lat_c)
+    )
+    measured = (
+        f"{world.target.label}'s outline" if world.target_index is not None else "the outlines"
+    )
+    return OriginDistortion(float(distance), length, true_length, measured)
+
+
 def load_world(
     path: str | Path,
     *,
@@ -234,7 +282,8 @@ def load_world(
     """Load a footprint file into a :class:`World` (see the module docstring for the steps).
 
     ``origin`` is (lat_deg, lon_deg) of the local frame; ``None`` puts it at the target's
-    centroid, or at the centre of all footprints when no target is given.
+    centroid, or at the centre of all footprints when no target is given. A file that holds
+    a single footprint has it as its target when ``target`` is not given: there is no other.
     """
     return build_world(
         read_footprints(path),
@@ -259,7 +308,11 @@ def build_world(
             f" ({len(file.issues)} feature(s) skipped: {file.issues[0]} …)" if file.issues else ""
         )
         raise WorldError(f"{file.path}: no buildings in the file{detail}")
-    chosen = select_target(file.footprints, target, source=file.path) if target else None
+    chosen: RawFootprint | None = None
+    if target:
+        chosen = select_target(file.footprints, target, source=file.path)
+    elif len(file.footprints) == 1:
+        chosen = file.footprints[0]
     to_wgs84 = Transformer.from_crs(file.crs, WGS84, always_xy=True)
     if origin is not None:
         frame = LocalFrame(*origin)
