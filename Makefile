@@ -45,6 +45,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/ekf.py
 	$(BIN)/python bench/mosaic.py
 	$(BIN)/python bench/drivers.py
+	$(BIN)/python bench/stream.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench

@@ -405,7 +405,10 @@ class Spool:
             data = event.to_json()
             path = self._passes_dir / f"{seq:020d}.pass"
             # Passes are tiny and must get out even when frames no longer fit: no max_bytes.
-            write_atomic(path, data)
+            try:
+                write_atomic(path, data)
+            except OSError as err:
+                raise RetryLaterError(f"{path}: cannot write the pass event: {err}") from err
             self._ledgers.pop(wall_id, None)
             self._rewrite_ledger(wall_id)
             fsync_dir(self._walls_dir)

@@ -15,7 +15,17 @@ from facadebot import __version__
 from facadebot.errors import FacadebotError, InputError
 from facadebot.log import setup_logging
 
-from . import config_cmd, ekf_cmd, mosaic_cmd, plan_cmd, probe_cmd, sim_cmd, world_cmd
+from . import (
+    capture_cmd,
+    config_cmd,
+    ekf_cmd,
+    mosaic_cmd,
+    plan_cmd,
+    probe_cmd,
+    sim_cmd,
+    worker_cmd,
+    world_cmd,
+)
 from .common import EXIT_FAILURE, EXIT_INPUT, EXIT_OK, HelpFormatter
 
 log = logging.getLogger("facadebot")
@@ -53,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     mosaic_cmd.register(commands)
     sim_cmd.register(commands)
     probe_cmd.register(commands)
+    capture_cmd.register(commands)
+    worker_cmd.register(commands)
     return parser
 
 
