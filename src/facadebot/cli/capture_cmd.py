@@ -50,7 +50,7 @@ def register(commands: Any) -> None:
         epilog="examples:\n"
         "  facadebot sim sequence -o out/seq && facadebot worker --store out/store --listen tcp/127.0.0.1:7447 &\n"
         "  facadebot capture replay out/seq/frames --wall 3 --connect tcp/127.0.0.1:7447\n"
-        "  facadebot capture replay store/robots/truck-1/walls/3/passes/0000000000001700000000/frames "
+        "  facadebot capture replay store/robots/truck-1/walls/3/passes/00000001797361785039/frames "
         "--wall 3 --robot truck-2 --config robot.toml",
     )
     replay.add_argument(

@@ -58,7 +58,7 @@ def register(commands: Any) -> None:
         help="zenoh endpoint to connect to, e.g. a router (repeatable; overrides [zenoh] connect)",
     )
     worker.set_defaults(run=_worker)
-    sub = worker.add_subparsers(dest="worker_command", metavar="SUBCOMMAND")
+    sub = worker.add_subparsers(dest="worker_command", metavar="[status]")
     status = sub.add_parser(
         "status",
         help="list a store's robots, walls, frames and mosaics",
@@ -105,7 +105,7 @@ def override(section: S, what: str, **changes: Any) -> S:
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
-        raise InputError(f"{what}: {where}: {first['msg']}") from None
+        raise InputError(f"{what}: {where + ': ' if where else ''}{first['msg']}") from None
 
 
 def worker_config(args: argparse.Namespace) -> WorkerConfig:
