@@ -391,3 +391,34 @@ def test_the_logging_level_of_worker_toml_takes_effect(
         "a debug line",
     )
     assert "INFO facadebot.worker.service: worker worker-0 ready" in procs[0].log()
+
+
+def test_two_sharded_workers_and_two_robots_meet_through_a_router(
+    tmp_path: Path, procs: list[Process]
+) -> None:
+    router_ep = free_endpoint()
+    procs.append(Process(["zenoh-router", "--listen", router_ep], tmp_path, "router"))
+    stores = [tmp_path / "store0", tmp_path / "store1"]
+    for index, store in enumerate(stores):
+        config = worker_toml(
+            tmp_path / f"worker{index}.toml",
+            store,
+            mode="client",
+            connect=[router_ep],
+            worker_id=f"worker-{index}",
+            shard=(index, 2),
+        )
+        procs.append(Process(["worker", "--config", str(config)], tmp_path, f"worker{index}"))
+    frames = plain_frames(tmp_path / "frames", 4)
+    robots = [
+        replay(frames, router_ep, "--wall", str(wall), "--robot", robot, "--timeout", "30")
+        for robot in ("truck-1", "truck-2")
+        for wall in (2, 3)
+    ]
+    for robot in robots:
+        out, _ = robot.communicate(timeout=60)
+        assert robot.returncode == 0, out
+    # Wall 2 (even) is shard 0's, wall 3 shard 1's: each stored by exactly one worker.
+    walls = [{(w.robot_id, w.wall_id): w.frames for w in read_walls(store)} for store in stores]
+    assert walls[0] == {("truck-1", 2): 4, ("truck-2", 2): 4}
+    assert walls[1] == {("truck-1", 3): 4, ("truck-2", 3): 4}

@@ -12,6 +12,7 @@ import math
 import os
 import queue
 import socket
+import sqlite3
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -111,6 +112,9 @@ def test_frames_are_stored_atomically_indexed_and_acknowledged_once_durable(tmp_
         3,
         "none",
     )
+    db = sqlite3.connect(tmp_path / "index.sqlite3")
+    assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    db.close()
 
 
 def test_storing_is_idempotent_by_robot_and_seq_and_a_reused_seq_is_a_conflict(
@@ -433,6 +437,19 @@ def test_unacknowledged_frames_are_resent_after_the_ack_timeout_and_malformed_ac
                     for _ in range(3):
                         await asyncio.to_thread(heard.get, True, 10)
                     assert publisher.counters.resent == 3
+                    states: queue.Queue[bytes] = queue.Queue()
+                    state_sub = deaf.declare_subscriber(
+                        KEYS.key("state", robot="truck-1"),
+                        lambda s: states.put(s.payload.to_bytes()),
+                    )
+                    got = b""
+                    for _ in range(100):  # until the subscription has propagated
+                        publisher.publish_state({"mission": "scanning", "wall": 3})
+                        with contextlib.suppress(queue.Empty):
+                            got = await asyncio.to_thread(states.get, True, 0.05)
+                            break
+                    assert json.loads(got) == {"mission": "scanning", "wall": 3}
+                    state_sub.undeclare()
                     deaf.put(KEYS.key("ack", robot="truck-1"), b"not an ack")
                     bogus = Ack(
                         worker_id="w",

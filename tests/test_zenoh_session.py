@@ -67,3 +67,5 @@ def test_the_reconnection_backoff_lease_and_shared_memory_come_from_config() -> 
     }
     assert json.loads(config.get_json("transport/link/tx/lease")) == 10_000
     assert json.loads(config.get_json("transport/shared_memory/enabled")) is False
+    # A peer without listen endpoints listens nowhere (zenoh's default: every interface).
+    assert json.loads(zenoh_config(ZenohSection()).get_json("listen/endpoints")) == []

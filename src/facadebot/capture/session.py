@@ -26,8 +26,9 @@ def zenoh_config(section: ZenohSection) -> zenoh.Config:
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(section.mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(section.multicast_scouting))
-    if section.listen:
-        config.insert_json5("listen/endpoints", json.dumps(section.listen))
+    # Always set: with none, a zenoh peer listens on every interface and tells the peers it
+    # meets (through a router's gossip) to connect to each of its addresses.
+    config.insert_json5("listen/endpoints", json.dumps(section.listen))
     if section.connect:
         config.insert_json5("connect/endpoints", json.dumps(section.connect))
     # The whole object: zenoh refuses one inner key of connect/retry alone (its default is null).
