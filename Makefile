@@ -47,6 +47,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/drivers.py
 	$(BIN)/python bench/sim.py
 	$(BIN)/python bench/gcs.py
+	$(BIN)/python bench/stream.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench

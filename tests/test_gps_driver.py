@@ -161,7 +161,7 @@ def test_a_receiver_that_never_speaks_is_lost_after_its_timeout(tmp_path: Path) 
 
 
 def test_mostly_garbage_is_degraded_until_good_input_outweighs_it(tmp_path: Path) -> None:
-    bad = sentence("GPGGA,132819.60,4134.49,N,09345.03,W,2,10,0.9,278.1,M,-31.4,M,6.6,0133")
+    bad = nmea_sentence("GPGGA,132819.60,4134.49,N,09345.03,W,2,10,0.9,278.1,M,-31.4,M,6.6,0133")
     bad = bad.replace(bad[-4:-2], b"00" if bad[-4:-2] != b"00" else b"11")  # a wrong checksum
 
     async def body(driver: GpsDriver, device: PtyDevice) -> None:

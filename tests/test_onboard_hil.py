@@ -198,7 +198,11 @@ def test_sigkill_mid_capture_and_restart_resume_without_a_repeated_capture(
         try:
             assert wait_for(lambda: second.logged("resumed from"), 30, "the resumption")
             wait_for(lambda: second.logged("guard captured"), 60, "the guard's capture")
-            wait_for(lambda: second.reached("capturing", 0) and len(second.transitions()) > 8, 90, "more of the scan")
+            wait_for(
+                lambda: second.reached("capturing", 0) and len(second.transitions()) > 8,
+                90,
+                "more of the scan",
+            )
         finally:
             assert second.stop() == 0
     finally:

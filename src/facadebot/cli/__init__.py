@@ -16,6 +16,7 @@ from facadebot.errors import FacadebotError, InputError
 from facadebot.log import native_stderr_to_log, setup_logging
 
 from . import (
+    capture_cmd,
     config_cmd,
     ekf_cmd,
     gcs_cmd,
@@ -24,6 +25,7 @@ from . import (
     plan_cmd,
     probe_cmd,
     sim_cmd,
+    worker_cmd,
     world_cmd,
 )
 from .common import EXIT_FAILURE, EXIT_INPUT, EXIT_OK, HelpFormatter, Parser
@@ -71,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     probe_cmd.register(commands)
     onboard_cmd.register(commands)
     gcs_cmd.register(commands)
+    capture_cmd.register(commands)
+    worker_cmd.register(commands)
     return parser
 
 
