@@ -103,3 +103,25 @@ def test_the_host_traffic_guard_counts_every_interface_but_loopback(
     assert problem is not None
     assert f"sent {host_traffic.SLACK_PACKETS + 1} packets off this machine" in problem
     assert "eth0 +6, wlan0 +1" in problem
+
+
+def test_the_guard_tells_membership_reports_from_traffic() -> None:
+    from .host_traffic import classify
+
+    eth = bytes(12)
+
+    def ipv4(proto: int, dst: str, payload: bytes = b"") -> bytes:
+        import socket
+
+        header = (
+            bytes([0x45, 0, 0, 0, 0, 0, 0, 0, 1, proto, 0, 0]) + bytes(4) + socket.inet_aton(dst)
+        )
+        return eth + b"\x08\x00" + header + payload
+
+    assert classify(ipv4(2, "224.0.0.22")) == "IGMP"
+    assert classify(ipv4(17, "192.0.2.7", b"\x1f\x90\x1c\xe2")) == "UDP → 192.0.2.7:7394"
+    assert classify(ipv4(6, "203.0.113.80", b"\x01\xbb\x01\xbb")) == "TCP → 203.0.113.80:443"
+    assert classify(eth + b"\x08\x06" + bytes(28)) == "ARP"
+    # IPv6 (next header 0: hop-by-hop options, then ICMPv6 58) carrying an MLDv2 report (143)
+    mld = bytes(6) + b"\x00" + bytes(33) + bytes([58, 0, 5, 2, 0, 0, 1, 0]) + bytes([143, 0])
+    assert classify(eth + b"\x86\xdd" + mld) == "MLD"

@@ -39,7 +39,7 @@ ALLOWED: dict[str, set[str]] = {
         "messages",
     },
     "worker": {"capture", "mosaic", "config", "messages"},
-    "sim": {"world", "planning", "drivers", "capture", "config", "messages"},
+    "sim": {"world", "planning", "drivers", "capture", "config", "messages", "mosaic"},
     "cli": {"*"},
 }
 PURE = {"world", "planning", "mosaic", "estimation"}

@@ -161,9 +161,16 @@ def test_a_frame_that_cannot_be_registered_is_dropped(sequence) -> None:
     # At the ends: the first frame, the last frame.
     assert register([flat, *frames[4:7]], drop_unregistrable=True).frames == [1, 2, 3]
     assert register([*frames[4:7], flat], drop_unregistrable=True).frames == [0, 1, 2]
-    # Two bad frames in a row, the named reference, or too few left: still errors.
-    with pytest.raises(RegistrationError, match="frames 1 and 2 could not be registered"):
-        register([frames[4], frames[5], flat, flat, frames[6]], drop_unregistrable=True)
+    # Two bad frames in a row break the sequence into groups: the largest makes the mosaic,
+    # the others are left out with the break named.
+    split = register(
+        [frames[4], frames[5], frames[6], flat, flat, frames[7]], drop_unregistrable=True
+    )
+    assert split.frames == [0, 1, 2]
+    assert sorted(split.dropped) == [3, 4, 5]
+    assert "not registered to the largest group" in split.dropped[5]
+    assert "between frames 2 and 3" in split.dropped[5]
+    # The named reference, or too few left: still errors.
     with pytest.raises(RegistrationError, match="the reference frame 3 could not be registered"):
         register(frames, drop_unregistrable=True, reference=3)
     with pytest.raises(RegistrationError, match="fewer than 2 of the 2 frames"):

@@ -249,8 +249,8 @@ def inputs(**changes: object) -> FailsafeInputs:
         ({"ekf_health": "failed", "ekf_reason": "σ 30 m"}, "ekf_failed", "σ 30 m"),
         ({"drivers": {"esc": ("lost", "node 20 silent")}}, "driver_lost", "node 20 silent"),
         ({"gcs_enabled": True, "gcs_lost_reason": "no heartbeat 5 s"}, "gcs_lost", "5 s"),
-        ({"building_distance_m": 0.6}, "geofence", "0.60 m from a building"),
-        ({"outside_site_m": 1.0}, "geofence", "outside the site"),
+        ({"building_distance_m": 0.4}, "geofence", "0.40 m from a building"),
+        ({"outside_site_m": 5.5}, "geofence", "outside the site"),
         ({"loop_stalled_s": 0.31}, "loop_stall", "0.31 s"),
     ],
 )

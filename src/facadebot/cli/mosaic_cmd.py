@@ -92,7 +92,11 @@ def _mosaic(args: argparse.Namespace) -> int:
         log.info("%d frames: %s", len(frame_set.names), used_files(frame_set.names))
         out = output_dir(args.output)  # a folder that cannot be made fails before the work
         result = build_mosaic(
-            frame_set.frames, cfg, reference=frame_set.reference, progress=progress
+            frame_set.frames,
+            cfg,
+            reference=frame_set.reference,
+            priors=frame_set.priors(),
+            progress=progress,
         )
     output_dir(out, OWNED)
     summary = write_outputs(result, frame_set, cfg, out)

@@ -61,6 +61,7 @@ def register(commands: Any) -> None:
     seq.add_argument("--person", action="store_true", help="add a walking person")
     seq.set_defaults(run=_sequence)
     _register_devices(sub)
+    _register_mission(sub)
 
 
 def _sequence(args: argparse.Namespace) -> int:
@@ -182,9 +183,7 @@ def _devices(args: argparse.Namespace) -> int:
     scene = build_scene(
         world,
         chosen,
-        SceneParams(
-            sim.seed, sim.render_range_m, sim.texture_m_per_px, sim.context_texture_m_per_px
-        ),
+        SceneParams.from_section(sim),
         keep_clear=(start[:2],),
     )
     simulator = Simulator(scene, config, out, start, chosen, world_file)
@@ -220,3 +219,95 @@ def _devices(args: argparse.Namespace) -> int:
             f"{summary['collisions']} collision(s)"
         )
     return EXIT_OK
+
+
+def _register_mission(sub: Any) -> None:
+    m = sub.add_parser(
+        "mission",
+        help="the whole mission in simulation: devices, router, worker and the onboard daemon",
+        formatter_class=HelpFormatter,
+        description="Start the simulator (facadebot sim devices), a zenoh router, the mosaic worker\n"
+        "and the unmodified onboard daemon as separate processes; drive the scan until it is\n"
+        "complete and every wall is mosaicked (acting on the scenario's harness events: the\n"
+        "worker killed, the link down); stop them all; score the run against the truth and\n"
+        "write OUT/mission.json, OUT/track.csv and OUT/report.html (open it in a browser).\n"
+        "Every process's log is in OUT/logs. Runs in real time.",
+        epilog="examples:\n  facadebot sim mission -o out/mission\n"
+        "  facadebot sim mission --config config/sim.toml --scenario person -o out/mission\n"
+        "  facadebot sim mission map.osm --target 29716669 -o out/draper --timeout 1200\n"
+        "  facadebot sim mission -o out/m --gcs udpout:127.0.0.1:14550   # then: mavproxy.py "
+        "--master=udpin:127.0.0.1:14550",
+    )
+    m.add_argument(
+        "world", type=Path, nargs="?", help="footprint file (default: the sample campus)"
+    )
+    m.add_argument("-t", "--target", help="target building: OSM id, #index or name")
+    m.add_argument("--config", type=Path, help="a sim config (sim.toml)")
+    m.add_argument("--scenario", help=f"occluders and scheduled faults: {SCENARIO_NAMES}")
+    m.add_argument("--seed", type=int, help="seeds textures, occluders and sensor noise")
+    m.add_argument(
+        "--start", metavar="X,Y,YAW", help="the truck's start (local metres, ENU degrees)"
+    )
+    m.add_argument(
+        "--gcs",
+        metavar="URL",
+        help="the daemon's ground-station link (default: udpout:127.0.0.1:14550)",
+    )
+    m.add_argument(
+        "--timeout",
+        type=float,
+        default=900.0,
+        help="give up when the scan is not complete after this many seconds",
+    )
+    m.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    m.add_argument("--json", action="store_true", help="print mission.json's summary as JSON")
+    m.set_defaults(run=_mission)
+
+
+def _mission(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from facadebot.sim.mission import MissionOptions, run_mission
+    from facadebot.sim.report import score
+
+    if not args.timeout > 0:
+        raise InputError(f"--timeout must be positive (got {args.timeout})")
+    out = output_dir(args.output)
+    options = MissionOptions(
+        out,
+        world=args.world,
+        target=args.target,
+        scenario=args.scenario,
+        sim_config=args.config,
+        start=args.start,
+        seed=args.seed,
+        gcs=args.gcs,
+        timeout_s=args.timeout,
+    )
+
+    def progress(line: str) -> None:
+        if not args.json:
+            print(f"sim mission: {line}", file=sys.stderr, flush=True)
+
+    run = run_mission(options, progress)
+    progress(f"{run.outcome}; scoring against the truth")
+    report = score(run)
+    if args.json:
+        keys = ("outcome", "captures", "coverage", "walls", "path", "timings_s")
+        print(json.dumps({k: report[k] for k in keys}, indent=1))
+    else:
+        cap, cov = report["captures"], report["coverage"]
+        print(
+            f"{report['outcome']}: {cap['taken']} captures taken, {cap['stored']} stored, "
+            f"{cap['lost']} lost; {100 * cov['overall']:.1f} % of the coverable facade captured; "
+            f"driven {report['path']['driven_m']:.0f} m; wrote {out}/report.html, "
+            "mission.json, track.csv"
+        )
+        for w in report["walls"]:
+            if w["psnr_db"] is not None:
+                print(
+                    f"  wall {w['id']}: mosaic {w['psnr_db']:.1f} dB, median "
+                    f"{w['median_psnr_db']:.1f} dB against the truth ({w['frames']} frames)"
+                )
+    return EXIT_OK if report["outcome"] == "complete" and report["captures"]["lost"] == 0 else 1

@@ -146,6 +146,10 @@ class VehicleSection(Section):
     max_steer_deg: Annotated[float, Field(gt=0.0, lt=60.0)] = 30.0
     max_speed_mps: PositiveFloat = 2.0
     cruise_speed_mps: PositiveFloat = 1.0
+    motor_rpm_per_mps: PositiveFloat | None = None
+    """The drive motor's rpm (as the ESC's esc.Status reports it) per m/s of ground speed —
+    gear ratio × 60 / wheel circumference. Set, the EKF gets the wheel speed (dead reckoning
+    through a GPS outage, and a stopped truck stays put); unset, it is not used."""
 
     @model_validator(mode="after")
     def _speeds(self) -> Self:
@@ -670,9 +674,9 @@ class NavigationSection(Section):
     lookahead_time_s: Annotated[float, Field(ge=0.0)] = 1.5
     """Look-ahead distance = max(lookahead_min_m, speed × lookahead_time_s)."""
     arrival_tolerance_m: PositiveFloat = 0.5
-    decel_mps2: PositiveFloat = 0.5
+    decel_mps2: PositiveFloat = 1.0
     """Speed profile into the guard: v ≤ √(2 · decel · remaining distance)."""
-    lateral_accel_mps2: PositiveFloat = 1.0
+    lateral_accel_mps2: PositiveFloat = 1.5
     """Speed in curves: v ≤ √(lateral_accel / curvature)."""
     min_speed_mps: PositiveFloat = 0.15
     """Crawl speed near the guard, so that the last centimetres are driven."""
@@ -700,9 +704,12 @@ class FailsafeSection(Section):
     """Drivers whose loss (link lost or silent) puts the robot in hold."""
     ekf_failed: bool = True
     """Hold while the EKF's position health is failed."""
-    geofence_tolerance_m: Annotated[float, Field(ge=0.0)] = 0.25
-    """Hold when the pose is closer to a building than planning.clearance_m less this, or
-    further outside the site (the free space around the target) than this."""
+    geofence_tolerance_m: Annotated[float, Field(ge=0.0)] = 0.5
+    """Hold when the pose is closer to a building than planning.clearance_m less this (the
+    position's noise near walls: multipath pulls a fix by decimetres)."""
+    site_margin_m: Annotated[float, Field(ge=0.0)] = 5.0
+    """Hold when the pose is further than this outside the site (the free space within
+    planning.d_max_m of the target): room for a turn at a guard on the site's edge."""
     loop_stall_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.2
     """A main loop that has not run for this long is stalled (seen by a watchdog thread)."""
     resume_after_s: Annotated[float, Field(ge=0.0)] = 2.0
@@ -762,7 +769,8 @@ class SimConfig(Section):
     """The simulated truck keeps 1 m from walls: its body is 0.55 × 0.30 m and the GPS is
     pulled up to [sim] gps_multipath_max_m off near them."""
     camera: CameraSection = CameraSection()
-    vehicle: VehicleSection = VehicleSection()
+    vehicle: VehicleSection = VehicleSection(motor_rpm_per_mps=3000.0)
+    """The simulated truck's ESC reports its motor's rpm, 3000 per m/s."""
     ekf: EkfSection = EkfSection()
     sim: SimSection = SimSection()
     zenoh: ZenohSection = ZenohSection()

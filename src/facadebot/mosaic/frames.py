@@ -40,6 +40,15 @@ class FrameSet:
     """The 0-based reference frame ``frames.json`` names, if it names one."""
     meta_path: Path | None = None
 
+    def priors(self) -> list[np.ndarray | None] | None:
+        """Each frame's ``to_reference`` from frames.json (None where it has none); None
+        when no frame has one."""
+        found = [
+            np.asarray(m["to_reference"], dtype=float) if "to_reference" in m else None
+            for m in self.meta
+        ]
+        return found if any(h is not None for h in found) else None
+
 
 def read_frames_json(path: Path) -> tuple[list[dict[str, Any]], int | None]:
     """``frames.json``'s entries (each with a ``file``) and its ``reference``, checked."""

@@ -21,7 +21,7 @@ from .background import BackgroundModel, extend_with_appearance
 from .canvas import Canvas, Robust, canvas_for, median_mad, outlier_mask
 from .exposure import apply_gains, exposure_gains
 from .inpaint import InpaintResult, timeline_inpaint
-from .registration import Registration, register
+from .registration import Registration, keep_in_scale, register
 
 Progress = Callable[[str, int, int], None]
 
@@ -58,12 +58,14 @@ def build_mosaic(
     config: MosaicSection | None = None,
     *,
     reference: int | None = None,
+    priors: Sequence[npt.NDArray[Any] | None] | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
     """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉). Frames
     that cannot be registered are dropped where the rest still chain (``drop_unregistrable``
-    in the config); everything after registration — and every per-frame list of the result —
-    is over the frames used, ``result.registration.frames``."""
+    in the config); ``priors`` (per frame, a predicted H to a common reference, or None) stand
+    in for a pair the images cannot register; everything after registration — and every
+    per-frame list of the result — is over the frames used, ``result.registration.frames``."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
     lap = _Laps()
@@ -74,8 +76,10 @@ def build_mosaic(
         ecc=cfg.ecc_refine,
         reference=reference,
         drop_unregistrable=cfg.drop_unregistrable,
+        priors=priors,
         progress=lambda d, n: report("registration", d, n),
     )
+    reg = keep_in_scale(reg, frames[0].shape)
     used = [frames[i] for i in reg.frames]
     canvas = canvas_for(reg.to_reference, used[0].shape)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]

@@ -40,13 +40,23 @@ through the inverses.
    independent of the features that fitted it (on the Oxford wall it tells our H, 0.25–0.46
    px, from the published ground truth, 0.60–1.35 px).
 7. **Frames that cannot be registered** (``drop_unregistrable``): left out, with the reason,
-   when the frames either side register to each other past them, or at the sequence's ends.
+   when the frames either side register to each other past them, or at the sequence's ends;
+   where the sequence breaks into groups that do not register to each other (a wall seen
+   from guards far apart), the largest group makes the mosaic and the others are left out
+   with the break named.
+8. **A prior where the images cannot say** (``priors``, e.g. a robot's pose prediction in
+   frames.json's ``to_reference``): a pair that neither KLT nor SIFT registers — frames of a
+   wall taken from two guards far apart, a blank stretch of plaster — gets the homography
+   the priors predict between the two frames, refined by ECC and kept only when the
+   refinement converges and leaves the images no worse aligned than the prediction did
+   (``method`` ``prior`` in the pair's record; its ``misalignment_px`` says how well).
 """
 
 from __future__ import annotations
 
+import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -58,6 +68,7 @@ from facadebot.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
 Image = npt.NDArray[Any]
+log = logging.getLogger(__name__)
 
 FB_MAX_PX = 1.0
 MIN_INLIERS = 12
@@ -412,6 +423,7 @@ def register(
     direct_to_reference: bool = True,
     reference: int | None = None,
     drop_unregistrable: bool = False,
+    priors: Sequence[FloatArray | None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
@@ -439,7 +451,14 @@ def register(
 
     def pair_of(i: int, j: int) -> PairResult:
         a, b = greys[i], brightness_matched(greys[j], greys[i])
-        pair = match_pair(a, b, method=method, i=i, j=j)
+        try:
+            pair = match_pair(a, b, method=method, i=i, j=j)
+        except RegistrationError as err:
+            prior = _prior_pair(priors, i, j, a, b)
+            if prior is None:
+                raise
+            log.info("frames %d and %d registered from the prior (%s)", i, j, err)
+            pair = prior
         if ecc:
             pair = refine_ecc(pair, a, b)
         px, patches = local_misalignment(a, b, pair.homography)
@@ -465,12 +484,77 @@ def register(
     return Registration(ref, to_ref, pairs, direct, used, dropped)
 
 
+MAX_SCALE_RATIO = 4.0
+"""A frame whose pixels cover more than this many times (or less than its inverse) their own
+area in the reference's pixels is left out: a wall seen at a grazing angle, or from much
+nearer or farther, would stretch the canvas without adding detail the reference's view can
+hold."""
+
+
+def local_scale(h: FloatArray, shape: tuple[int, ...]) -> float:
+    """Area ratio of H at the frame's centre: |det J| of the mapping there."""
+    cy, cx = (shape[0] - 1) / 2.0, (shape[1] - 1) / 2.0
+    p = h @ np.array([cx, cy, 1.0])
+    w = p[2]
+    if abs(w) < 1e-12:
+        return math.inf
+    jac = (h[:2, :2] * w - np.outer(p[:2], h[2, :2])) / (w * w)
+    return float(abs(np.linalg.det(jac)))
+
+
+def keep_in_scale(reg: Registration, shape: tuple[int, ...]) -> Registration:
+    """``reg`` less the frames whose scale in the reference is beyond :data:`MAX_SCALE_RATIO`
+    (dropped with the reason); the reference itself always stays."""
+    keep, dropped = [], dict(reg.dropped)
+    for t, h in enumerate(reg.to_reference):
+        s = local_scale(h, shape)
+        if t == reg.reference or 1.0 / MAX_SCALE_RATIO <= s <= MAX_SCALE_RATIO:
+            keep.append(t)
+        else:
+            dropped[reg.frames[t]] = (
+                f"seen at {s:.2g}× the reference's scale (beyond ×{MAX_SCALE_RATIO:g}): a view "
+                "too different from the reference's to mosaic in its perspective"
+            )
+    if len(keep) == len(reg.to_reference):
+        return reg
+    return Registration(
+        keep.index(reg.reference),
+        [reg.to_reference[t] for t in keep],
+        reg.pairs,
+        [reg.direct[t] for t in keep],
+        [reg.frames[t] for t in keep],
+        dropped,
+    )
+
+
+def _prior_pair(
+    priors: Sequence[FloatArray | None] | None, i: int, j: int, a: Image, b: Image
+) -> PairResult | None:
+    """H_{i→j} from the priors' H_{i→ref} and H_{j→ref}, when both exist and it is a
+    plausible homography for these images (see the module docstring, 8)."""
+    if priors is None or priors[i] is None or priors[j] is None:
+        return None
+    pi, pj = np.asarray(priors[i], float), np.asarray(priors[j], float)
+    try:
+        h = np.linalg.inv(pj) @ pi
+    except np.linalg.LinAlgError:
+        return None
+    h = h / h[2, 2]
+    if homography_problem(h, a.shape):
+        return None
+    _warped, valid = _onto(b, h, a.shape)
+    if valid.sum() < 0.05 * valid.size:
+        return None  # the prediction says the frames hardly overlap
+    return PairResult(i, j, h, "prior", 0, 0, math.nan)
+
+
 def _consecutive_pairs(
     n: int, pair_of: Callable[[int, int], PairResult], drop_unregistrable: bool
 ) -> tuple[list[int], list[PairResult], dict[int, str]]:
     """Each of the ``n`` frames registered to the last one kept: the frames kept, their pairs
     and the frames dropped with the reason (see :func:`register`)."""
     used, pairs, dropped = [0], [], {}
+    groups: list[tuple[list[int], list[PairResult], str]] = []
     k = 1
     while k < n:
         try:
@@ -493,12 +577,21 @@ def _consecutive_pairs(
                 used = [k]
             elif k == n - 1:  # the last frame is
                 dropped[k] = str(err)
-            else:
-                raise
+            else:  # the sequence breaks here: a new group of frames starts at k
+                groups.append((used, pairs, f"between frames {used[-1]} and {k}: {err}"))
+                used, pairs = [k], []
             k += 1
             continue
         used.append(k)
         k += 1
+    groups.append((used, pairs, ""))
+    # Several groups that do not register to each other: the largest makes the mosaic.
+    used, pairs, _ = max(groups, key=lambda g: len(g[0]))
+    for other, _pairs, _why in groups:
+        if other is not used:
+            breaks = "; ".join(g[2] for g in groups if g[2])
+            for frame in other:
+                dropped[frame] = f"not registered to the largest group of frames ({breaks})"
     if len(used) < 2:
         raise RegistrationError(
             f"fewer than 2 of the {n} frames could be registered ({'; '.join(dropped.values())})"

@@ -110,7 +110,7 @@ def plan_scan(
         )
     with _timed(timings, "candidates"):
         report("candidates", 0, 1)
-        cand = _candidates(scene, params, planning)
+        cand = candidates(scene, params, planning)
     steps: list[float] = []
     start_xy: FloatArray | None = None
     with _timed(timings, "guards"):
@@ -175,7 +175,7 @@ def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
 
 
 @dataclass(frozen=True)
-class _Candidates:
+class Candidates:
     """The stratified candidate positions, their rays, what each gives every bucket, and the
     coverage those contributions are counted in (guards deposit into it)."""
 
@@ -185,17 +185,41 @@ class _Candidates:
     coverage: Coverage
 
 
-def _candidates(scene: Scene, params: GoodnessParams, planning: PlanningSection) -> _Candidates:
+def candidates(scene: Scene, params: GoodnessParams, planning: PlanningSection) -> Candidates:
+    """One stratified candidate per ``sample_spacing_m`` cell, what each gives every bucket,
+    and a fresh coverage over them (whose ``coverable`` says which buckets any can see)."""
     rng = np.random.default_rng(planning.seed)
     samples = stratified_samples(scene, planning.sample_spacing_m, rng)
     rays = evaluate_rays(scene, samples, params)
     contributions = bucket_contributions(rays, len(scene.buckets))
     coverage = Coverage.for_candidates(scene.buckets, contributions, planning.bucket_goodness)
-    return _Candidates(samples, rays, contributions, coverage)
+    return Candidates(samples, rays, contributions, coverage)
+
+
+def particle_planner(
+    scene: Scene, params: GoodnessParams, cand: Candidates, planning: PlanningSection
+) -> ParticlePlanner:
+    """The online planner over ``cand`` with ``[planning]``'s particle settings (the daemon's
+    and ``facadebot plan --method particle``'s)."""
+    return ParticlePlanner(
+        scene,
+        params,
+        cand.coverage,
+        cand.samples,
+        cand.contributions,
+        ParticleParams(
+            n_particles=planning.particles,
+            variance_m2=planning.particle_variance_m2,
+            min_gain=planning.particle_min_gain,
+            max_widen=planning.particle_max_widen,
+            coverage_target=planning.coverage_target,
+        ),
+        seed=planning.seed,
+    )
 
 
 def _greedy_guards(
-    scene: Scene, params: GoodnessParams, cand: _Candidates, planning: PlanningSection
+    scene: Scene, params: GoodnessParams, cand: Candidates, planning: PlanningSection
 ) -> list[Guard]:
     chosen = goodness_greedy(cand.contributions, cand.coverage, planning.coverage_target)
     return [
@@ -204,7 +228,7 @@ def _greedy_guards(
     ]
 
 
-def _start_position(scene: Scene, cand: _Candidates, start: npt.ArrayLike | None) -> FloatArray:
+def _start_position(scene: Scene, cand: Candidates, start: npt.ArrayLike | None) -> FloatArray:
     """The particle planner's start: ``start``, else the best candidate; in free space."""
     xy = (
         np.asarray(start, float).reshape(2)
@@ -222,7 +246,7 @@ def _start_position(scene: Scene, cand: _Candidates, start: npt.ArrayLike | None
 def _particle_guards(
     scene: Scene,
     params: GoodnessParams,
-    cand: _Candidates,
+    cand: Candidates,
     planning: PlanningSection,
     start_xy: FloatArray,
     steps: list[float],
@@ -230,21 +254,7 @@ def _particle_guards(
 ) -> list[Guard]:
     """The online planner run from ``start_xy`` as the robot would, each guard reached in turn
     (``steps``: the time of every ``next_guard`` call, appended)."""
-    planner = ParticlePlanner(
-        scene,
-        params,
-        cand.coverage,
-        cand.samples,
-        cand.contributions,
-        ParticleParams(
-            n_particles=planning.particles,
-            variance_m2=planning.particle_variance_m2,
-            min_gain=planning.particle_min_gain,
-            max_widen=planning.particle_max_widen,
-            coverage_target=planning.coverage_target,
-        ),
-        seed=planning.seed,
-    )
+    planner = particle_planner(scene, params, cand, planning)
     pose = start_xy
     # Every guard fills at least min_gain of some bucket, so the planner ends long before this
     # bound; it is there so that a planner bug cannot loop for ever.

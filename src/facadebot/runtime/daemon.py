@@ -55,6 +55,7 @@ from facadebot.messages import (
     EscStatus,
     GpsFix,
     VehiclePose,
+    WheelSpeed,
     YawRate,
 )
 from facadebot.planning.guards import Guard
@@ -163,6 +164,8 @@ class Onboard:
         self.current: CurrentGuard | None = None
         self.passes_sent: set[int] = set()
         self.walls_captured: set[int] = set()
+        self.captures_total = 0
+        """Frames written to the spool over the whole scan (restarts included)."""
         self.capturer = Capturer(
             config,
             self.drivers.ptz,
@@ -182,6 +185,7 @@ class Onboard:
         self.gcs_link: Any = None
         """The ground-station link when [gcs] is used (its failsafe state)."""
         self._return_path_for: object = None
+        self._ekf_logged: tuple[str, float] = ("", -math.inf)
         self._state_changed = asyncio.Event()
         self._health_event = asyncio.Event()
         """Set by the drivers' health listeners."""
@@ -341,6 +345,9 @@ class Onboard:
                 self.topics.publish("imu/yaw_rate", msg)
             elif isinstance(msg, EscStatus):
                 self.topics.publish("esc/status", msg)
+                rpm_per_mps = self.cfg.vehicle.motor_rpm_per_mps
+                if rpm_per_mps is not None and msg.esc_index == self.cfg.devices.can.esc_index:
+                    self.topics.publish("wheel/speed", WheelSpeed(msg.t_ns, msg.rpm / rpm_per_mps))
             elif isinstance(msg, CameraFrame):
                 self.topics.publish("camera/frame", msg)
 
@@ -349,7 +356,10 @@ class Onboard:
         return {"healthy": "ok", "degraded": "degraded"}.get(h.status, "lost"), h.reason
 
     async def _ekf_task(self) -> None:
-        subs = [self.topics.subscribe(n, 64) for n in ("gps/fix", "imu/attitude", "imu/yaw_rate")]
+        subs = [
+            self.topics.subscribe(n, 64)
+            for n in ("gps/fix", "imu/attitude", "imu/yaw_rate", "wheel/speed")
+        ]
         min_period = 1.0 / self.cfg.runtime.pose_rate_hz
         last_pub = -math.inf
         queue: asyncio.Queue[Any] = asyncio.Queue(maxsize=256)
@@ -658,7 +668,12 @@ class Onboard:
             mount_forward_m=self.cfg.camera.mount_forward_m,
         )
         per_shot = self.cfg.scan.frames_per_shot
-        todo = [s for s in shots if cur.frames_done.get((s.span_index, s.shot), 0) < per_shot]
+        todo = [
+            s
+            for s in shots
+            if cur.frames_done.get((s.span_index, s.shot), 0) < per_shot
+            and s.wall_id not in self.passes_sent  # that wall's pass is over (scan.py)
+        ]
         if not todo:
             added = await asyncio.to_thread(self.source.deposit, cur.guard)
             log.info(
@@ -668,7 +683,9 @@ class Onboard:
                 100 * self.source.coverage.fraction,
             )
             self.current = None
-            complete = walls_complete(self.scene, self.source.coverage) & self.walls_captured
+            complete = (
+                walls_complete(self.scene, self.source.coverage, self.source) & self.walls_captured
+            )
             self._save()
             for wall_id in sorted(complete - self.passes_sent):
                 await self._pass_complete(wall_id)
@@ -678,6 +695,7 @@ class Onboard:
         key = (shot.span_index, shot.shot)
 
         def frame_written(meta: CaptureMeta) -> None:
+            self.captures_total += 1
             cur.frames_done[key] = cur.frames_done.get(key, 0) + 1
             cur.last_seq = meta.seq
             self.walls_captured.add(shot.wall_id)
@@ -738,6 +756,7 @@ class Onboard:
                 "current": self.current.to_dict() if self.current is not None else None,
                 "passes_sent": sorted(self.passes_sent),
                 "walls_captured": sorted(self.walls_captured),
+                "captures_total": self.captures_total,
                 "skipped_guards": self.skipped_guards,
                 "home": list(self.home) if self.home is not None else None,
                 "history": [c.to_dict() for c in self.mission.history],
@@ -751,6 +770,7 @@ class Onboard:
         self.source.restore(state["source"])
         self.passes_sent = set(state.get("passes_sent", []))
         self.walls_captured = set(state.get("walls_captured", []))
+        self.captures_total = int(state.get("captures_total", 0))
         self.skipped_guards = list(state.get("skipped_guards", []))
         home = state.get("home")
         self.home = (float(home[0]), float(home[1])) if home else None
@@ -790,6 +810,7 @@ class Onboard:
             if meta.guard_id != index or k is None:
                 continue
             cur.frames_done[(k, meta.shot)] = cur.frames_done.get((k, meta.shot), 0) + 1
+            self.captures_total += 1
             cur.last_seq = meta.seq
             self.walls_captured.add(meta.wall.id)
             log.info(
@@ -818,7 +839,28 @@ class Onboard:
             if line != last:
                 self.notify.status(line)
                 last = line
+            self._log_estimator()
             await asyncio.sleep(STATUS_PERIOD_S)
+
+    def _log_estimator(self) -> None:
+        """The EKF's state of mind for the operator's log — σ, health, what each sensor gave —
+        when its health changes, and once a minute."""
+        if not self.ekf.position_initialized:
+            return
+        h = self.ekf.health(self._now_s())
+        now = self._now_s()
+        if h.status == self._ekf_logged[0] and now - self._ekf_logged[1] < 60.0:
+            return
+        self._ekf_logged = (h.status, now)
+        counts = self.ekf.counts()
+        log.info(
+            "ekf: %s (%s), position σ %.2f m; gps %s",
+            h.status,
+            h.reason,
+            self.ekf.pose().position_sigma_m,
+            counts["gps"],
+            extra={"ekf_counts": counts, "ekf_health": h.status},
+        )
 
     def status_line(self) -> str:
         s = self.mission.state.value

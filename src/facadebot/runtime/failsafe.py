@@ -15,7 +15,7 @@ The conditions and their ArduPilot Rover counterparts (FS_ACTION Hold):
 - ``driver_lost``: a driver named in ``required_drivers`` lost its link or went silent;
 - ``gcs_lost``: the ground-station link's heartbeat timed out (FS_GCS_ENABLE, when enabled);
 - ``geofence``: the pose is closer to a building than the clearance (less a tolerance), or
-  outside the site — the free space around the target (fence breach);
+  further outside the site — the free space around the target — than a margin (fence breach);
 - ``loop_stall``: the main loop did not run for ``loop_stall_s`` (seen by a watchdog thread;
   ArduPilot's CPU failsafe, 0.2 s).
 """
@@ -99,8 +99,10 @@ def _geofence(i: FailsafeInputs, cfg: FailsafeSection) -> str | None:
             f"geofence: {i.building_distance_m:.2f} m from a building "
             f"(clearance {i.clearance_m:g} m less {cfg.geofence_tolerance_m:g} m)"
         )
-    if i.outside_site_m > cfg.geofence_tolerance_m:
-        return f"geofence: {i.outside_site_m:.2f} m outside the site"
+    if i.outside_site_m > cfg.site_margin_m:
+        return (
+            f"geofence: {i.outside_site_m:.2f} m outside the site (margin {cfg.site_margin_m:g} m)"
+        )
     return None
 
 

@@ -9,10 +9,14 @@ pose on arrival, :meth:`deposit` once a guard's frames are on disk, and :meth:`s
 - ``greedy``: GOODNESSGREEDY's guards in the roadmap tour's order (the same plan
   ``facadebot plan`` writes), served one after the other from the guard nearest to where the
   robot is when the scan starts (the tour is a loop; it starts where the robot stands); a
-  guard whose buckets another capture already filled is skipped.
+  guard that would add less than ``particle_min_gain`` (others filled its buckets) is
+  skipped, and the scan ends at ``coverage_target`` as the particle planner's does.
 
-Which buckets belong to which wall is the scene's; :meth:`ScanSource.walls_complete` tells the
-daemon which walls' passes are done (every coverable bucket of the wall full).
+A wall's pass is over (:func:`walls_complete`, the daemon then tells the worker) when every
+coverable bucket of it is full and — for a tour — no guard still to visit has a span on it;
+the online planner cannot know its future guards, so it stops at the buckets, and the daemon
+no longer captures spans of a wall whose pass is over (its buckets are full: they add
+nothing, and they would start a second, partial pass).
 """
 
 from __future__ import annotations
@@ -25,10 +29,8 @@ import numpy.typing as npt
 from facadebot.config.schema import CameraSection, PlanningSection
 from facadebot.planning.coverage import Coverage, buckets_fingerprint
 from facadebot.planning.goodness import GoodnessParams, bucket_contributions, evaluate_rays
-from facadebot.planning.greedy import stratified_samples
 from facadebot.planning.guards import Guard
-from facadebot.planning.particle import ParticleParams, ParticlePlanner
-from facadebot.planning.plan import goodness_params, plan_scan
+from facadebot.planning.plan import candidates, goodness_params, particle_planner, plan_scan
 from facadebot.planning.scene import Scene, build_scene
 from facadebot.world import World
 
@@ -47,10 +49,19 @@ class TourSource:
     """A greedy plan's guards in tour order (see the module docstring)."""
 
     def __init__(
-        self, scene: Scene, params: GoodnessParams, coverage: Coverage, guards: list[Guard]
+        self,
+        scene: Scene,
+        params: GoodnessParams,
+        coverage: Coverage,
+        guards: list[Guard],
+        *,
+        coverage_target: float = 1.0,
+        min_gain: float = 1e-9,
     ) -> None:
         self.scene, self.params, self.coverage = scene, params, coverage
         self.tour = guards
+        self.coverage_target = coverage_target
+        self.min_gain = min_gain
         self.done: list[int] = []
         self.guards: list[Guard] = []
 
@@ -59,14 +70,16 @@ class TourSource:
             here = np.asarray(pose, dtype=float).reshape(-1)[:2]
             first = int(np.argmin([np.hypot(*(g.xy - here)) for g in self.tour]))
             self.tour = self.tour[first:] + self.tour[:first]
+        if self.coverage.fraction >= self.coverage_target:
+            return None
         for i, guard in enumerate(self.tour):
             if i in self.done:
                 continue
             rays = evaluate_rays(self.scene, guard.xy[None, :], self.params)
             gain = self.coverage.gain(bucket_contributions(rays, len(self.scene.buckets)))
-            if float(gain[0]) > 1e-9:
+            if float(gain[0]) >= self.min_gain:
                 return guard
-            self.done.append(i)  # others already filled its buckets
+            self.done.append(i)  # others already filled (nearly all of) its buckets
         return None
 
     def deposit(self, guard: Guard) -> float:
@@ -75,6 +88,15 @@ class TourSource:
         self.done.append(self._index(guard))
         self.guards.append(guard)
         return added
+
+    def remaining_walls(self) -> set[int]:
+        """Walls a guard still to visit has a span on (their passes are not over yet)."""
+        return {
+            span.wall_id
+            for i, guard in enumerate(self.tour)
+            if i not in self.done
+            for span in guard.spans
+        }
 
     def skip(self, guard: Guard) -> None:
         """Never serve ``guard`` again (it could not be reached or captured)."""
@@ -105,49 +127,35 @@ def build_source(
     params = goodness_params(planning, camera)
     if planning.method == "greedy":
         plan = plan_scan(world, planning, camera, method="greedy", baseline=False)
-        fresh = Coverage.for_candidates(
-            plan.scene.buckets,
-            bucket_contributions(
-                evaluate_rays(plan.scene, plan.samples, params), len(plan.scene.buckets)
-            ),
-            planning.bucket_goodness,
+        fresh = candidates(plan.scene, params, planning).coverage
+        tour = TourSource(
+            plan.scene,
+            params,
+            fresh,
+            plan.guards,
+            coverage_target=planning.coverage_target,
+            min_gain=planning.particle_min_gain,
         )
-        return TourSource(plan.scene, params, fresh, plan.guards), params
+        return tour, params
     scene = build_scene(
         world,
         d_max_m=planning.d_max_m,
         clearance_m=planning.clearance_m,
         bucket_width_m=planning.bucket_width_m,
     )
-    samples = stratified_samples(
-        scene, planning.sample_spacing_m, np.random.default_rng(planning.seed)
-    )
-    contributions = bucket_contributions(evaluate_rays(scene, samples, params), len(scene.buckets))
-    coverage = Coverage.for_candidates(scene.buckets, contributions, planning.bucket_goodness)
-    planner = ParticlePlanner(
-        scene,
-        params,
-        coverage,
-        samples,
-        contributions,
-        ParticleParams(
-            n_particles=planning.particles,
-            variance_m2=planning.particle_variance_m2,
-            min_gain=planning.particle_min_gain,
-            max_widen=planning.particle_max_widen,
-            coverage_target=planning.coverage_target,
-        ),
-        seed=planning.seed,
-    )
-    return planner, params
+    return particle_planner(scene, params, candidates(scene, params, planning), planning), params
 
 
-def walls_complete(scene: Scene, coverage: Coverage) -> set[int]:
-    """Walls all of whose coverable buckets are full (their pass is complete)."""
+def walls_complete(scene: Scene, coverage: Coverage, source: object = None) -> set[int]:
+    """Walls all of whose coverable buckets are full and that no guard still to visit of
+    ``source`` (a tour) has a span on: their pass is complete."""
+    remaining: set[int] = getattr(source, "remaining_walls", set)()
     out = set()
     full, coverable = coverage.full, coverage.coverable
     for wall in scene.walls:
         mask = scene.buckets.wall == wall.id
+        if wall.id in remaining:
+            continue
         if not (mask & coverable).any() or bool(full[mask & coverable].all()):
             out.add(wall.id)
     return out

@@ -27,6 +27,7 @@ from facadebot.messages import (
     EscStatus,
     GpsFix,
     VehiclePose,
+    WheelSpeed,
     YawRate,
 )
 
@@ -49,6 +50,13 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("imu/attitude", Attitude, 50.0, 0.5, "orientation from the sensor board"),
     TopicSpec("imu/yaw_rate", YawRate, 50.0, 0.5, "gyro rate about the vertical"),
     TopicSpec("esc/status", EscStatus, 10.0, 3.0, "ESC telemetry (DroneCAN esc.Status)"),
+    TopicSpec(
+        "wheel/speed",
+        WheelSpeed,
+        10.0,
+        3.0,
+        "forward speed from the ESC's motor rpm ([vehicle] motor_rpm_per_mps)",
+    ),
     TopicSpec("camera/frame", CameraFrame, 10.0, 1.0, "the newest frame of the capture camera"),
     TopicSpec("pose", VehiclePose, 50.0, 0.25, "the EKF's fused pose with covariance and health"),
     TopicSpec("drive/command", DriveCommand, 50.0, 0.25, "throttle and steering sent to the ESC"),

@@ -540,6 +540,9 @@ class Simulator:
         stack.callback(bus.shutdown)
         self._esc_sender, self._servo_sender = _Sender(bus), _Sender(bus)
         self.esc = MockNode(self._esc_sender, sim.esc_node_id, command_timeout_s=sim.esc_timeout_s)
+        rpm_per_mps = self.config.vehicle.motor_rpm_per_mps
+        if rpm_per_mps is not None:  # the motor turns with the wheels, whatever was commanded
+            self.esc.rpm = lambda: self.vehicle.state.speed_mps * rpm_per_mps
         self.servo = MockNode(
             self._servo_sender, sim.servo_node_id, command_timeout_s=sim.esc_timeout_s
         )

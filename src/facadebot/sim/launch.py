@@ -58,15 +58,22 @@ class SimProcess:
         return summary
 
 
-def launch(out: Path, *args: str, timeout_s: float = 60.0) -> SimProcess:
+def launch(out: Path, *args: str, timeout_s: float = 60.0, log: Path | None = None) -> SimProcess:
     """Start ``facadebot sim devices -o OUT --json ARGS…`` and return once it is ready (its
-    first stdout line); a process that exits or stays silent for ``timeout_s`` raises."""
+    first stdout line); a process that exits or stays silent for ``timeout_s`` raises. With
+    ``log``, its stderr goes to that file (a long run must not fill an unread pipe)."""
+    stderr: Any = subprocess.PIPE
+    if log is not None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        stderr = open(log, "ab")  # noqa: SIM115 - handed to the child, closed below
     proc = subprocess.Popen(
         [sys.executable, "-m", "facadebot.cli", "sim", "devices", "-o", str(out), "--json", *args],
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=stderr,
         text=True,
     )
+    if log is not None:
+        stderr.close()
     assert proc.stdout is not None
     ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
     line = proc.stdout.readline() if ready else ""

@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 import shapely
 
+from facadebot.config.schema import SimSection
 from facadebot.errors import InputError
 from facadebot.world import FacadeWall, FacadeWalls, World, facade_walls
 from facadebot.world.buildings import polygon_walls
@@ -222,6 +223,11 @@ class SceneParams:
     render_range_m: float = 150.0
     texture_m_per_px: float = 0.02
     context_texture_m_per_px: float = 0.05
+
+    @classmethod
+    def from_section(cls, sim: SimSection) -> SceneParams:
+        """The scene parameters ``[sim]`` sets (the simulator's, and its scorer's)."""
+        return cls(sim.seed, sim.render_range_m, sim.texture_m_per_px, sim.context_texture_m_per_px)
 
 
 def _sun(seed: int) -> FloatArray:

@@ -82,7 +82,9 @@ def build_pass_mosaic(job: MosaicJob) -> dict[str, Any]:
     frames_dir = prepare_pass_folder(job)
     cfg = MosaicSection.model_validate(job.mosaic)
     frame_set = read_frames(frames_dir)
-    result = build_mosaic(frame_set.frames, cfg, reference=frame_set.reference)
+    result = build_mosaic(
+        frame_set.frames, cfg, reference=frame_set.reference, priors=frame_set.priors()
+    )
     folder = Path(job.folder)
     partial, final = folder / "mosaic.partial", folder / "mosaic"
     shutil.rmtree(partial, ignore_errors=True)

@@ -68,12 +68,34 @@ def predicted_to_reference(metas: Sequence[CaptureMeta], reference: int) -> list
     return out
 
 
+def along_wall_m(meta: CaptureMeta) -> float:
+    """Where on its wall the frame looks: the image centre's ray met with the wall's plane,
+    as metres along the wall from its start (the span's middle where the ray misses it)."""
+    pose = frame_camera(meta)
+    normal, offset = wall_plane(meta.wall.start_m, meta.wall.end_m)
+    forward = pose.rotation[2]
+    a = np.array([*meta.wall.start_m, 0.0])
+    d = np.array([*meta.wall.end_m, 0.0]) - a
+    d /= np.linalg.norm(d)
+    denom = float(normal @ forward)
+    if abs(denom) > 1e-6:
+        t = (offset - float(normal @ pose.centre)) / denom
+        if t > 0:
+            return float((pose.centre + t * forward - a) @ d)
+    return float(sum(meta.span_m) / 2.0)
+
+
 def frames_json(
     metas: Sequence[CaptureMeta], names: Sequence[str], *, robot: str, wall: int, pass_seq: int
 ) -> dict[str, Any]:
     """The ``frames.json`` of a pass (read by :func:`facadebot.mosaic.frames.read_frames`):
-    frames in seq order, the middle one the reference, each with its predicted
-    ``to_reference`` where known and its capture metadata."""
+    frames in the order they look along the wall (:func:`along_wall_m`; a pass gathers
+    frames from several guards, and registration pairs each frame with the one before it),
+    the middle one the reference, each with its predicted ``to_reference`` where known and
+    its capture metadata."""
+    order = sorted(range(len(metas)), key=lambda k: (along_wall_m(metas[k]), metas[k].seq))
+    metas = [metas[k] for k in order]
+    names = [names[k] for k in order]
     reference = reference_index(len(metas))
     predicted = predicted_to_reference(metas, reference) if metas else []
     entries = []

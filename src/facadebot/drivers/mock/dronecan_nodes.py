@@ -9,6 +9,7 @@ nothing until it is made talkative again.
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,6 +31,9 @@ class MockNode:
     history: list[float] = field(default_factory=list)
     silent: bool = False
     """Off the bus: no frames out, no commands in."""
+    rpm: Callable[[], float] | None = None
+    """The motor's speed its esc.Status reports (a simulated truck's wheels); without it, the
+    output × 20000 (an unloaded motor)."""
     _tid: int = 0
 
     def _send(self, frames: list[tuple[int, bytes]]) -> None:
@@ -113,7 +117,7 @@ async def run_nodes(
                     )
             if now >= next_telemetry:
                 next_telemetry += 0.1
-                rpm = round(esc.output * 20000)
+                rpm = round(esc.rpm() if esc.rpm is not None else esc.output * 20000)
                 esc._send(
                     codec.esc_status(
                         EscStatus(

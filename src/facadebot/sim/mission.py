@@ -1,0 +1,378 @@
+"""The simulated mission: the simulator, a zenoh router, the worker and the unmodified onboard
+daemon, each its own process, run until the scan is complete and every wall is mosaicked.
+
+``facadebot sim mission`` (and ``make demo``) call :func:`run_mission`:
+
+1. ``facadebot sim devices`` builds the world and its devices (:func:`.launch.launch`, with
+   its readiness handshake) and writes the robot config for them;
+2. ``facadebot zenoh-router`` on a free loopback port: the daemon and the worker both
+   connect to it, as robots and workers meet in the field (and a link outage is the router
+   going away);
+3. ``facadebot worker`` with its store in OUT;
+4. ``facadebot onboard`` with the simulator's robot config, its zenoh session pointed at the
+   router (and its ground-station link at ``--gcs``);
+5. the harness follows the daemon's state file and the simulator's truth log: it acts on the
+   scenario's harness events (``worker_kill``: kill -9 and restart the worker;
+   ``link_down``: stop the router for the event's duration), and waits until the mission is
+   complete, then until the worker has built (or failed) every wall's mosaic;
+6. everything is stopped cleanly (SIGTERM / SIGINT, in the reverse order) and the run is
+   scored (:mod:`.report`): ``mission.json``, ``track.csv``, ``report.html``.
+
+Every process's log is kept in ``OUT/logs``. Ctrl-C stops the processes and scores what
+there is. Simulated time is real time (see the README: the drivers' timeouts run on the
+machine's monotonic clock).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from facadebot.config import load_config
+from facadebot.config.schema import RobotConfig
+from facadebot.errors import GiveUpError, InputError
+
+from .launch import SimProcess, launch
+
+log = logging.getLogger(__name__)
+
+POLL_S = 0.5
+STOP_TIMEOUT_S = 15.0
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@dataclass
+class Child:
+    """A ``facadebot`` subcommand running as a child process with its log in a file."""
+
+    name: str
+    args: list[str]
+    log: Path
+    proc: subprocess.Popen[bytes] | None = None
+    starts: int = 0
+
+    def start(self) -> None:
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log, "ab") as out:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "facadebot.cli", *self.args],
+                stdout=out,
+                stderr=out,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+        self.starts += 1
+        log.info("started %s (pid %d)", self.name, self.proc.pid)
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def kill(self) -> None:
+        if self.alive:
+            assert self.proc is not None
+            self.proc.kill()
+            self.proc.wait()
+
+    def stop(self, sig: int = signal.SIGTERM) -> int | None:
+        """Stop with ``sig`` (then SIGKILL after the timeout); the exit code."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %g s: killed", self.name, STOP_TIMEOUT_S)
+                self.proc.kill()
+                self.proc.wait()
+        return self.proc.returncode
+
+
+@dataclass
+class MissionOptions:
+    out: Path
+    world: Path | None = None
+    target: str | None = None
+    scenario: str | None = None
+    sim_config: Path | None = None
+    start: str | None = None
+    seed: int | None = None
+    gcs: str | None = None
+    """A ground-station URL for the daemon's link (e.g. udpout:127.0.0.1:14550)."""
+    timeout_s: float = 900.0
+    mosaic_timeout_s: float = 600.0
+
+
+@dataclass
+class MissionRun:
+    """What the harness saw, for the report."""
+
+    options: MissionOptions
+    devices: dict[str, Any] = field(default_factory=dict)
+    robot_config: Path | None = None
+    store: Path | None = None
+    state_file: Path | None = None
+    harness_events: list[dict[str, Any]] = field(default_factory=list)
+    outcome: str = "running"
+    """complete, timeout, interrupted, or the failure."""
+    t_start_s: float = 0.0
+    t_complete_s: float | None = None
+    t_mosaics_s: float | None = None
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    restarts: dict[str, int] = field(default_factory=dict)
+
+
+def sim_arguments(o: MissionOptions) -> list[str]:
+    args = [str(o.world)] if o.world is not None else []
+    for flag, value in (
+        ("--target", o.target),
+        ("--config", o.sim_config),
+        ("--scenario", o.scenario),
+        ("--seed", o.seed),
+    ):
+        if value is not None:
+            args += [flag, str(value)]
+    if o.start is not None:
+        args.append(f"--start={o.start}")
+    return args
+
+
+def robot_config_for(sim_robot: Path, router: str, gcs: str | None, out: Path) -> Path:
+    """The simulator's robot config with its zenoh session pointed at the router."""
+    config = load_config(sim_robot, kind="robot")
+    assert isinstance(config, RobotConfig)
+    data = config.model_dump(mode="json", exclude_none=True)
+    data["zenoh"].update({"mode": "peer", "connect": [router], "listen": ["tcp/127.0.0.1:0"]})
+    data["capture"]["robot_id"] = "sim-truck"
+    if gcs is not None:
+        data["gcs"]["url"] = gcs
+    path = out / "robot.toml"
+    path.write_text(
+        "# The onboard daemon's config for this simulated mission (facadebot sim mission).\n"
+        + tomli_w.dumps(data)
+    )
+    load_config(path, kind="robot")  # it must validate as it is written
+    return path
+
+
+def worker_config_for(store: Path, router: str, out: Path) -> Path:
+    path = out / "worker.toml"
+    doc = {
+        "zenoh": {"mode": "peer", "connect": [router], "listen": ["tcp/127.0.0.1:0"]},
+        "store": {"dir": str(store)},
+        "logging": {"level": "info"},
+    }
+    path.write_text("# The mosaic worker of this simulated mission.\n" + tomli_w.dumps(doc))
+    load_config(path, kind="worker")
+    return path
+
+
+def mission_state(state_file: Path) -> str | None:
+    """The daemon's mission state from its state file (the last transition's target)."""
+    try:
+        doc = json.loads(state_file.read_text())
+    except (OSError, ValueError):
+        return None
+    history = doc.get("state", {}).get("history") or []
+    return str(history[-1]["to"]) if history else None
+
+
+class TruthTail:
+    """Reads the simulator's truth log as it grows (harness events)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 0
+
+    def new_events(self) -> list[dict[str, Any]]:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+        except OSError:
+            return []
+        cut = data.rfind(b"\n") + 1
+        self.offset += cut
+        out = []
+        for line in data[:cut].splitlines():
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue
+            if row.get("type") == "event":
+                out.append(row)
+        return out
+
+
+def run_mission(
+    options: MissionOptions, progress: Callable[[str], None] = lambda line: None
+) -> MissionRun:
+    """Run the mission (see the module docstring); the processes are stopped on return."""
+    out = options.out
+    logs = out / "logs"
+    run = MissionRun(options)
+    run.t_start_s = time.monotonic()
+    sim: SimProcess | None = None
+    children: list[Child] = []
+    try:
+        progress("starting the simulator")
+        sim = launch(out / "sim", *sim_arguments(options), log=logs / "sim.log")
+        run.devices = sim.devices
+        router_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        router = Child("router", ["zenoh-router", "--listen", router_ep], logs / "router.log")
+        run.store = out / "store"
+        worker = Child(
+            "worker",
+            ["worker", "--config", str(worker_config_for(run.store, router_ep, out))],
+            logs / "worker.log",
+        )
+        run.robot_config = robot_config_for(
+            Path(sim.devices["robot_config"]), router_ep, options.gcs, out
+        )
+        robot = load_config(run.robot_config, kind="robot")
+        assert isinstance(robot, RobotConfig)
+        run.state_file = robot.runtime.state_dir / "mission.json"
+        daemon = Child(
+            "onboard",
+            ["--log-json", "-v", "onboard", "--config", str(run.robot_config)],
+            logs / "onboard.log",
+        )
+        children = [router, worker, daemon]
+        for child in children:
+            child.start()
+        progress("router, worker and daemon started; the truck is on its way")
+        _follow(run, sim, router, worker, daemon, progress)
+        if run.outcome == "complete":
+            _await_mosaics(run, progress)
+    except KeyboardInterrupt:
+        run.outcome = "interrupted"
+    except (GiveUpError, InputError) as err:
+        run.outcome = f"failed: {err}"
+        raise
+    finally:
+        for child in reversed(children):
+            run.exit_codes[child.name] = child.stop(signal.SIGTERM)
+            run.restarts[child.name] = max(0, child.starts - 1)
+        if sim is not None:
+            try:
+                run.devices["summary"] = sim.stop()
+            except GiveUpError as err:
+                log.warning("%s", err)
+    return run
+
+
+def _follow(
+    run: MissionRun,
+    sim: SimProcess,
+    router: Child,
+    worker: Child,
+    daemon: Child,
+    progress: Callable[[str], None],
+) -> None:
+    """Until the daemon says complete (or the timeout): act on the harness events."""
+    assert run.state_file is not None
+    tail = TruthTail(Path(run.devices["truth"]))
+    router_back_at: float | None = None
+    last_state = None
+    deadline = time.monotonic() + run.options.timeout_s
+    while True:
+        now = time.monotonic()
+        state = mission_state(run.state_file)
+        if state != last_state and state is not None:
+            progress(f"mission: {state}")
+            last_state = state
+        if state == "complete":
+            run.outcome = "complete"
+            run.t_complete_s = now - run.t_start_s
+            return
+        if not daemon.alive:
+            run.outcome = (
+                f"failed: the onboard daemon exited ({daemon.proc and daemon.proc.returncode})"
+            )
+            return
+        if now > deadline:
+            run.outcome = "timeout"
+            return
+        for event in tail.new_events():
+            if event.get("event") != "harness":
+                continue
+            name = event.get("name")
+            run.harness_events.append({**event, "harness_t_s": round(now - run.t_start_s, 3)})
+            if name == "worker_kill":
+                progress("harness: worker killed (kill -9) and restarted")
+                worker.kill()
+                worker.start()
+            elif name == "link_down":
+                duration = float(event.get("duration_s") or 30.0)
+                progress(f"harness: link to the worker down for {duration:g} s")
+                router.kill()
+                router_back_at = now + duration
+        if router_back_at is not None and now >= router_back_at:
+            progress("harness: link to the worker back")
+            router.start()
+            router_back_at = None
+        if not worker.alive and worker.starts and run.outcome == "running":
+            log.warning("the worker exited; restarting it")
+            worker.start()
+        time.sleep(POLL_S)
+
+
+def store_walls(store: Path) -> list[dict[str, Any]]:
+    """``facadebot worker status --store STORE --json``'s walls (empty while there is none)."""
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "facadebot.cli",
+            "worker",
+            "status",
+            "--store",
+            str(store),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if result.returncode != 0:
+        return []
+    walls: list[dict[str, Any]] = json.loads(result.stdout).get("walls", [])
+    return walls
+
+
+def _await_mosaics(run: MissionRun, progress: Callable[[str], None]) -> None:
+    """Until every wall with frames has its mosaic done or failed (or the timeout)."""
+    assert run.store is not None
+    deadline = time.monotonic() + run.options.mosaic_timeout_s
+    progress("waiting for the worker's mosaics")
+    last = ""
+    while time.monotonic() < deadline:
+        walls = store_walls(run.store)
+        states = {w["wall"]: w["mosaic"]["state"] for w in walls}
+        line = ", ".join(f"wall {k} {v}" for k, v in sorted(states.items()))
+        if line != last:
+            progress(f"mosaics: {line}")
+            last = line
+        if walls and all(s in ("done", "failed") for s in states.values()):
+            run.t_mosaics_s = time.monotonic() - run.t_start_s
+            return
+        time.sleep(2 * POLL_S)
+    run.outcome = "complete (mosaics timed out)"

@@ -1,0 +1,536 @@
+"""Scoring a simulated mission against the simulator's truth: mission.json, track.csv, report.html.
+
+What is measured, and how:
+
+- **Captures**: *taken* is the daemon's own count (its state file, restarts included),
+  *stored* the frames the worker's store holds, *in spool* those the robot still holds;
+  *lost* = taken − stored − in spool (a capture is lost only if it is in neither).
+- **Coverage against the truth**: every stored frame is re-rendered from the *true* camera
+  pose at its time (the simulator's truth log: position, yaw, pan, tilt), and each bucket of
+  the planner's facade (the daemon's own scene, ``[planning]``) counts as captured when at
+  least two of three points on its centre line (¼, ½, ¾ of the wall's height) land in some
+  frame on that wall — or on an occluder in front of it: a tree hides the wall from one view,
+  not from the scan. Coverage is the captured share of the *coverable* facade (buckets some
+  position can see), per wall and overall.
+- **Mosaics**: each wall's ``mosaic.png`` and ``median.png`` are rectified onto the wall —
+  texture pixel → wall (s, z) → the reference frame's pixels through the true camera
+  (:func:`facadebot.camera_geometry.wall_to_image`) → the canvas (the mosaic's own
+  ``to_canvas``) — and compared with the truth texture where the canvas saw the wall: PSNR and
+  SSIM, and the same in the *majority-occluded* region (texels hidden by an occluder in more
+  of the frames that saw them than not, from the same true renders).
+- **Path**: planned = the paths the navigator was given (the daemon's log), driven = the
+  simulated odometer.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.camera_geometry import CameraPose, Intrinsics, camera_pose, wall_to_image
+from facadebot.capture.message import CaptureMeta
+from facadebot.config import SimConfig, load_config
+from facadebot.config.schema import RobotConfig
+from facadebot.mosaic.quality import psnr, ssim
+from facadebot.planning.plan import candidates, goodness_params
+from facadebot.planning.scene import build_scene as planning_scene
+from facadebot.world import FacadeWall, World
+
+from .mission import MissionRun, store_walls
+from .render import Renderer
+from .scenarios import scenario
+from .scene import Scene, SceneParams, build_scene
+from .site import sim_world
+
+FloatArray = npt.NDArray[np.float64]
+RENDER_SCALE = 0.25
+"""Truth renders for coverage and occlusion at a quarter of the camera's resolution."""
+OCCLUSION_GRID_M = 0.1
+"""Texel size of the occlusion count (the majority-occluded region)."""
+OCCLUDERS = {"near_tree", "far_tree", "sign", "car", "person"}
+
+
+# --------------------------------------------------------------------------- truth
+
+
+@dataclass
+class Truth:
+    """The simulator's truth log: states at ~10 Hz and events."""
+
+    mono_ns: npt.NDArray[np.int64]
+    t_s: FloatArray
+    x_m: FloatArray
+    y_m: FloatArray
+    yaw_rad: FloatArray
+    pan_rad: FloatArray
+    tilt_rad: FloatArray
+    lat: FloatArray
+    lon: FloatArray
+    driven_m: FloatArray
+    events: list[dict[str, Any]]
+
+    @classmethod
+    def read(cls, path: Path) -> Truth:
+        rows: list[dict[str, Any]] = []
+        events: list[dict[str, Any]] = []
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue
+            (rows if row.get("type") == "state" else events).append(row)
+        if not rows:
+            raise ValueError(f"{path}: no truth states")
+
+        def col(key: str) -> FloatArray:
+            return np.array([r[key] for r in rows], dtype=np.float64)
+
+        return cls(
+            np.array([r["mono_ns"] for r in rows], dtype=np.int64),
+            col("t_s"),
+            col("x_m"),
+            col("y_m"),
+            np.unwrap(np.radians(col("yaw_deg"))),
+            np.unwrap(np.radians(col("pan_deg"))),
+            np.radians(col("tilt_deg")),
+            col("lat"),
+            col("lon"),
+            col("driven_m"),
+            events,
+        )
+
+    def at(self, mono_ns: int) -> dict[str, float]:
+        """The state at ``mono_ns`` (linear between log rows)."""
+        t = float(mono_ns)
+        grid = self.mono_ns.astype(float)
+        return {
+            name: float(np.interp(t, grid, getattr(self, name)))
+            for name in ("t_s", "x_m", "y_m", "yaw_rad", "pan_rad", "tilt_rad")
+        }
+
+
+def true_camera(truth: Truth, meta: CaptureMeta) -> tuple[CameraPose, float]:
+    s = truth.at(meta.t_mono_ns)
+    pose = camera_pose(
+        s["x_m"],
+        s["y_m"],
+        s["yaw_rad"],
+        s["pan_rad"],
+        s["tilt_rad"],
+        mount_height_m=meta.camera.mount_height_m,
+        mount_forward_m=meta.camera.mount_forward_m,
+    )
+    return pose, s["t_s"]
+
+
+def scaled(k: Intrinsics, f: float) -> Intrinsics:
+    return Intrinsics(
+        k.fx * f,
+        k.fy * f,
+        (k.cx + 0.5) * f - 0.5,
+        (k.cy + 0.5) * f - 0.5,
+        max(1, round(k.width * f)),
+        max(1, round(k.height * f)),
+    )
+
+
+# --------------------------------------------------------------------------- per frame
+
+
+@dataclass
+class FrameView:
+    """One stored frame, seen again from the true camera."""
+
+    meta: CaptureMeta
+    pose: CameraPose
+    t_s: float
+    ids: npt.NDArray[np.int16]
+    """Surface ids of the true render at RENDER_SCALE."""
+
+
+def project_ids(view: FrameView, k: Intrinsics, points: FloatArray) -> npt.NDArray[np.int16]:
+    """The surface id under each world point in the view (−2 outside the frame)."""
+    cam = view.pose.to_camera(points)
+    z = cam[:, 2]
+    out = np.full(len(points), -2, dtype=np.int16)
+    front = z > 1e-3
+    u = np.full(len(points), -1.0)
+    v = np.full(len(points), -1.0)
+    u[front] = k.fx * cam[front, 0] / z[front] + k.cx
+    v[front] = k.fy * cam[front, 1] / z[front] + k.cy
+    inside = front & (u >= 0) & (v >= 0) & (u <= k.width - 1) & (v <= k.height - 1)
+    out[inside] = view.ids[np.round(v[inside]).astype(int), np.round(u[inside]).astype(int)]
+    return out
+
+
+def wall_points(wall: FacadeWall, s: FloatArray, z: FloatArray) -> FloatArray:
+    a = np.array([*wall.start, 0.0])
+    d = np.array([*wall.direction, 0.0])
+    return np.asarray(a + np.outer(s, d) + np.outer(z, [0.0, 0.0, 1.0]), dtype=float)
+
+
+# --------------------------------------------------------------------------- the report
+
+
+@dataclass
+class WallScore:
+    id: int
+    frames: int
+    mosaic: str | None
+    coverage: float | None
+    psnr_db: float | None = None
+    ssim: float | None = None
+    median_psnr_db: float | None = None
+    median_ssim: float | None = None
+    majority_occluded_m2: float = 0.0
+    psnr_majority_db: float | None = None
+    median_psnr_majority_db: float | None = None
+    images: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        def r(v: float | None, n: int = 2) -> float | None:
+            return None if v is None or not math.isfinite(v) else round(v, n)
+
+        return {
+            "id": self.id,
+            "frames": self.frames,
+            "mosaic": self.mosaic,
+            "coverage": r(self.coverage, 4),
+            "psnr_db": r(self.psnr_db),
+            "ssim": r(self.ssim, 4),
+            "median_psnr_db": r(self.median_psnr_db),
+            "median_ssim": r(self.median_ssim, 4),
+            "majority_occluded_m2": round(self.majority_occluded_m2, 2),
+            "psnr_majority_occluded_db": r(self.psnr_majority_db),
+            "median_psnr_majority_occluded_db": r(self.median_psnr_majority_db),
+        }
+
+
+def score(run: MissionRun) -> dict[str, Any]:
+    """Score ``run`` and write mission.json, track.csv and report.html into its folder."""
+    out = run.options.out
+    assert run.robot_config is not None
+    robot = load_config(run.robot_config, kind="robot")
+    assert isinstance(robot, RobotConfig)
+    sim_config = (
+        SimConfig()
+        if run.options.sim_config is None
+        else load_config(run.options.sim_config, "sim")
+    )
+    assert isinstance(sim_config, SimConfig)
+    devices = run.devices
+    sim_section = sim_config.sim.model_copy(update={"seed": devices["seed"]})
+    world = sim_world(robot.world.footprints, robot.world)
+    start = devices["start"]
+    scene = build_scene(
+        world,
+        scenario(devices["scenario"]),
+        SceneParams.from_section(sim_section),
+        keep_clear=((start["x_m"], start["y_m"]),),
+    )
+    truth = Truth.read(Path(devices["truth"]))
+    k = Intrinsics.from_fov(
+        robot.camera.fov_h_deg,
+        robot.camera.fov_v_deg,
+        robot.camera.width_px,
+        robot.camera.height_px,
+    )
+    renderer = Renderer(scene)
+    walls_status = store_walls(run.store) if run.store is not None else []
+    views_by_wall: dict[int, list[FrameView]] = {}
+    passes: dict[int, Path] = {}
+    for w in walls_status:
+        mosaic_dir = w["mosaic"].get("dir")
+        if mosaic_dir:
+            passes[int(w["wall"])] = Path(mosaic_dir).parent
+    small = scaled(k, RENDER_SCALE)
+    for wall_id, folder in passes.items():
+        doc = json.loads((folder / "frames" / "frames.json").read_text())
+        views = []
+        for entry in doc["frames"]:
+            meta = CaptureMeta.from_json(json.dumps(entry["capture"]))
+            pose, t_s = true_camera(truth, meta)
+            views.append(FrameView(meta, pose, t_s, renderer.render(pose, small, t_s).ids))
+        views_by_wall[wall_id] = views
+    coverage, coverage_times = measure_coverage(world, robot, scene, views_by_wall, small)
+    walls = []
+    for wall in scene.walls.walls:
+        views = views_by_wall.get(wall.id, [])
+        ws = WallScore(wall.id, len(views), None, coverage["walls"].get(wall.id))
+        if wall.id in passes and (passes[wall.id] / "mosaic" / "mosaic.png").is_file():
+            score_mosaic(ws, scene, wall, passes[wall.id], truth, k, views, small)
+        walls.append(ws)
+    report = _report(run, robot, world, truth, coverage, walls, walls_status)
+    (out / "mission.json").write_text(json.dumps(report, indent=1) + "\n")
+    write_track(truth, out / "track.csv")
+    from .report_html import write_html
+
+    write_html(out / "report.html", report, run, world, truth, walls, coverage_times)
+    return report
+
+
+def measure_coverage(
+    world: World,
+    robot: RobotConfig,
+    scene: Scene,
+    views_by_wall: dict[int, list[FrameView]],
+    k: Intrinsics,
+) -> tuple[dict[str, Any], list[tuple[float, float]]]:
+    """Per-wall and overall share of the coverable facade captured (module docstring), and
+    the overall share over time [(t_s, fraction)]."""
+    plan_scene = planning_scene(
+        world,
+        d_max_m=robot.planning.d_max_m,
+        clearance_m=robot.planning.clearance_m,
+        bucket_width_m=robot.planning.bucket_width_m,
+    )
+    params = goodness_params(robot.planning, robot.camera)
+    coverable = candidates(plan_scene, params, robot.planning).coverage.coverable
+    b = plan_scene.buckets
+    walls = {w.id: w for w in scene.walls.walls}
+    seen = np.zeros(len(b), dtype=bool)
+    first_seen = np.full(len(b), math.inf)
+    for wall_id, views in views_by_wall.items():
+        wall = walls[wall_id]
+        mask = b.wall == wall_id
+        idx = np.nonzero(mask)[0]
+        if not len(idx):
+            continue
+        s = (b.s0_m[idx] + b.s1_m[idx]) / 2.0
+        heights = np.array([0.25, 0.5, 0.75]) * wall.height_m
+        pts = np.concatenate([wall_points(wall, s, np.full(len(s), h)) for h in heights])
+        wall_surface = scene.truth[wall_id].surface
+        for view in views:
+            ids = project_ids(view, k, pts).reshape(3, len(idx))
+            labels = np.vectorize(lambda i: scene.labels.get(int(i), ""))(ids)
+            hit = (ids == wall_surface) | np.isin(labels, list(OCCLUDERS))
+            ok = hit.sum(axis=0) >= 2
+            newly = idx[ok & ~seen[idx]]
+            first_seen[newly] = np.minimum(first_seen[newly], view.t_s)
+            seen[idx[ok]] = True
+    width = b.width_m
+    per_wall = {}
+    for wall_id in walls:
+        m = (b.wall == wall_id) & coverable
+        if m.any():
+            per_wall[wall_id] = float(width[m & seen].sum() / width[m].sum())
+    total = float(width[coverable].sum())
+    overall = float(width[coverable & seen].sum() / total) if total else 1.0
+    over_time, acc = [], 0.0
+    order = np.argsort(first_seen)
+    for i in order:
+        if not (coverable[i] and seen[i]):
+            continue
+        acc += float(width[i])
+        over_time.append((float(first_seen[i]), acc / total if total else 1.0))
+    return {
+        "overall": round(overall, 4),
+        "walls": {int(k2): round(v, 4) for k2, v in per_wall.items()},
+        "coverable_length_m": round(total, 2),
+    }, over_time
+
+
+def texture_to_canvas(
+    wall: FacadeWall, m_per_px: float, k: Intrinsics, pose: CameraPose, to_canvas: FloatArray
+) -> FloatArray:
+    """H: truth-texture pixel → mosaic canvas pixel, through the reference frame's true camera."""
+    # texture pixel (u, v) → wall (s, z): s = (u + ½)·m, z = H − (v + ½)·m
+    t = np.array(
+        [
+            [m_per_px, 0.0, 0.5 * m_per_px],
+            [0.0, -m_per_px, wall.height_m - 0.5 * m_per_px],
+            [0, 0, 1],
+        ]
+    )
+    h = to_canvas @ wall_to_image(k, pose, wall.start, wall.end) @ t
+    return np.asarray(h / h[2, 2], dtype=float)
+
+
+def score_mosaic(
+    ws: WallScore,
+    scene: Scene,
+    wall: FacadeWall,
+    folder: Path,
+    truth: Truth,
+    k: Intrinsics,
+    views: Sequence[FrameView],
+    small: Intrinsics,
+) -> None:
+    mosaic_dir = folder / "mosaic"
+    ws.mosaic = str(mosaic_dir / "mosaic.png")
+    summary = json.loads((mosaic_dir / "mosaic.json").read_text())
+    frames_doc = json.loads((folder / "frames" / "frames.json").read_text())
+    by_file = {
+        e["file"]: CaptureMeta.from_json(json.dumps(e["capture"])) for e in frames_doc["frames"]
+    }
+    ref = summary["reference"]
+    ref_meta = by_file[ref["file"]]
+    ref_pose, _t = true_camera(truth, ref_meta)
+    to_canvas = np.array(summary["frames"][ref["index"]]["to_canvas"], dtype=float)
+    tex = scene.truth[wall.id]
+    h = texture_to_canvas(wall, tex.m_per_px, k, ref_pose, to_canvas)
+    size = (tex.image.shape[1], tex.image.shape[0])
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    mosaic = cv2.imread(str(mosaic_dir / "mosaic.png"), cv2.IMREAD_COLOR)
+    median = cv2.imread(str(mosaic_dir / "median.png"), cv2.IMREAD_COLOR)
+    if mosaic is None or median is None:
+        return
+    seen = (median.max(axis=2) > 0).astype(np.uint8) * 255
+    rect_mosaic = cv2.warpPerspective(mosaic, h, size, flags=flags)
+    rect_median = cv2.warpPerspective(median, h, size, flags=flags)
+    region = cv2.warpPerspective(seen, h, size, flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
+    region = cv2.erode(region.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    if region.sum() < 100:
+        return
+    ws.psnr_db = psnr(rect_mosaic, tex.image, region)
+    ws.ssim = ssim(rect_mosaic, tex.image, region)
+    ws.median_psnr_db = psnr(rect_median, tex.image, region)
+    ws.median_ssim = ssim(rect_median, tex.image, region)
+    majority = majority_occluded(scene, wall, views, small, tex.image.shape[:2], tex.m_per_px)
+    majority &= region
+    ws.majority_occluded_m2 = float(majority.sum()) * tex.m_per_px**2
+    if majority.sum() >= 100:
+        ws.psnr_majority_db = psnr(rect_mosaic, tex.image, majority)
+        ws.median_psnr_majority_db = psnr(rect_median, tex.image, majority)
+    ws.images = {
+        "mosaic": rect_mosaic,
+        "median": rect_median,
+        "truth": tex.image,
+        "region": region,
+        "majority": majority,
+    }
+
+
+def majority_occluded(
+    scene: Scene,
+    wall: FacadeWall,
+    views: Sequence[FrameView],
+    k: Intrinsics,
+    shape: tuple[int, ...],
+    m_per_px: float,
+) -> npt.NDArray[np.bool_]:
+    """Texels an occluder hid in more of the frames that saw the place than not."""
+    ns = max(1, round(wall.length_m / OCCLUSION_GRID_M))
+    nz = max(1, round(wall.height_m / OCCLUSION_GRID_M))
+    s = (np.arange(ns) + 0.5) * wall.length_m / ns
+    z = wall.height_m - (np.arange(nz) + 0.5) * wall.height_m / nz
+    ss, zz = np.meshgrid(s, z)
+    pts = wall_points(wall, ss.ravel(), zz.ravel())
+    clear = np.zeros(len(pts), dtype=np.int32)
+    hidden = np.zeros(len(pts), dtype=np.int32)
+    surface = scene.truth[wall.id].surface
+    occluder_ids = [i for i, label in scene.labels.items() if label in OCCLUDERS]
+    for view in views:
+        ids = project_ids(view, k, pts)
+        clear += ids == surface
+        hidden += np.isin(ids, occluder_ids)
+    grid = (hidden > clear).reshape(nz, ns).astype(np.uint8)
+    full = cv2.resize(grid, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+    return np.asarray(full > 0)
+
+
+def write_track(truth: Truth, path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["t_s", "x_m", "y_m", "lat", "lon"])
+        for row in zip(truth.t_s, truth.x_m, truth.y_m, truth.lat, truth.lon, strict=True):
+            t, x, y, lat, lon = row
+            writer.writerow([f"{t:.2f}", f"{x:.3f}", f"{y:.3f}", f"{lat:.9f}", f"{lon:.9f}"])
+
+
+def daemon_log(run: MissionRun) -> list[dict[str, Any]]:
+    path = run.options.out / "logs" / "onboard.log"
+    records = []
+    for line in path.read_text(errors="replace").splitlines() if path.exists() else []:
+        try:
+            records.append(json.loads(line))
+        except ValueError:
+            continue
+    return records
+
+
+def _report(
+    run: MissionRun,
+    robot: RobotConfig,
+    world: World,
+    truth: Truth,
+    coverage: dict[str, Any],
+    walls: list[WallScore],
+    walls_status: list[dict[str, Any]],
+) -> dict[str, Any]:
+    records = daemon_log(run)
+    transitions = [r for r in records if "mission_to" in r]
+    failsafes = [
+        {"ts": r["ts"], "condition": r["failsafe"], "msg": r["msg"]}
+        for r in records
+        if "failsafe" in r
+    ]
+    planned = 0.0
+    guards = 0
+    reached = 0
+    for r in transitions:
+        if r.get("event") == "guard":
+            guards += 1
+            tail = r["msg"].rsplit("path ", 1)
+            if len(tail) == 2:
+                planned += float(tail[1].split(" ")[0])
+        if r.get("event") == "arrived" and r.get("mission_to") == "capturing":
+            reached += 1
+    state: dict[str, Any] = {}
+    if run.state_file is not None and run.state_file.exists():
+        state = json.loads(run.state_file.read_text()).get("state", {})
+    taken = int(state.get("captures_total", 0))
+    stored = sum(int(w["frames"]) for w in walls_status)
+    spool = Path(robot.spool.dir) / "frames"
+    in_spool = len(list(spool.glob("*.cap"))) if spool.is_dir() else 0
+    return {
+        "outcome": run.outcome,
+        "target": world.target.label,
+        "scenario": run.devices.get("scenario"),
+        "seed": run.devices.get("seed"),
+        "captures": {
+            "taken": taken,
+            "stored": stored,
+            "in_spool": in_spool,
+            "lost": max(0, taken - stored - in_spool),
+        },
+        "coverage": coverage,
+        "walls": [w.to_dict() for w in walls],
+        "path": {"planned_m": round(planned, 1), "driven_m": round(float(truth.driven_m[-1]), 1)},
+        "guards": {
+            "chosen": guards,
+            "reached": reached,
+            "skipped": len(state.get("skipped_guards", [])),
+        },
+        "failsafe_events": failsafes,
+        "harness_events": run.harness_events,
+        "transitions": [
+            {"ts": r["ts"], "from": r["mission_from"], "to": r["mission_to"], "msg": r["msg"]}
+            for r in transitions
+        ],
+        "timings_s": {
+            "mission": None if run.t_complete_s is None else round(run.t_complete_s, 1),
+            "mosaics_done": None if run.t_mosaics_s is None else round(run.t_mosaics_s, 1),
+            "simulated": round(float(truth.t_s[-1]), 1),
+        },
+        "exit_codes": run.exit_codes,
+        "restarts": run.restarts,
+        "simulator": run.devices.get("summary", {}),
+    }
+
+
+def figure_png(fig: Any) -> str:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    return base64.b64encode(buf.getvalue()).decode()

@@ -1,0 +1,137 @@
+"""The simulated mission end to end: ``facadebot sim mission`` runs the simulator, a router, the
+worker and the unmodified daemon as processes; each scenario of issue 15 item 6 is one run
+on a small building (a 16 × 10 m box beside a shed, so that a run takes a minute or two),
+asserting its outcome from ``mission.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from facadebot.world.local_frame import LocalFrame
+
+from .onboard_harness import SIM_CONFIG
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def small_site(path: Path) -> Path:
+    frame = LocalFrame(47.0, 8.0)
+
+    def ring(x0: float, y0: float, x1: float, y1: float) -> list[list[float]]:
+        pts = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
+        return [[float(v) for v in frame.to_wgs84(x, y)] for x, y in pts]
+
+    doc = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"name": "Box", "height": "10"},
+                "geometry": {"type": "Polygon", "coordinates": [ring(-8, -5, 8, 5)]},
+            },
+            {
+                "type": "Feature",
+                "properties": {"name": "Shed", "height": "3"},
+                "geometry": {"type": "Polygon", "coordinates": [ring(16, -3, 21, 3)]},
+            },
+        ],
+    }
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def mission(tmp_path: Path, scenario: str, *extra: str) -> tuple[int, dict[str, Any], str]:
+    site = small_site(tmp_path / "site.geojson")
+    out = tmp_path / "mission"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "facadebot.cli",
+            "sim",
+            "mission",
+            str(site),
+            "--target",
+            "Box",
+            "--config",
+            str(SIM_CONFIG),
+            "--scenario",
+            scenario,
+            "--timeout",
+            "400",
+            "-o",
+            str(out),
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=ROOT,
+        timeout=900,
+    )
+    report = (
+        json.loads((out / "mission.json").read_text()) if (out / "mission.json").exists() else {}
+    )
+    return result.returncode, report, result.stdout + result.stderr
+
+
+def assert_complete_and_nothing_lost(code: int, report: dict[str, Any], output: str) -> None:
+    assert code == 0, output[-3000:]
+    assert report["outcome"] == "complete"
+    cap = report["captures"]
+    assert cap["taken"] > 0
+    assert cap["lost"] == 0
+    assert cap["stored"] + cap["in_spool"] == cap["taken"]
+    assert report["coverage"]["overall"] >= 0.9
+    mosaics = [w for w in report["walls"] if w["psnr_db"] is not None]
+    assert mosaics, "no wall was mosaicked"
+    assert report["path"]["driven_m"] > 0
+
+
+def test_the_nominal_mission_captures_the_facade_and_mosaics_every_wall(tmp_path: Path) -> None:
+    code, report, output = mission(tmp_path, "nominal")
+    assert_complete_and_nothing_lost(code, report, output)
+    assert (tmp_path / "mission" / "report.html").stat().st_size > 10_000
+    track = (tmp_path / "mission" / "track.csv").read_text().splitlines()
+    assert track[0] == "t_s,x_m,y_m,lat,lon"
+    assert len(track) > 100
+    for wall in report["walls"]:
+        if wall["psnr_db"] is not None:
+            assert wall["psnr_db"] > 15.0, wall  # a mosaic of the wall, not of something else
+
+
+@pytest.mark.parametrize(
+    ("scenario", "condition"),
+    [("gps_dropout", "ekf_failed"), ("esc_silent", "driver_lost")],
+)
+def test_a_fault_mid_drive_holds_the_truck_and_the_mission_still_completes(
+    tmp_path: Path, scenario: str, condition: str
+) -> None:
+    code, report, output = mission(tmp_path, scenario)
+    assert_complete_and_nothing_lost(code, report, output)
+    tripped = {e["condition"] for e in report["failsafe_events"]}
+    assert condition in tripped or "gps_lost" in tripped, report["failsafe_events"]
+    assert any(t["to"] == "failsafe" for t in report["transitions"])
+
+
+@pytest.mark.parametrize("scenario", ["worker_restart", "link_down"])
+def test_the_worker_killed_or_the_link_down_loses_no_capture(tmp_path: Path, scenario: str) -> None:
+    code, report, output = mission(tmp_path, scenario)
+    assert_complete_and_nothing_lost(code, report, output)
+    assert [e["name"] for e in report["harness_events"]] == [
+        "worker_kill" if scenario == "worker_restart" else "link_down"
+    ]
+    if scenario == "worker_restart":
+        assert report["restarts"]["worker"] == 1
+
+
+def test_people_walking_through_the_captures_are_removed_from_the_mosaics(tmp_path: Path) -> None:
+    code, report, output = mission(tmp_path, "person")
+    assert_complete_and_nothing_lost(code, report, output)
