@@ -347,3 +347,28 @@ def test_bad_arguments_are_input_errors(tmp_path: Path) -> None:
         )
         assert proc.returncode == 2, proc.stderr
         assert message in proc.stderr
+
+
+def test_a_relative_output_folder_gives_absolute_paths_in_the_robot_config(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``-o out/sim`` from the shell: the robot config the daemon reads from another folder
+    must not name paths relative to the simulator's working directory."""
+    config = tmp_path / "sim.toml"
+    config.write_text(
+        SIM_TOML.replace(TEST_CAN_GROUPS[1], TEST_CAN_GROUPS[2]).replace(
+            str(TEST_CAN_PORTS[1]), str(TEST_CAN_PORTS[2])
+        )
+    )
+    monkeypatch.chdir(tmp_path)
+    process = launch(Path("out") / "sim", "--config", str(config))
+    try:
+        robot = load_config(Path(process.devices["robot_config"]))
+        assert isinstance(robot, RobotConfig)
+        footprints = Path(robot.world.footprints)
+        assert footprints.is_absolute()
+        assert footprints.is_file()
+        assert footprints.is_relative_to(tmp_path / "out" / "sim")
+        assert Path(robot.spool.dir).is_absolute()
+    finally:
+        process.stop()

@@ -172,7 +172,7 @@ def _devices(args: argparse.Namespace) -> int:
         where = "--scenario" if args.scenario is not None else f"{args.config}: sim.scenario"
         raise InputError(f"{where}: {err}") from err
     world = sim_world(args.world or config.world.footprints, config.world, args.target)
-    out = output_dir(args.output)
+    out = output_dir(args.output).resolve()  # child processes and manifests get absolute paths
     world_file = out / "world.geojson"
     write_atomic(world_file, json.dumps(world.to_geojson()) + "\n")
     sim = config.sim
@@ -273,7 +273,7 @@ def _mission(args: argparse.Namespace) -> int:
 
     if not args.timeout > 0:
         raise InputError(f"--timeout must be positive (got {args.timeout})")
-    out = output_dir(args.output)
+    out = output_dir(args.output).resolve()  # child processes and manifests get absolute paths
     options = MissionOptions(
         out,
         world=args.world,
