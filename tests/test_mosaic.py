@@ -486,6 +486,29 @@ def test_timeline_patches_below_tau_wait_for_stage_two() -> None:
     assert result.steps > 0
 
 
+def test_stage_two_stops_at_its_step_budget_and_says_how_much_it_left() -> None:
+    img = periodic_texture().astype(np.float32)
+    hole = np.zeros(img.shape[:2], bool)
+    hole[40:60, 60:90] = True
+
+    def timeline(y0: int, y1: int, x0: int, x1: int):
+        return (
+            img[None, y0:y1, x0:x1],
+            np.ones((1, y1 - y0, x1 - x0), bool),
+            np.full((1, y1 - y0, x1 - x0), 0.1, np.float32),  # nothing trustworthy: all wait
+        )
+
+    marked = img.copy()
+    marked[hole] = 7.0
+    full = timeline_inpaint(marked, hole, timeline, tau_back=0.5, patch=9)
+    assert full.unfilled == 0
+    assert full.steps > 3
+    capped = timeline_inpaint(marked, hole, timeline, tau_back=0.5, patch=9, max_steps=3)
+    assert capped.steps == 3
+    assert 0 < capped.unfilled < int(hole.sum())
+    assert int((capped.image[hole] == 7.0).all(axis=-1).sum()) == capped.unfilled  # as it came
+
+
 def test_waiting_pixels_in_keep_stay_as_they_are() -> None:
     img = periodic_texture().astype(np.float32)
     hole = np.zeros(img.shape[:2], bool)
@@ -624,6 +647,29 @@ def test_cli_mosaic_follows_frames_json(cli, tmp_path: Path) -> None:
     assert "the reference frame named in" in result.err
 
 
+def test_cli_mosaic_builds_on_the_canvas_frames_json_gives(cli, tmp_path: Path) -> None:
+    """frames.json's canvas: the reference's pixels at half scale, bounded to a window of
+    it — the mosaic is that window, at the scale given, and the reference's to_canvas is the
+    rectification (then the window's offset)."""
+    seq_dir = tmp_path / "seq"
+    assert cli("sim", "sequence", "-o", seq_dir, "--frames", "5", "--seed", "3").code == 0
+    frames = seq_dir / "frames"
+    meta = json.loads((frames / "frames.json").read_text())
+    meta["reference"] = 2
+    half = [[0.5, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 1.0]]
+    meta["canvas"] = {"from_reference": half, "bounds_px": [10, 5, 150, 100], "m_per_px": 0.04}
+    (frames / "frames.json").write_text(json.dumps(meta))
+    out = tmp_path / "mosaic"
+    result = cli("mosaic", frames, "-o", out)
+    assert result.code == 0, result.err
+    summary = json.loads((out / "mosaic.json").read_text())
+    assert (summary["canvas"]["width"], summary["canvas"]["height"]) == (140, 95)
+    assert summary["canvas"]["m_per_px"] == 0.04
+    ref = summary["frames"][summary["reference"]["index"]]
+    np.testing.assert_allclose(ref["to_canvas"], [[0.5, 0, -10], [0, 0.5, -5], [0, 0, 1]])
+    assert cv2.imread(str(out / "mosaic.png")).shape[:2] == (95, 140)
+
+
 def test_cli_mosaic_leaves_out_a_frame_it_cannot_register(cli, tmp_path: Path) -> None:
     seq_dir = tmp_path / "seq"
     assert cli("sim", "sequence", "-o", seq_dir, "--frames", "11", "--seed", "4").code == 0
@@ -662,6 +708,16 @@ def test_cli_mosaic_leaves_out_a_frame_it_cannot_register(cli, tmp_path: Path) -
         (
             '{"frames": [{"file": "a.png", "to_reference": [[1, 0], [0, 1]]}]}',
             "frames[0].to_reference must be a 3 × 3 matrix",
+        ),
+        (
+            '{"frames": [{"file": "a.png"}, {"file": "b.png"}], "reference": 0, "canvas": [1]}',
+            'canvas needs "from_reference" (3 × 3), "bounds_px"',
+        ),
+        (
+            '{"frames": [{"file": "a.png"}, {"file": "b.png"}], "reference": 0, "canvas": '
+            '{"from_reference": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "bounds_px": [0, 0, 0, 9], '
+            '"m_per_px": 0.01}}',
+            "canvas: from_reference must be an invertible 3 × 3 matrix, bounds_px x0 < x1",
         ),
     ],
 )
@@ -704,7 +760,14 @@ def test_any_frames_json_is_read_or_refused_clearly(tmp_path: Path) -> None:
     doc = (
         st.fixed_dictionaries(
             {"frames": st.lists(entry, max_size=4) | json_values},
-            optional={"reference": json_values},
+            optional={
+                "reference": json_values,
+                "canvas": json_values
+                | st.fixed_dictionaries(
+                    {"from_reference": json_values, "bounds_px": json_values},
+                    optional={"m_per_px": json_values},
+                ),
+            },
         )
         | json_values
     )
@@ -773,8 +836,10 @@ def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> N
 
     count = np.ones((100, 100), np.int32)
 
-    def result(waiting: int, kept: int, steps: int, *left_px: float) -> SimpleNamespace:
-        inpaint = SimpleNamespace(waiting=waiting, kept=kept, steps=steps)
+    def result(
+        waiting: int, kept: int, steps: int, *left_px: float, unfilled: int = 0
+    ) -> SimpleNamespace:
+        inpaint = SimpleNamespace(waiting=waiting, kept=kept, steps=steps, unfilled=unfilled)
         pairs = [
             SimpleNamespace(i=i, j=i + 1, misalignment_px=px, misalignment_patches=40)
             for i, px in enumerate(left_px)
@@ -791,3 +856,5 @@ def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> N
     assert mosaic_warnings(result(1200, 1200, 0)) == []  # all kept as the median
     (warning,) = mosaic_warnings(result(0, 0, 0, 0.3, 1.7))
     assert warning.startswith("frames 1 and 2 still disagree by 1.7 px")
+    (warning,) = mosaic_warnings(result(400, 0, 10, unfilled=250))  # budget reached
+    assert warning.startswith("250 px kept the median: stage 2 reached its budget")

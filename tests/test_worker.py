@@ -50,7 +50,12 @@ from facadebot.config.schema import (
 )
 from facadebot.sim.sequence import SequenceSpec, render_sequence, write_sequence
 from facadebot.worker.notify import Notifier
-from facadebot.worker.prediction import frame_camera, predicted_to_reference
+from facadebot.worker.prediction import (
+    CANVAS_MARGIN_M,
+    frame_camera,
+    predicted_to_reference,
+    wall_canvas,
+)
 from facadebot.worker.service import Worker
 from facadebot.worker.store import Incoming, Store, read_walls
 
@@ -277,6 +282,45 @@ def test_the_predicted_homography_agrees_with_projecting_wall_points_through_bot
     unknown = [m.model_copy(update={"geometry": "unknown"}) for m in metas]
     assert predicted_to_reference(unknown, 1) == [None, None, None]
     assert camera_pose(0, 0, 0, 0, 0, mount_height_m=1).centre[2] == 1
+
+
+def test_the_wall_canvas_maps_wall_points_seen_by_the_reference_to_their_metres() -> None:
+    """frames.json's canvas: a wall point at s metres along, z up, seen in the reference's
+    pixels, lands at u = (s + margin) / m, v = (height + margin − z) / m."""
+    doc = meta_doc(0)
+    doc["wall"] = {"id": 2, "start_m": [-10.0, 12.0], "end_m": [20.0, 12.0], "height_m": 10.0}
+    doc["pose"]["x_m"], doc["pose"]["y_m"], doc["pose"]["yaw_rad"] = 2.0, 0.0, 0.0
+    doc["ptz"] = {"pan_deg": 95.0, "tilt_deg": 10.0, "zoom": 0}
+    doc["camera"] = {
+        **Intrinsics.from_fov(60.0, 46.8, 640, 480).to_dict(),
+        "mount_height_m": 0.6,
+        "mount_forward_m": 0.2,
+    }
+    meta = CaptureMeta.from_json(json.dumps(doc))
+    canvas = wall_canvas(meta)
+    assert canvas is not None
+    m, margin = canvas["m_per_px"], CANVAS_MARGIN_M
+    # 12 m away with a 60° lens over 640 px: about 2.2 cm a pixel at the centre
+    assert 0.015 < m < 0.03
+    assert canvas["bounds_px"][2] == pytest.approx((30.0 + 2 * margin) / m, rel=1e-3)
+    s, z = np.meshgrid(np.linspace(8, 16, 5), np.linspace(0.5, 6, 4))
+    points = np.stack([-10.0 + s.ravel(), np.full(s.size, 12.0), z.ravel()], axis=1)
+    px, depth = project(meta.camera.intrinsics(), frame_camera(meta), points)
+    assert (depth > 0).all()
+    h = np.asarray(canvas["from_reference"])
+    uv = np.c_[px, np.ones(len(px))] @ h.T
+    uv = uv[:, :2] / uv[:, 2:]
+    assert np.allclose(uv[:, 0], (s.ravel() + margin) / m, atol=1e-6)
+    assert np.allclose(uv[:, 1], (10.0 + margin - z.ravel()) / m, atol=1e-6)
+    # A coarser scale where the wall would need more canvas than allowed.
+    coarse = wall_canvas(meta, max_px=10_000)
+    assert coarse is not None
+    assert coarse["m_per_px"] > m
+    assert coarse["bounds_px"][2] * coarse["bounds_px"][3] == pytest.approx(10_000, rel=1e-3)
+    # Looking away from the wall, or without measured geometry: no canvas.
+    doc["ptz"]["pan_deg"] = -95.0
+    assert wall_canvas(CaptureMeta.from_json(json.dumps(doc))) is None
+    assert wall_canvas(meta.model_copy(update={"geometry": "unknown"})) is None
 
 
 # --------------------------------------------------------------------------- sd_notify

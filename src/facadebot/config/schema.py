@@ -282,6 +282,10 @@ class MosaicSection(Section):
     as the median instead of rebuilding them by CPT: on real, not quite planar scenes parallax
     flags background that the median has right. False: plain CPT on everything left, as in
     the paper."""
+    max_inpaint_steps: Annotated[int, Field(ge=0)] | None = 3000
+    """At most this many exemplar patches in stage 2 (each costs ~10–30 ms): a huge hole —
+    a wall seen through a tree in every frame — keeps the median beyond it, with a warning,
+    rather than holding a worker for minutes. None: no limit."""
     keep_background_p_app: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.25
     """With ``keep_background_median``: a waiting pixel keeps the median where the median's
     colour has an appearance likelihood of background of at least this, and is rebuilt by

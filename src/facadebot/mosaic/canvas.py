@@ -1,7 +1,11 @@
 """The mosaic canvas, warping frames into it, and per-pixel timelines with robust statistics.
 
 - :func:`canvas_for` takes the frames' homographies to the reference and returns the canvas
-  (the bounding box of the warped frames, as an offset homography and a size); absurd bounds
+  (the bounding box of the warped frames, as an offset homography and a size) — in the
+  reference frame's perspective, or, given a rectification (reference pixels → the wall's
+  own metric pixels, from the capture geometry) and the wall's bounds in it, on the wall:
+  a texture at a known scale, where a frame seen obliquely from the reference's viewpoint
+  is not stretched across thousands of pixels; absurd bounds
   (wider or taller than :data:`MAX_SIDE_PX`, OpenCV's warp limit, or more than
   :data:`MAX_PIXELS`) are an error, not an attempt.
 - :func:`warp_into` warps one frame into any rectangle of the canvas with bilinear
@@ -39,21 +43,47 @@ MAX_PIXELS = 120_000_000
 @dataclass(frozen=True)
 class Canvas:
     offset: FloatArray
-    """Translation taking reference-frame pixels to canvas pixels."""
+    """Reference-frame pixels → canvas pixels: a translation, or (``m_per_px`` set) the
+    rectification onto the wall followed by one."""
     width: int
     height: int
+    m_per_px: float | None = None
+    """Metres of wall per canvas pixel, where the canvas is rectified onto the wall."""
 
     def frame_to_canvas(self, to_reference: FloatArray) -> FloatArray:
         h = self.offset @ to_reference
         return np.asarray(h / h[2, 2], dtype=float)
 
 
-def canvas_for(to_reference: Sequence[FloatArray], frame_shape: tuple[int, ...]) -> Canvas:
+@dataclass(frozen=True)
+class Rectification:
+    """A wall-rectified canvas: ``from_reference`` maps reference-frame pixels to the wall's
+    metric pixels (u = metres along the wall / ``m_per_px``, v = metres down from the top of
+    ``bounds`` / ``m_per_px``), ``bounds`` (x0, y0, x1, y1) is the wall with a margin in
+    them: the canvas never reaches beyond it."""
+
+    from_reference: FloatArray
+    bounds: tuple[float, float, float, float]
+    m_per_px: float
+
+
+def canvas_for(
+    to_reference: Sequence[FloatArray],
+    frame_shape: tuple[int, ...],
+    rectification: Rectification | None = None,
+) -> Canvas:
     rows, cols = frame_shape[:2]
     corners = np.array([[0, 0], [cols, 0], [cols, rows], [0, rows]], np.float64).reshape(-1, 1, 2)
-    pts = np.concatenate(
-        [cv2.perspectiveTransform(corners, h).reshape(-1, 2) for h in to_reference]
-    )
+    rect = np.eye(3) if rectification is None else rectification.from_reference
+    with np.errstate(all="ignore"):
+        pts = np.concatenate(
+            [cv2.perspectiveTransform(corners, rect @ h).reshape(-1, 2) for h in to_reference]
+        )
+    if rectification is not None:  # on the wall: only the wall (and its margin) is canvas
+        bx0, by0, bx1, by1 = rectification.bounds
+        pts = np.clip(pts[np.isfinite(pts).all(axis=1)], [bx0, by0], [bx1, by1])
+        if not len(pts):
+            raise InputError("no frame reaches the wall's bounds: the canvas would be empty")
     if not np.all(np.isfinite(pts)):
         raise InputError(
             "the registration maps frame corners to infinity: the canvas would be unbounded"
@@ -61,13 +91,15 @@ def canvas_for(to_reference: Sequence[FloatArray], frame_shape: tuple[int, ...])
     x0, y0 = np.floor(pts.min(axis=0))
     x1, y1 = np.ceil(pts.max(axis=0))
     width, height = int(x1 - x0), int(y1 - y0)
+    if width < 1 or height < 1:
+        raise InputError("no frame reaches the wall's bounds: the canvas would be empty")
     if width > MAX_SIDE_PX or height > MAX_SIDE_PX or width * height > MAX_PIXELS:
         raise InputError(
             f"the mosaic canvas would be {width} × {height} px: the registration is "
             f"implausible (limit {MAX_SIDE_PX} px a side, {MAX_PIXELS / 1e6:.0f} Mpx)"
         )
-    offset = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-    return Canvas(offset, width, height)
+    offset = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ rect
+    return Canvas(offset, width, height, None if rectification is None else rectification.m_per_px)
 
 
 def footprint(

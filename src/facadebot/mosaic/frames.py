@@ -22,6 +22,8 @@ import numpy as np
 
 from facadebot.errors import InputError
 
+from .canvas import Rectification
+
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
 VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v"}
@@ -39,6 +41,9 @@ class FrameSet:
     reference: int | None = None
     """The 0-based reference frame ``frames.json`` names, if it names one."""
     meta_path: Path | None = None
+    rectification: Rectification | None = None
+    """``frames.json``'s ``canvas``: the mosaic on the wall rather than in the reference's
+    perspective (with the reference it names)."""
 
     def priors(self) -> list[np.ndarray | None] | None:
         """Each frame's ``to_reference`` from frames.json (None where it has none); None
@@ -134,7 +139,45 @@ def read_frames(
     )
     _check_frames(str(folder), frames, names, f"{len(keep)} image files")
     ref = names.index(ref_name) if ref_name is not None else None
-    return FrameSet(frames, names, kept_meta, ref, meta_path)
+    rectification = read_canvas(meta_path) if meta_path is not None and ref is not None else None
+    return FrameSet(frames, names, kept_meta, ref, meta_path, rectification)
+
+
+def read_canvas(path: Path) -> Rectification | None:
+    """``frames.json``'s optional ``canvas``: ``{"from_reference": 3 × 3, "bounds_px": [x0, y0,
+    x1, y1], "m_per_px": m}`` — reference pixels → the wall's metric pixels, the wall's extent
+    in them, its scale (see :class:`.canvas.Rectification`)."""
+    doc = json.loads(path.read_text())
+    spec = doc.get("canvas") if isinstance(doc, dict) else None
+    if spec is None:
+        return None
+    try:
+        h = np.asarray(spec["from_reference"], dtype=float)
+        bounds = tuple(float(v) for v in spec["bounds_px"])
+        m = float(spec["m_per_px"])
+    except (KeyError, TypeError, ValueError):
+        raise InputError(
+            f'{path}: canvas needs "from_reference" (3 × 3), "bounds_px" ([x0, y0, x1, y1]) '
+            'and "m_per_px" (a number)'
+        ) from None
+    ok = (
+        h.shape == (3, 3)
+        and np.all(np.isfinite(h))
+        and abs(np.linalg.det(h)) > 1e-12
+        and len(bounds) == 4
+        and all(np.isfinite(bounds))
+        and bounds[0] < bounds[2]
+        and bounds[1] < bounds[3]
+        and np.isfinite(m)
+        and m > 0
+    )
+    if not ok:
+        raise InputError(
+            f"{path}: canvas: from_reference must be an invertible 3 × 3 matrix, bounds_px "
+            "x0 < x1 and y0 < y1, m_per_px positive"
+        )
+    x0, y0, x1, y1 = bounds
+    return Rectification(h, (x0, y0, x1, y1), m)
 
 
 def _listed(folder: Path, meta_path: Path) -> tuple[list[Path], list[dict[str, Any]], int | None]:

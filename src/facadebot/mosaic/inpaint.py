@@ -60,6 +60,8 @@ class InpaintResult:
     """Stage 1 only: the image after stage 1, before stage 2 filled the waiting pixels."""
     kept: int = 0
     """Stage 1 only: waiting pixels left as they were (``keep``) instead of stage 2."""
+    unfilled: int = 0
+    """Target pixels left as they came (the median) when stage 2 reached its step budget."""
 
 
 class _Fill:
@@ -241,10 +243,16 @@ def _best_exemplar(
 
 
 def _run_cpt(
-    st: _Fill, radius: int, progress: Callable[[int, int], None] | None, total: int
+    st: _Fill,
+    radius: int,
+    progress: Callable[[int, int], None] | None,
+    total: int,
+    max_steps: int | None = None,
 ) -> int:
     steps = 0
     while True:
+        if max_steps is not None and steps >= max_steps:
+            return steps  # the rest of the target keeps what it came with
         p = st.next_front()
         if p is None:
             if st.target.any():
@@ -298,12 +306,14 @@ def timeline_inpaint(
     source: BoolArray | None = None,
     stage2: bool = True,
     keep: BoolArray | None = None,
+    max_steps: int | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> InpaintResult:
     """Stage 1 from the timelines, then (``stage2``) plain CPT on what is left — except the
     pixels in ``keep``, which keep the value they came with (the pipeline passes the pixels
     whose median looks like background: flagged by parallax or misregistration, not hidden
-    by an occluder, they are better left as the median than rebuilt from elsewhere)."""
+    by an occluder, they are better left as the median than rebuilt from elsewhere). Stage 2
+    takes at most ``max_steps`` patches; what is left then keeps its value (``unfilled``)."""
     st = _Fill(image, target, patch, source, None)
     total = int(st.target.sum())
     t_steps = 0
@@ -336,5 +346,8 @@ def timeline_inpaint(
     kept = st.settle(keep, 0.5) if keep is not None and waiting else 0
     if stage2 and waiting - kept:
         st.release_waiting()
-        steps = _run_cpt(st, radius, progress, total)
-    return InpaintResult(st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1, kept)
+        steps = _run_cpt(st, radius, progress, total, max_steps)
+    unfilled = int(st.target.sum())
+    return InpaintResult(
+        st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1, kept, unfilled
+    )

@@ -31,6 +31,11 @@ def mosaic_warnings(result: MosaicResult) -> list[str]:
     seen = int((result.robust.count > 0).sum())
     rebuilt = result.inpaint.waiting - result.inpaint.kept if result.inpaint.steps else 0
     out = []
+    if result.inpaint.unfilled:
+        out.append(
+            f"{result.inpaint.unfilled} px kept the median: stage 2 reached its budget of "
+            "[mosaic] max_inpaint_steps patches (raise it for a full rebuild)"
+        )
     if seen and rebuilt / seen > REBUILT_WARN:
         out.append(
             f"{100 * rebuilt / seen:.1f} % of the canvas was rebuilt from other parts of the "
@@ -97,7 +102,14 @@ def write_outputs(
     truth_px = metadata_error_px(reg.to_reference, used_meta, reg.reference, frames[0].shape)
     dropped = [{"file": names[i], "reason": reason} for i, reason in sorted(reg.dropped.items())]
     summary: dict[str, Any] = {
-        "canvas": {"width": result.canvas.width, "height": result.canvas.height},
+        "canvas": {
+            "width": result.canvas.width,
+            "height": result.canvas.height,
+            # On the wall (frames.json's canvas): the texture's scale; else the reference's
+            # perspective (null).
+            "m_per_px": result.canvas.m_per_px,
+            "from_reference": np.round(result.canvas.offset, 10).tolist(),
+        },
         "reference": {"index": reg.reference, "file": used_names[reg.reference]},
         "frames": [
             {
@@ -131,6 +143,7 @@ def write_outputs(
             "cpt_steps": result.inpaint.steps,
             "left_for_stage2_px": result.inpaint.waiting,
             "kept_median_px": result.inpaint.kept,
+            "unfilled_px": result.inpaint.unfilled,
         },
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
         "warnings": [

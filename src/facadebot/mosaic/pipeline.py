@@ -7,6 +7,7 @@ timeline inpainting stage 1 → CPT stage 2. Each stage's output and time is kep
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -18,10 +19,12 @@ import numpy.typing as npt
 from facadebot.config import MosaicSection
 
 from .background import BackgroundModel, extend_with_appearance
-from .canvas import Canvas, Robust, canvas_for, median_mad, outlier_mask
+from .canvas import Canvas, Rectification, Robust, canvas_for, median_mad, outlier_mask
 from .exposure import apply_gains, exposure_gains
 from .inpaint import InpaintResult, timeline_inpaint
 from .registration import Registration, keep_in_scale, register
+
+log = logging.getLogger(__name__)
 
 Progress = Callable[[str, int, int], None]
 
@@ -59,13 +62,16 @@ def build_mosaic(
     *,
     reference: int | None = None,
     priors: Sequence[npt.NDArray[Any] | None] | None = None,
+    rectification: Rectification | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
     """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉). Frames
     that cannot be registered are dropped where the rest still chain (``drop_unregistrable``
     in the config); ``priors`` (per frame, a predicted H to a common reference, or None) stand
     in for a pair the images cannot register; everything after registration — and every
-    per-frame list of the result — is over the frames used, ``result.registration.frames``."""
+    per-frame list of the result — is over the frames used, ``result.registration.frames``.
+    ``rectification`` (of ``reference``'s pixels onto its wall) puts the canvas on the wall:
+    the mosaic is then the wall's texture at ``rectification.m_per_px``."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
     lap = _Laps()
@@ -79,9 +85,10 @@ def build_mosaic(
         priors=priors,
         progress=lambda d, n: report("registration", d, n),
     )
-    reg = keep_in_scale(reg, frames[0].shape)
+    rect = _rebased(rectification, reg, reference, priors)
+    reg = keep_in_scale(reg, frames[0].shape, None if rect is None else rect.from_reference)
     used = [frames[i] for i in reg.frames]
-    canvas = canvas_for(reg.to_reference, used[0].shape)
+    canvas = canvas_for(reg.to_reference, used[0].shape, rect)
     to_canvas = [canvas.frame_to_canvas(h) for h in reg.to_reference]
     lap("registration")
     report("exposure", 0, 1)
@@ -122,11 +129,39 @@ def build_mosaic(
             if cfg.keep_background_median
             else None
         ),
+        max_steps=cfg.max_inpaint_steps,
         progress=lambda d, n: report("inpainting", d, n),
     )
     lap("inpainting")
     timings = {**lap.timings, "total": sum(lap.timings.values())}
     return MosaicResult(reg, canvas, to_canvas, robust, outliers, filled, gains, timings)
+
+
+def _rebased(
+    rect: Rectification | None,
+    reg: Registration,
+    reference: int | None,
+    priors: Sequence[npt.NDArray[Any] | None] | None,
+) -> Rectification | None:
+    """``rect`` for the reference the registration ended with: as given when that is the
+    requested one, else through the new reference's prior to the requested one; None (the
+    reference's perspective, with a warning) when neither holds."""
+    if rect is None:
+        return None
+    used_ref = reg.frames[reg.reference]
+    if used_ref == reference:
+        return rect
+    prior = priors[used_ref] if priors is not None and reference is not None else None
+    if prior is None:
+        log.warning(
+            "the mosaic's reference is frame %d, not %s, with no prior between them: the "
+            "canvas stays in its perspective, not on the wall",
+            used_ref,
+            reference,
+        )
+        return None
+    h = rect.from_reference @ np.asarray(prior, dtype=float)
+    return Rectification(h / h[2, 2], rect.bounds, rect.m_per_px)
 
 
 class _Laps:

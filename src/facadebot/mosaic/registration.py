@@ -502,19 +502,33 @@ def local_scale(h: FloatArray, shape: tuple[int, ...]) -> float:
     return float(abs(np.linalg.det(jac)))
 
 
-def keep_in_scale(reg: Registration, shape: tuple[int, ...]) -> Registration:
+def keep_in_scale(
+    reg: Registration, shape: tuple[int, ...], rectify: FloatArray | None = None
+) -> Registration:
     """``reg`` less the frames whose scale in the reference is beyond :data:`MAX_SCALE_RATIO`
-    (dropped with the reason); the reference itself always stays."""
+    (dropped with the reason); the reference itself always stays. With ``rectify`` (the
+    reference's pixels → a wall-rectified canvas) only the frames far coarser than the
+    canvas are dropped: a finer one is sampled down onto it."""
     keep, dropped = [], dict(reg.dropped)
     for t, h in enumerate(reg.to_reference):
-        s = local_scale(h, shape)
-        if t == reg.reference or 1.0 / MAX_SCALE_RATIO <= s <= MAX_SCALE_RATIO:
-            keep.append(t)
-        else:
-            dropped[reg.frames[t]] = (
+        if rectify is None:
+            s = local_scale(h, shape)
+            ok = 1.0 / MAX_SCALE_RATIO <= s <= MAX_SCALE_RATIO
+            why = (
                 f"seen at {s:.2g}× the reference's scale (beyond ×{MAX_SCALE_RATIO:g}): a view "
                 "too different from the reference's to mosaic in its perspective"
             )
+        else:  # on the wall, a finer frame is only sampled down; a much coarser one blurs
+            s = local_scale(rectify @ h, shape)
+            ok = s <= MAX_SCALE_RATIO
+            why = (
+                f"one of its pixels covers {s:.2g} canvas pixels (beyond {MAX_SCALE_RATIO:g}): "
+                "too coarse a view of the wall for the canvas's scale"
+            )
+        if t == reg.reference or ok:
+            keep.append(t)
+        else:
+            dropped[reg.frames[t]] = why
     if len(keep) == len(reg.to_reference):
         return reg
     return Registration(

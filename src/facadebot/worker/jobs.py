@@ -83,7 +83,11 @@ def build_pass_mosaic(job: MosaicJob) -> dict[str, Any]:
     cfg = MosaicSection.model_validate(job.mosaic)
     frame_set = read_frames(frames_dir)
     result = build_mosaic(
-        frame_set.frames, cfg, reference=frame_set.reference, priors=frame_set.priors()
+        frame_set.frames,
+        cfg,
+        reference=frame_set.reference,
+        priors=frame_set.priors(),
+        rectification=frame_set.rectification,
     )
     folder = Path(job.folder)
     partial, final = folder / "mosaic.partial", folder / "mosaic"

@@ -23,6 +23,7 @@ from facadebot.camera_geometry import (
     camera_pose,
     plane_homography,
     wall_plane,
+    wall_to_image,
 )
 from facadebot.capture.message import CaptureMeta
 
@@ -68,6 +69,68 @@ def predicted_to_reference(metas: Sequence[CaptureMeta], reference: int) -> list
     return out
 
 
+CANVAS_MARGIN_M = 1.0
+"""The wall-rectified canvas reaches this far beyond the wall's ends, top and foot."""
+CANVAS_MAX_PX = 2_500_000
+"""At most this many canvas pixels: a long wall is mosaicked at a coarser scale than its
+nearest frame's rather than into a canvas whose timelines no worker's memory holds."""
+
+
+def _gsd_m(meta: CaptureMeta) -> float | None:
+    """Metres of wall per pixel at the frame's centre (None where its centre's ray misses)."""
+    k, pose = meta.camera.intrinsics(), frame_camera(meta)
+    normal, offset = wall_plane(meta.wall.start_m, meta.wall.end_m)
+    denom = float(normal @ pose.rotation[2])
+    if abs(denom) < 1e-6 or (offset - float(normal @ pose.centre)) / denom <= 0:
+        return None  # the centre's ray runs along the wall or away from it
+    with np.errstate(all="ignore"):
+        to_wall = np.linalg.inv(wall_to_image(k, pose, meta.wall.start_m, meta.wall.end_m))
+        centre = np.array([k.cx, k.cy, 1.0])
+        pts = [to_wall @ (centre + d) for d in ([0, 0, 0], [1, 0, 0], [0, 1, 0])]
+    if not all(np.isfinite(p).all() and abs(p[2]) > 1e-12 for p in pts):
+        return None
+    (s0, z0), (s1, z1), (s2, z2) = ((p[0] / p[2], p[1] / p[2]) for p in pts)
+    gsd = math.sqrt(abs((s1 - s0) * (z2 - z0) - (s2 - s0) * (z1 - z0)))
+    return gsd if math.isfinite(gsd) and gsd > 0 else None
+
+
+def wall_canvas(
+    ref: CaptureMeta, metas: Sequence[CaptureMeta] = (), max_px: int = CANVAS_MAX_PX
+) -> dict[str, Any] | None:
+    """``frames.json``'s ``canvas`` for a pass whose reference is ``ref``
+    (:func:`facadebot.mosaic.frames.read_canvas`): the reference's pixels → the wall's metric
+    pixels, u = (s + margin) / m, v = (height + margin − z) / m for s metres along the wall and
+    z metres up, at m = the median of the frames' (``metas``, the reference's alone without)
+    scales at their centres, or coarser to stay within ``max_px``; the wall with its margin
+    as the bounds. None where the geometry is unknown or the reference's centre does not
+    look at the wall."""
+    if ref.geometry != "measured" or (ref_gsd := _gsd_m(ref)) is None:
+        return None
+    found = [g for m in metas if m.geometry == "measured" and (g := _gsd_m(m)) is not None]
+    gsd = float(np.median(found)) if found else ref_gsd
+    k, pose = ref.camera.intrinsics(), frame_camera(ref)
+    with np.errstate(all="ignore"):
+        to_wall = np.linalg.inv(wall_to_image(k, pose, ref.wall.start_m, ref.wall.end_m))
+    length = float(np.linalg.norm(np.subtract(ref.wall.end_m, ref.wall.start_m)))
+    height = float(ref.wall.height_m)
+    w_m, h_m = length + 2 * CANVAS_MARGIN_M, height + 2 * CANVAS_MARGIN_M
+    m = max(gsd, math.sqrt(w_m * h_m / max_px))
+    scale = np.array(
+        [
+            [1.0 / m, 0.0, CANVAS_MARGIN_M / m],
+            [0.0, -1.0 / m, (height + CANVAS_MARGIN_M) / m],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    h = scale @ to_wall
+    return {
+        "from_reference": np.round(h / h[2, 2], 12).tolist(),
+        "bounds_px": [0.0, 0.0, round(w_m / m, 3), round(h_m / m, 3)],
+        "m_per_px": m,
+        "wall_m": {"length": round(length, 3), "height": round(height, 3)},
+    }
+
+
 def along_wall_m(meta: CaptureMeta) -> float:
     """Where on its wall the frame looks: the image centre's ray met with the wall's plane,
     as metres along the wall from its start (the span's middle where the ray misses it)."""
@@ -105,7 +168,7 @@ def frames_json(
             entry["to_reference"] = np.round(h, 10).tolist()
         entry["capture"] = meta.model_dump(mode="json", by_alias=True)
         entries.append(entry)
-    return {
+    doc: dict[str, Any] = {
         "robot": robot,
         "wall": wall,
         "pass": pass_seq,
@@ -113,3 +176,7 @@ def frames_json(
         "prediction": "pose + PTZ + intrinsics, wall plane (facadebot.camera_geometry)",
         "frames": entries,
     }
+    canvas = wall_canvas(metas[reference], metas) if metas else None
+    if canvas is not None:
+        doc["canvas"] = canvas  # the mosaic on the wall, not in the reference's perspective
+    return doc
