@@ -102,9 +102,13 @@ def test_the_nominal_mission_captures_the_facade_and_mosaics_every_wall(tmp_path
     track = (tmp_path / "mission" / "track.csv").read_text().splitlines()
     assert track[0] == "t_s,x_m,y_m,lat,lon"
     assert len(track) > 100
-    for wall in report["walls"]:
-        if wall["psnr_db"] is not None:
-            assert wall["psnr_db"] > 15.0, wall  # a mosaic of the wall, not of something else
+    walls = {w["id"]: w for w in report["walls"]}
+    assert set(walls) == {0, 1, 2, 3}  # the box's four walls
+    for wall in walls.values():
+        assert wall["mosaic"] is not None, wall
+        # Rectified through the true camera, the median is the wall: an unrelated facade
+        # texture, or the right one misplaced by a window, scores ~10 dB against the truth.
+        assert wall["median_psnr_db"] > 11.5, wall
 
 
 @pytest.mark.parametrize(

@@ -14,7 +14,9 @@ daemon, each its own process, run until the scan is complete and every wall is m
 5. the harness follows the daemon's state file and the simulator's truth log: it acts on the
    scenario's harness events (``worker_kill``: kill -9 and restart the worker;
    ``link_down``: stop the router for the event's duration), and waits until the mission is
-   complete, then until the worker has built (or failed) every wall's mosaic;
+   complete and the robot's spool is empty (every capture stored by the worker), stops the
+   daemon and the simulator (the truck's part is done), then waits until the worker has
+   built (or failed) every wall's mosaic;
 6. everything is stopped cleanly (SIGTERM / SIGINT, in the reverse order) and the run is
    scored (:mod:`.report`): ``mission.json``, ``track.csv``, ``report.html``.
 
@@ -49,6 +51,9 @@ from .launch import SimProcess, launch
 log = logging.getLogger(__name__)
 
 POLL_S = 0.5
+STORE_POLL_S = 5.0
+"""How often the worker's store is asked for its walls (a ``worker status`` process: ~0.6 s
+of CPU each, a third of a core at 2 s)."""
 STOP_TIMEOUT_S = 15.0
 
 
@@ -178,6 +183,9 @@ def worker_config_for(store: Path, router: str, out: Path) -> Path:
     doc = {
         "zenoh": {"mode": "peer", "connect": [router], "listen": ["tcp/127.0.0.1:0"]},
         "store": {"dir": str(store)},
+        # Two walls at a time: on a 2-core machine a wall's mosaic (a minute or more) would
+        # otherwise queue the next behind it while the truck drives on.
+        "worker": {"processes": 2},
         "logging": {"level": "info"},
     }
     path.write_text("# The mosaic worker of this simulated mission.\n" + tomli_w.dumps(doc))
@@ -261,6 +269,12 @@ def run_mission(
         progress("router, worker and daemon started; the truck is on its way")
         _follow(run, sim, router, worker, daemon, progress)
         if run.outcome == "complete":
+            _await_spool_drained(run, robot, progress)
+            # The truck's part is done: stop it and its devices, so that the mosaics have
+            # the machine (on 2 cores the simulator alone takes a third of one).
+            run.exit_codes[daemon.name] = daemon.stop(signal.SIGTERM)
+            run.devices["summary"] = sim.stop()
+            sim = None
             _await_mosaics(run, progress)
     except KeyboardInterrupt:
         run.outcome = "interrupted"
@@ -299,7 +313,7 @@ def _follow(
         if state != last_state and state is not None:
             progress(f"mission: {state}")
             last_state = state
-        if state == "complete":
+        if state == "complete" and router_back_at is None:  # (a link still down: its end)
             run.outcome = "complete"
             run.t_complete_s = now - run.t_start_s
             return
@@ -358,6 +372,25 @@ def store_walls(store: Path) -> list[dict[str, Any]]:
     return walls
 
 
+def _await_spool_drained(
+    run: MissionRun, robot: RobotConfig, progress: Callable[[str], None]
+) -> None:
+    """Until the robot's spool holds no capture (each one acknowledged by the worker, so
+    stored), or the mosaic timeout; the daemon keeps streaming meanwhile."""
+    frames = Path(robot.spool.dir) / "frames"
+    deadline = time.monotonic() + run.options.mosaic_timeout_s
+    said = False
+    while time.monotonic() < deadline:
+        left = len(list(frames.glob("*.cap"))) if frames.is_dir() else 0
+        if not left:
+            return
+        if not said:
+            progress(f"{left} captures still in the robot's spool: streaming them")
+            said = True
+        time.sleep(POLL_S)
+    progress("the spool did not drain within the mosaic timeout")
+
+
 def _await_mosaics(run: MissionRun, progress: Callable[[str], None]) -> None:
     """Until every wall with frames has its mosaic done or failed (or the timeout)."""
     assert run.store is not None
@@ -374,5 +407,5 @@ def _await_mosaics(run: MissionRun, progress: Callable[[str], None]) -> None:
         if walls and all(s in ("done", "failed") for s in states.values()):
             run.t_mosaics_s = time.monotonic() - run.t_start_s
             return
-        time.sleep(2 * POLL_S)
+        time.sleep(STORE_POLL_S)
     run.outcome = "complete (mosaics timed out)"

@@ -249,8 +249,8 @@ def score(run: MissionRun) -> dict[str, Any]:
     renderer = Renderer(scene)
     walls_status = store_walls(run.store) if run.store is not None else []
     views_by_wall: dict[int, list[FrameView]] = {}
-    passes: dict[int, Path] = {}
-    for w in walls_status:
+    passes = store_passes(run.store, robot.capture.robot_id) if run.store is not None else {}
+    for w in walls_status:  # the pass the worker mosaicked, where there is one
         mosaic_dir = w["mosaic"].get("dir")
         if mosaic_dir:
             passes[int(w["wall"])] = Path(mosaic_dir).parent
@@ -278,6 +278,19 @@ def score(run: MissionRun) -> dict[str, Any]:
 
     write_html(out / "report.html", report, run, world, truth, walls, coverage_times)
     return report
+
+
+def store_passes(store: Path, robot_id: str) -> dict[int, Path]:
+    """Each wall's newest pass in the worker's store with its ``frames.json`` — written when
+    the pass is complete, whether or not its mosaic is built yet: coverage is what was
+    captured and stored, not what was mosaicked."""
+    walls = store / "robots" / robot_id / "walls"
+    found: dict[int, Path] = {}
+    for frames_json in sorted(walls.glob("*/passes/*/frames/frames.json")):
+        wall = frames_json.parents[3].name
+        if wall.isdigit():
+            found[int(wall)] = frames_json.parents[1]  # sorted: the newest pass wins
+    return found
 
 
 def measure_coverage(

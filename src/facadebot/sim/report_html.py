@@ -10,6 +10,7 @@ the planning figures' (:mod:`facadebot.planning.figures`).
 
 from __future__ import annotations
 
+import base64
 import html
 import re
 from pathlib import Path
@@ -194,10 +195,16 @@ def write_html(
         f"<td>{w['majority_occluded_m2']:.1f}</td></tr>"
         for w in report["walls"]
     )
+    # The figures are also written as PNG files beside the page (map.png, wall_N.png), for a
+    # README or a report of one's own.
+    figures = {f"wall_{w.id}.png": png for w in walls if (png := wall_figure(w)) is not None}
+    map_png = figures["map.png"] = map_figure(world, truth, report)
+    for name, png in figures.items():
+        (path.parent / name).write_bytes(base64.b64decode(png))
     wall_imgs = "".join(
-        f'<img alt="wall {w.id}" src="data:image/png;base64,{png}">'
-        for w in walls
-        if (png := wall_figure(w)) is not None
+        f'<img alt="{name[:-4]}" src="data:image/png;base64,{png}">'
+        for name, png in figures.items()
+        if name.startswith("wall_")
     )
     events = "".join(
         f"<tr><td>{e(t['ts'][11:23])}</td><td>{e(t['from'])} → {e(t['to'])}</td><td>{e(t['msg'])}</td></tr>"
@@ -217,7 +224,7 @@ Path planned {report["path"]["planned_m"]:.0f} m, driven {report["path"]["driven
 <p>Captures: {cap["taken"]} taken, {cap["stored"]} stored by the worker, {cap["in_spool"]} still in the spool,
 <b>{cap["lost"]} lost</b>. Coverage of the coverable facade, measured against the truth:
 <b>{_pct(cov["overall"])}</b> of {cov["coverable_length_m"]:.0f} m.</p>
-<img alt="map" src="data:image/png;base64,{map_figure(world, truth, report)}">
+<img alt="map" src="data:image/png;base64,{map_png}">
 <img alt="coverage over time" src="data:image/png;base64,{coverage_figure(coverage_times)}">
 <h2>Walls</h2>
 <table><tr><th>wall</th><th>frames</th><th>coverage</th><th>mosaic PSNR</th><th>median PSNR</th>
