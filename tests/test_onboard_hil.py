@@ -12,7 +12,6 @@ indications; the figures are bench/runtime.py's.
 
 from __future__ import annotations
 
-import math
 import signal
 import time
 from collections.abc import Iterator
@@ -21,7 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from facadebot.camera_geometry import camera_pose, project
+from facadebot.camera_geometry import project
+from facadebot.worker.prediction import frame_camera
 
 from .onboard_harness import (
     CanTap,
@@ -89,15 +89,7 @@ def test_the_daemon_reaches_a_guard_and_captures_the_spans_it_covers(
         a, b = np.array(wall.start_m), np.array(wall.end_m)
         s = sum(meta.span_m) / 2.0
         centre = a + (b - a) / np.linalg.norm(b - a) * s
-        pose = camera_pose(
-            meta.pose.x_m,
-            meta.pose.y_m,
-            meta.pose.yaw_rad,
-            math.radians(meta.ptz.pan_deg),
-            math.radians(meta.ptz.tilt_deg),
-            mount_height_m=meta.camera.mount_height_m,
-            mount_forward_m=meta.camera.mount_forward_m,
-        )
+        pose = frame_camera(meta)  # the worker's: the pose and head angles the frame records
         uv, depth = project(
             meta.camera.intrinsics(), pose, [[*centre, min(wall.height_m / 2, 6.0)]]
         )
@@ -269,3 +261,84 @@ def test_a_task_that_raises_is_restarted_and_the_mission_carries_on(tmp_path: Pa
     assert flaky_state["starts"] == 2  # type: ignore[index]
     assert flaky_state["status"] == "running"  # type: ignore[index]
     assert result["code"] == 0
+
+
+def test_a_ground_station_arms_starts_holds_and_drives_the_daemon_by_hand(
+    tmp_path: Path,
+) -> None:
+    """pymavlink as the ground station, against the daemon (``[scan] start = "operator"``),
+    watching what reaches the CAN bus: arm → AUTO drives, HOLD stops, MANUAL_CONTROL drives
+    and its silence stops, a bad PARAM_SET is refused."""
+    import socket as socket_module
+
+    import tomli_w
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import all as mavlink
+
+    from facadebot.config import load_config
+
+    with socket_module.socket(socket_module.AF_INET, socket_module.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sim = start_sim(tmp_path / "sim", bus=2)
+    config = load_config(Path(sim.devices["robot_config"]), kind="robot")
+    data = config.model_dump(mode="json", exclude_none=True)
+    data["scan"]["start"] = "operator"
+    data["gcs"]["url"] = f"udpout:127.0.0.1:{port}"
+    robot = tmp_path / "robot.toml"
+    robot.write_text(tomli_w.dumps(data))
+    tap = CanTap(sim.devices["can"]["channel"], sim.devices["can"]["port"])
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    daemon = start_daemon(robot, tmp_path / "onboard.log")
+
+    def command(cmd: int, *params: float) -> int:
+        """COMMAND_LONG to 1:1 (a heartbeat first, as a ground station sends); its ACK."""
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        gcs.mav.command_long_send(1, 1, cmd, 0, *p)
+        ack = wait_for(
+            lambda: gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2),
+            5,
+            f"ACK of {cmd}",
+        )
+        return int(ack.result)
+
+    try:
+        hb = wait_for(
+            lambda: gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5), 30, "HEARTBEAT"
+        )
+        assert hb.type == mavlink.MAV_TYPE_GROUND_ROVER
+        assert hb.custom_mode == 4  # HOLD while idle
+        # Arming is refused while an input is not ready (no fix yet), then accepted.
+        wait_for(lambda: command(400, 1) == mavlink.MAV_RESULT_ACCEPTED, 30, "arming accepted")
+        wait_for(lambda: daemon.reached("armed"), 10, "armed")
+        assert not tap.driving_since(0)  # armed, but [scan] start = operator: it waits
+        t_auto = time.monotonic_ns()
+        wait_for(lambda: command(176, 1, 10) == mavlink.MAV_RESULT_ACCEPTED, 30, "AUTO accepted")
+        wait_for(lambda: tap.driving_since(t_auto), 60, "throttle on the bus in AUTO")
+        t_hold = time.monotonic_ns()
+        assert command(176, 1, 4) == mavlink.MAV_RESULT_ACCEPTED
+        wait_for(lambda: tap.first_neutral_after(t_hold), 2, "neutral on the bus in HOLD")
+        time.sleep(0.5)  # a window of commands to look at
+        assert all(v == 0.0 for _t, v in tap.since(t_hold + 200_000_000))
+        # A bad parameter value is refused with the old value echoed.
+        gcs.mav.param_set_send(1, 1, b"CRUISE_SPEED", -3.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        echo = wait_for(
+            lambda: gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2), 5, "PARAM_VALUE"
+        )
+        assert echo.param_value > 0
+        # MANUAL: the stick drives; 1.5 s without it, neutral.
+        assert command(176, 1, 0) == mavlink.MAV_RESULT_ACCEPTED
+        t_manual = time.monotonic_ns()
+        for _ in range(10):
+            gcs.mav.manual_control_send(1, 0, 0, 400, 0, 0)  # z: 40 % throttle
+            time.sleep(0.1)
+        wait_for(lambda: tap.driving_since(t_manual), 5, "throttle from the stick")
+        t_quiet = time.monotonic_ns()
+        neutral = wait_for(lambda: tap.first_neutral_after(t_quiet), 5, "neutral after the stick")
+        assert neutral - t_quiet > 1_000_000_000  # the 1.5 s timeout, not at once
+    finally:
+        daemon.stop()
+        gcs.close()
+        tap.close()
+        sim.stop()
