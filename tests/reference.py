@@ -189,7 +189,8 @@ def pynmea2_epochs(data: bytes) -> list[dict[str, Any]]:
     an epoch is a run of sentences with one UTC time (untimed sentences join the epoch they
     arrive in); each epoch with a position sentence is one fix, its position from the first of
     GGA, GNS, RMC, GLL that holds a valid one, altitude, satellites and HDOP from GGA (or
-    GNS), speed and course from RMC, the date from the epoch's RMC or ZDA, else the last one."""
+    GNS; HDOP from the epoch's first GSA where they give none), speed and course from RMC (from
+    VTG where the RMC has no speed), the date from the epoch's RMC or ZDA, else the last one."""
     epochs: list[list[Any]] = []
     current: list[Any] = []
     tod: float | None = None
@@ -221,6 +222,23 @@ def pynmea2_epochs(data: bytes) -> list[dict[str, Any]]:
         fix_data = parts.get("GGA") or parts.get("GNS")
         t = next(seconds_of_day(s) for s in sentences if seconds_of_day(s) is not None)
         altitude = getattr(best, "altitude", None) if best is not None else None
+        hdop = _float_or_none(getattr(fix_data, "horizontal_dil", getattr(fix_data, "hdop", None)))
+        if hdop is None and "GSA" in parts:
+            hdop = _float_or_none(parts["GSA"].hdop)
+        speed_mps, course_deg = None, None
+        if rmc is not None and rmc.spd_over_grnd not in (None, ""):
+            speed_mps = float(rmc.spd_over_grnd) * KNOT_MPS
+            course_deg = _float_or_none(rmc.true_course)
+        elif "VTG" in parts:
+            vtg = parts["VTG"]
+            knots, kmh = (
+                _float_or_none(vtg.spd_over_grnd_kts),
+                _float_or_none(vtg.spd_over_grnd_kmph),
+            )
+            speed_mps = (
+                knots * KNOT_MPS if knots is not None else (kmh / 3.6 if kmh is not None else None)
+            )
+            course_deg = _float_or_none(vtg.true_track)
         out.append(
             {
                 "utc_s": None if date is None else calendar.timegm((*date, 0, 0, 0)) + t,
@@ -228,15 +246,9 @@ def pynmea2_epochs(data: bytes) -> list[dict[str, Any]]:
                 "lon": best.longitude if best is not None else None,
                 "alt_m": None if altitude in (None, "") else float(altitude),
                 "satellites": _int_or_none(getattr(fix_data, "num_sats", None)),
-                "hdop": _float_or_none(
-                    getattr(fix_data, "horizontal_dil", getattr(fix_data, "hdop", None))
-                ),
-                "speed_mps": None
-                if rmc is None or rmc.spd_over_grnd in (None, "")
-                else float(rmc.spd_over_grnd) * KNOT_MPS,
-                "course_deg": None
-                if rmc is None or rmc.true_course in (None, "")
-                else float(rmc.true_course),
+                "hdop": hdop,
+                "speed_mps": speed_mps,
+                "course_deg": course_deg,
             }
         )
     return out

@@ -209,16 +209,7 @@ def _iso(utc_s: float | None) -> str | None:
     "name",
     [
         "ublox-neo-m9n-nmea.log",
-        pytest.param(
-            "bundg_zeus_9.log",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="a chartplotter multiplexes other talkers (SDHDG, WIMWV, …) into the "
-                "stream; the driver learns SDHDG as the GPS's cycle ender and splits each GPS "
-                "epoch into 2–3 fixes with one time (257 fixes for 149 epochs): the cycle "
-                "ender must be learnt from GNSS talkers only (drivers/nmea.py FixAssembler)",
-            ),
-        ),
+        "bundg_zeus_9.log",
     ],
 )
 def test_logs_without_gpsd_reports_match_pynmea2(name: str, tmp_path: Path) -> None:

@@ -21,7 +21,7 @@ from facadebot.estimation.replay import replay
 from facadebot.messages import Attitude, FixQuality, GpsFix, ReferencePose, YawRate
 
 from .conftest import require_data
-from .reference import has_position, nmea_sentence, pynmea2_sentences, seconds_of_day
+from .reference import KNOT_MPS, has_position, nmea_sentence, pynmea2_sentences, seconds_of_day
 
 GGA = "GNGGA,132819.60,4134.49795459,N,09345.03431408,W,4,10,0.9,278.161,M,-31.442,M,6.6,0133"
 RMC = "GNRMC,132819.60,A,4134.49795459,N,09345.03431408,W,0.148,124.888,180320,11.5985,E,D"
@@ -109,6 +109,75 @@ def test_the_cycle_ender_is_learnt_and_closes_the_epoch() -> None:
     (fix,) = feed(asm, *cycle("132822.00"))  # … so each epoch is out at its own ZDA
     assert fix.utc_s == pytest.approx(1584538102.0)
     assert asm.flush() == []
+
+
+def gp(sentence: str, t: str) -> str:
+    """One of GGA, RMC (GP talker) at ``t``, or the ZDA of ``t``."""
+    if sentence == "ZDA":
+        return f"GPZDA,{t},18,03,2020,00,00"
+    return {"GGA": GGA, "RMC": RMC}[sentence].replace("GN", "GP", 1).replace("132819.60", t)
+
+
+def push_all(asm: FixAssembler, texts: list[str]) -> list[tuple[int, GpsFix]]:
+    """(index of the sentence whose push gave it, fix) for each fix; t_ns is the index."""
+    return [(i, fix) for i, body in enumerate(bodies(*texts)) for fix in asm.push(body, i)]
+
+
+def test_other_talkers_on_the_port_neither_start_nor_end_an_epoch() -> None:
+    """A chartplotter multiplexes its instruments into the GPS stream: SDHDG several times a
+    cycle (last before each GGA), WIMWV. Only the receiver's (GNSS talkers') sentences make and
+    end epochs: one fix per epoch, started at its GGA, out at its ZDA once ZDA is learnt."""
+    hdg, mwv = "SDHDG,231.5,,,1.3,E", "WIMWV,57.5,R,13.0,N,A"
+    times = ["132819.00", "132820.00", "132821.00", "132822.00"]
+    stream: list[str] = []
+    for t in times:
+        stream += [gp("GGA", t), hdg, gp("RMC", t), mwv, gp("ZDA", t), hdg, mwv, hdg]
+    asm = FixAssembler()
+    out = push_all(asm, stream) + [(len(stream), fix) for fix in asm.flush()]
+    assert [fix.utc_s for _, fix in out] == [pytest.approx(1584538080.0 + k) for k in range(19, 23)]
+    for k, (_, fix) in enumerate(out):
+        assert fix.t_ns == 8 * k  # its GGA's arrival, not an SDHDG's before it
+        assert (fix.alt_m, fix.speed_mps) == (278.161, pytest.approx(0.148 * KNOT_MPS))
+    assert asm.ender == "ZDA"
+    assert out[-1][0] == 8 * 3 + 4  # the last epoch is out at its own ZDA
+    assert asm.other_talkers == 5 * len(times)
+
+
+def test_a_learnt_ender_that_stops_ending_the_cycle_is_forgotten() -> None:
+    """ZDA ended each cycle; then the GGA lags a second behind the RMC and ZDA after it, so
+    each time runs RMC, ZDA, GGA. A new time before the ZDA shows it no longer ends the
+    cycle: it is forgotten (not left to cut each epoch after its ZDA) and GGA learnt instead."""
+    asm = FixAssembler()
+    stream: list[str] = []
+    for t in ("132819.00", "132820.00", "132821.00"):
+        stream += [gp("GGA", t), gp("RMC", t), gp("ZDA", t)]
+    for lag, lead in (("132822.00", "132823.00"), ("132823.00", "132824.00")):
+        stream += [gp("GGA", lag), gp("RMC", lead), gp("ZDA", lead)]
+    stream += [gp("GGA", "132824.00")]
+    fixes = [fix for _, fix in push_all(asm, stream)]
+    assert asm.flush() == []  # the last GGA closed its epoch: GGA is the ender now
+    assert asm.ender == "GGA"
+    assert [f.utc_s for f in fixes] == [pytest.approx(1584538080.0 + k) for k in range(19, 25)]
+    assert fixes[3].speed_mps is None  # 22.00: the GGA alone
+    for fix in fixes[4:]:  # 23.00 and 24.00: RMC, ZDA and the GGA after them in one fix
+        assert (fix.alt_m, fix.speed_mps) == (278.161, pytest.approx(0.148 * KNOT_MPS))
+
+
+def test_an_epoch_sent_again_gives_no_second_fix() -> None:
+    """A chartplotter with no new GPS data sends the last epoch's sentences again: one fix
+    for the two. An epoch of the same time with other contents is still a fix of its own."""
+    asm = FixAssembler()
+    cycle = [gp("GGA", "{t}"), gp("RMC", "{t}"), gp("ZDA", "{t}")]
+    stream: list[str] = []
+    for t in ("132819.00", "132820.00", "132821.00", "132821.00", "132822.00"):
+        stream += [s.format(t=t) for s in cycle]
+    fixes = [fix for _, fix in push_all(asm, stream)] + asm.flush()
+    assert [f.utc_s for f in fixes] == [pytest.approx(1584538080.0 + k) for k in range(19, 23)]
+    assert asm.repeated_epochs == 1
+    moved = gp("GGA", "132822.00").replace("4134.49795459", "4134.49795460")
+    (again,) = feed(asm, moved, gp("RMC", "132822.00"), gp("ZDA", "132822.00"))
+    assert again.utc_s == pytest.approx(1584538102.0)
+    assert asm.repeated_epochs == 1
 
 
 def test_rmc_or_gll_alone_give_a_two_dimensional_fix() -> None:
@@ -238,8 +307,10 @@ def test_every_nmea_log_reads_to_positions_pynmea2_agrees_with() -> None:
                 and math.isclose(lon, fix.lon_deg, abs_tol=1e-9)
                 for lat, lon in there
             ), f"{path.name}: {fix}"
+        times = [m.utc_s for m in log.messages if m.utc_s is not None]
+        assert len(set(times)) == len(times), f"{path.name}: two fixes of one time"
         checked += len(fixes)
-    assert checked > 500
+    assert checked > 400
 
 
 def test_ulog_reader() -> None:

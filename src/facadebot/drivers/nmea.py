@@ -356,6 +356,11 @@ _DECODERS = {
 }
 POSITION_KINDS = ("GGA", "GNS", "RMC", "GLL")
 """Sentences that carry a position, in the order an epoch's position is taken from them."""
+GNSS_TALKERS = frozenset({"GP", "GL", "GA", "GB", "BD", "GN", "GQ", "QZ", "GI"})
+"""NMEA 0183 talker IDs of GNSS receivers: GPS, GLONASS, Galileo, BeiDou (GB, BD), a combined
+solution (GN), QZSS (GQ, QZ), NavIC (GI). Sentences from other talkers on the same port (a
+chartplotter multiplexes its SDHDG, WIMWV, IIXDR, … into the GPS stream) are not the receiver's:
+:class:`FixAssembler` ignores them."""
 
 
 @dataclass(slots=True)
@@ -378,6 +383,17 @@ class FixAssembler:
     sentence (GGA, GNS, RMC, GLL) gives no fix; :meth:`flush` closes the last one at the end
     of a log.
 
+    Only the receiver's own sentences count: those of a GNSS talker (:data:`GNSS_TALKERS`) and
+    proprietary ones (``$P…``, the receiver maker's, such as Garmin's PGRME). A sentence from
+    another talker (SDHDG, WIMWV, IIXDR: instruments a chartplotter multiplexes into the GPS
+    stream) neither starts, joins nor ends an epoch and is never learnt as the cycle ender; it
+    is counted in ``other_talkers``. (Learnt from every talker, SDHDG — sent several times a
+    cycle — became the ender and split each GPS epoch into two or three fixes of one time.)
+    A learnt ender is forgotten when a new time arrives before it (it was lost, or a
+    multiplexer's timing shifted), and learnt again from the closes that follow, so it does not
+    go on cutting epochs in two. An epoch that repeats the one just out sentence for sentence
+    (a chartplotter resending its last GPS data) gives no second fix (``repeated_epochs``).
+
     The fix takes its position, quality, altitude, satellites and HDOP from GGA (or GNS),
     falling back to a valid RMC, then GLL (receivers that send no GGA, or whose GGA was
     corrupt); the date from the epoch's RMC or ZDA (else the last date seen, rolled over at
@@ -388,11 +404,16 @@ class FixAssembler:
 
     fixes_out: int = 0
     decode_errors: int = 0
+    other_talkers: int = 0
+    """Sentences ignored because a talker other than a GNSS receiver sent them."""
+    repeated_epochs: int = 0
+    """Epochs that repeated the one before them sentence for sentence (given no fix)."""
     ender: str | None = None
     """The learnt cycle ender (sentence type), None until two cycles agreed."""
     _ender_candidate: str | None = None
     _date: tuple[int, int, int] | None = None
     _last_tod: float | None = None
+    _last_parts: dict[str, Position] = field(default_factory=dict)
     _gsa_fix_type: int | None = None
     _day_start: tuple[tuple[int, int, int] | None, int] = (None, 0)
     _epoch: _Epoch = field(default_factory=_Epoch)
@@ -401,6 +422,9 @@ class FixAssembler:
         """Add one sentence body received at ``t_ns``; returns the fixes of the epochs it closed."""
         try:
             talker, kind, fields = split(body)
+            if talker not in GNSS_TALKERS and talker != "P":
+                self.other_talkers += 1
+                return []
             pos = _decode(talker, kind, fields)
         except (NmeaError, UnicodeDecodeError):
             self.decode_errors += 1
@@ -409,6 +433,9 @@ class FixAssembler:
         epoch = self._epoch
         tod = pos.utc_seconds_of_day if pos is not None else None
         if tod is not None and epoch.tod is not None and tod != epoch.tod:
+            # A new time before the learnt ender: it no longer ends the cycle (it was lost, or
+            # a multiplexer's timing shifted); forget it, learn again from this close on.
+            self.ender = None
             out.extend(self._close(learn=True))
             epoch = self._epoch
         if epoch.t_ns is None:
@@ -449,6 +476,10 @@ class FixAssembler:
             self._gsa_fix_type = gsa.fix_type
         if "GGA" not in parts and "RMC" not in parts and "GNS" not in parts and "GLL" not in parts:
             return None
+        if epoch.tod is not None and epoch.tod == self._last_tod and parts == self._last_parts:
+            self.repeated_epochs += 1  # the epoch just out, sent again: no second fix
+            return None
+        self._last_parts = parts
         for kind in ("RMC", "ZDA"):
             dated = parts.get(kind)
             if dated is not None and dated.date is not None:
