@@ -20,6 +20,7 @@ from facadebot.mosaic.registration import (
     homography_problem,
     local_misalignment,
     match_pair,
+    prior_offset_px,
     reference_index,
     register,
 )
@@ -233,8 +234,9 @@ def _equal_but_rounding(a: np.ndarray, b: np.ndarray, atol: float | None = None)
 
 
 def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
-    """Timelines built tile by tile, and background likelihoods warped window by window when
-    the whole canvas does not fit the budget, equal those of one whole-canvas pass."""
+    """Timelines built tile by tile, and background likelihoods from each frame's footprint
+    (the whole canvas does not fit the budget) or warped window by window (nor do the
+    footprints), equal those of one whole-canvas pass."""
     from facadebot.mosaic.background import BackgroundModel
 
     reg = register(sequence.frames)
@@ -250,20 +252,97 @@ def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
     _equal_but_rounding(tiled.mad, whole.mad, atol=6.0)
     outliers = outlier_mask(whole)
     kept = BackgroundModel(sequence.frames, to_canvas, canvas, whole, outliers)
-    windowed = BackgroundModel(
+    planes = BackgroundModel(
         sequence.frames, to_canvas, canvas, whole, outliers, tile_px=64, budget_mb=64
     )
+    windowed = BackgroundModel(
+        sequence.frames, to_canvas, canvas, whole, outliers, tile_px=64, budget_mb=16
+    )
     assert kept._all is not None
-    assert windowed._all is None  # 17 frames of this canvas do not fit 32 MB
-    np.testing.assert_allclose(windowed.p_app, kept.p_app, atol=0.01)
+    # 17 frames of this 556 × 246 canvas do not fit 32 MB, their footprints do; not 8 MB.
+    assert planes._all is None
+    assert planes._planes is not None
+    assert windowed._all is None
+    assert windowed._planes is None
+    for model in (planes, windowed):
+        np.testing.assert_allclose(model.p_app, kept.p_app, atol=0.01)
     ys, xs = np.nonzero(outliers)
     for y, x in list(zip(ys, xs, strict=True))[:: max(1, len(ys) // 40)]:
         y0, x0 = max(0, y - 5), max(0, x - 5)
-        for a, b in zip(kept(y0, y + 6, x0, x + 6), windowed(y0, y + 6, x0, x + 6), strict=True):
-            _equal_but_rounding(a, b)  # from the windows it keeps built
+        for a, b, c in zip(
+            kept(y0, y + 6, x0, x + 6),
+            windowed(y0, y + 6, x0, x + 6),  # from the windows it keeps built
+            planes(y0, y + 6, x0, x + 6),
+            strict=True,
+        ):
+            _equal_but_rounding(a, b)
+            _equal_but_rounding(a, c)
     assert 0 < len(windowed._cache) <= 6
-    for a, b in zip(kept(100, 150, 200, 260), windowed(100, 150, 200, 260), strict=True):
-        _equal_but_rounding(a, b)  # too large for them: warped on its own
+    for a, b, c in zip(
+        kept(100, 150, 200, 260),
+        windowed(100, 150, 200, 260),  # too large for its windows: warped on its own
+        planes(100, 150, 200, 260),
+        strict=True,
+    ):
+        _equal_but_rounding(a, b)
+        _equal_but_rounding(a, c)
+
+
+def test_a_frame_registered_far_from_its_prior_is_placed_by_it_and_says_so(sequence) -> None:
+    """The prior gate (registration, step 9). With the true homographies as priors nothing is
+    moved. A prior 150 px from where the images put frame 12 — what a registration one window
+    period off looks like from the other side — outvotes them: the frame is placed within the
+    gate of it, and the registration names the frame and the offset."""
+    truth, shape = sequence.to_reference, sequence.frames[0].shape
+    assert register(sequence.frames, priors=truth, prior_gate_px=80.0).placed_by_prior == {}
+    shifted = list(truth)
+    shifted[12] = np.array([[1.0, 0.0, 150.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ truth[12]
+    reg = register(sequence.frames, priors=shifted, prior_gate_px=80.0)
+    assert list(reg.placed_by_prior) == [12]
+    assert reg.placed_by_prior[12].startswith("registered 1")  # ~100-odd px in its own pixels
+    assert "placed by its prior" in reg.placed_by_prior[12]
+    assert prior_offset_px(reg.to_reference[12], shifted[12], shape) <= 80.0
+    for t in (11, 13):  # its neighbours stay where the images put them
+        assert prior_offset_px(reg.to_reference[t], truth[t], shape) < 1.0
+
+
+def test_a_pair_registered_one_window_period_off_is_caught_by_the_priors(sequence) -> None:
+    """Frames 0–2 and 14–16 of the window-grid facade, 146 px apart: the images register
+    frame 2 to frame 14 (KLT, a few inliers) one period off, so frames 14–16 land ~176 px
+    from the truth and nothing on the images says so. With the priors gated at 80 px each of
+    them is placed by its prior instead (re-fitted on the reference where it overlaps),
+    within a pixel of the truth, and named."""
+    idx = [0, 1, 2, 14, 15, 16]
+    frames = [sequence.frames[i] for i in idx]
+    base = np.linalg.inv(sequence.to_reference[1])
+    priors = [base @ sequence.to_reference[i] for i in idx]  # to frame 1, the reference
+    shape = frames[0].shape
+    blind = register(frames, reference=1, drop_unregistrable=True, priors=priors)
+    assert blind.frames == list(range(6))
+    assert min(prior_offset_px(blind.to_reference[k], priors[k], shape) for k in (3, 4, 5)) > 100
+    gated = register(
+        frames, reference=1, drop_unregistrable=True, priors=priors, prior_gate_px=80.0
+    )
+    assert sorted(gated.placed_by_prior) == [3, 4, 5]
+    for k, prior in enumerate(priors):
+        assert prior_offset_px(gated.to_reference[k], prior, shape) < 1.0
+
+
+def test_frames_that_do_not_overlap_are_joined_by_their_priors(sequence) -> None:
+    """A frame its prior puts 1000 px beside the reference (another guard's view of a long
+    wall; here blank, so that the images cannot register it): without a gate it cannot be
+    registered and there is no mosaic of two; trusting the priors, it is joined where they
+    put it."""
+    frames = [sequence.frames[8], np.full_like(sequence.frames[8], 128)]
+    apart = np.array([[1.0, 0.0, 1000.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    priors = [np.eye(3), apart]
+    with pytest.raises(RegistrationError, match="could not be registered"):
+        register(frames, reference=0, drop_unregistrable=True, priors=priors)
+    joined = register(
+        frames, reference=0, drop_unregistrable=True, priors=priors, prior_gate_px=80.0
+    )
+    assert joined.pairs[0].method == "prior"
+    np.testing.assert_allclose(joined.to_reference[1], apart, atol=1e-9)
 
 
 def test_mad_outliers_and_majority_filter() -> None:

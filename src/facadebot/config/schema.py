@@ -255,6 +255,16 @@ class MosaicSection(Section):
     drop_unregistrable: bool = True
     """Leave out a frame that cannot be registered (motion blur, a thumb over the lens) when its
     neighbours register to each other past it, with a warning, instead of failing the mosaic."""
+    prior_gate_px: Annotated[float, Field(gt=0.0)] | None = 80.0
+    """Where frames.json gives each frame's predicted homography to the reference (a robot's
+    pose and PTZ prediction): a frame registered farther than this from where its prediction
+    puts it (median over a grid of the frame, in its pixels) is placed by the prediction
+    instead — refined against the reference where the two overlap — with a warning. On a
+    repetitive facade a registration can lock one window period off (150–250 px at 10 m)
+    and look perfect on the images; a pose within ~0.5 m predicts within ~50 px. The same
+    trust joins frames that do not overlap at all (a wall seen from guards far apart) by
+    their predictions, where the images cannot. None: predictions only where a pair cannot
+    be registered and the two overlap."""
     exposure_compensation: bool = True
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0

@@ -118,9 +118,11 @@ def write_outputs(
                 "direct": d,
                 "exposure_gain": np.round(g, 5).tolist(),
                 "metadata_error_px": e,
+                "placed_by_prior": reg.placed_by_prior.get(i),
                 "meta": m,
             }
-            for n, h, d, g, e, m in zip(
+            for i, n, h, d, g, e, m in zip(
+                reg.frames,
                 used_names,
                 result.to_canvas,
                 reg.direct,
@@ -150,6 +152,7 @@ def write_outputs(
             f"{d['file']}: left out of the mosaic, it could not be registered ({d['reason']})"
             for d in dropped
         ]
+        + [f"{names[i]}: {why}" for i, why in sorted(reg.placed_by_prior.items())]
         + mosaic_warnings(result),
         "config": cfg.model_dump(mode="json"),
         "frames_json": str(frame_set.meta_path) if frame_set.meta_path else None,

@@ -83,6 +83,7 @@ def build_mosaic(
         reference=reference,
         drop_unregistrable=cfg.drop_unregistrable,
         priors=priors,
+        prior_gate_px=cfg.prior_gate_px,
         progress=lambda d, n: report("registration", d, n),
     )
     rect = _rebased(rectification, reg, reference, priors)

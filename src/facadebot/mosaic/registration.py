@@ -50,6 +50,14 @@ through the inverses.
    the priors predict between the two frames, refined by ECC and kept only when the
    refinement converges and leaves the images no worse aligned than the prediction did
    (``method`` ``prior`` in the pair's record; its ``misalignment_px`` says how well).
+   With ``prior_gate_px`` the priors are trusted that far: a pair the prediction says does
+   not overlap at all is joined by it as predicted (nothing to refine or measure), instead of
+   breaking the sequence into groups.
+9. **Gated by the prior** (``prior_gate_px``): a frame whose H_{t→ref} lands farther than
+   the gate from where its prior puts it — a repetitive facade registered one window period
+   off matches itself on the images, so no image check can tell — is placed by its prior
+   instead, re-fitted against the reference from there where they overlap (kept when it
+   stays within the gate); ``Registration.placed_by_prior`` says which and why.
 """
 
 from __future__ import annotations
@@ -141,6 +149,8 @@ class Registration:
     """The input index of every frame used."""
     dropped: dict[int, str] = field(default_factory=dict)
     """Input frames left out because they could not be registered, with the reason."""
+    placed_by_prior: dict[int, str] = field(default_factory=dict)
+    """Input frames whose registration was replaced by their prior (the gate), and why."""
 
 
 def gray(image: Image) -> Image:
@@ -424,6 +434,7 @@ def register(
     reference: int | None = None,
     drop_unregistrable: bool = False,
     priors: Sequence[FloatArray | None] | None = None,
+    prior_gate_px: float | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
@@ -454,7 +465,7 @@ def register(
         try:
             pair = match_pair(a, b, method=method, i=i, j=j)
         except RegistrationError as err:
-            prior = _prior_pair(priors, i, j, a, b)
+            prior = _prior_pair(priors, i, j, a, b, joins_apart=prior_gate_px is not None)
             if prior is None:
                 raise
             log.info("frames %d and %d registered from the prior (%s)", i, j, err)
@@ -481,7 +492,51 @@ def register(
                 if better is not None:
                     to_ref[t], direct[t] = better, True
                 step()
-    return Registration(ref, to_ref, pairs, direct, used, dropped)
+    placed: dict[int, str] = {}
+    if priors is not None and prior_gate_px is not None:
+        placed = _gate_by_priors(subset, used, ref, to_ref, direct, priors, prior_gate_px)
+    return Registration(ref, to_ref, pairs, direct, used, dropped, placed)
+
+
+def _gate_by_priors(
+    subset: list[Image],
+    used: list[int],
+    ref: int,
+    to_ref: list[FloatArray],
+    direct: list[bool],
+    priors: Sequence[FloatArray | None],
+    gate_px: float,
+) -> dict[int, str]:
+    """Step 9 of the module docstring, in place on ``to_ref`` and ``direct``: the frames
+    placed by their prior (input index → why)."""
+    p_ref = priors[used[ref]]
+    if p_ref is None:
+        return {}
+    base = np.linalg.inv(np.asarray(p_ref, float))
+    shape = subset[ref].shape
+    placed: dict[int, str] = {}
+    for t, frame in enumerate(used):
+        prior = priors[frame]
+        if t == ref or prior is None:
+            continue
+        predicted = base @ np.asarray(prior, float)
+        predicted = predicted / predicted[2, 2]
+        off = prior_offset_px(to_ref[t], predicted, shape)
+        if off <= gate_px:
+            continue
+        refit = _direct_to_reference(
+            subset[ref], brightness_matched(subset[t], subset[ref]), predicted
+        )
+        if refit is not None and prior_offset_px(refit, predicted, shape) <= gate_px:
+            to_ref[t], direct[t], how = refit, True, "its prior, re-fitted on the reference"
+        else:
+            to_ref[t], direct[t], how = predicted, False, "its prior as predicted"
+        placed[frame] = (
+            f"registered {off:.0f} px from where its prior puts it (gate {gate_px:g} px): "
+            f"placed by {how}"
+        )
+        log.warning("frame %d %s", frame, placed[frame])
+    return placed
 
 
 MAX_SCALE_RATIO = 4.0
@@ -538,14 +593,22 @@ def keep_in_scale(
         [reg.direct[t] for t in keep],
         [reg.frames[t] for t in keep],
         dropped,
+        {f: why for f, why in reg.placed_by_prior.items() if f not in dropped},
     )
 
 
 def _prior_pair(
-    priors: Sequence[FloatArray | None] | None, i: int, j: int, a: Image, b: Image
+    priors: Sequence[FloatArray | None] | None,
+    i: int,
+    j: int,
+    a: Image,
+    b: Image,
+    *,
+    joins_apart: bool = False,
 ) -> PairResult | None:
     """H_{i→j} from the priors' H_{i→ref} and H_{j→ref}, when both exist and it is a
-    plausible homography for these images (see the module docstring, 8)."""
+    plausible homography for these images; with ``joins_apart`` also where it says the two
+    do not overlap (see the module docstring, 8)."""
     if priors is None or priors[i] is None or priors[j] is None:
         return None
     pi, pj = np.asarray(priors[i], float), np.asarray(priors[j], float)
@@ -554,11 +617,14 @@ def _prior_pair(
     except np.linalg.LinAlgError:
         return None
     h = h / h[2, 2]
-    if homography_problem(h, a.shape):
+    if not np.all(np.isfinite(h)):
         return None
     _warped, valid = _onto(b, h, a.shape)
-    if valid.sum() < 0.05 * valid.size:
-        return None  # the prediction says the frames hardly overlap
+    if valid.sum() < 0.05 * valid.size:  # the prediction says the frames hardly overlap
+        # (joined as a matrix product: frame j's view of frame i's corners may be oblique)
+        return PairResult(i, j, h, "prior", 0, 0, math.nan) if joins_apart else None
+    if homography_problem(h, a.shape):
+        return None
     return PairResult(i, j, h, "prior", 0, 0, math.nan)
 
 
@@ -711,6 +777,26 @@ def grid_error(
         (b[:, 0] >= 0) & (b[:, 0] < target_shape[1]) & (b[:, 1] >= 0) & (b[:, 1] < target_shape[0])
     )
     return float(np.median(np.hypot(*(a - b)[inside].T))) if np.any(inside) else math.inf
+
+
+def prior_offset_px(
+    h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], n: int = 20
+) -> float:
+    """How far ``h`` (a frame → the reference) places the frame from where ``predicted`` does,
+    in the frame's own pixels: the median over an n × n grid of the frame of |x − P⁻¹ H x|
+    (points either maps behind the reference's camera left out; inf where all are). Unlike a
+    distance in the reference's pixels it stays finite and comparable for a frame that does
+    not overlap the reference (a long wall), where the reference's perspective magnifies."""
+    rows, cols = shape[:2]
+    gx, gy = np.meshgrid(np.linspace(0, cols - 1, n), np.linspace(0, rows - 1, n))
+    pts = np.vstack([gx.ravel(), gy.ravel(), np.ones(n * n)])
+    there = h @ pts
+    back = np.linalg.inv(predicted) @ there
+    ok = (there[2] > 0) & ((predicted @ pts)[2] > 0) & (np.abs(back[2]) > 1e-12)
+    if not np.any(ok):
+        return math.inf
+    xy = back[:2, ok] / back[2, ok]
+    return float(np.median(np.hypot(*(xy - pts[:2, ok]))))
 
 
 def corner_error(h_est: FloatArray, h_true: FloatArray, shape: tuple[int, ...]) -> float:
