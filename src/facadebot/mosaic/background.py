@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -68,6 +69,17 @@ def _residual(
                 r = np.where(den > 0, num / np.maximum(den, 1), np.inf)
                 out[t] = np.minimum(out[t], r)
     return np.where(valid, out, np.inf).astype(np.float32)
+
+
+@dataclass(frozen=True, slots=True)
+class _Plane:
+    """One frame's samples over its canvas footprint, whose top left is (y0, x0)."""
+
+    y0: int
+    x0: int
+    stack: FloatArray
+    valid: npt.NDArray[np.bool_]
+    p: FloatArray
 
 
 class BackgroundModel:
@@ -117,12 +129,20 @@ class BackgroundModel:
         self.p_app = ((hb + EPS) / (hb + hf + 2 * EPS)).astype(np.float32)
         self.foreground_samples = int(hf.sum() > 0)
         # The whole canvas's timelines at once when they fit half the budget (the usual case);
-        # otherwise every call warps its own window.
+        # else each frame's samples over its own footprint only, when those fit (a long wall
+        # seen from several guards: each frame covers a small part of the canvas); otherwise
+        # every call warps its own window.
         need_mb = len(self.frames) * canvas.height * canvas.width * (channels + 2) * 4 / 1024**2
         self._all: tuple[FloatArray, npt.NDArray[np.bool_], FloatArray] | None = None
+        self._planes: list[_Plane | None] | None = None
         if need_mb <= budget_mb / 2:
             stack, valid = self._stack(0, canvas.height, 0, canvas.width)
             self._all = (stack, valid, self.likelihood(stack, valid))
+        else:
+            boxes = [self._pixel_box(b) for b in self.boxes]
+            areas = sum((y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in boxes)
+            if areas * (4 * channels + 5) / 1024**2 <= budget_mb / 2:
+                self._planes = [self._plane(k, box) for k, box in enumerate(boxes)]
         # Otherwise windows of the canvas, overlapping by CACHE_OVERLAP_PX so that any patch up
         # to that size lies inside one, are built when first asked for and the last
         # CACHE_TILES of them kept: the fill front moves a few pixels at a time, so most
@@ -179,10 +199,65 @@ class BackgroundModel:
         sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
         return stack[sl], valid[sl], r[sl]
 
+    def _pixel_box(self, box: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
+        """A frame's footprint as canvas rows and columns (y0, y1, x0, x1), a pixel beyond it
+        each side, clipped to the canvas (empty where it misses the canvas)."""
+        bx0, by0, bx1, by1 = box
+        rows, cols = self.canvas.height, self.canvas.width
+        y0, x0 = max(0, int(np.floor(by0)) - 1), max(0, int(np.floor(bx0)) - 1)
+        y1, x1 = min(rows, int(np.ceil(by1)) + 2), min(cols, int(np.ceil(bx1)) + 2)
+        return y0, max(y0, y1), x0, max(x0, x1)
+
+    def _plane(self, k: int, box: tuple[int, int, int, int]) -> _Plane | None:
+        """Frame ``k``'s samples, validity and likelihood over its footprint ``box``: its
+        residual from its neighbours k ± 1 warped into the box with the 5 × 5 support's margin
+        (so equal to the whole-canvas residual there)."""
+        y0, y1, x0, x1 = box
+        if y1 <= y0 or x1 <= x0:
+            return None
+        m = 2
+        rows, cols = self.canvas.height, self.canvas.width
+        ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
+        near = [s for s in (k - 1, k, k + 1) if 0 <= s < len(self.frames)]
+        stack, valid = self._stack(ya, yb, xa, xb, near)
+        r = _residual(stack, valid, near)
+        t = near.index(k)
+        sl = (slice(t, t + 1), slice(y0 - ya, y1 - ya), slice(x0 - xa, x1 - xa))
+        p = self._p_back(stack[sl], valid[sl], r[sl])
+        return _Plane(y0, x0, stack[sl][0].copy(), valid[sl][0].copy(), p[0])
+
+    def _from_planes(
+        self, planes: list[_Plane | None], y0: int, y1: int, x0: int, x1: int
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
+        """The rectangle's timelines assembled from the frames' footprint planes."""
+        hits = [
+            pl
+            for pl in planes
+            if pl is not None
+            and pl.y0 < y1
+            and pl.y0 + pl.valid.shape[0] > y0
+            and pl.x0 < x1
+            and pl.x0 + pl.valid.shape[1] > x0
+        ]
+        h, w = y1 - y0, x1 - x0
+        stack = np.zeros((len(hits), h, w, self.channels), np.float32)
+        valid = np.zeros((len(hits), h, w), bool)
+        p = np.zeros((len(hits), h, w), np.float32)
+        for i, pl in enumerate(hits):
+            ya, yb = max(y0, pl.y0), min(y1, pl.y0 + pl.valid.shape[0])
+            xa, xb = max(x0, pl.x0), min(x1, pl.x0 + pl.valid.shape[1])
+            dst = (i, slice(ya - y0, yb - y0), slice(xa - x0, xb - x0))
+            src = (slice(ya - pl.y0, yb - pl.y0), slice(xa - pl.x0, xb - pl.x0))
+            stack[dst], valid[dst], p[dst] = pl.stack[src], pl.valid[src], pl.p[src]
+        keep = valid.any(axis=(1, 2))
+        return stack[keep], valid[keep], p[keep]
+
     def __call__(
         self, y0: int, y1: int, x0: int, x1: int
     ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
         """Timeline patches of the canvas rectangle: samples, validity, background likelihood."""
+        if self._planes is not None:
+            return self._from_planes(self._planes, y0, y1, x0, x1)
         if self._all is not None:
             stack_all, valid_all, p_all = self._all
             v = valid_all[:, y0:y1, x0:x1]
