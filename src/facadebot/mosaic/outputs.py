@@ -7,6 +7,7 @@ metadata, dropped frames, pairs, inpainting counts, timings, warnings, the confi
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,7 @@ from facadebot.errors import InputError
 
 from .frames import FrameSet
 from .pipeline import MosaicResult
-from .registration import grid_error
+from .registration import prior_offset_px
 
 REBUILT_WARN = 0.05
 """Warn when exemplar inpainting (stage 2) rebuilt more than this share of the canvas."""
@@ -58,9 +59,11 @@ def metadata_error_px(
     reference: int,
     shape: tuple[int, ...],
 ) -> list[float | None]:
-    """Per frame, the median distance over a grid of the frame between our H_{t→ref} and the
-    ``to_reference`` its metadata gives (a simulator's truth, a robot's pose prediction);
-    ``None`` where there is none, or where the metadata's reference frame is not ours (its own
+    """Per frame, how far our H_{t→ref} places it from where the ``to_reference`` its
+    metadata gives does (a simulator's truth, a robot's pose prediction): the median over a
+    grid of the frame, in its own pixels (:func:`~.registration.prior_offset_px`: finite too
+    for a frame that does not overlap the reference); ``None`` where there is none, where
+    it cannot be measured, or where the metadata's reference frame is not ours (its own
     ``to_reference`` is not the identity)."""
     given = meta[reference].get("to_reference")
     if given is None or not np.allclose(np.asarray(given, float), np.eye(3), atol=1e-6):
@@ -68,11 +71,8 @@ def metadata_error_px(
     out: list[float | None] = []
     for h, m in zip(to_reference, meta, strict=True):
         truth = m.get("to_reference")
-        out.append(
-            None
-            if truth is None
-            else round(grid_error(h, np.asarray(truth, float), shape, shape), 4)
-        )
+        off = None if truth is None else prior_offset_px(h, np.asarray(truth, float), shape)
+        out.append(None if off is None or not math.isfinite(off) else round(off, 4))
     return out
 
 
