@@ -10,7 +10,7 @@ DEMO   := out/demo
 FACADEBOT_DATA ?= $(abspath ../shared/data)
 export FACADEBOT_DATA
 
-.PHONY: test demo bench lint format clean
+.PHONY: test demo bench bench-quick lint format clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,11 +20,14 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
-# The most complete main job the project has today: generate the sample campus, describe and
-# draw its building world, plan the scan of its target (guards, path, mission, figures), and
-# build a clean facade mosaic from a rendered sequence with trees and a sign in front.
+# The system the project is: the simulated mission on the sample campus's Hall A — the
+# simulated truck and its devices, a zenoh router, the mosaic worker and the unmodified onboard
+# daemon as separate processes, scored against the truth (mission/report.html) — and the
+# tools' outputs beside it: the building world, two scan plans, a rendered facade sequence
+# and its mosaic.
 demo: $(STAMP)
 	@mkdir -p $(DEMO)
+	$(BIN)/facadebot sim mission --config config/sim.toml -o $(DEMO)/mission
 	$(BIN)/facadebot world sample -o $(DEMO)/sample_world.geojson
 	$(BIN)/facadebot world info $(DEMO)/sample_world.geojson --target "Hall A" | tee $(DEMO)/world_info.txt
 	$(BIN)/facadebot world info $(DEMO)/sample_world.geojson --target "Hall A" --json > $(DEMO)/world_info.json
@@ -34,7 +37,9 @@ demo: $(STAMP)
 	$(BIN)/facadebot plan $(DEMO)/sample_world.geojson --target "Hall A" --method particle -o $(DEMO)/plan_particle
 	$(BIN)/facadebot sim sequence -o $(DEMO)/sequence --seed 1
 	$(BIN)/facadebot mosaic $(DEMO)/sequence/frames -o $(DEMO)/mosaic
-	@echo "demo output in $(DEMO)/: the world (sample_world.geojson, world_info.txt/.json, world.png,"
+	@echo "demo output in $(DEMO)/: the simulated mission (mission/report.html — open it in a browser —"
+	@echo "  mission.json, track.csv, logs/ of every process, store/ with each wall's mosaic);"
+	@echo "  the world (sample_world.geojson, world_info.txt/.json, world.png,"
 	@echo "  world_wgs84.geojson) and two scan plans, plan/ (GOODNESSGREEDY + tour, with goodness figures)"
 	@echo "  and plan_particle/ (online planner): plan.json, plan.geojson, plan.plan (QGroundControl), plan.png;"
 	@echo "  a rendered facade sequence with occluders (sequence/) and its mosaic (mosaic/mosaic.png, median.png, ...)"
@@ -48,6 +53,15 @@ bench: $(STAMP)
 	$(BIN)/python bench/sim.py
 	$(BIN)/python bench/gcs.py
 	$(BIN)/python bench/stream.py
+	$(BIN)/python bench/runtime.py
+
+# Every benchmark for a few iterations: proves each one starts and finishes (CI runs it).
+bench-quick: $(STAMP)
+	$(BIN)/python bench/drivers.py --quick
+	$(BIN)/python bench/sim.py --quick
+	$(BIN)/python bench/gcs.py --quick
+	$(BIN)/python bench/stream.py --quick
+	$(BIN)/python bench/runtime.py --quick
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests bench
