@@ -12,6 +12,7 @@ import os
 import re
 import socket
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -143,3 +144,111 @@ def test_mavproxy_sees_a_rover_lists_the_waypoints_and_switches_the_mode(tmp_pat
         VehicleCommand(CommandKind.SET_MODE, Mode.AUTO, source=source),
         VehicleCommand(CommandKind.SET_MODE, Mode.HOLD, source=source),
     ]
+
+
+@pytest.mark.skipif(not MAVPROXY and not os.environ.get("CI"), reason="MAVProxy not installed")
+def test_mavproxy_against_the_daemon_on_the_simulator_lists_its_route_and_drives_it(
+    tmp_path: Path,
+) -> None:
+    """MAVProxy against the whole daemon as its own process (``[scan] start = "operator"``)
+    on the simulated truck, watching the CAN bus: it detects a rover in HOLD, arms once the
+    daemon is ready, downloads the planned route (home — where it was armed: before, item 0
+    stayed at 0°, 0° — and the guards, each followed by its camera actions, every point on
+    the site), AUTO drives the truck and HOLD stops it."""
+    import time
+
+    import tomli_w
+
+    from facadebot.config import load_config
+
+    from .onboard_harness import CanTap, start_daemon, start_sim, wait_for
+
+    port = free_udp_port()
+    sim = start_sim(tmp_path / "sim", bus=2)
+    config = load_config(Path(sim.devices["robot_config"]), kind="robot")
+    data = config.model_dump(mode="json", exclude_none=True)
+    data["scan"]["start"] = "operator"
+    data["gcs"]["url"] = f"udpout:127.0.0.1:{port}"
+    robot = tmp_path / "robot.toml"
+    robot.write_text(tomli_w.dumps(data))
+    tap = CanTap(sim.devices["can"]["channel"], sim.devices["can"]["port"])
+    origin = (sim.devices["world"]["origin_lat_deg"], sim.devices["world"]["origin_lon_deg"])
+    daemon = start_daemon(robot, tmp_path / "onboard.log")
+
+    async def until(check: Callable[[], object], within_s: float, what: str) -> None:
+        """The harness's wait on the CAN tap (a thread's record) off the loop, while
+        MAVProxy's output is still read."""
+        await asyncio.to_thread(wait_for, check, within_s, what)
+
+    async def body() -> list[tuple[str, ...]]:
+        env = {**os.environ, "HOME": str(tmp_path)}
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=udpin:127.0.0.1:{port}",
+            f"--default-modules={MODULES}",
+            cwd=tmp_path,
+            env=env,
+            stdin=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.STDOUT,
+        )
+        mavproxy = MavProxy(proc)
+        pump = asyncio.create_task(mavproxy.pump())
+        try:
+            await mavproxy.expect(r"Detected vehicle 1:1", within_s=60)
+            await mavproxy.expect(r"Mode HOLD")
+            # Arming is refused until every input is ready (the first fix); MAVProxy says so.
+            async with asyncio.timeout(60):
+                while True:
+                    await mavproxy.send("arm throttle")
+                    found = await mavproxy.expect(r"COMPONENT_ARM_DISARM: (\w+)")
+                    if found.group(1) == "ACCEPTED":
+                        break
+                    await asyncio.sleep(1.0)  # the daemon's readiness, seen by asking again
+            await mavproxy.send("wp list")
+            await mavproxy.expect(r"Requesting (\d+) waypoints", within_s=30)
+            start = mavproxy.cursor
+            await mavproxy.expect(r"Saved (\d+) waypoints", within_s=30)
+            listed = [
+                found.groups()
+                for line in mavproxy.lines[start : mavproxy.cursor]
+                if (found := WAYPOINT_LINE.match(line))
+            ]
+            t_auto = time.monotonic_ns()
+            await mavproxy.send("mode AUTO")
+            await mavproxy.expect(r"Mode AUTO")
+            await until(lambda: tap.driving_since(t_auto), 60, "throttle on the bus in AUTO")
+            t_hold = time.monotonic_ns()
+            await mavproxy.send("mode HOLD")
+            await mavproxy.expect(r"DO_SET_MODE: ACCEPTED")
+            await until(lambda: tap.first_neutral_after(t_hold), 2, "neutral in HOLD")
+            assert proc.stdin is not None
+            proc.stdin.close()
+            async with asyncio.timeout(15.0):
+                await proc.wait()
+            return listed
+        finally:
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+            pump.cancel()
+
+    try:
+        listed = asyncio.run(body())
+    finally:
+        daemon.stop()
+        tap.close()
+        sim.stop()
+    commands = [int(c) for c, *_ in listed]  # MAVProxy prints command, frame, lat, lon, alt
+    assert commands[0] == 16  # home, as NAV_WAYPOINT
+    guards = [k for k, c in enumerate(commands) if c == 16][1:]
+    assert guards, listed
+    for k in guards:  # each guard is followed by where to look and the capture
+        assert commands[k + 1] in (195, 1000), listed  # DO_SET_ROI_LOCATION / GIMBAL PITCHYAW
+    assert 2000 in commands  # IMAGE_START_CAPTURE
+    for c, _, lat, lon, _ in listed:
+        if int(c) in (16, 195):  # every waypoint and ROI within a few hundred m of the site
+            assert abs(float(lat) - origin[0]) < 0.005, listed
+            assert abs(float(lon) - origin[1]) < 0.005, listed

@@ -179,7 +179,10 @@ class GcsAdapter:
             guards = list(tour)
         elif ob.current is not None:
             guards.append(ob.current.guard)
-        key = tuple((round(g.x_m, 3), round(g.y_m, 3)) for g in guards)
+        # Home (item 0) is part of the route: it becomes known at arming, and a ground
+        # station that downloaded before must be told the mission changed.
+        home_key = None if ob.home is None else (round(ob.home[0], 3), round(ob.home[1], 3))
+        key = (home_key, *((round(g.x_m, 3), round(g.y_m, 3)) for g in guards))
         if key != self._route_key:
             self._route_key = key
             self._generation += 1
