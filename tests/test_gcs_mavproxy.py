@@ -42,6 +42,24 @@ class MavProxy:
     """MAVProxy's output, line by line, with a cursor: :meth:`expect` finds the next line
     (after the previous match) that matches."""
 
+    @classmethod
+    async def start(cls, port: int, home: Path) -> MavProxy:
+        """MAVProxy listening on loopback UDP ``port``, run in ``home`` (and with it as HOME:
+        no ~/.mavproxy of the user's), its output read through :meth:`pump`."""
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=udpin:127.0.0.1:{port}",
+            f"--default-modules={MODULES}",
+            cwd=home,
+            env={**os.environ, "HOME": str(home)},
+            stdin=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.STDOUT,
+        )
+        return cls(proc)
+
     def __init__(self, proc: asyncio.subprocess.Process) -> None:
         self.proc = proc
         self.lines: list[str] = []
@@ -79,20 +97,8 @@ def test_mavproxy_sees_a_rover_lists_the_waypoints_and_switches_the_mode(tmp_pat
 
     async def body() -> None:
         link = GcsLink(GcsSection(url=f"udpout:127.0.0.1:{port}"), vehicle)
-        env = {**os.environ, "HOME": str(tmp_path)}  # no ~/.mavproxy of the user's
-        proc = await asyncio.create_subprocess_exec(
-            sys.executable,
-            "-m",
-            "MAVProxy.mavproxy",
-            f"--master=udpin:127.0.0.1:{port}",
-            f"--default-modules={MODULES}",
-            cwd=tmp_path,
-            env=env,
-            stdin=asyncio.subprocess.PIPE,
-            stdout=asyncio.subprocess.PIPE,
-            stderr=asyncio.subprocess.STDOUT,
-        )
-        mavproxy = MavProxy(proc)
+        mavproxy = await MavProxy.start(port, tmp_path)
+        proc = mavproxy.proc
         try:
             async with asyncio.TaskGroup() as tg:
                 task = tg.create_task(link.run())
@@ -181,20 +187,8 @@ def test_mavproxy_against_the_daemon_on_the_simulator_lists_its_route_and_drives
         await asyncio.to_thread(wait_for, check, within_s, what)
 
     async def body() -> list[tuple[str, ...]]:
-        env = {**os.environ, "HOME": str(tmp_path)}
-        proc = await asyncio.create_subprocess_exec(
-            sys.executable,
-            "-m",
-            "MAVProxy.mavproxy",
-            f"--master=udpin:127.0.0.1:{port}",
-            f"--default-modules={MODULES}",
-            cwd=tmp_path,
-            env=env,
-            stdin=asyncio.subprocess.PIPE,
-            stdout=asyncio.subprocess.PIPE,
-            stderr=asyncio.subprocess.STDOUT,
-        )
-        mavproxy = MavProxy(proc)
+        mavproxy = await MavProxy.start(port, tmp_path)
+        proc = mavproxy.proc
         pump = asyncio.create_task(mavproxy.pump())
         try:
             await mavproxy.expect(r"Detected vehicle 1:1", within_s=60)
@@ -212,9 +206,9 @@ def test_mavproxy_against_the_daemon_on_the_simulator_lists_its_route_and_drives
             start = mavproxy.cursor
             await mavproxy.expect(r"Saved (\d+) waypoints", within_s=30)
             listed = [
-                found.groups()
+                item.groups()
                 for line in mavproxy.lines[start : mavproxy.cursor]
-                if (found := WAYPOINT_LINE.match(line))
+                if (item := WAYPOINT_LINE.match(line))
             ]
             t_auto = time.monotonic_ns()
             await mavproxy.send("mode AUTO")
