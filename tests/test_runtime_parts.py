@@ -7,6 +7,8 @@ import asyncio
 import json
 import math
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -212,6 +214,42 @@ def test_the_navigator_drives_a_bicycle_around_a_building_to_the_guard(campus_sc
     # The truck never entered the buildings (it follows the path within a small error).
     keep_out = shapely.unary_union(list(scene.world.blocks))
     assert min(keep_out.distance(shapely.Point(p)) for p in track) > 0.3
+
+
+def test_a_path_from_inside_the_clearance_band_leads_out_to_free_space_first() -> None:
+    """A re-plan where the truck has drifted within the clearance of a wall (the stuck
+    check's, mid-drive): the path starts where the truck is and steps into free space. In a
+    fresh interpreter, as the daemon runs it: there ``shapely.ops`` had never been imported,
+    and ``plan_path`` used it without importing it — AttributeError, and the critical control
+    task took the daemon down (found on the simulated NE49 mission); in the test process
+    another module had imported it."""
+    code = """
+import json, numpy as np, shapely
+from facadebot.planning.scene import build_scene
+from facadebot.runtime.navigator import plan_path
+from facadebot.world import build_world
+from facadebot.world.footprints import geojson_footprints
+from facadebot.world.sample import sample_world
+world = build_world(geojson_footprints(sample_world(0), "sample"), target="Hall A")
+scene = build_scene(world, d_max_m=50.0, clearance_m=1.0, bucket_width_m=2.0)
+wall = shapely.unary_union(list(scene.world.blocks)).boundary
+near = wall.interpolate(wall.project(shapely.Point(0.0, 46.0)))
+away = np.array([0.0 - near.x, 46.0 - near.y])
+start = np.array([near.x, near.y]) + 0.5 * away / np.hypot(*away)  # 0.5 m from Hall A
+path = plan_path(scene, start, np.array([-48.0, 12.0]))
+print(json.dumps({"start": start.tolist(), "path": path.tolist(),
+                  "start_free": bool(scene.in_free_space(start)[0]),
+                  "second_free": bool(scene.in_free_space(path[1])[0])}))
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=False, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.splitlines()[-1])
+    assert not out["start_free"]
+    np.testing.assert_allclose(out["path"][0], out["start"])
+    assert out["second_free"]
+    np.testing.assert_allclose(out["path"][-1], [-48.0, 12.0])
 
 
 def test_a_truck_that_does_not_move_is_stuck_after_the_configured_time(campus_scene) -> None:  # type: ignore[no-untyped-def]

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-import shapely
 from shapely.geometry import Point
+from shapely.ops import nearest_points
 
 from facadebot.config.schema import NavigationSection, VehicleSection
 from facadebot.errors import GiveUpError
@@ -47,7 +47,7 @@ def plan_path(scene: Scene, start: npt.ArrayLike, goal: npt.ArrayLike) -> FloatA
     g = np.asarray(goal, dtype=float).reshape(2)
     lead: list[FloatArray] = []
     if not scene.in_free_space(s)[0]:
-        nearest = shapely.ops.nearest_points(scene.free, Point(*s))[0]
+        nearest = nearest_points(scene.free, Point(*s))[0]
         inside = np.array([nearest.x, nearest.y])
         # Step a little further in so the roadmap's segments start inside, not on the edge.
         inward = inside - s
