@@ -65,6 +65,7 @@ def failsafe_and_process(cycles: int, minutes: float, out: Path) -> dict[str, An
     tap = CanTap(sim.devices["can"]["channel"], sim.devices["can"]["port"])
     daemon = start_daemon(Path(sim.devices["robot_config"]), out / "onboard.log")
     latencies, notices = [], []
+    missed = 0  # cycles whose GPS "lost" line was not in the daemon's log within 5 s
     try:
         wait_for(lambda: daemon.reached("driving"), 90, "the first drive")
         rss0 = proc_rss_mb(daemon.proc.pid)
@@ -77,19 +78,23 @@ def failsafe_and_process(cycles: int, minutes: float, out: Path) -> dict[str, An
             sim.control({"fault": "gps_unplug"})
             neutral = wait_for(lambda t0=t0: tap.first_neutral_after(t0), 5, "neutral")
             latencies.append((neutral - t0) / 1e6)
-            lost = wait_for(
-                lambda before=before: next(
-                    (
-                        r
-                        for r in daemon.read()[before:]
-                        if r.get("device") == "gps" and "lost" in r["msg"]
+            try:
+                lost = wait_for(
+                    lambda before=before: next(
+                        (
+                            r
+                            for r in daemon.read()[before:]
+                            if r.get("device") == "gps" and "lost" in r["msg"]
+                        ),
+                        None,
                     ),
-                    None,
-                ),
-                5,
-                "the GPS driver's notice",
-            )
-            notices.append(_ms_since(lost["ts"], t0))
+                    5,
+                    "the GPS driver's notice",
+                )
+            except AssertionError:  # the baseline's sample is missing, not the measure
+                missed += 1
+            else:
+                notices.append(_ms_since(lost["ts"], t0))
             sim.control({"clear": "gps_unplug"})
         deadline = time.monotonic() + minutes * 60
         while time.monotonic() < deadline and daemon.proc.poll() is None:
@@ -104,6 +109,7 @@ def failsafe_and_process(cycles: int, minutes: float, out: Path) -> dict[str, An
     return {
         "latency_ms": latencies,
         "notice_ms": notices,
+        "notices_missed": missed,
         "cpu_share": (cpu1 - cpu0) / (wall1 - wall0),
         "window_s": wall1 - wall0,
         "rss_mb": (rss0, rss1),
@@ -257,10 +263,10 @@ def main() -> None:
                 ],
                 [
                     "unplug → the GPS driver's notice (baseline)",
-                    len(notice),
+                    f"{len(notice)} ({proc['notices_missed']} not logged within 5 s)",
                     f"{pct(notice, 50):.1f}",
                     f"{pct(notice, 99):.1f}",
-                    f"{max(notice):.1f}",
+                    f"{max(notice, default=float('nan')):.1f}",
                     "",
                 ],
             ],
