@@ -227,12 +227,13 @@ class BackgroundModel:
         return _Plane(y0, x0, stack[sl][0].copy(), valid[sl][0].copy(), p[0])
 
     def _from_planes(
-        self, planes: list[_Plane | None], y0: int, y1: int, x0: int, x1: int
+        self, y0: int, y1: int, x0: int, x1: int
     ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
         """The rectangle's timelines assembled from the frames' footprint planes."""
+        assert self._planes is not None
         hits = [
             pl
-            for pl in planes
+            for pl in self._planes
             if pl is not None
             and pl.y0 < y1
             and pl.y0 + pl.valid.shape[0] > y0
@@ -257,7 +258,7 @@ class BackgroundModel:
     ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
         """Timeline patches of the canvas rectangle: samples, validity, background likelihood."""
         if self._planes is not None:
-            return self._from_planes(self._planes, y0, y1, x0, x1)
+            return self._from_planes(y0, y1, x0, x1)
         if self._all is not None:
             stack_all, valid_all, p_all = self._all
             v = valid_all[:, y0:y1, x0:x1]

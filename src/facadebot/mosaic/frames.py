@@ -57,6 +57,14 @@ class FrameSet:
 
 def read_frames_json(path: Path) -> tuple[list[dict[str, Any]], int | None]:
     """``frames.json``'s entries (each with a ``file``) and its ``reference``, checked."""
+    entries, reference, _canvas = _parse_frames_json(path)
+    return entries, reference
+
+
+def _parse_frames_json(
+    path: Path,
+) -> tuple[list[dict[str, Any]], int | None, Rectification | None]:
+    """:func:`read_frames_json` and the ``canvas`` (:func:`read_canvas`), from one read."""
     try:
         doc = json.loads(path.read_text())
     except json.JSONDecodeError as err:
@@ -95,7 +103,7 @@ def read_frames_json(path: Path) -> tuple[list[dict[str, Any]], int | None]:
         raise InputError(
             f"{path}: reference must be the index of one of its {len(entries)} frames (got {reference!r})"
         )
-    return entries, reference
+    return entries, reference, read_canvas(doc.get("canvas"), path)
 
 
 def read_frames(
@@ -114,9 +122,9 @@ def read_frames(
     if every < 1:
         raise InputError(f"every must be at least 1 (got {every})")
     meta_path = folder / "frames.json" if (folder / "frames.json").exists() else None
-    reference = None
+    reference, rectification = None, None
     if meta_path is not None:
-        paths, metas, reference = _listed(folder, meta_path)
+        paths, metas, reference, rectification = _listed(folder, meta_path)
     else:
         paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         metas = [{} for _ in paths]
@@ -139,16 +147,16 @@ def read_frames(
     )
     _check_frames(str(folder), frames, names, f"{len(keep)} image files")
     ref = names.index(ref_name) if ref_name is not None else None
-    rectification = read_canvas(meta_path) if meta_path is not None and ref is not None else None
-    return FrameSet(frames, names, kept_meta, ref, meta_path, rectification)
+    # The canvas is the reference's rectification: without the reference it names, none.
+    return FrameSet(
+        frames, names, kept_meta, ref, meta_path, rectification if ref is not None else None
+    )
 
 
-def read_canvas(path: Path) -> Rectification | None:
-    """``frames.json``'s optional ``canvas``: ``{"from_reference": 3 × 3, "bounds_px": [x0, y0,
-    x1, y1], "m_per_px": m}`` — reference pixels → the wall's metric pixels, the wall's extent
-    in them, its scale (see :class:`.canvas.Rectification`)."""
-    doc = json.loads(path.read_text())
-    spec = doc.get("canvas") if isinstance(doc, dict) else None
+def read_canvas(spec: Any, path: Path) -> Rectification | None:
+    """``frames.json``'s (``path``'s) optional ``canvas`` ``spec``: ``{"from_reference": 3 × 3,
+    "bounds_px": [x0, y0, x1, y1], "m_per_px": m}`` — reference pixels → the wall's metric
+    pixels, the wall's extent in them, its scale (see :class:`.canvas.Rectification`)."""
     if spec is None:
         return None
     try:
@@ -180,9 +188,12 @@ def read_canvas(path: Path) -> Rectification | None:
     return Rectification(h, (x0, y0, x1, y1), m)
 
 
-def _listed(folder: Path, meta_path: Path) -> tuple[list[Path], list[dict[str, Any]], int | None]:
-    """The files ``frames.json`` lists (each checked to exist), their metadata, the reference."""
-    entries, reference = read_frames_json(meta_path)
+def _listed(
+    folder: Path, meta_path: Path
+) -> tuple[list[Path], list[dict[str, Any]], int | None, Rectification | None]:
+    """The files ``frames.json`` lists (each checked to exist), their metadata, the reference,
+    the canvas."""
+    entries, reference, canvas = _parse_frames_json(meta_path)
     for k, entry in enumerate(entries):
         if not (folder / entry["file"]).is_file():
             raise InputError(f"{meta_path}: frames[{k}]: {folder / entry['file']} does not exist")
@@ -198,7 +209,7 @@ def _listed(folder: Path, meta_path: Path) -> tuple[list[Path], list[dict[str, A
         )
     paths = [folder / e["file"] for e in entries]
     metas = [{k: v for k, v in e.items() if k != "file"} for e in entries]
-    return paths, metas, reference
+    return paths, metas, reference, canvas
 
 
 def _read_images(

@@ -197,14 +197,14 @@ def write_html(
     )
     # The figures are also written as PNG files beside the page (map.png, wall_N.png), for a
     # README or a report of one's own.
-    figures = {f"wall_{w.id}.png": png for w in walls if (png := wall_figure(w)) is not None}
-    map_png = figures["map.png"] = map_figure(world, truth, report)
-    for name, png in figures.items():
-        (path.parent / name).write_bytes(base64.b64decode(png))
+    wall_pngs = {w.id: png for w in walls if (png := wall_figure(w)) is not None}
+    map_png = map_figure(world, truth, report)
+    (path.parent / "map.png").write_bytes(base64.b64decode(map_png))
+    for wall_id, png in wall_pngs.items():
+        (path.parent / f"wall_{wall_id}.png").write_bytes(base64.b64decode(png))
     wall_imgs = "".join(
-        f'<img alt="{name[:-4]}" src="data:image/png;base64,{png}">'
-        for name, png in figures.items()
-        if name.startswith("wall_")
+        f'<img alt="wall {wall_id}" src="data:image/png;base64,{png}">'
+        for wall_id, png in wall_pngs.items()
     )
     events = "".join(
         f"<tr><td>{e(t['ts'][11:23])}</td><td>{e(t['from'])} → {e(t['to'])}</td><td>{e(t['msg'])}</td></tr>"

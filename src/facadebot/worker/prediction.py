@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from facadebot.camera_geometry import (
     CameraPose,
@@ -76,15 +77,33 @@ CANVAS_MAX_PX = 2_500_000
 nearest frame's rather than into a canvas whose timelines no worker's memory holds."""
 
 
+def _centre_on_wall(meta: CaptureMeta) -> npt.NDArray[np.float64] | None:
+    """Where the image centre's ray meets the wall's plane (world metres), or None where it
+    runs along the wall or away from it."""
+    pose = frame_camera(meta)
+    normal, offset = wall_plane(meta.wall.start_m, meta.wall.end_m)
+    forward = pose.rotation[2]
+    denom = float(normal @ forward)
+    if abs(denom) <= 1e-6:
+        return None
+    t = (offset - float(normal @ pose.centre)) / denom
+    return pose.centre + t * forward if t > 0 else None
+
+
+def _image_to_wall(meta: CaptureMeta) -> npt.NDArray[np.float64]:
+    """The frame's pixels → (metres along its wall, metres up), homogeneous."""
+    k = meta.camera.intrinsics()
+    with np.errstate(all="ignore"):
+        h = wall_to_image(k, frame_camera(meta), meta.wall.start_m, meta.wall.end_m)
+        return np.asarray(np.linalg.inv(h), dtype=np.float64)
+
+
 def _gsd_m(meta: CaptureMeta) -> float | None:
     """Metres of wall per pixel at the frame's centre (None where its centre's ray misses)."""
-    k, pose = meta.camera.intrinsics(), frame_camera(meta)
-    normal, offset = wall_plane(meta.wall.start_m, meta.wall.end_m)
-    denom = float(normal @ pose.rotation[2])
-    if abs(denom) < 1e-6 or (offset - float(normal @ pose.centre)) / denom <= 0:
-        return None  # the centre's ray runs along the wall or away from it
+    if _centre_on_wall(meta) is None:
+        return None
+    k, to_wall = meta.camera.intrinsics(), _image_to_wall(meta)
     with np.errstate(all="ignore"):
-        to_wall = np.linalg.inv(wall_to_image(k, pose, meta.wall.start_m, meta.wall.end_m))
         centre = np.array([k.cx, k.cy, 1.0])
         pts = [to_wall @ (centre + d) for d in ([0, 0, 0], [1, 0, 0], [0, 1, 0])]
     if not all(np.isfinite(p).all() and abs(p[2]) > 1e-12 for p in pts):
@@ -108,9 +127,7 @@ def wall_canvas(
         return None
     found = [g for m in metas if m.geometry == "measured" and (g := _gsd_m(m)) is not None]
     gsd = float(np.median(found)) if found else ref_gsd
-    k, pose = ref.camera.intrinsics(), frame_camera(ref)
-    with np.errstate(all="ignore"):
-        to_wall = np.linalg.inv(wall_to_image(k, pose, ref.wall.start_m, ref.wall.end_m))
+    to_wall = _image_to_wall(ref)
     length = float(np.linalg.norm(np.subtract(ref.wall.end_m, ref.wall.start_m)))
     height = float(ref.wall.height_m)
     w_m, h_m = length + 2 * CANVAS_MARGIN_M, height + 2 * CANVAS_MARGIN_M
@@ -134,18 +151,12 @@ def wall_canvas(
 def along_wall_m(meta: CaptureMeta) -> float:
     """Where on its wall the frame looks: the image centre's ray met with the wall's plane,
     as metres along the wall from its start (the span's middle where the ray misses it)."""
-    pose = frame_camera(meta)
-    normal, offset = wall_plane(meta.wall.start_m, meta.wall.end_m)
-    forward = pose.rotation[2]
+    hit = _centre_on_wall(meta)
+    if hit is None:
+        return float(sum(meta.span_m) / 2.0)
     a = np.array([*meta.wall.start_m, 0.0])
     d = np.array([*meta.wall.end_m, 0.0]) - a
-    d /= np.linalg.norm(d)
-    denom = float(normal @ forward)
-    if abs(denom) > 1e-6:
-        t = (offset - float(normal @ pose.centre)) / denom
-        if t > 0:
-            return float((pose.centre + t * forward - a) @ d)
-    return float(sum(meta.span_m) / 2.0)
+    return float((hit - a) @ (d / np.linalg.norm(d)))
 
 
 def frames_json(
