@@ -194,6 +194,22 @@ def start_sim(out: Path, *args: str, bus: int = 1) -> SimProcess:
     )
 
 
+def operator_robot_config(sim: SimProcess, out: Path, gcs_port: int) -> Path:
+    """``out``: the simulator's robot config with ``[scan] start = "operator"`` (the daemon
+    waits for a ground station's arm and AUTO) and its ground-station link sending to
+    loopback UDP ``gcs_port``."""
+    import tomli_w
+
+    from facadebot.config import load_config
+
+    config = load_config(Path(sim.devices["robot_config"]), kind="robot")
+    data = config.model_dump(mode="json", exclude_none=True)
+    data["scan"]["start"] = "operator"
+    data["gcs"]["url"] = f"udpout:127.0.0.1:{gcs_port}"
+    out.write_text(tomli_w.dumps(data))
+    return out
+
+
 def start_daemon(
     config: Path,
     log_path: Path,

@@ -163,20 +163,11 @@ def test_mavproxy_against_the_daemon_on_the_simulator_lists_its_route_and_drives
     the site), AUTO drives the truck and HOLD stops it."""
     import time
 
-    import tomli_w
-
-    from facadebot.config import load_config
-
-    from .onboard_harness import CanTap, start_daemon, start_sim, wait_for
+    from .onboard_harness import CanTap, operator_robot_config, start_daemon, start_sim, wait_for
 
     port = free_udp_port()
     sim = start_sim(tmp_path / "sim", bus=2)
-    config = load_config(Path(sim.devices["robot_config"]), kind="robot")
-    data = config.model_dump(mode="json", exclude_none=True)
-    data["scan"]["start"] = "operator"
-    data["gcs"]["url"] = f"udpout:127.0.0.1:{port}"
-    robot = tmp_path / "robot.toml"
-    robot.write_text(tomli_w.dumps(data))
+    robot = operator_robot_config(sim, tmp_path / "robot.toml", port)
     tap = CanTap(sim.devices["can"]["channel"], sim.devices["can"]["port"])
     origin = (sim.devices["world"]["origin_lat_deg"], sim.devices["world"]["origin_lon_deg"])
     daemon = start_daemon(robot, tmp_path / "onboard.log")

@@ -565,18 +565,26 @@ def test_timeline_patches_below_tau_wait_for_stage_two() -> None:
     assert result.steps > 0
 
 
+def untrusted_timeline(img: np.ndarray):  # type: ignore[no-untyped-def]
+    """A one-frame timeline of ``img`` whose every sample is unlikely background (0.1): stage 1
+    trusts none of it, so every hole pixel waits for stage 2."""
+
+    def timeline(y0: int, y1: int, x0: int, x1: int):  # type: ignore[no-untyped-def]
+        return (
+            img[None, y0:y1, x0:x1],
+            np.ones((1, y1 - y0, x1 - x0), bool),
+            np.full((1, y1 - y0, x1 - x0), 0.1, np.float32),
+        )
+
+    return timeline
+
+
 def test_stage_two_stops_at_its_step_budget_and_says_how_much_it_left() -> None:
     img = periodic_texture().astype(np.float32)
     hole = np.zeros(img.shape[:2], bool)
     hole[40:60, 60:90] = True
 
-    def timeline(y0: int, y1: int, x0: int, x1: int):
-        return (
-            img[None, y0:y1, x0:x1],
-            np.ones((1, y1 - y0, x1 - x0), bool),
-            np.full((1, y1 - y0, x1 - x0), 0.1, np.float32),  # nothing trustworthy: all wait
-        )
-
+    timeline = untrusted_timeline(img)
     marked = img.copy()
     marked[hole] = 7.0
     full = timeline_inpaint(marked, hole, timeline, tau_back=0.5, patch=9)
@@ -595,13 +603,7 @@ def test_waiting_pixels_in_keep_stay_as_they_are() -> None:
     keep = np.zeros_like(hole)
     keep[40:60, 60:75] = True  # the left half looks like background: it stays
 
-    def timeline(y0: int, y1: int, x0: int, x1: int):
-        return (
-            img[None, y0:y1, x0:x1],
-            np.ones((1, y1 - y0, x1 - x0), bool),
-            np.full((1, y1 - y0, x1 - x0), 0.1, np.float32),  # nothing trustworthy: all wait
-        )
-
+    timeline = untrusted_timeline(img)
     marked = img.copy()
     marked[hole] = 7.0
     result = timeline_inpaint(marked, hole, timeline, tau_back=0.5, patch=9, keep=keep)

@@ -27,6 +27,7 @@ from .onboard_harness import (
     CanTap,
     Daemon,
     NotifySocket,
+    operator_robot_config,
     spool_captures,
     start_daemon,
     start_sim,
@@ -271,22 +272,14 @@ def test_a_ground_station_arms_starts_holds_and_drives_the_daemon_by_hand(
     and its silence stops, a bad PARAM_SET is refused."""
     import socket as socket_module
 
-    import tomli_w
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import all as mavlink
-
-    from facadebot.config import load_config
 
     with socket_module.socket(socket_module.AF_INET, socket_module.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sim = start_sim(tmp_path / "sim", bus=2)
-    config = load_config(Path(sim.devices["robot_config"]), kind="robot")
-    data = config.model_dump(mode="json", exclude_none=True)
-    data["scan"]["start"] = "operator"
-    data["gcs"]["url"] = f"udpout:127.0.0.1:{port}"
-    robot = tmp_path / "robot.toml"
-    robot.write_text(tomli_w.dumps(data))
+    robot = operator_robot_config(sim, tmp_path / "robot.toml", port)
     tap = CanTap(sim.devices["can"]["channel"], sim.devices["can"]["port"])
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
     daemon = start_daemon(robot, tmp_path / "onboard.log")
