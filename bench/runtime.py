@@ -12,7 +12,11 @@
    same driver streaming alone in an otherwise idle loop, in the same run.
 4. **CPU and memory**: the daemon process's CPU share at steady state (from /proc), its RSS at
    the start and the end, and each task's share of the daemon's CPU (cProfile in-process,
-   cumulative time of each task's coroutine).
+   cumulative time of each task's coroutine, on the event loop's thread: the ESC stream's
+   own thread is not in it).
+
+Parts 2 and 3 are timed over the first half of the in-process window and the profile taken
+over the second, so that the profiler's own cost is not in the latencies.
 
 ``--quick`` runs each part briefly (for CI: it proves the bench starts and finishes);
 ``--minutes N`` runs the daemon-process part for N minutes (30 for the memory target).
@@ -154,23 +158,28 @@ def in_process(seconds: float, out: Path) -> dict[str, Any]:
 
                 def timed(pose: Any) -> None:
                     original(pose)
-                    control_ms.append((onboard.clock() - pose.t_ns) / 1e6)
+                    if not profiling:
+                        control_ms.append((onboard.clock() - pose.t_ns) / 1e6)
 
                 onboard._control = timed  # type: ignore[method-assign]
                 run = asyncio.create_task(onboard.run())
                 esc = onboard.drivers.esc
                 last = -1.0
-                profile.enable()
+                profiling = False
+                t_profile = time.monotonic() + seconds / 2
                 t_end = time.monotonic() + seconds
                 while time.monotonic() < t_end:
                     await asyncio.sleep(0.1)
-                    new = [t for t in esc.command_times if t > last]  # it keeps its last 1000
-                    if len(new) > 1:
-                        last = new[-1]
+                    if time.monotonic() >= t_profile and not profiling:
+                        profiling = True  # the second half: the profiler's cost is not timed
+                        profile.enable()
+                    new = [t for t in list(esc.command_times) if t > last]  # the last 1000
+                    if len(new) > 1 and not profiling:
                         key = "capturing" if onboard.mission.state == State.CAPTURING else "other"
                         periods[key].extend(
                             abs(b - a - 0.02) * 1e3 for a, b in itertools.pairwise(new)
                         )
+                    last = new[-1] if new else last
                 profile.disable()
                 onboard.request_stop("bench done")
                 await run

@@ -62,6 +62,12 @@ def test_commands_round_trip_through_dronecan() -> None:
     cmd = transfer.payload.commands[0]
     assert cmd.actuator_id == 3
     assert cmd.command_value == pytest.approx(-0.5)
+    again = esc_raw_command([1000, -200, 0], node_id=100, transfer_id=37)  # from the cache
+    assert again == frames
+    assert again is not frames
+    again.clear()  # the caller's list: the cached transfer is untouched
+    assert esc_raw_command([1000, -200, 0], node_id=100, transfer_id=37) == frames
+    assert esc_raw_command([1000, -200, 0], node_id=100, transfer_id=38) != frames  # tail byte
     with pytest.raises(InputError, match="±8191"):
         esc_raw_command([9000], node_id=100, transfer_id=0)
     with pytest.raises(InputError, match="−1 … 1"):

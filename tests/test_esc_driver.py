@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import time
 
 import can
 import pytest
 
 from facadebot.drivers.base import Health
-from facadebot.drivers.esc import EscDriver
+from facadebot.drivers.esc import LOOP_STALE_S, EscDriver
 from facadebot.drivers.mock.dronecan_nodes import MockNode, run_nodes
 from facadebot.errors import InputError
 from facadebot.messages import EscStatus
@@ -97,6 +98,52 @@ def test_a_silent_driver_lets_the_esc_time_out() -> None:
         assert esc.output == 0.0
 
     run(body)
+
+
+def test_the_stream_keeps_its_period_through_a_busy_loop_and_pauses_in_a_stall() -> None:
+    """The 50 Hz stream runs on its own thread: a loop busy for less than LOOP_STALE_S does
+    not hold it up; a longer stall silences it (the ESC's own timeout stops the truck)."""
+
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        driver.set(0.3, 0.0)
+        await commands_reach(esc, 0.3)
+        t0 = time.monotonic()
+        time.sleep(0.5)  # noqa: ASYNC251 - the event loop stalls: this is the fault
+        t1 = time.monotonic()
+        periods = [t for t in list(driver.command_times) if t0 <= t <= t1]
+        assert periods, "the stream stopped at once: it waits for the loop"
+        assert max(periods) <= t0 + LOOP_STALE_S + 0.03  # silent after LOOP_STALE_S
+        assert driver.stream_paused > 0
+        await commands_reach(esc, 0.3)  # the loop runs again: so does the stream
+
+    run(body)
+
+
+async def _opened(channel: str) -> EscDriver:
+    driver = EscDriver(interface="virtual", channel=channel)
+    await driver.open()
+    return driver
+
+
+def test_keep_neutral_sends_only_when_the_bus_was_not_already_told_neutral() -> None:
+    async def body() -> None:
+        driver = await _opened(f"facadebot-test-{next(_channels)}")
+        try:
+            driver.neutral()
+            assert driver.sent_frames == 2
+            assert driver.last_sent == (0.0, 0.0)
+            for _ in range(5):
+                driver.keep_neutral()  # the stream repeats neutral: nothing extra now
+            assert driver.sent_frames == 2
+            driver.set(0.2, 0.1)
+            driver.send_now()
+            driver.keep_neutral()  # the bus was last told 0.2: neutral goes out at once
+            assert driver.sent_frames == 6
+            assert driver.last_sent == (0.0, 0.0)
+        finally:
+            driver.close()
+
+    asyncio.run(body())
 
 
 def test_a_silent_node_is_lost() -> None:

@@ -14,6 +14,7 @@ ignored; a transfer that cannot be decoded (bad tail byte, bad CRC, truncated) r
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,6 +29,9 @@ RAW_COMMAND_MAX = 8191
 PRIORITY_HIGH = 8
 PRIORITY_DEFAULT = 16
 PRIORITY_LOW = 24
+COMMAND_CACHE = 256
+"""Encoded command transfers kept (the 50 Hz stream repeats the same command, transfer ids
+cycling through 32, whenever the truck stands: encoding it anew cost 0.3 ms a transfer)."""
 
 
 class DroneCanError(InputError):
@@ -53,13 +57,20 @@ def esc_raw_command(
     commands: list[int], *, node_id: int, transfer_id: int, priority: int = PRIORITY_HIGH
 ) -> list[tuple[int, bytes]]:
     """``uavcan.equipment.esc.RawCommand``: one value per ESC index, −8191 … 8191 (0 = neutral)."""
-    from dronecan import uavcan
-
     for v in commands:
         if not -RAW_COMMAND_MAX <= v <= RAW_COMMAND_MAX:
             raise InputError(f"ESC raw command must be within ±{RAW_COMMAND_MAX} (got {v})")
-    return _frames(
-        uavcan.equipment.esc.RawCommand(cmd=list(commands)), node_id, transfer_id, priority
+    return list(_esc_raw_command(tuple(commands), node_id, transfer_id, priority))
+
+
+@functools.lru_cache(maxsize=COMMAND_CACHE)
+def _esc_raw_command(
+    commands: tuple[int, ...], node_id: int, transfer_id: int, priority: int
+) -> tuple[tuple[int, bytes], ...]:
+    from dronecan import uavcan
+
+    return tuple(
+        _frames(uavcan.equipment.esc.RawCommand(cmd=list(commands)), node_id, transfer_id, priority)
     )
 
 
@@ -67,15 +78,24 @@ def actuator_array_command(
     actuator_id: int, value: float, *, node_id: int, transfer_id: int, priority: int = PRIORITY_HIGH
 ) -> list[tuple[int, bytes]]:
     """``uavcan.equipment.actuator.ArrayCommand`` with one unitless command (−1 … 1) for a servo."""
-    from dronecan import uavcan
-
     if not -1.0 <= value <= 1.0:
         raise InputError(f"servo command must be within −1 … 1 (got {value})")
+    return list(_actuator_array_command(actuator_id, float(value), node_id, transfer_id, priority))
+
+
+@functools.lru_cache(maxsize=COMMAND_CACHE)
+def _actuator_array_command(
+    actuator_id: int, value: float, node_id: int, transfer_id: int, priority: int
+) -> tuple[tuple[int, bytes], ...]:
+    from dronecan import uavcan
+
     cmd = uavcan.equipment.actuator.Command(
         actuator_id=actuator_id, command_type=0, command_value=value
     )
-    return _frames(
-        uavcan.equipment.actuator.ArrayCommand(commands=[cmd]), node_id, transfer_id, priority
+    return tuple(
+        _frames(
+            uavcan.equipment.actuator.ArrayCommand(commands=[cmd]), node_id, transfer_id, priority
+        )
     )
 
 

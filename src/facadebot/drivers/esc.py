@@ -1,8 +1,10 @@
 """Drive ESC and steering servo over DroneCAN, through python-can.
 
 While it runs, the driver streams ``esc.RawCommand`` (throttle) and ``actuator.ArrayCommand``
-(steering) at ``command_rate_hz`` (50 Hz), so that if this process stalls or dies the ESC's
-own command timeout stops the truck; :meth:`neutral` sends explicit neutral commands at
+(steering) at ``command_rate_hz`` (50 Hz) from a thread of its own (absolute deadlines, so the
+period does not wait for a busy event loop), paused while the event loop has not run for
+``LOOP_STALE_S`` — so that if this process stalls or dies the ESC's own command timeout stops
+the truck; :meth:`neutral` sends explicit neutral commands at
 once, and so does leaving :meth:`run`. Our own ``NodeStatus`` goes out at 1 Hz. Every node's
 ``NodeStatus`` is watched: one silent for ``node_timeout_s`` (3 s) makes the driver ``lost``
 with the node named, and it stays ``lost`` (however much the other nodes talk) until that node
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import time
 from typing import Any
 
 from facadebot.errors import InputError
@@ -30,6 +33,8 @@ from .base import Driver, Health, LinkError
 from .can_bus import DEFAULT_HOP_LIMIT, DEFAULT_PORT, open_can_bus
 
 MAX_SEND_FAILURES = 25
+LOOP_STALE_S = 0.1
+"""The stream thread pauses while the event loop has not run for this long (5 periods)."""
 _SEND_FAILING: Any = object()
 """Put on the reader's queue when sends keep failing: the reading loop reopens the bus."""
 
@@ -84,11 +89,17 @@ class EscDriver(Driver):
         self.send_failures = 0
         self.last_send_error = ""
         self.command_times: list[float] = []
-        """Loop times of the last command periods (for the jitter benchmark)."""
+        """``time.monotonic()`` of the last 1000 command periods (for the jitter benchmarks;
+        appended by the stream thread: copy it with ``list()`` before reading)."""
         self._bus: Any = None
         self._notifier: Any = None
         self._reader: Any = None
         self._tids: dict[str, int] = {}
+        self.last_sent: tuple[float, float] | None = None
+        """Throttle and steering of the last command pair handed to the bus."""
+        self.stream_paused = 0
+        """Periods not sent because the event loop had stalled (see :data:`LOOP_STALE_S`)."""
+        self._loop_beat = time.monotonic()
         self._send_lock = threading.RLock()
         """Serialises sends of the loop and of :meth:`neutral_from_thread`."""
         self._started_ns = self.clock()
@@ -104,6 +115,13 @@ class EscDriver(Driver):
         """Neutral now: set zero and send the commands immediately, not at the next period."""
         self.throttle = self.steering = 0.0
         self.send_now()
+
+    def keep_neutral(self) -> None:
+        """Neutral: sent at once unless neutral is what the bus was last sent (then the stream
+        repeats it at its period) — for callers that ask for neutral at the control rate."""
+        self.throttle = self.steering = 0.0
+        if self.last_sent != (0.0, 0.0):
+            self.send_now()
 
     def send_now(self) -> None:
         """Send the current throttle and steering at once (the stream goes on at its period)."""
@@ -150,12 +168,13 @@ class EscDriver(Driver):
         return msg
 
     def close(self) -> None:
+        with self._send_lock:  # first, so the stream thread sends nothing more (not mid-send)
+            bus, self._bus = self._bus, None
         if self._notifier is not None:
-            self._notifier.stop()
+            self._notifier.stop()  # joins its reader thread: can take the bus's recv timeout
             self._notifier = None
-        if self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
+        if bus is not None:
+            bus.shutdown()
 
     def decode(self, data: Any) -> None:
         if not data.is_extended_id:
@@ -230,67 +249,109 @@ class EscDriver(Driver):
     # ----------------------------------------------------------------------- streaming
 
     async def _stream(self) -> None:
+        """Run the command stream's thread for as long as this task runs."""
         loop = asyncio.get_running_loop()
-        next_t = loop.time()
+        stop = threading.Event()
+        thread = threading.Thread(
+            target=self._stream_thread, args=(loop, stop), name="esc-stream", daemon=True
+        )
+        thread.start()
+        try:
+            while True:  # the loop's beat: the thread streams only while the loop runs
+                self._loop_beat = time.monotonic()
+                await asyncio.sleep(self.period_s)
+        finally:
+            stop.set()
+            await asyncio.to_thread(thread.join, 1.0)
+
+    def _stream_thread(self, loop: asyncio.AbstractEventLoop, stop: threading.Event) -> None:
+        """The 50 Hz stream, on its own thread against absolute deadlines: an event loop busy
+        with a frame or an EKF step does not delay it, and its sleeps are not rounded to the
+        loop's millisecond timer (measured: bench/runtime.py, bench/drivers.py). It pauses
+        while the loop has not beaten for ``LOOP_STALE_S``: a stalled or dead process falls
+        silent, and the ESC's own command timeout stops the truck, as a loop-driven stream
+        would."""
+        next_t = time.monotonic()
         next_status = next_t
         while True:
             next_t += self.period_s
-            if loop.time() - next_t > self.period_s:
-                next_t = (
-                    loop.time()
-                )  # after a stall, skip the missed periods instead of bursting them
-            await asyncio.sleep(max(0.0, next_t - loop.time()))
+            now = time.monotonic()
+            if now - next_t > self.period_s:
+                next_t = now  # after a stall, skip the missed periods instead of bursting them
+            if stop.wait(max(0.0, next_t - now)):
+                return
             if self._bus is None:
-                next_t = loop.time()
+                next_t = time.monotonic()
                 continue
-            self.command_times.append(loop.time())
+            if time.monotonic() - self._loop_beat > LOOP_STALE_S:
+                self.stream_paused += 1
+                continue
+            self.command_times.append(time.monotonic())
             del self.command_times[:-1000]
-            self._send_commands()
-            if loop.time() >= next_status:
+            self._send_commands(loop)
+            if time.monotonic() >= next_status:
                 next_status += 1.0
                 uptime = int((self.clock() - self._started_ns) * 1e-9)
                 health = 0 if self.health == Health.OK else 1
                 self._send(
                     codec.node_status(
                         uptime, node_id=self.node_id, transfer_id=self._tid("status"), health=health
-                    )
+                    ),
+                    loop,
                 )
 
-    def _send_commands(self) -> None:
-        with self._send_lock:  # transfer ids too: the loop-stall thread may send at once
+    def _send_commands(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
+        with self._send_lock:  # transfer ids too: the stream and the loop-stall threads send
+            throttle, steering = self.throttle, self.steering
             raw = [0] * (self.esc_index + 1)
-            raw[self.esc_index] = round(self.throttle * codec.RAW_COMMAND_MAX)
-            self._send(
-                codec.esc_raw_command(raw, node_id=self.node_id, transfer_id=self._tid("esc"))
+            raw[self.esc_index] = round(throttle * codec.RAW_COMMAND_MAX)
+            sent = self._send(
+                codec.esc_raw_command(raw, node_id=self.node_id, transfer_id=self._tid("esc")),
+                loop,
             )
-            self._send(
+            sent &= self._send(
                 codec.actuator_array_command(
                     self.servo_actuator_id,
-                    self.steering,
+                    steering,
                     node_id=self.node_id,
                     transfer_id=self._tid("servo"),
-                )
+                ),
+                loop,
             )
+            self.last_sent = (throttle, steering) if sent else None
 
-    def _send(self, frames: list[tuple[int, bytes]]) -> None:
+    def _send(
+        self, frames: list[tuple[int, bytes]], loop: asyncio.AbstractEventLoop | None = None
+    ) -> bool:
+        """Send frames; True when all were handed to the bus. ``loop`` is the event loop when
+        called from another thread (the failing link is then handed to it, not judged here)."""
         import can
 
         try:
             with self._send_lock:
                 bus = self._bus
                 if bus is None:
-                    return
+                    return False
                 for can_id, data in frames:
                     bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
                     self.sent_frames += 1
             self.send_failures = 0
+            return True
         except (can.CanError, OSError) as err:
             self.send_failures += 1
             self.last_send_error = str(err)
             if self.send_failures == MAX_SEND_FAILURES:
-                self._update_health(self.clock())  # lost now (a fault), before the reopen
-                if self._reader is not None:  # wake the reading loop: it reopens the bus
-                    self._reader.on_message_received(_SEND_FAILING)
+                if loop is None:
+                    self._send_failing()
+                else:
+                    loop.call_soon_threadsafe(self._send_failing)
+            return False
+
+    def _send_failing(self) -> None:
+        """Sends keep failing: lost now (a fault), and the reading loop reopens the bus."""
+        self._update_health(self.clock())
+        if self._reader is not None:
+            self._reader.on_message_received(_SEND_FAILING)
 
     def _tid(self, stream: str) -> int:
         tid = self._tids.get(stream, 0)

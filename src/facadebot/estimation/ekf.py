@@ -63,6 +63,7 @@ filter's time is moved to theirs, keeping the state, with the covariance grown a
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -142,7 +143,19 @@ class Pose:
     @property
     def position_sigma_m(self) -> float:
         """The larger 1-σ axis of the position error ellipse."""
-        return float(math.sqrt(max(np.linalg.eigvalsh(self.cov_xy).max(), 0.0)))
+        return _larger_sigma(self.cov_xy)
+
+
+def _larger_sigma(cov_xy: FloatArray) -> float:
+    """√ of the larger eigenvalue of a symmetric 2 × 2 covariance (closed form)."""
+    a, b, d = float(cov_xy[0, 0]), float(cov_xy[0, 1]), float(cov_xy[1, 1])
+    return math.sqrt(max(0.5 * (a + d) + math.hypot(0.5 * (a - d), b), 0.0))
+
+
+@functools.lru_cache(maxsize=256)
+def _chi2_bound(probability: float, dof: int) -> float:
+    """χ² quantile, cached: the health check asks for the same few at the control rate."""
+    return float(chi2.ppf(probability, dof))
 
 
 @dataclass(frozen=True)
@@ -398,7 +411,7 @@ class PoseEkf:
         sensors = {name: self._sensor_health(name, now) for name in SENSORS}
         if not self.position_initialized:
             return Health("failed", "no GPS position fix yet", sensors)
-        sigma = self.pose().position_sigma_m
+        sigma = _larger_sigma(self._kf.P[PX : PY + 1, PX : PY + 1])
         fix = self._last_fix
         if sigma > self.cfg.position_sigma_failed_m:
             return Health(
@@ -582,7 +595,7 @@ class PoseEkf:
                 return f"failed ({100 * rejected:.0f} % of the last {len(window)} rejected)"
             total = sum(n for n, _d, _ok in window)
             dof = sum(d for _n, d, _ok in window)
-            limit = float(chi2.ppf(0.999, dof))
+            limit = _chi2_bound(0.999, dof)
             if total > limit:
                 return f"degraded (NIS {total:.0f} over {len(window)} updates, limit {limit:.0f})"
             if rejected >= 0.2:

@@ -474,7 +474,7 @@ class Onboard:
     def _command(self, throttle: float, steering: float, reason: str) -> None:
         esc = self.drivers.esc
         if throttle == 0.0 and steering == 0.0:
-            esc.neutral()
+            esc.keep_neutral()
         else:
             esc.set(throttle, steering)
             esc.send_now()
@@ -514,7 +514,7 @@ class Onboard:
             return  # already on the way back
         if tripped:
             if state != State.IDLE:
-                self.drivers.esc.neutral()
+                self.drivers.esc.keep_neutral()
             if state not in (State.IDLE, State.FAILSAFE):
                 self.fire("failsafe", self.failsafe.reason())
         elif state == State.FAILSAFE and self.failsafe.may_resume(t):
