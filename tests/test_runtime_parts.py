@@ -259,6 +259,62 @@ def test_a_truck_that_does_not_move_is_stuck_after_the_configured_time(campus_sc
     assert statuses == [NavStatus.DRIVING] * 3 + [NavStatus.STUCK]
 
 
+def test_a_stuck_truck_backs_up_swinging_its_nose_toward_the_path() -> None:
+    """Nose-in at a wall (facing +x) with the path going off to its left (+y): forward it
+    cannot turn; backing up 1 m with the steering reversed swings the nose toward the path,
+    then the navigator says BACKED_UP once and the re-planned path is driven forward."""
+    nav = Navigator(VehicleSection(), NavigationSection(stuck_time_s=5.0, backup_m=1.0))
+    nav.set_path(np.array([[0.0, 0.0], [0.0, 10.0]]), 0.0)
+    x, y, yaw, v = 0.0, 0.0, 0.0, 0.0
+    assert nav.step(x, y, yaw, 0.0, 0.0).status == NavStatus.DRIVING
+    assert nav.step(x, y, yaw, 0.0, 5.1).status == NavStatus.STUCK  # the wall: no progress
+    nav.back_up(x, y, 5.1)
+    veh, dt, statuses = nav.vehicle, 0.05, []
+    for k in range(400):
+        cmd = nav.step(x, y, yaw, abs(v), 5.1 + k * dt)
+        statuses.append(cmd.status)
+        if cmd.status != NavStatus.BACKING:
+            break
+        assert cmd.throttle < 0.0
+        v += np.clip(cmd.throttle * veh.max_speed_mps - v, -1.0 * dt, 1.0 * dt)
+        delta = cmd.steering * math.radians(veh.max_steer_deg)
+        x, y = x + v * math.cos(yaw) * dt, y + v * math.sin(yaw) * dt
+        yaw += v / veh.wheelbase_m * math.tan(delta) * dt
+    assert statuses[-1] == NavStatus.BACKED_UP
+    assert math.hypot(x, y) >= 1.0
+    assert x < 0.0  # it went backwards
+    assert yaw > math.radians(30)  # and the nose swung toward +y, the path's side
+    nav.set_path(np.array([[x, y], [0.0, 10.0]]), 30.0)  # the daemon's re-plan from here
+    cmd = nav.step(x, y, yaw, 0.0, 30.0)
+    assert cmd.status == NavStatus.DRIVING
+    assert cmd.throttle > 0.0  # forward again
+
+
+def test_a_back_up_that_is_blocked_ends_when_its_time_is_up() -> None:
+    nav = Navigator(VehicleSection(), NavigationSection(backup_m=1.0, backup_time_s=8.0))
+    nav.set_path(np.array([[0.0, 0.0], [10.0, 0.0]]), 0.0)
+    nav.back_up(0.0, 0.0, 1.0)
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 8.9).status == NavStatus.BACKING
+    nav.hold(8.9)  # a failsafe holds it 20 s: not backing time
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 28.95).status == NavStatus.BACKING
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 29.1).status == NavStatus.BACKED_UP  # 8.05 s backing
+
+
+def test_time_held_by_a_failsafe_does_not_count_toward_stuck() -> None:
+    """4 s driving without progress, held 30.9 s (GPS lost on the way): not stuck until 1 s
+    more has been driven — before, the first step after the hold was stuck at once and burnt
+    a re-plan."""
+    nav = Navigator(VehicleSection(), NavigationSection(stuck_time_s=5.0))
+    nav.set_path(np.array([[0.0, 0.0], [20.0, 0.0]]), 0.0)
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 0.0).status == NavStatus.DRIVING
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 4.0).status == NavStatus.DRIVING
+    nav.hold(4.0)
+    nav.hold(20.0)  # held on: the hold began at 4 s
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 34.9).status == NavStatus.DRIVING  # 4 s driven
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 35.8).status == NavStatus.DRIVING  # 4.9 s
+    assert nav.step(0.0, 0.0, 0.0, 0.0, 36.0).status == NavStatus.STUCK  # 5.1 s
+
+
 # --------------------------------------------------------------------------- failsafe table
 
 

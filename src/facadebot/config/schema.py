@@ -702,6 +702,13 @@ class NavigationSection(Section):
     the pose's noise)."""
     max_replans: Annotated[int, Field(ge=0, le=10)] = 2
     """Stuck: re-plan the path this many times, then skip the guard with the reason."""
+    backup_m: Annotated[float, Field(ge=0.0, le=5.0)] = 1.0
+    """Stuck: first reverse this far (turning the nose toward the path), then re-plan from
+    there — the way out of a nose-in corner a forward-only truck cannot turn in. 0: never
+    reverse (an ESC without reverse)."""
+    backup_speed_mps: PositiveFloat = 0.3
+    backup_time_s: PositiveFloat = 8.0
+    """A back-up that has not covered ``backup_m`` by then ends there (blocked behind too)."""
 
 
 DriverName = Literal["gps", "imu", "esc", "ptz", "camera"]

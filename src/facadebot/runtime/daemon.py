@@ -425,6 +425,7 @@ class Onboard:
         state = self.mission.state
         if self.failsafe.tripped or not self.mission.moves:
             self._command(0.0, 0.0, f"neutral: {state.value}")
+            self.navigator.hold(self._now_s())
             return
         if state == State.MANUAL:
             throttle, steering = self.manual
@@ -442,14 +443,41 @@ class Onboard:
             return
         if cmd.status == NavStatus.STUCK:
             self._command(0.0, 0.0, "neutral: stuck")
-            if state == State.DRIVING:
+            if self.cfg.navigation.backup_m > 0:
+                log.warning(
+                    "stuck %s; backing up %g m",
+                    "on the way to the guard" if state == State.DRIVING else "on the way back",
+                    self.cfg.navigation.backup_m,
+                )
+                self.navigator.back_up(pose.x_m, pose.y_m, t)
+            elif state == State.DRIVING:
                 self._stuck(pose)
             else:
                 self.fire("pause", "stuck on the way back to the start")
             return
-        self._command(cmd.throttle, cmd.steering, "navigator")
+        if cmd.status == NavStatus.BACKED_UP:
+            self._command(0.0, 0.0, "neutral: backed up")
+            if state == State.DRIVING:
+                self._stuck(pose)
+            else:
+                self._replan_return(pose)
+            return
+        reason = "backing up" if cmd.status == NavStatus.BACKING else "navigator"
+        self._command(cmd.throttle, cmd.steering, reason)
+
+    def _replan_return(self, pose: VehiclePose) -> None:
+        """Backed up on the way back: a new path to the start from here, or a pause."""
+        assert self.home is not None  # RETURNING has a path only with a home
+        try:
+            path = plan_path(self.scene, (pose.x_m, pose.y_m), self.home)
+        except GiveUpError as err:
+            self.fire("pause", f"stuck on the way back to the start: {err}")
+            return
+        self.navigator.set_path(path, self._now_s())
 
     def _stuck(self, pose: VehiclePose) -> None:
+        """Stuck (and backed up, when configured) on the way to the guard: re-plan from here,
+        or skip the guard once ``max_replans`` re-plans have not helped."""
         cur = self.current
         if cur is None:
             return

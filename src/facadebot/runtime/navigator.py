@@ -13,10 +13,12 @@ the throttle and steering to command.
   truck's limit and sent as δ / δ_max (positive left).
 - **Speed**: cruise, capped by √(2 a_dec · remaining) into the guard, by √(a_lat / κ) in
   curves (κ = 2 sin α / L, the arc pure pursuit drives), floored at a crawl until arrival;
-  throttle = v / v_max (feedforward) + k (v − v_measured), clipped to 0 … 1 (no reversing).
+  throttle = v / v_max (feedforward) + k (v − v_measured), clipped to 0 … 1 (reversing only
+  to back out of a stuck place, below).
 - **Arrival**: the remaining distance along the path (or straight to the goal) within the
   tolerance. **Stuck**: the remaining distance has not shrunk by ``stuck_progress_m`` in
-  ``stuck_time_s`` (wedged against something, wheels spinning, circling). The threshold must
+  ``stuck_time_s`` of driving (wedged against something, wheels spinning, circling; time
+  held by a failsafe or a pause, :meth:`Navigator.hold`, does not count). The threshold must
   be above the pose's noise, or a jittering estimate of a truck that stands still looks like
   progress.
 """
@@ -67,6 +69,10 @@ class NavStatus(enum.StrEnum):
     DRIVING = "driving"
     ARRIVED = "arrived"
     STUCK = "stuck"
+    BACKING = "backing"
+    """Reversing out of a stuck place (:meth:`Navigator.back_up`)."""
+    BACKED_UP = "backed up"
+    """The back-up is over (its distance driven, or its time up): re-plan from here."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,9 @@ class Navigator:
         self._progress_s = 0.0
         self._best_remaining = math.inf
         self._best_t_s: float | None = None
+        self._held_since_s: float | None = None
+        self._backup: tuple[FloatArray, float] | None = None
+        """While backing up: where it began and when."""
 
     def set_path(self, path: npt.ArrayLike, t_s: float) -> None:
         pts = np.asarray(path, dtype=float).reshape(-1, 2)
@@ -100,6 +109,21 @@ class Navigator:
         self._cum = np.r_[0.0, np.cumsum(seg)]
         self._progress_s = 0.0
         self._best_remaining, self._best_t_s = math.inf, t_s
+        self._held_since_s = None
+        self._backup = None
+
+    def back_up(self, x_m: float, y_m: float, t_s: float) -> None:
+        """Reverse from here: the next steps drive backwards at ``backup_speed_mps`` until
+        ``backup_m`` is covered or ``backup_time_s`` is up, then say :attr:`NavStatus.BACKED_UP`
+        once (the caller re-plans with :meth:`set_path`)."""
+        self._backup = (np.array([x_m, y_m]), t_s)
+
+    def hold(self, t_s: float) -> None:
+        """The truck is held (a failsafe, a pause, a capture): from ``t_s`` until the next
+        :meth:`step`, time does not count toward stuck — a 20 s GPS outage on the way is not
+        20 s without progress."""
+        if self._held_since_s is None:
+            self._held_since_s = t_s
 
     @property
     def length_m(self) -> float:
@@ -111,7 +135,15 @@ class Navigator:
         """The command for the pose at ``t_s`` (requires :meth:`set_path`)."""
         if len(self.path) == 0:
             raise GiveUpError("navigator has no path")
+        if self._held_since_s is not None:
+            if self._best_t_s is not None:
+                self._best_t_s += max(0.0, t_s - self._held_since_s)
+            if self._backup is not None:
+                self._backup = (self._backup[0], self._backup[1] + t_s - self._held_since_s)
+            self._held_since_s = None
         p = np.array([x_m, y_m])
+        if self._backup is not None:
+            return self._backing(p, yaw_rad, t_s)
         s_here, cross = self._project(p)
         self._progress_s = max(self._progress_s, s_here)
         goal = self.path[-1]
@@ -144,6 +176,22 @@ class Navigator:
         return NavCommand(
             throttle, steer / self.max_steer_rad, NavStatus.DRIVING, v, remaining, cross
         )
+
+    def _backing(self, p: FloatArray, yaw_rad: float, t_s: float) -> NavCommand:
+        """Reverse, steering so that the nose swings toward the path's next point (with the
+        speed negative, the yaw rate's sign is the steering's opposite)."""
+        assert self._backup is not None
+        origin, t0 = self._backup
+        moved = float(np.hypot(*(p - origin)))
+        if moved >= self.nav.backup_m or t_s - t0 >= self.nav.backup_time_s:
+            self._backup = None
+            return NavCommand(0.0, 0.0, NavStatus.BACKED_UP, 0.0, self.length_m, 0.0)
+        toward = self._point_at(self._progress_s + self.nav.lookahead_min_m) - p
+        alpha = math.atan2(toward[1], toward[0]) - yaw_rad
+        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+        steering = float(np.clip(-alpha / (math.pi / 2), -1.0, 1.0))
+        throttle = -self.nav.backup_speed_mps / self.vehicle.max_speed_mps
+        return NavCommand(throttle, steering, NavStatus.BACKING, -self.nav.backup_speed_mps, 0, 0)
 
     def _stuck(self, remaining: float, t_s: float) -> bool:
         if remaining < self._best_remaining - self.nav.stuck_progress_m or self._best_t_s is None:
