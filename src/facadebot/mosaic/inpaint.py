@@ -35,6 +35,8 @@ import numpy.typing as npt
 
 from facadebot.errors import GiveUpError, InputError
 
+from .provenance import Provenance
+
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
 ALPHA = 255.0
@@ -62,6 +64,10 @@ class InpaintResult:
     """Stage 1 only: waiting pixels left as they were (``keep``) instead of stage 2."""
     unfilled: int = 0
     """Target pixels left as they came (the median) when stage 2 reached its step budget."""
+    how: npt.NDArray[np.uint8] | None = None
+    """Per pixel, how it got its value (:class:`~.provenance.Provenance` codes): ``TIMELINE``,
+    ``CPT``, ``BACKGROUND_MEDIAN`` (``keep``) or ``UNFILLED`` for target pixels, ``MEDIAN``
+    elsewhere (the caller marks what no frame saw)."""
 
 
 class _Fill:
@@ -95,6 +101,7 @@ class _Fill:
             else self.known.astype(np.float32)
         )
         self.conf[self.target] = 0.0
+        self.how = np.where(self.target, Provenance.UNFILLED, Provenance.MEDIAN).astype(np.uint8)
         src = self.known.astype(np.uint8)
         kernel = np.ones((patch, patch), np.uint8)
         self.valid_source = (
@@ -181,10 +188,18 @@ class _Fill:
         return float(self.conf[y0:y1, x0:x1].mean())
 
     def copy_in(
-        self, y0: int, y1: int, x0: int, x1: int, pixels: npt.NDArray[Any], conf: FloatArray | float
+        self,
+        y0: int,
+        y1: int,
+        x0: int,
+        x1: int,
+        pixels: npt.NDArray[Any],
+        conf: FloatArray | float,
+        how: Provenance,
     ) -> None:
         holes = self.target[y0:y1, x0:x1].copy()
         self.img[y0:y1, x0:x1][holes] = pixels[holes]
+        self.how[y0:y1, x0:x1][holes] = how
         c = conf if np.isscalar(conf) else np.asarray(conf)[holes]
         self.conf[y0:y1, x0:x1][holes] = c
         self.known[y0:y1, x0:x1] |= holes
@@ -205,6 +220,7 @@ class _Fill:
     def settle(self, mask: BoolArray, confidence: float) -> int:
         """Accept the image as it is at the target pixels in ``mask``; how many there were."""
         take = self.target & mask
+        self.how[take] = Provenance.BACKGROUND_MEDIAN
         self.target[take] = False
         self.known[take] = True
         self.conf[take] = confidence
@@ -269,7 +285,7 @@ def _run_cpt(
             )
         qy, qx = q
         src = st.img[qy - (py - y0) : qy + (y1 - py), qx - (px - x0) : qx + (x1 - px)]
-        st.copy_in(y0, y1, x0, x1, src, st.confidence_at(y0, y1, x0, x1))
+        st.copy_in(y0, y1, x0, x1, src, st.confidence_at(y0, y1, x0, x1), Provenance.CPT)
         steps += 1
         if progress is not None and steps % 25 == 0:
             progress(total - int(st.target.sum()), total)
@@ -292,7 +308,7 @@ def cpt_inpaint(
     st = _Fill(image, target, patch, source, None)
     total = int(st.target.sum())
     steps = _run_cpt(st, radius, progress, total)
-    return InpaintResult(st.img, st.conf, st.start_target, steps)
+    return InpaintResult(st.img, st.conf, st.start_target, steps, how=st.how)
 
 
 def timeline_inpaint(
@@ -336,7 +352,7 @@ def timeline_inpaint(
         if score[best] < tau_back:
             st.wait(py, px)
             continue
-        st.copy_in(y0, y1, x0, x1, samples[best], p_back[best])
+        st.copy_in(y0, y1, x0, x1, samples[best], p_back[best], Provenance.TIMELINE)
         t_steps += 1
         if progress is not None and t_steps % 25 == 0:
             progress(total - int(st.target.sum()), total)
@@ -349,5 +365,5 @@ def timeline_inpaint(
         steps = _run_cpt(st, radius, progress, total, max_steps)
     unfilled = int(st.target.sum())
     return InpaintResult(
-        st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1, kept, unfilled
+        st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1, kept, unfilled, st.how
     )
