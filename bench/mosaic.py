@@ -127,7 +127,7 @@ def cmp_sequence(name: str, seed: int, data: Path, config: MosaicSection) -> dic
     majority = majority_occluded(seq)
     wall = np.ones_like(majority)
     median = reference_view(result, result.robust.median, clean.shape)
-    final = reference_view(result, result.inpaint.image, clean.shape)
+    final = reference_view(result, result.image, clean.shape)
     clean_seq = render_sequence(SequenceSpec(seed=seed, occluders=False), texture)
     clean_res = build_mosaic(clean_seq.frames, config)
     return {
@@ -143,7 +143,7 @@ def cmp_sequence(name: str, seed: int, data: Path, config: MosaicSection) -> dic
             reference_view(clean_res, clean_res.robust.median, clean.shape), clean, wall
         ),
         "clean_final_db": psnr(
-            reference_view(clean_res, clean_res.inpaint.image, clean.shape), clean, wall
+            reference_view(clean_res, clean_res.image, clean.shape), clean, wall
         ),
     }
 
@@ -183,7 +183,7 @@ def _cmp_method_rows(name: str, run: dict[str, Any]) -> list[list[str]]:
         ("median", median),
         ("Telea on the mask", telea),
         ("plain CPT", cpt),
-        ("timeline (stages 1+2)", result.inpaint.image),
+        ("timeline (stages 1+2)", result.image),
     )
     views = [(m, reference_view(result, img, clean.shape)) for m, img in methods]
     _comparison_figure(
@@ -321,7 +321,7 @@ def obstruction_rows(data: Path) -> list[list[str]]:
                     np.float32
                 ),
                 np.asarray(result.robust.median[oy : oy + h, ox : ox + w], dtype=np.float32),
-                np.asarray(result.inpaint.image[oy : oy + h, ox : ox + w], dtype=np.float32),
+                np.asarray(result.image[oy : oy + h, ox : ox + w], dtype=np.float32),
             ]
             closeness = " / ".join(f"{psnr(v, liu, region):.2f}" for v in views)
             _comparison_figure(

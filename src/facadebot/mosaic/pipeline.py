@@ -1,8 +1,9 @@
 """The mosaic pipeline: frames in, a clean facade texture out.
 
 register → canvas → exposure compensation → timelines (median, MAD) → MAD outliers → background likelihood →
-timeline inpainting stage 1 → CPT stage 2. Each stage's output and time is kept in the
-:class:`MosaicResult`.
+timeline inpainting stage 1 → CPT stage 2 → the rebuild check (:mod:`.regions`: a stage-2
+region with no evidence of an occluder gets its median back) → provenance and confidence
+(:mod:`.provenance`). Each stage's output and time is kept in the :class:`MosaicResult`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from .background import BackgroundModel, extend_with_appearance
 from .canvas import Canvas, Rectification, Robust, canvas_for, median_mad, outlier_mask
 from .exposure import apply_gains, exposure_gains
 from .inpaint import InpaintResult, timeline_inpaint
+from .provenance import Provenance, confidence_map
+from .regions import RegionVerdict, keep_plausible_rebuilds
 from .registration import Registration, keep_in_scale, register
 
 log = logging.getLogger(__name__)
@@ -39,11 +42,19 @@ class MosaicResult:
     inpaint: InpaintResult
     exposure_gains: npt.NDArray[np.float64]
     """(frames, channels): the gain applied to each frame (1 without exposure compensation)."""
+    image: npt.NDArray[np.float32]
+    """The final mosaic (float): stage 2's result with the refused regions back to the median."""
+    provenance: npt.NDArray[np.uint8]
+    """(H, W) :class:`~.provenance.Provenance` code of every canvas pixel."""
+    confidence: npt.NDArray[np.float32]
+    """(H, W) confidence in [0, 1] (:func:`~.provenance.confidence_map`)."""
+    regions: list[RegionVerdict] = field(default_factory=list)
+    """The rebuild check's verdict on every stage-2 region (empty without the check)."""
     timings_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def mosaic(self) -> npt.NDArray[np.uint8]:
-        return np.clip(self.inpaint.image, 0, 255).astype(np.uint8)
+        return np.clip(self.image, 0, 255).astype(np.uint8)
 
     @property
     def stage1(self) -> npt.NDArray[np.uint8]:
@@ -134,8 +145,47 @@ def build_mosaic(
         progress=lambda d, n: report("inpainting", d, n),
     )
     lap("inpainting")
+    image, how, regions = _checked_rebuilds(filled, robust, model, cfg)
+    noise = cfg.mad_noise_factor * float(np.median(robust.mad[robust.count > 0]))
+    confidence = confidence_map(how, robust.count, robust.mad, noise, filled.confidence)
+    lap("rebuild_check")
     timings = {**lap.timings, "total": sum(lap.timings.values())}
-    return MosaicResult(reg, canvas, to_canvas, robust, outliers, filled, gains, timings)
+    return MosaicResult(
+        reg,
+        canvas,
+        to_canvas,
+        robust,
+        outliers,
+        filled,
+        gains,
+        image,
+        how,
+        confidence,
+        regions,
+        timings,
+    )
+
+
+def _checked_rebuilds(
+    filled: InpaintResult, robust: Robust, model: BackgroundModel, cfg: MosaicSection
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8], list[RegionVerdict]]:
+    """The final image and provenance: stage 2's regions through the rebuild check
+    (``rebuild_check``), what no frame saw marked ``OUTSIDE``."""
+    assert filled.how is not None
+    how = np.where(robust.count > 0, filled.how, Provenance.OUTSIDE).astype(np.uint8)
+    if not cfg.rebuild_check:
+        return filled.image, how, []
+    return keep_plausible_rebuilds(
+        filled.image,
+        how,
+        robust.median,
+        robust.count,
+        robust.mad,
+        model,
+        tau_back=cfg.tau_back,
+        min_evidence=cfg.rebuild_min_evidence,
+        ring_px=cfg.patch_size_px // 2,
+    )
 
 
 def _rebased(

@@ -1,0 +1,178 @@
+"""Never worse than the median where the median is right: which rebuilt regions to keep.
+
+Stage 2 (CPT) invents texture. Where the scene is not one plane — a set-back roof, a pole in
+front of the scene, rain on the glass — the MAD flags pixels that are *parallax*, not an
+occluder, and CPT replaces a median that was right with texture from elsewhere. Each region
+stage 2 synthesised (a connected component, 8-neighbours, of its pixels) is therefore kept
+only where the frames show it lies **inside an occluder**:
+
+    evidence = share of the region's ring (the seen pixels within ``ring_px`` of it, outside
+               it) where at least one frame saw a likely-background sample (p_back ≥
+               ``tau_back``) that differs from the median there by more than
+               DISOCCLUSION_NOISE × the sequence's noise level (its median summed MAD).
+
+An occluder moves across the wall (it is on another plane); around the part no frame saw
+clearly, the frames that saw past it show the wall where the median shows the occluder —
+the ring is full of such disocclusions (the far tree of the CMP sequences: 45–90 % of its
+ring). Parallax and mis-modelled structure have none: every frame sees the same thing there
+(a pole, a roof's edge) a few pixels apart, close to its median, or sees it no likelier
+background than the median (du2018's pole: 7 %; xue2015_00003's set-back roof: ≤ 32 %). A
+region below ``min_evidence`` gets its median back, with the provenance ``kept_median``.
+
+What the test does not use: the capture geometry. The parallax that frames.json's poses
+predict for a plane set back from the wall would tell a roof from a tree without looking at
+the images; it is not implemented (a region far from any disocclusion is kept as the median
+whatever its depth).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.errors import InputError
+
+from .inpaint import TimelinePatches
+from .provenance import Provenance
+
+DISOCCLUSION_NOISE = 3.0
+"""A sample differs from the median when their summed difference exceeds this × the noise."""
+SEEN_PAST_FRAMES = 2
+"""A pixel is disoccluded when at least this many frames saw past the median there: one
+frame's disagreement is as often noise, a raindrop's refraction or a misregistered edge."""
+
+
+@dataclass(frozen=True)
+class RegionVerdict:
+    """One rebuilt region: what rebuilt it (``cpt`` or ``timeline``), its pixel count,
+    bounding box (y0, y1, x0, x1), evidence and whether the rebuild was kept."""
+
+    kind: str
+    px: int
+    box: tuple[int, int, int, int]
+    evidence: float
+    rebuilt: bool
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "kind": self.kind,
+            "px": self.px,
+            "box_yyxx": list(self.box),
+            "evidence": round(self.evidence, 4),
+            "rebuilt": self.rebuilt,
+        }
+
+
+def disocclusion_evidence(
+    timeline: TimelinePatches,
+    median: npt.NDArray[np.float32],
+    where: npt.NDArray[np.bool_],
+    box: tuple[int, int, int, int],
+    noise: float,
+    tau_back: float,
+) -> npt.NDArray[np.bool_]:
+    """Inside ``box`` (y0, y1, x0, x1): the pixels of ``where`` at which some frame saw a
+    likely-background sample (p_back ≥ ``tau_back``) differing from the median by more than
+    DISOCCLUSION_NOISE × ``noise`` (grey levels, summed over channels)."""
+    y0, y1, x0, x1 = box
+    out = np.zeros((y1 - y0, x1 - x0), bool)
+    samples, valid, p_back = timeline(y0, y1, x0, x1)
+    if len(samples) == 0:
+        return out
+    med = median[y0:y1, x0:x1]
+    med = med if med.ndim == 3 else med[..., None]
+    differs = np.abs(samples - med[None]).sum(axis=-1) > DISOCCLUSION_NOISE * noise
+    out = (valid & (p_back >= tau_back) & differs).sum(axis=0) >= SEEN_PAST_FRAMES
+    return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
+
+
+def corroboration(
+    timeline: TimelinePatches,
+    image: npt.NDArray[np.float32],
+    where: npt.NDArray[np.bool_],
+    box: tuple[int, int, int, int],
+    noise: float,
+    tau_back: float,
+) -> npt.NDArray[np.bool_]:
+    """Inside ``box``: the pixels of ``where`` whose value in ``image`` at least
+    SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE ×
+    ``noise``) — for a stage-1 pixel, the sample it was copied from and at least one more."""
+    y0, y1, x0, x1 = box
+    samples, valid, p_back = timeline(y0, y1, x0, x1)
+    if len(samples) == 0:
+        return np.zeros((y1 - y0, x1 - x0), bool)
+    value = image[y0:y1, x0:x1]
+    agrees = np.abs(samples - value[None]).sum(axis=-1) <= DISOCCLUSION_NOISE * noise
+    out = (valid & (p_back >= tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
+    return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
+
+
+def keep_plausible_rebuilds(
+    image: npt.NDArray[np.float32],
+    how: npt.NDArray[np.uint8],
+    median: npt.NDArray[np.float32],
+    count: npt.NDArray[np.int32],
+    mad: npt.NDArray[np.float32],
+    timeline: TimelinePatches,
+    *,
+    tau_back: float,
+    min_evidence: float,
+    ring_px: int,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8], list[RegionVerdict]]:
+    """The image and provenance with every rebuilt region that fails its test (module
+    docstring) returned to the median and marked ``KEPT_MEDIAN``; and one verdict per region.
+    The inputs are not modified."""
+    if not 0.0 <= min_evidence <= 1.0:
+        raise InputError(f"the rebuild evidence threshold must be in [0, 1] (got {min_evidence})")
+    if ring_px < 1:
+        raise InputError(f"the rebuild ring must be at least 1 px wide (got {ring_px})")
+    if image.shape[:2] != how.shape or median.shape[:2] != how.shape:
+        raise InputError(
+            f"image {image.shape[:2]}, provenance {how.shape} and median {median.shape[:2]} "
+            "differ in size"
+        )
+    out, out_how = image.copy(), how.copy()
+    seen = count > 0
+    noise = float(np.median(mad[seen])) if seen.any() else 0.0
+    rows, cols = how.shape
+    kernel = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
+    verdicts = []
+    for kind in (Provenance.CPT, Provenance.TIMELINE):
+        rebuilt_px = how == kind
+        if not rebuilt_px.any():
+            continue
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            rebuilt_px.astype(np.uint8), connectivity=8
+        )
+        for k in range(1, n):
+            x, y, w, h, area = (int(v) for v in stats[k])
+            box = (
+                max(0, y - ring_px),
+                min(rows, y + h + ring_px),
+                max(0, x - ring_px),
+                min(cols, x + w + ring_px),
+            )
+            by0, by1, bx0, bx1 = box
+            region = labels[by0:by1, bx0:bx1] == k
+            where = np.zeros(how.shape, bool)
+            if kind == Provenance.CPT:  # synthesised: is it inside something seen moving off?
+                grown = cv2.dilate(region.astype(np.uint8), kernel) > 0
+                where[by0:by1, bx0:bx1] = grown & ~region & seen[by0:by1, bx0:bx1]
+                hits = disocclusion_evidence(timeline, median, where, box, noise, tau_back)
+            else:  # recovered: did a second frame see the same background?
+                where[by0:by1, bx0:bx1] = region
+                hits = corroboration(timeline, image, where, box, noise, tau_back)
+            total = int(where.sum())
+            evidence = float(hits.sum() / total) if total else 0.0
+            keep = evidence >= min_evidence
+            if not keep:
+                view = out[by0:by1, bx0:bx1]
+                view[region] = median[by0:by1, bx0:bx1][region]
+                out_how[by0:by1, bx0:bx1][region] = Provenance.KEPT_MEDIAN
+            verdicts.append(
+                RegionVerdict(kind.name.lower(), area, (y, y + h, x, x + w), evidence, keep)
+            )
+    return out, out_how, verdicts
