@@ -305,15 +305,16 @@ class MosaicSection(Section):
     tau_back: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.5
     """Timeline patches less likely than this to be background are not copied (stage 1)."""
     rebuild_check: bool = True
-    """Keep a region stage 2 synthesised only where the frames show it lies inside an occluder
-    (:mod:`facadebot.mosaic.regions`: disocclusions around it); elsewhere — parallax of a
-    set-back roof, a pole, rain on glass — the median comes back (provenance ``kept_median``).
-    False: every stage-2 region is kept, as in the paper."""
+    """Keep a rebuilt region only where the frames support it (:mod:`facadebot.mosaic.regions`):
+    a region CPT synthesised where, around it, at least two frames saw past the median (an
+    occluder moving off the wall); a region stage 1 recovered where a second frame saw the
+    same background. Elsewhere — parallax of a set-back roof, a pole, rain on glass — the
+    median comes back (provenance ``kept_median``). False: every rebuild is kept, as in the
+    paper."""
     rebuild_min_evidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.4
-    """With ``rebuild_check``: the least share of a stage-2 region's ring (the seen pixels
-    within ``patch_size_px`` // 2 of it) where some frame saw likely background that differs
-    from the median, for the rebuild to stay (the CMP sequences' far tree: 0.45–0.90;
-    parallax on the real sequences: at most 0.32)."""
+    """With ``rebuild_check``: the least share of a region's evidence pixels for its rebuild
+    to stay (CMP far tree: 0.58–0.94; parallax on the real sequences: at most 0.19 for CPT,
+    0.36 for stage 1 — set between them with those sequences in view)."""
     patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11
     search_radius_px: Annotated[int, Field(ge=1)] = 150
     tile_px: Annotated[int, Field(ge=64)] = 512

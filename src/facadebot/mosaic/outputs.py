@@ -1,8 +1,12 @@
 """What a mosaic leaves in its output folder: ``median.png``, ``mad.png`` (colour-mapped, scaled
-to its 99th percentile, with a scale strip below the canvas), ``outliers.png``, ``stage1.png``, ``mosaic.png`` and ``mosaic.json``
+to its 99th percentile, with a scale strip below the canvas), ``outliers.png``, ``stage1.png``,
+``mosaic.png``, ``provenance.png`` (each pixel's class colour-coded, with a legend below the
+canvas), ``provenance_codes.png`` (8-bit grey: each pixel's class code, see
+:mod:`.provenance`), ``confidence.png`` (8-bit grey: confidence × 255) and ``mosaic.json``
 (canvas, reference, every frame's homography, exposure gain, error against its metadata and
-metadata, dropped frames, pairs, inpainting counts, timings, warnings, the config). Used by
-``facadebot mosaic`` and the worker."""
+metadata, dropped frames, pairs, inpainting counts, provenance class counts and the rebuild
+check's verdict on every region, timings, warnings, the config). Used by ``facadebot mosaic``
+and the worker."""
 
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ from facadebot.errors import InputError
 
 from .frames import FrameSet
 from .pipeline import MosaicResult
+from .provenance import Provenance, class_counts, provenance_picture
 from .registration import prior_offset_px
 
 REBUILT_WARN = 0.05
@@ -30,7 +35,7 @@ MISALIGNED_WARN_PX = 1.0
 def mosaic_warnings(result: MosaicResult) -> list[str]:
     """What a person should look at before trusting ``mosaic.png``."""
     seen = int((result.robust.count > 0).sum())
-    rebuilt = result.inpaint.waiting - result.inpaint.kept if result.inpaint.steps else 0
+    rebuilt = int((result.provenance == Provenance.CPT).sum())
     out = []
     if result.inpaint.unfilled:
         out.append(
@@ -96,6 +101,12 @@ def write_outputs(
     _write_image(str(out / "outliers.png"), result.outliers.astype(np.uint8) * 255)
     _write_image(str(out / "stage1.png"), result.stage1)
     _write_image(str(out / "mosaic.png"), result.mosaic)
+    picture = provenance_picture(result.provenance)
+    _write_image(str(out / "provenance.png"), picture)
+    _write_image(str(out / "provenance_codes.png"), result.provenance)
+    confidence8 = np.round(np.clip(result.confidence, 0.0, 1.0) * 255).astype(np.uint8)
+    _write_image(str(out / "confidence.png"), confidence8)
+    seen = result.robust.count > 0
     reg = result.registration
     used_names = [names[i] for i in reg.frames]
     used_meta = [frame_set.meta[i] for i in reg.frames]
@@ -146,6 +157,20 @@ def write_outputs(
             "left_for_stage2_px": result.inpaint.waiting,
             "kept_median_px": result.inpaint.kept,
             "unfilled_px": result.inpaint.unfilled,
+        },
+        "provenance": {
+            "codes_png": "provenance_codes.png",
+            "legend_px": picture.shape[0] - result.canvas.height,
+            "classes": class_counts(result.provenance),
+            "regions": [v.to_dict() for v in result.regions],
+            "regions_kept_median": sum(not v.rebuilt for v in result.regions),
+        },
+        "confidence": {
+            "png": "confidence.png",
+            "scale": "grey level / 255",
+            "mean_over_seen": round(float(result.confidence[seen].mean()), 4)
+            if seen.any()
+            else 0.0,
         },
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
         "warnings": [

@@ -20,7 +20,15 @@ import numpy.typing as npt
 from facadebot.config import MosaicSection
 
 from .background import BackgroundModel, extend_with_appearance
-from .canvas import Canvas, Rectification, Robust, canvas_for, median_mad, outlier_mask
+from .canvas import (
+    Canvas,
+    Rectification,
+    Robust,
+    canvas_for,
+    gradient_magnitude,
+    median_mad,
+    outlier_mask,
+)
 from .exposure import apply_gains, exposure_gains
 from .inpaint import InpaintResult, timeline_inpaint
 from .provenance import Provenance, confidence_map
@@ -146,8 +154,9 @@ def build_mosaic(
     )
     lap("inpainting")
     image, how, regions = _checked_rebuilds(filled, robust, model, cfg)
-    noise = cfg.mad_noise_factor * float(np.median(robust.mad[robust.count > 0]))
-    confidence = confidence_map(how, robust.count, robust.mad, noise, filled.confidence)
+    confidence = confidence_map(
+        how, robust.count, robust.mad, _mad_limit(robust, cfg), filled.confidence
+    )
     lap("rebuild_check")
     timings = {**lap.timings, "total": sum(lap.timings.values())}
     return MosaicResult(
@@ -226,6 +235,16 @@ class _Laps:
         now = time.perf_counter()
         self.timings[stage] = now - self._last
         self._last = now
+
+
+def _mad_limit(robust: Robust, cfg: MosaicSection) -> npt.NDArray[np.float32]:
+    """The noise rule's MAD threshold per pixel (``mad_noise_factor`` × the noise level plus
+    ``mad_gradient_px`` × the median's gradient): the confidence map's scale, whichever rule
+    flagged the outliers."""
+    seen = robust.count > 0
+    noise = float(np.median(robust.mad[seen])) if seen.any() else 0.0
+    gradient = gradient_magnitude(robust.median)
+    return np.asarray(cfg.mad_noise_factor * noise + cfg.mad_gradient_px * gradient, np.float32)
 
 
 def _outliers(robust: Robust, cfg: MosaicSection) -> npt.NDArray[np.bool_]:

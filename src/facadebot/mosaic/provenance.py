@@ -12,8 +12,9 @@ code   name                    the pixel is …
                                that was likely background)
 3      ``cpt``                 synthesised by CPT exemplar inpainting (stage 2): copied from
                                elsewhere on the wall — invented
-4      ``kept_median``         flagged, rebuilt, and the rebuild refused: its region had no
-                               evidence of an occluder (:mod:`.regions`), so it is the median
+4      ``kept_median``         flagged and rebuilt (by either stage), the rebuild refused:
+                               its region had too little support in the frames
+                               (:mod:`.regions`: parallax, not an occluder) — the median
 5      ``background_median``   flagged, left for stage 2, but its median's colour looks like
                                background (``keep_background_median``): the median
 6      ``unfilled``            flagged, left for stage 2, which reached its step budget
@@ -25,12 +26,14 @@ code   name                    the pixel is …
 **Confidence** (``confidence.png``, 0–255 for 0–1): for a pixel that shows the median
 (``median``, ``kept_median``, ``background_median``, ``unfilled``)
 
-    c = min(n, N_FULL) / N_FULL · exp(−½ (MAD / τ)²)
+    c = min(n, N_FULL) / N_FULL · 1 / (1 + (MAD / 2τ)²)
 
-with n its timeline length, MAD its summed MAD and τ the outlier rule's noise threshold
-(``mad_noise_factor`` × the sequence's median summed MAD): five frames that agree to within
-the noise are full confidence, a flagged pixel (MAD above the threshold) is below
-exp(−½) ≈ 0.61 × its support and usually far below. A ``timeline`` pixel gets
+with n its timeline length, MAD its summed MAD and τ the outlier rule's threshold there
+(``mad_noise_factor`` × the sequence's noise level, its median summed MAD, plus
+``mad_gradient_px`` × the median's gradient): five frames that agree to within the noise are
+nearly full confidence; at the threshold 0.8 × the support, at twice it 0.5, and the flagged
+pixels that kept their median (MAD 3–13 × the noise on the real sequences) mostly below
+0.3. A ``timeline`` pixel gets
 TIMELINE_WEIGHT × the background likelihood of the sample it was copied from (one frame's
 word, not a consensus). ``cpt`` and ``outside`` pixels are 0: nothing saw them.
 """
@@ -100,15 +103,16 @@ def confidence_map(
     how: npt.NDArray[np.uint8],
     count: npt.NDArray[np.int32],
     mad: npt.NDArray[np.float32],
-    noise_threshold: float,
+    threshold: npt.NDArray[np.float32] | float,
     timeline_p_back: npt.NDArray[np.float32],
 ) -> npt.NDArray[np.float32]:
     """Per-pixel confidence in [0, 1] (see the module docstring). ``timeline_p_back``: the
     background likelihood each stage-1 pixel was copied with (read where ``how`` is
-    ``TIMELINE``); ``noise_threshold``: τ, grey levels summed over channels (> 0)."""
-    tau = max(float(noise_threshold), 1e-6)
+    ``TIMELINE``); ``threshold``: τ, per pixel or one value, grey levels summed over
+    channels."""
+    tau = np.maximum(np.asarray(threshold, np.float32), 1e-6)
     support = np.minimum(count, N_FULL).astype(np.float32) / N_FULL
-    agree = np.exp(-0.5 * np.square(mad.astype(np.float32) / tau))
+    agree = 1.0 / (1.0 + np.square(mad.astype(np.float32) / (2.0 * tau)))
     out = np.zeros(how.shape, np.float32)
     median_like = np.isin(how, [int(p) for p in SHOWS_MEDIAN])
     out[median_like] = (support * agree)[median_like]

@@ -1,28 +1,36 @@
 """Never worse than the median where the median is right: which rebuilt regions to keep.
 
-Stage 2 (CPT) invents texture. Where the scene is not one plane — a set-back roof, a pole in
-front of the scene, rain on the glass — the MAD flags pixels that are *parallax*, not an
-occluder, and CPT replaces a median that was right with texture from elsewhere. Each region
-stage 2 synthesised (a connected component, 8-neighbours, of its pixels) is therefore kept
-only where the frames show it lies **inside an occluder**:
+Stage 2 (CPT) invents texture, and stage 1 copies one frame's sample. Where the scene is not
+one plane — a set-back roof, a pole in front of the scene, rain on the glass — the MAD flags
+pixels that are *parallax*, not an occluder, and the rebuild replaces a median that was right.
+Each rebuilt region (a connected component, 8-neighbours, of the pixels one stage filled) is
+therefore tested against what the frames saw, and returned to the median (provenance
+``kept_median``) when its evidence is below ``min_evidence``:
 
-    evidence = share of the region's ring (the seen pixels within ``ring_px`` of it, outside
-               it) where at least one frame saw a likely-background sample (p_back ≥
-               ``tau_back``) that differs from the median there by more than
-               DISOCCLUSION_NOISE × the sequence's noise level (its median summed MAD).
+- **a region CPT synthesised** must lie *inside an occluder*. Its evidence is the share of its
+  ring (the seen pixels within ``ring_px`` of it, outside it) where at least
+  SEEN_PAST_FRAMES frames saw a likely-background sample (p_back ≥ ``tau_back``) that
+  differs from the median there by more than DISOCCLUSION_NOISE × the sequence's noise level
+  (its median summed MAD): frames that *saw past* what the median shows. An occluder is on
+  another plane and moves over the wall; around the part no frame saw clearly, several
+  frames show the wall where the median shows the occluder (the CMP sequences' far tree:
+  0.58–0.85 of its ring). Parallax and mis-modelled structure have no such ring: every frame
+  sees the same thing there (a pole, a roof's edge) a few pixels apart, and what differs
+  from the median is one frame's refraction or edge, not two frames' view of a wall behind
+  (du2018's pole: 0.02; xue2015_00003's set-back roof: at most 0.19).
+- **a region stage 1 recovered** must be *seen as background by a second frame*: its
+  evidence is the share of its pixels whose recovered value at least SEEN_PAST_FRAMES
+  likely-background samples agree with (within DISOCCLUSION_NOISE × the noise) — the sample
+  it was copied from and one more. The far tree's recovered ring: 0.84–0.94; the roof
+  recovered from single raindrop-distorted frames in xue2015_00003: 0.36.
 
-An occluder moves across the wall (it is on another plane); around the part no frame saw
-clearly, the frames that saw past it show the wall where the median shows the occluder —
-the ring is full of such disocclusions (the far tree of the CMP sequences: 45–90 % of its
-ring). Parallax and mis-modelled structure have none: every frame sees the same thing there
-(a pole, a roof's edge) a few pixels apart, close to its median, or sees it no likelier
-background than the median (du2018's pole: 7 %; xue2015_00003's set-back roof: ≤ 32 %). A
-region below ``min_evidence`` gets its median back, with the provenance ``kept_median``.
+``min_evidence`` (``[mosaic] rebuild_min_evidence``, 0.4) was set between those figures with
+the real sequences in view, so the real-sequence PSNR it gives is not an independent test of
+it (unlike the outlier settings, chosen without them).
 
 What the test does not use: the capture geometry. The parallax that frames.json's poses
 predict for a plane set back from the wall would tell a roof from a tree without looking at
-the images; it is not implemented (a region far from any disocclusion is kept as the median
-whatever its depth).
+the images; it is not implemented.
 """
 
 from __future__ import annotations
