@@ -51,7 +51,7 @@ from facadebot.mosaic.registration import (
     match_pair,
     sift_matches,
 )
-from facadebot.sim.sequence import SequenceSpec, render_sequence
+from facadebot.sim.sequence import SequenceSpec, majority_occluded, render_sequence
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "mosaic"
 
@@ -91,23 +91,6 @@ settings were chosen on (:data:`CHOSEN_ON`), so the figures are not fitted to th
 CHOSEN_ON = tuple((name, seed) for name in ("cmp_b0006", "cmp_b0029") for seed in (11, 12, 13))
 """The CMP sequences ``python bench/mosaic.py --choose`` chooses the outlier rule's settings
 (``mad_noise_factor``, ``mad_gradient_px``) and ``keep_background_p_app`` on."""
-
-
-def majority_occluded(seq: Any) -> np.ndarray:
-    """The reference view's pixels that an occluder hid in more than half of the frames that
-    saw them (each frame's true mask warped into the reference view by its true homography):
-    where the temporal median is wrong and only inpainting can help."""
-    h, w = seq.clean_reference.shape[:2]
-    covered = np.zeros((h, w), np.float32)
-    seen = np.zeros((h, w), np.float32)
-    for mask, hom in zip(seq.occluder_masks, seq.to_reference, strict=True):
-        covered += cv2.warpPerspective(
-            mask.astype(np.float32), hom, (w, h), flags=cv2.INTER_NEAREST
-        )
-        seen += cv2.warpPerspective(
-            np.ones_like(mask, np.float32), hom, (w, h), flags=cv2.INTER_NEAREST
-        )
-    return np.asarray((seen > 0) & (covered > seen / 2))
 
 
 def reference_view(result: Any, image: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:

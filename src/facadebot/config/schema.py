@@ -311,7 +311,7 @@ class MosaicSection(Section):
     same background. Elsewhere — parallax of a set-back roof, a pole, rain on glass — the
     median comes back (provenance ``kept_median``). False: every rebuild is kept, as in the
     paper."""
-    rebuild_min_evidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.4
+    rebuild_min_evidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.45
     """With ``rebuild_check``: the least share of a region's evidence pixels for its rebuild
     to stay (CMP far tree: 0.58–0.94; parallax on the real sequences: at most 0.19 for CPT,
     0.36 for stage 1 — set between them with those sequences in view)."""

@@ -46,8 +46,12 @@ from facadebot.errors import InputError
 from .inpaint import TimelinePatches
 from .provenance import Provenance
 
+FloatArray = npt.NDArray[np.float32]
+
 DISOCCLUSION_NOISE = 3.0
 """A sample differs from the median when their summed difference exceeds this × the noise."""
+PATCH_PX = 5
+"""Samples are compared over PATCH_PX × PATCH_PX patches (single pixels agree by chance)."""
 SEEN_PAST_FRAMES = 2
 """A pixel is disoccluded when at least this many frames saw past the median there: one
 frame's disagreement is as often noise, a raindrop's refraction or a misregistered edge."""
@@ -74,38 +78,54 @@ class RegionVerdict:
         }
 
 
+def _patch_difference(a: FloatArray, b: FloatArray) -> FloatArray:
+    """The PATCH_PX × PATCH_PX mean of |a − b| summed over channels (the last axis)."""
+    return np.asarray(cv2.blur(np.abs(a - b).sum(axis=-1), (PATCH_PX, PATCH_PX)), np.float32)
+
+
 def disocclusion_evidence(
     timeline: TimelinePatches,
-    median: npt.NDArray[np.float32],
+    median: FloatArray,
     where: npt.NDArray[np.bool_],
     box: tuple[int, int, int, int],
     noise: float,
     tau_back: float,
 ) -> npt.NDArray[np.bool_]:
-    """Inside ``box`` (y0, y1, x0, x1): the pixels of ``where`` at which some frame saw a
-    likely-background sample (p_back ≥ ``tau_back``) differing from the median by more than
-    DISOCCLUSION_NOISE × ``noise`` (grey levels, summed over channels)."""
+    """Inside ``box`` (y0, y1, x0, x1): the pixels of ``where`` at which two frames saw past
+    the median — two likely-background samples (p_back ≥ ``tau_back``) whose patches differ
+    from the median's by more than DISOCCLUSION_NOISE × ``noise`` (grey levels, summed over
+    channels) and agree with each other within it: the same background behind the median's
+    content, not a parallax sweep over a textured surface (whose samples differ from each
+    other as much as from their median)."""
     y0, y1, x0, x1 = box
     out = np.zeros((y1 - y0, x1 - x0), bool)
     samples, valid, p_back = timeline(y0, y1, x0, x1)
-    if len(samples) == 0:
-        return out
     med = median[y0:y1, x0:x1]
     med = med if med.ndim == 3 else med[..., None]
-    differs = np.abs(samples - med[None]).sum(axis=-1) > DISOCCLUSION_NOISE * noise
-    out = (valid & (p_back >= tau_back) & differs).sum(axis=0) >= SEEN_PAST_FRAMES
+    limit = DISOCCLUSION_NOISE * noise
+    seen_past = [
+        valid[t] & (p_back[t] >= tau_back) & (_patch_difference(samples[t], med) > limit)
+        for t in range(len(samples))
+    ]
+    for i in range(len(samples)):
+        if not seen_past[i].any():
+            continue
+        for j in range(i + 1, len(samples)):
+            both = seen_past[i] & seen_past[j] & ~out
+            if both.any():
+                out |= both & (_patch_difference(samples[i], samples[j]) <= limit)
     return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
 
 
 def corroboration(
     timeline: TimelinePatches,
-    image: npt.NDArray[np.float32],
+    image: FloatArray,
     where: npt.NDArray[np.bool_],
     box: tuple[int, int, int, int],
     noise: float,
     tau_back: float,
 ) -> npt.NDArray[np.bool_]:
-    """Inside ``box``: the pixels of ``where`` whose value in ``image`` at least
+    """Inside ``box``: the pixels of ``where`` whose patch in ``image`` at least
     SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE ×
     ``noise``) — for a stage-1 pixel, the sample it was copied from and at least one more."""
     y0, y1, x0, x1 = box
@@ -113,7 +133,8 @@ def corroboration(
     if len(samples) == 0:
         return np.zeros((y1 - y0, x1 - x0), bool)
     value = image[y0:y1, x0:x1]
-    agrees = np.abs(samples - value[None]).sum(axis=-1) <= DISOCCLUSION_NOISE * noise
+    limit = DISOCCLUSION_NOISE * noise
+    agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
     out = (valid & (p_back >= tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
     return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
 
@@ -145,6 +166,7 @@ def keep_plausible_rebuilds(
     out, out_how = image.copy(), how.copy()
     seen = count > 0
     noise = float(np.median(mad[seen])) if seen.any() else 0.0
+    flagged = seen & (how != Provenance.MEDIAN)  # the outliers, whatever became of them
     rows, cols = how.shape
     kernel = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
     verdicts = []
@@ -168,7 +190,7 @@ def keep_plausible_rebuilds(
             where = np.zeros(how.shape, bool)
             if kind == Provenance.CPT:  # synthesised: is it inside something seen moving off?
                 grown = cv2.dilate(region.astype(np.uint8), kernel) > 0
-                where[by0:by1, bx0:bx1] = grown & ~region & seen[by0:by1, bx0:bx1]
+                where[by0:by1, bx0:bx1] = grown & ~region & flagged[by0:by1, bx0:bx1]
                 hits = disocclusion_evidence(timeline, median, where, box, noise, tau_back)
             else:  # recovered: did a second frame see the same background?
                 where[by0:by1, bx0:bx1] = region

@@ -52,6 +52,12 @@ class SequenceSpec:
     person: bool = False
     occluders: bool = True
     """False renders the wall alone: a clean sequence, which occlusion removal must leave be."""
+    setback_m: float = 0.0
+    """> 0: an opening in the wall, SETBACK_BOX_M, through which a recessed bay's back wall is
+    seen this much behind the wall plane (a loggia, a set-back storey): part of the scene, not
+    an occluder — it is in ``clean_reference`` and in no occluder mask — and off the wall's
+    plane, so it moves with its own parallax in the registered frames, within the opening's
+    fixed outline (where the median is about right and a rebuild from the wall is not)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -61,6 +67,15 @@ class SequenceSpec:
             raise InputError(f"frame size {self.width} × {self.height} is out of range")
         if not 1.0 < self.fov_h_deg < 170.0:
             raise InputError(f"fov_h_deg must be in (1, 170) (got {self.fov_h_deg})")
+        if not 0.0 <= self.setback_m <= 10 * self.wall_depth_m:
+            raise InputError(
+                f"setback_m must be in [0, {10 * self.wall_depth_m:g}] (got {self.setback_m})"
+            )
+
+
+SETBACK_BOX_M = (0.0, 1.8, 4.0, 3.2)
+"""The recessed bay (``SequenceSpec.setback_m``): left x, bottom y, width, height in metres on
+the wall (the camera's track at y = 0, x = 0 mid-way)."""
 
 
 @dataclass
@@ -74,6 +89,25 @@ class Sequence:
     """True wall homographies, frame pixels → reference-frame pixels."""
     reference: int
     meta: dict[str, Any] = field(default_factory=dict)
+    setback_reference: npt.NDArray[np.bool_] | None = None
+    """With ``setback_m``: the reference view's pixels that see the recessed bay."""
+
+
+def majority_occluded(seq: Sequence) -> npt.NDArray[np.bool_]:
+    """The reference view's pixels that an occluder hid in more than half of the frames that
+    saw them (each frame's true mask warped into the reference view by its true homography):
+    where the temporal median is wrong and only inpainting can help."""
+    h, w = seq.clean_reference.shape[:2]
+    covered = np.zeros((h, w), np.float32)
+    seen = np.zeros((h, w), np.float32)
+    for mask, hom in zip(seq.occluder_masks, seq.to_reference, strict=True):
+        covered += cv2.warpPerspective(
+            mask.astype(np.float32), hom, (w, h), flags=cv2.INTER_NEAREST
+        )
+        seen += cv2.warpPerspective(
+            np.ones_like(mask, np.float32), hom, (w, h), flags=cv2.INTER_NEAREST
+        )
+    return np.asarray((seen > 0) & (covered > seen / 2))
 
 
 def procedural_facade(width_px: int, height_px: int, rng: np.random.Generator) -> Image:
@@ -194,6 +228,56 @@ def _occluders(spec: SequenceSpec, rng: np.random.Generator) -> list[_Occluder]:
     return occluders
 
 
+@dataclass(frozen=True)
+class _Bay:
+    """The recessed bay: its back wall's texture at ``depth_m`` (larger than the opening, so
+    that every viewpoint sees it fill the opening), its top-left corner and scale in metres,
+    and the opening: a mask in the wall texture's pixels."""
+
+    texture: Image
+    left_m: float
+    top_m: float
+    scale: float
+    depth_m: float
+    opening: npt.NDArray[np.float32]
+
+
+def _setback_bay(
+    spec: SequenceSpec, rng: np.random.Generator, wall_shape: tuple[int, ...], scale: float
+) -> _Bay:
+    """The bay behind SETBACK_BOX_M: an opening in the wall (fixed on the wall's plane) through
+    which its own procedural facade, ``setback_m`` further back, is seen."""
+    left, bottom, width, height = SETBACK_BOX_M
+    depth = spec.wall_depth_m + spec.setback_m
+    margin = 0.5 * spec.travel_m * spec.setback_m / spec.wall_depth_m + 1.0  # its parallax
+    back_scale = scale * depth / spec.wall_depth_m  # the same detail in pixels as the wall
+    cols = max(16, round((width + 2 * margin) / back_scale))
+    rows = max(16, round((height + 2 * margin) / back_scale))
+    texture = procedural_facade(cols, rows, rng)
+    x0, y1 = -wall_shape[1] * scale / 2, wall_shape[0] * scale / 2
+    opening = np.zeros(wall_shape[:2], np.float32)
+    c0, c1 = round((left - x0) / scale), round((left + width - x0) / scale)
+    r0, r1 = round((y1 - bottom - height) / scale), round((y1 - bottom) / scale)
+    opening[max(0, r0) : max(0, r1), max(0, c0) : max(0, c1)] = 1.0
+    return _Bay(texture, left - margin, bottom + height + margin, back_scale, depth, opening)
+
+
+def _through_opening(
+    frame: npt.NDArray[np.float32],
+    bay: _Bay,
+    k: FloatArray,
+    cam_x: float,
+    pan: float,
+    wall_h: FloatArray,
+) -> npt.NDArray[np.float32]:
+    """``frame`` (the wall) with the bay's back wall seen through the opening."""
+    size = (frame.shape[1], frame.shape[0])
+    hom = _plane_homography(k, cam_x, pan, bay.scale, bay.left_m, bay.top_m, bay.depth_m)
+    back = cv2.warpPerspective(bay.texture, hom, size, flags=cv2.INTER_LINEAR).astype(np.float32)
+    a = cv2.warpPerspective(bay.opening, wall_h, size, flags=cv2.INTER_LINEAR)[..., None]
+    return np.asarray(a * back + (1 - a) * frame, np.float32)
+
+
 def _plane_homography(
     k: FloatArray, cam_x: float, pan: float, scale: float, left: float, top: float, depth: float
 ) -> FloatArray:
@@ -246,11 +330,16 @@ def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequenc
     size = (spec.width, spec.height)
     ref = max(0, math.ceil(spec.n_frames / 2) - 1)
     wall_h_of = [_plane_homography(k, c, p, s, x0, y1, d) for c, p in zip(cams, pans, strict=True)]
+    # The recessed bay is drawn after the occluders' random draws, so that a sequence without
+    # one is the same with or without this option.
+    bay = _setback_bay(spec, rng, wall.shape, s) if spec.setback_m > 0 else None
     frames, masks, homs = [], [], []
     for t, (cx, pan) in enumerate(zip(cams, pans, strict=True)):
         background = cv2.warpPerspective(
             wall, wall_h_of[t], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
         ).astype(np.float32)
+        if bay is not None:
+            background = _through_opening(background, bay, k, float(cx), float(pan), wall_h_of[t])
         frame, mask = _composite(background, occluders, k, float(cx), float(pan), t)
         gain = 1.0 + rng.uniform(-spec.exposure_jitter, spec.exposure_jitter)
         noisy = frame * gain + rng.normal(0, spec.noise_sigma, frame.shape)
@@ -263,6 +352,11 @@ def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequenc
     clean = cv2.warpPerspective(
         wall, wall_h_of[ref], size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
     )
+    if bay is not None:
+        clean_f = _through_opening(
+            clean.astype(np.float32), bay, k, float(cams[ref]), float(pans[ref]), wall_h_of[ref]
+        )
+        clean = np.clip(np.round(clean_f), 0, 255).astype(np.uint8)
     meta = {
         "spec": asdict(spec),
         "intrinsics": k.tolist(),
@@ -273,8 +367,12 @@ def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequenc
             for c, p in zip(cams, pans, strict=True)
         ],
         "occluders": [{"name": o.name, "depth_m": o.depth_m} for o in occluders],
+        "setback": None if bay is None else {"box_m": list(SETBACK_BOX_M), "depth_m": bay.depth_m},
     }
-    return Sequence(frames, masks, clean, [h / h[2, 2] for h in homs], ref, meta)
+    bay_view = None
+    if bay is not None:
+        bay_view = cv2.warpPerspective(bay.opening, wall_h_of[ref], size) > 0.5
+    return Sequence(frames, masks, clean, [h / h[2, 2] for h in homs], ref, meta, bay_view)
 
 
 def _distort(img: Image, k: FloatArray, k1: float) -> Image:

@@ -1,0 +1,230 @@
+"""Mosaic provenance, confidence and the rebuild check (never worse than the median where the
+median is right): the criterion on hand-made timelines, a rendered sequence with a recessed
+bay beside a far tree, and the two real obstruction sequences against their reference."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from facadebot.config import MosaicSection
+from facadebot.errors import InputError
+from facadebot.mosaic.pipeline import build_mosaic
+from facadebot.mosaic.provenance import (
+    Provenance,
+    class_counts,
+    confidence_map,
+    provenance_picture,
+)
+from facadebot.mosaic.quality import psnr
+from facadebot.mosaic.regions import keep_plausible_rebuilds
+from facadebot.sim.sequence import SequenceSpec, majority_occluded, render_sequence
+from tests.conftest import require_data
+
+H, W = 60, 80
+NOISE_MAD = 2.0
+
+
+def _scene(past: list[float], *, kind: Provenance = Provenance.CPT) -> tuple[np.ndarray, ...]:
+    """A 60 × 80 grey canvas whose median shows an occluder (200) over rows/cols 15:45, 20:60,
+    rebuilt (``kind``) in its core 22:38, 28:52 with 90; the ring between core and occluder's
+    edge is flagged and waiting. Frame t (one per entry of ``past``) sees the occluder
+    everywhere but in the flagged ring and core, where it sees ``past[t]`` as likely
+    background — or the occluder again, where ``past[t]`` is NaN. Five frames in all, the
+    others seeing the occluder."""
+    rng = np.random.default_rng(3)
+    median = np.full((H, W, 1), 120.0, np.float32)
+    median[15:45, 20:60] = 200.0
+    how = np.full((H, W), Provenance.MEDIAN, np.uint8)
+    how[15:45, 20:60] = Provenance.BACKGROUND_MEDIAN
+    how[22:38, 28:52] = kind
+    image = median.copy()
+    image[22:38, 28:52] = 90.0
+    frames = []
+    for t in range(5):
+        f = median.copy()
+        if t < len(past) and np.isfinite(past[t]):
+            f[15:45, 20:60] = past[t]
+        frames.append(f + rng.normal(0, 0.5, f.shape).astype(np.float32))
+    samples = np.stack(frames)
+    valid = np.ones(samples.shape[:3], bool)
+    p_back = np.where(np.abs(samples[..., 0] - 200.0) < 5, 0.1, 0.9).astype(np.float32)
+    count = np.full((H, W), 5, np.int32)
+    mad = np.full((H, W), NOISE_MAD, np.float32)
+
+    def timeline(y0: int, y1: int, x0: int, x1: int):  # type: ignore[no-untyped-def]
+        return samples[:, y0:y1, x0:x1], valid[:, y0:y1, x0:x1], p_back[:, y0:y1, x0:x1]
+
+    return image, how, median, count, mad, timeline
+
+
+def _check(scene: tuple[np.ndarray, ...], min_evidence: float = 0.45):  # type: ignore[no-untyped-def]
+    image, how, median, count, mad, timeline = scene
+    return keep_plausible_rebuilds(
+        image,
+        how,
+        median,
+        count,
+        mad,
+        timeline,
+        tau_back=0.5,
+        min_evidence=min_evidence,
+        ring_px=5,
+    )
+
+
+def test_a_region_two_frames_saw_past_in_agreement_keeps_its_rebuild() -> None:
+    out, how, verdicts = _check(_scene([100.0, 100.0]))
+    assert [v.kind for v in verdicts] == ["cpt"]
+    assert verdicts[0].rebuilt
+    assert verdicts[0].evidence > 0.9
+    assert np.all(out[22:38, 28:52] == 90.0)
+    assert np.all(how[22:38, 28:52] == Provenance.CPT)
+
+
+def test_one_frame_or_two_that_disagree_are_no_evidence_and_the_median_comes_back() -> None:
+    for past in ([100.0], [100.0, 30.0]):  # a refraction; a parallax sweep over texture
+        scene = _scene(past)
+        out, how, verdicts = _check(scene)
+        assert not verdicts[0].rebuilt
+        assert verdicts[0].evidence < 0.05
+        assert np.all(out[22:38, 28:52] == 200.0)  # the median, exactly
+        assert np.all(how[22:38, 28:52] == Provenance.KEPT_MEDIAN)
+        assert np.all(scene[0][22:38, 28:52] == 90.0)  # the input untouched
+        assert np.all(how[15:22] == scene[1][15:22])  # nothing else changed
+
+
+def test_a_recovered_region_needs_a_second_frame_that_saw_the_same() -> None:
+    # The recovered value 90: frames 0 and 1 saw 90 there — corroborated, kept.
+    _, how, verdicts = _check(_scene([90.0, 90.0], kind=Provenance.TIMELINE))
+    assert [v.kind for v in verdicts] == ["timeline"]
+    assert verdicts[0].rebuilt
+    assert np.all(how[22:38, 28:52] == Provenance.TIMELINE)
+    # Only the frame it was copied from saw 90: one frame's word, back to the median.
+    out, how, verdicts = _check(_scene([90.0], kind=Provenance.TIMELINE))
+    assert not verdicts[0].rebuilt
+    assert np.all(out[22:38, 28:52] == 200.0)
+    assert np.all(how[22:38, 28:52] == Provenance.KEPT_MEDIAN)
+
+
+def test_the_rebuild_check_refuses_bad_input_clearly() -> None:
+    image, how, median, count, mad, timeline = _scene([100.0, 100.0])
+    with pytest.raises(InputError, match="differ in size"):
+        keep_plausible_rebuilds(
+            image[:-1], how, median, count, mad, timeline, tau_back=0.5, min_evidence=0.4, ring_px=5
+        )
+    with pytest.raises(InputError, match="threshold must be in"):
+        _check((image, how, median, count, mad, timeline), min_evidence=1.5)
+    with pytest.raises(InputError, match="setback_m must be in"):
+        SequenceSpec(setback_m=-1.0)
+
+
+def test_confidence_follows_support_agreement_and_provenance() -> None:
+    how = np.array(
+        [[Provenance.MEDIAN, Provenance.MEDIAN, Provenance.MEDIAN],
+         [Provenance.TIMELINE, Provenance.CPT, Provenance.OUTSIDE]],
+        np.uint8,
+    )  # fmt: skip
+    count = np.array([[5, 1, 9], [5, 5, 0]], np.int32)
+    mad = np.array([[0.0, 0.0, 8.0], [0.0, 0.0, 0.0]], np.float32)
+    p_back = np.array([[0.0, 0.0, 0.0], [0.8, 0.9, 0.0]], np.float32)
+    c = confidence_map(how, count, mad, 4.0, p_back)
+    np.testing.assert_allclose(c, [[1.0, 0.2, 0.5], [0.4, 0.0, 0.0]], atol=1e-6)
+
+
+def test_class_counts_and_the_picture_cover_the_canvas() -> None:
+    how = np.zeros((40, 400), np.uint8)
+    how[:, 100:] = Provenance.MEDIAN
+    how[10:20, 150:200] = Provenance.CPT
+    counts = class_counts(how)
+    assert sum(v["px"] for v in counts.values()) == how.size
+    assert counts["cpt"]["px"] == 500
+    assert counts["cpt"]["fraction_of_seen"] == pytest.approx(500 / 12000, abs=1e-6)  # rounded to 6 places
+    picture = provenance_picture(how)
+    assert picture.shape[1] == 400
+    assert picture.shape[0] > 40
+    assert tuple(picture[15, 170]) != tuple(picture[30, 170])  # CPT is not painted as median
+
+
+@pytest.fixture(scope="module")
+def bay_and_tree():  # type: ignore[no-untyped-def]
+    """Seed 2's far tree, near tree and sign, and an opening in the wall onto a bay 3 m behind
+    it: built with and without the rebuild check. (Seeds 1 and 3 show the same, less clearly:
+    there the MAD flags less of the bay, and on seed 3 the check also refuses 13 % of the far
+    tree's rebuild — README.)"""
+    seq = render_sequence(SequenceSpec(seed=2, setback_m=3.0))
+    checked = build_mosaic(seq.frames, MosaicSection())
+    unchecked = build_mosaic(seq.frames, MosaicSection(rebuild_check=False))
+    return seq, checked, unchecked
+
+
+def _view(result, image: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:  # type: ignore[no-untyped-def]
+    ox, oy = (round(v) for v in result.canvas.offset[:2, 2])
+    return np.asarray(image[oy : oy + shape[0], ox : ox + shape[1]])
+
+
+def test_a_recessed_bay_keeps_its_median_where_a_rebuild_would_invent_wall(bay_and_tree) -> None:  # type: ignore[no-untyped-def]
+    seq, checked, unchecked = bay_and_tree
+    bay = seq.setback_reference
+    assert bay is not None
+    assert bay.sum() > 3000
+    clean = seq.clean_reference.astype(np.float32)
+    shape = clean.shape
+    flagged = _view(checked, checked.outliers, shape)[bay].mean()
+    assert flagged > 0.5  # parallax: the MAD flags the bay
+    how = _view(checked, checked.provenance, shape)[bay]
+    naive = _view(unchecked, unchecked.provenance, shape)[bay]
+    assert np.mean(naive == Provenance.CPT) > 0.25  # without the check CPT rebuilds the bay …
+    assert np.mean(how == Provenance.CPT) < 0.03  # … with it, it does not
+    assert np.mean(how == Provenance.KEPT_MEDIAN) > 0.25  # and says so
+    median = _view(checked, checked.robust.median, shape)
+    final_db = psnr(_view(checked, checked.image, shape), clean, bay)
+    assert final_db >= psnr(median, clean, bay) - 0.2
+    assert final_db > psnr(_view(unchecked, unchecked.image, shape), clean, bay) + 1.5
+
+
+def test_the_far_tree_beside_the_bay_is_still_rebuilt_and_provenance_says_so(bay_and_tree) -> None:  # type: ignore[no-untyped-def]
+    seq, checked, _ = bay_and_tree
+    majority = majority_occluded(seq) & ~seq.setback_reference
+    assert majority.sum() > 5000
+    how = _view(checked, checked.provenance, majority.shape)[majority]
+    assert np.mean(how == Provenance.CPT) > 0.3  # invented, and marked as such
+    assert np.mean(np.isin(how, [Provenance.CPT, Provenance.TIMELINE])) > 0.9
+    clean = seq.clean_reference.astype(np.float32)
+    median_db = psnr(_view(checked, checked.robust.median, clean.shape), clean, majority)
+    assert psnr(_view(checked, checked.image, clean.shape), clean, majority) > median_db + 4.0
+    conf = _view(checked, checked.confidence, majority.shape)
+    assert np.all(conf[_view(checked, checked.provenance, majority.shape) == Provenance.CPT] == 0)
+
+
+def _obstruction(name: str) -> tuple[list[np.ndarray], np.ndarray]:
+    folder = require_data("images", "obstruction_facade_seqs", name)
+    frames = [cv2.imread(str(p)) for p in sorted(Path(folder).glob("frame_*.png"))]
+    frames = [
+        cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        for f in frames
+    ]
+    reference = cv2.resize(
+        cv2.imread(str(folder / "ref_background_liu2020.png")),
+        (frames[0].shape[1], frames[0].shape[0]),
+        interpolation=cv2.INTER_AREA,
+    ).astype(np.float32)
+    return frames, reference
+
+
+@pytest.mark.parametrize("name", ["du2018_fence_00002", "xue2015_00003"])
+def test_on_the_real_obstruction_sequences_the_mosaic_is_no_worse_than_the_median(
+    name: str,
+) -> None:
+    """As bench/mosaic.py scores them (frames halved, against Liu et al. 2020's background of
+    the middle frame): before the check the mosaic was 4.4 and 0.8 dB below the median."""
+    frames, reference = _obstruction(name)
+    result = build_mosaic(frames, MosaicSection())
+    seen = _view(result, result.robust.count, reference.shape) > 0
+    median_db = psnr(_view(result, result.robust.median, reference.shape), reference, seen)
+    final_db = psnr(_view(result, result.image, reference.shape), reference, seen)
+    assert final_db >= median_db
+    assert any(not v.rebuilt for v in result.regions)  # it is the check that made it so
