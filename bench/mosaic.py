@@ -19,7 +19,11 @@ The settings the pipeline ships with (``mad_noise_factor``, ``mad_gradient_px``,
 textures (b0006 and b0029, three seeds each: :data:`CHOSEN_ON`) than those reported here
 (b0005, b0024, b0033: :data:`REPORTED`); the real sequences take no part in the choice.
 
-Run: ``make bench`` (or ``python bench/mosaic.py``); real images need FACADEBOT_DATA.
+- the rebuild check on and off on every sequence with a reference (the real obstruction
+  sequences, the CMP sequences, the procedural facade with a recessed bay).
+
+Run: ``make bench`` (or ``python bench/mosaic.py``; ``--quick``: the CMP sequences and the
+rebuild check only); real images need FACADEBOT_DATA.
 """
 
 from __future__ import annotations
@@ -267,20 +271,79 @@ def _video_frames(path: Path) -> list[np.ndarray]:
     return frames
 
 
+def obstruction_frames(folder: Path) -> list[np.ndarray]:
+    """A real obstruction sequence's frames, halved (the 1920×1080 video, decoded, quartered)."""
+    frames = [cv2.imread(str(p)) for p in sorted(folder.glob("frame_*.png"))]
+    if not frames:  # only the video: decode it (1920×1080, a quarter of it is plenty)
+        frames = _video_frames(folder / "input.mp4")
+    factor = 2 if frames[0].shape[1] <= 960 and frames[0].shape[0] <= 960 else 4
+    return [
+        cv2.resize(f, (f.shape[1] // factor, f.shape[0] // factor), interpolation=cv2.INTER_AREA)
+        for f in frames
+    ]
+
+
+def liu_reference(folder: Path, shape: tuple[int, ...]) -> np.ndarray:
+    """Liu et al. 2020's background of the middle frame, at the frames' size."""
+    return cv2.resize(
+        cv2.imread(str(folder / "ref_background_liu2020.png")),
+        (shape[1], shape[0]),
+        interpolation=cv2.INTER_AREA,
+    ).astype(np.float32)
+
+
+def rebuild_check_rows(data: Path) -> list[list[str]]:
+    """The rebuild check (``rebuild_check``) on and off, on every sequence with a reference:
+    the real obstruction sequences against Liu et al.'s background (where the median is the
+    bar), the reported CMP sequences in their majority-occluded region (where a rebuild must
+    stay), and the procedural facade with a recessed bay 3 m behind the wall (both regions)."""
+    cases: list[tuple[str, list[np.ndarray], np.ndarray, list[tuple[str, np.ndarray]]]] = []
+    for name in ("du2018_fence_00002", "xue2015_00003"):
+        folder = data / "images" / "obstruction_facade_seqs" / name
+        frames = obstruction_frames(folder)
+        cases.append((name, frames, liu_reference(folder, frames[0].shape), [("seen", None)]))
+    for name, seed in REPORTED:
+        texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
+        seq = render_sequence(SequenceSpec(seed=seed), texture)
+        cases.append(
+            (name, seq.frames, seq.clean_reference, [("majority-occluded", majority_occluded(seq))])
+        )
+    for seed in (2, 3):
+        seq = render_sequence(SequenceSpec(seed=seed, setback_m=3.0))
+        bay = seq.setback_reference
+        assert bay is not None
+        regions = [("bay", bay), ("majority-occluded", majority_occluded(seq) & ~bay)]
+        cases.append((f"procedural + bay, seed {seed}", seq.frames, seq.clean_reference, regions))
+    rows = []
+    for name, frames, truth, regions in cases:
+        checked = build_mosaic(frames, MosaicSection())
+        unchecked = build_mosaic(frames, MosaicSection(rebuild_check=False))
+        truth_f = truth.astype(np.float32)
+        for label, region in regions:
+            if region is None:
+                region = reference_view(checked, checked.robust.count, truth.shape) > 0
+            median = reference_view(checked, checked.robust.median, truth.shape)
+            refused = sum(not v.rebuilt for v in checked.regions)
+            rows.append(
+                [
+                    name,
+                    label,
+                    f"{psnr(median, truth_f, region):.2f}",
+                    f"{psnr(reference_view(unchecked, unchecked.image, truth.shape), truth_f, region):.2f}",
+                    f"{psnr(reference_view(checked, checked.image, truth.shape), truth_f, region):.2f}",
+                    f"{refused} / {len(checked.regions)}",
+                    f"{checked.timings_s['rebuild_check']:.3f}",
+                    f"{unchecked.timings_s['total']:.2f} / {checked.timings_s['total']:.2f}",
+                ]
+            )
+    return rows
+
+
 def obstruction_rows(data: Path) -> list[list[str]]:
     rows = []
     for name in ("du2018_fence_00002", "xue2015_00003", "xue2015_00002"):
         folder = data / "images" / "obstruction_facade_seqs" / name
-        frames = [cv2.imread(str(p)) for p in sorted(folder.glob("frame_*.png"))]
-        if not frames:  # only the video: decode it (1920×1080, a quarter of it is plenty)
-            frames = _video_frames(folder / "input.mp4")
-        factor = 2 if frames[0].shape[1] <= 960 and frames[0].shape[0] <= 960 else 4
-        frames = [
-            cv2.resize(
-                f, (f.shape[1] // factor, f.shape[0] // factor), interpolation=cv2.INTER_AREA
-            )
-            for f in frames
-        ]
+        frames = obstruction_frames(folder)
         result = build_mosaic(frames, MosaicSection())
         out = OUT / name
         out.mkdir(parents=True, exist_ok=True)
@@ -291,11 +354,7 @@ def obstruction_rows(data: Path) -> list[list[str]]:
         if (folder / "ref_background_liu2020.png").exists():
             # Liu et al. 2020's background of the middle frame (our reference): a reference
             # method's output, not ground truth — how close each of our images comes to it.
-            liu = cv2.resize(
-                cv2.imread(str(folder / "ref_background_liu2020.png")),
-                (frames[0].shape[1], frames[0].shape[0]),
-                interpolation=cv2.INTER_AREA,
-            ).astype(np.float32)
+            liu = liu_reference(folder, frames[0].shape)
             ox, oy = (round(v) for v in result.canvas.offset[:2, 2])
             h, w = liu.shape[:2]
             region = result.robust.count[oy : oy + h, ox : ox + w] > 0
@@ -473,6 +532,22 @@ def memory_rows() -> list[list[str]]:
     ]
 
 
+REBUILD_CHECK_SECTION: tuple[str, list[str], Any] = (
+    "The rebuild check: PSNR dB against the reference with rebuild_check off and on "
+    "(real sequences: frames halved, against Liu 2020's background, where the median is the bar)",
+    [
+        "sequence",
+        "region",
+        "median",
+        "final, no check",
+        "final, checked",
+        "regions refused / checked",
+        "check s",
+        "total s, off / on",
+    ],
+    rebuild_check_rows,
+)
+
 SECTIONS: list[tuple[str, list[str], Any]] = [
     (
         "CPT stage against a straightforward NumPy Criminisi (same input, same run)",
@@ -552,13 +627,25 @@ SECTIONS: list[tuple[str, list[str], Any]] = [
         ],
         full_size_rows,
     ),
+    REBUILD_CHECK_SECTION,
 ]
 """(title, header, rows of FACADEBOT_DATA or None); the first two need no real data."""
 
 
-def main() -> None:
+QUICK_SECTIONS = [SECTIONS[2], REBUILD_CHECK_SECTION]
+"""``--quick``: the CMP sequences and the rebuild check only (about a minute on two cores)."""
+
+
+def main(quick: bool = False) -> None:
     root = os.environ.get("FACADEBOT_DATA")
     data = Path(root) if root and Path(root, "images").is_dir() else None
+    if quick:
+        if data is None:
+            raise SystemExit("--quick needs FACADEBOT_DATA/images (real and CMP images)")
+        for title, header, rows in QUICK_SECTIONS:
+            print(f"\n## {title}\n")
+            print(markdown_table(header, rows(data)))
+        return
     for k, (title, header, rows) in enumerate(SECTIONS):
         if k >= 2 and data is None:
             print("\n(real images skipped: FACADEBOT_DATA/images not found)")
@@ -643,5 +730,9 @@ if __name__ == "__main__":
         if not root or not Path(root, "images", "cmp_facade").is_dir():
             raise SystemExit("--choose needs FACADEBOT_DATA/images/cmp_facade")
         choose(Path(root))
+    elif sys.argv[1:] == ["--quick"]:
+        main(quick=True)
+    elif sys.argv[1:]:
+        raise SystemExit(f"usage: {sys.argv[0]} [--quick | --choose | --memory-case]")
     else:
         main()

@@ -14,6 +14,7 @@ from facadebot.errors import InputError
 from facadebot.mosaic.canvas import Robust, canvas_for, majority_filter, median_mad, outlier_mask
 from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
+from facadebot.mosaic.provenance import SHOWS_MEDIAN, Provenance
 from facadebot.mosaic.registration import (
     RegistrationError,
     grid_error,
@@ -659,7 +660,16 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     printed = json.loads(result.out)
     assert set(printed) >= {"canvas", "reference", "dropped_frames", "warnings"}
     assert printed["dropped_frames"] == []
-    for name in ("median.png", "mad.png", "outliers.png", "stage1.png", "mosaic.png"):
+    for name in (
+        "median.png",
+        "mad.png",
+        "outliers.png",
+        "stage1.png",
+        "mosaic.png",
+        "provenance.png",
+        "provenance_codes.png",
+        "confidence.png",
+    ):
         assert cv2.imread(str(out / name)) is not None
     summary = json.loads((out / "mosaic.json").read_text())
     assert summary["reference"]["index"] == 4
@@ -699,6 +709,35 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     assert summary["inpainting"]["kept_median_px"] >= 0
     mosaic = cv2.imread(str(out / "mosaic.png"))
     assert mosaic.shape[:2] == (summary["canvas"]["height"], summary["canvas"]["width"])
+    # Provenance: one documented code a pixel, its counts in mosaic.json; the pixels said to
+    # show the median show it, the ones said to be invented are not trusted at all.
+    codes = cv2.imread(str(out / "provenance_codes.png"), cv2.IMREAD_UNCHANGED)
+    assert codes.shape == mosaic.shape[:2]
+    assert codes.dtype == np.uint8
+    assert set(np.unique(codes)) <= {int(p) for p in Provenance}
+    classes = summary["provenance"]["classes"]
+    assert sum(c["px"] for c in classes.values()) == codes.size
+    assert all(classes[p.name.lower()]["px"] == int((codes == p).sum()) for p in Provenance)
+    assert classes["cpt"]["px"] > 0  # the far tree's core is invented, and says so
+    assert classes["median"]["fraction_of_seen"] > 0.5
+    median = cv2.imread(str(out / "median.png"))
+    shows_median = np.isin(codes, [int(p) for p in SHOWS_MEDIAN])
+    assert np.array_equal(mosaic[shows_median], median[shows_median])
+    assert not np.array_equal(mosaic[codes == Provenance.CPT], median[codes == Provenance.CPT])
+    assert np.all(mosaic[codes == Provenance.OUTSIDE] == 0)  # what no frame saw is black
+    picture = cv2.imread(str(out / "provenance.png"))
+    legend = summary["provenance"]["legend_px"]
+    assert picture.shape[:2] == (codes.shape[0] + legend, codes.shape[1])
+    confidence = cv2.imread(str(out / "confidence.png"), cv2.IMREAD_UNCHANGED)
+    assert confidence.shape == codes.shape
+    assert confidence.dtype == np.uint8
+    assert np.all(confidence[codes == Provenance.CPT] == 0)
+    assert np.all(confidence[codes == Provenance.OUTSIDE] == 0)
+    assert np.median(confidence[codes == Provenance.MEDIAN]) > 150
+    assert summary["confidence"]["mean_over_seen"] == pytest.approx(
+        confidence[codes != Provenance.OUTSIDE].mean() / 255, abs=0.01
+    )
+    assert all(r["kind"] in ("cpt", "timeline") for r in summary["provenance"]["regions"])
 
 
 def test_cli_mosaic_follows_frames_json(cli, tmp_path: Path) -> None:

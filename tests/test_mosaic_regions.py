@@ -142,7 +142,9 @@ def test_class_counts_and_the_picture_cover_the_canvas() -> None:
     counts = class_counts(how)
     assert sum(v["px"] for v in counts.values()) == how.size
     assert counts["cpt"]["px"] == 500
-    assert counts["cpt"]["fraction_of_seen"] == pytest.approx(500 / 12000, abs=1e-6)  # rounded to 6 places
+    assert counts["cpt"]["fraction_of_seen"] == pytest.approx(
+        500 / 12000, abs=1e-6
+    )  # rounded to 6 places
     picture = provenance_picture(how)
     assert picture.shape[1] == 400
     assert picture.shape[0] > 40

@@ -313,8 +313,9 @@ class MosaicSection(Section):
     paper."""
     rebuild_min_evidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.45
     """With ``rebuild_check``: the least share of a region's evidence pixels for its rebuild
-    to stay (CMP far tree: 0.58–0.94; parallax on the real sequences: at most 0.19 for CPT,
-    0.36 for stage 1 — set between them with those sequences in view)."""
+    to stay (the CMP far tree: 0.51–0.83 for CPT, 0.83–0.91 for stage 1; parallax on the real
+    sequences: at most 0.30 for CPT, 0.26 for stage 1 — set between them with those
+    sequences in view)."""
     patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11
     search_radius_px: Annotated[int, Field(ge=1)] = 150
     tile_px: Annotated[int, Field(ge=64)] = 512

@@ -8,25 +8,32 @@ therefore tested against what the frames saw, and returned to the median (proven
 ``kept_median``) when its evidence is below ``min_evidence``:
 
 - **a region CPT synthesised** must lie *inside an occluder*. Its evidence is the share of its
-  ring (the seen pixels within ``ring_px`` of it, outside it) where at least
-  SEEN_PAST_FRAMES frames saw a likely-background sample (p_back ≥ ``tau_back``) that
-  differs from the median there by more than DISOCCLUSION_NOISE × the sequence's noise level
-  (its median summed MAD): frames that *saw past* what the median shows. An occluder is on
-  another plane and moves over the wall; around the part no frame saw clearly, several
-  frames show the wall where the median shows the occluder (the CMP sequences' far tree:
-  0.58–0.85 of its ring). Parallax and mis-modelled structure have no such ring: every frame
-  sees the same thing there (a pole, a roof's edge) a few pixels apart, and what differs
-  from the median is one frame's refraction or edge, not two frames' view of a wall behind
-  (du2018's pole: 0.02; xue2015_00003's set-back roof: at most 0.19).
+  flagged ring (the MAD outliers within ``ring_px`` of it, outside it: the unflagged pixels
+  agree with their median and say nothing) where two frames *saw past* the median: two
+  likely-background samples (p_back ≥ ``tau_back``) whose 5 × 5 patches differ from the
+  median's by more than DISOCCLUSION_NOISE × the sequence's noise level (its median summed
+  MAD) and agree with each other within it. An occluder is on another plane and moves over
+  the wall; around the part no frame saw clearly, several frames show the *same* wall where
+  the median shows the occluder (the far tree: 0.51–0.83 of its ring on the CMP sequences,
+  0.60–0.71 on the procedural ones). Parallax and mis-modelled structure have no such ring:
+  every frame sees the same thing there (a pole, a roof's edge) a few pixels apart, and what
+  differs from the median is one frame's refraction, or frames sweeping over a textured
+  surface that differ from each other as much as from their median (du2018's pole: 0.00;
+  xue2015_00003's set-back roof: at most 0.30; a recessed bay 3 m behind a rendered wall:
+  at most 0.38).
 - **a region stage 1 recovered** must be *seen as background by a second frame*: its
-  evidence is the share of its pixels whose recovered value at least SEEN_PAST_FRAMES
+  evidence is the share of its pixels whose recovered 5 × 5 patch at least SEEN_PAST_FRAMES
   likely-background samples agree with (within DISOCCLUSION_NOISE × the noise) — the sample
-  it was copied from and one more. The far tree's recovered ring: 0.84–0.94; the roof
-  recovered from single raindrop-distorted frames in xue2015_00003: 0.36.
+  it was copied from and one more. The far tree's recovered ring: 0.83–0.91; the roof
+  recovered from single raindrop-distorted frames in xue2015_00003: 0.26.
 
-``min_evidence`` (``[mosaic] rebuild_min_evidence``, 0.4) was set between those figures with
-the real sequences in view, so the real-sequence PSNR it gives is not an independent test of
-it (unlike the outlier settings, chosen without them).
+``min_evidence`` (``[mosaic] rebuild_min_evidence``, 0.45) was set between those figures
+with the real sequences in view, so the real-sequence PSNR it gives is not an independent
+test of it (unlike the outlier settings, chosen without them). Its cost: small stage-2
+regions at the edge of a real occluder whose ring happens to hold few disocclusions are
+refused too (on the procedural seed-3 sequence with a bay, 13 % of the far tree's
+majority-occluded region keeps its median: 14.9 dB there against 15.5 without the check,
+11.1 for the median).
 
 What the test does not use: the capture geometry. The parallax that frames.json's poses
 predict for a plane set back from the wall would tell a roof from a tree without looking at
