@@ -59,6 +59,13 @@ def register(commands: Any) -> None:
         "--distortion-k1", type=float, default=0.0, help="radial distortion k1 (negative: barrel)"
     )
     seq.add_argument("--person", action="store_true", help="add a walking person")
+    seq.add_argument(
+        "--setback-m",
+        type=float,
+        default=0.0,
+        help="an opening in the wall onto a recessed bay this many metres behind it (parallax "
+        "that is part of the building, not an occluder; 0: none)",
+    )
     seq.set_defaults(run=_sequence)
     _register_devices(sub)
     _register_mission(sub)
@@ -81,6 +88,7 @@ def _sequence(args: argparse.Namespace) -> int:
         noise_sigma=args.noise,
         distortion_k1=args.distortion_k1,
         person=args.person,
+        setback_m=args.setback_m,
         seed=args.seed,
     )
     seq = render_sequence(spec, texture)
