@@ -90,60 +90,58 @@ def _patch_difference(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.asarray(cv2.blur(np.abs(a - b).sum(axis=-1), (PATCH_PX, PATCH_PX)), np.float32)
 
 
-def disocclusion_evidence(
-    timeline: TimelinePatches,
-    median: FloatArray,
-    where: npt.NDArray[np.bool_],
-    box: tuple[int, int, int, int],
-    noise: float,
-    tau_back: float,
-) -> npt.NDArray[np.bool_]:
-    """Inside ``box`` (y0, y1, x0, x1): the pixels of ``where`` at which two frames saw past
-    the median — two likely-background samples (p_back ≥ ``tau_back``) whose patches differ
-    from the median's by more than DISOCCLUSION_NOISE × ``noise`` (grey levels, summed over
-    channels) and agree with each other within it: the same background behind the median's
-    content, not a parallax sweep over a textured surface (whose samples differ from each
-    other as much as from their median)."""
-    y0, y1, x0, x1 = box
-    out = np.zeros((y1 - y0, x1 - x0), bool)
-    samples, valid, p_back = timeline(y0, y1, x0, x1)
-    med = median[y0:y1, x0:x1]
-    med = med if med.ndim == 3 else med[..., None]
-    limit = DISOCCLUSION_NOISE * noise
-    seen_past = [
-        valid[t] & (p_back[t] >= tau_back) & (_patch_difference(samples[t], med) > limit)
-        for t in range(len(samples))
-    ]
-    for i in range(len(samples)):
-        if not seen_past[i].any():
-            continue
-        for j in range(i + 1, len(samples)):
-            both = seen_past[i] & seen_past[j] & ~out
-            if both.any():
-                out |= both & (_patch_difference(samples[i], samples[j]) <= limit)
-    return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
+@dataclass(frozen=True)
+class Evidence:
+    """What the frames say about a canvas window: the timelines, the sequence's noise level
+    (grey levels, summed over channels) and the background likelihood a sample needs."""
 
+    timeline: TimelinePatches
+    noise: float
+    tau_back: float
 
-def corroboration(
-    timeline: TimelinePatches,
-    image: FloatArray,
-    where: npt.NDArray[np.bool_],
-    box: tuple[int, int, int, int],
-    noise: float,
-    tau_back: float,
-) -> npt.NDArray[np.bool_]:
-    """Inside ``box``: the pixels of ``where`` whose patch in ``image`` at least
-    SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE ×
-    ``noise``) — for a stage-1 pixel, the sample it was copied from and at least one more."""
-    y0, y1, x0, x1 = box
-    samples, valid, p_back = timeline(y0, y1, x0, x1)
-    if len(samples) == 0:
-        return np.zeros((y1 - y0, x1 - x0), bool)
-    value = image[y0:y1, x0:x1]
-    limit = DISOCCLUSION_NOISE * noise
-    agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
-    out = (valid & (p_back >= tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
-    return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
+    def seen_past(
+        self, median: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
+        """Inside ``box`` (y0, y1, x0, x1): the pixels of ``where`` at which two frames saw
+        past the median — two likely-background samples (p_back ≥ ``tau_back``) whose patches
+        differ from the median's by more than DISOCCLUSION_NOISE × the noise and agree with
+        each other within it: the same background behind the median's content, not a
+        parallax sweep over a textured surface (whose samples differ from each other as much
+        as from their median)."""
+        y0, y1, x0, x1 = box
+        out = np.zeros((y1 - y0, x1 - x0), bool)
+        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        med = median[y0:y1, x0:x1]
+        med = med if med.ndim == 3 else med[..., None]
+        limit = DISOCCLUSION_NOISE * self.noise
+        past = [
+            valid[t] & (p_back[t] >= self.tau_back) & (_patch_difference(samples[t], med) > limit)
+            for t in range(len(samples))
+        ]
+        for i in range(len(samples)):
+            if not past[i].any():
+                continue
+            for j in range(i + 1, len(samples)):
+                both = past[i] & past[j] & ~out
+                if both.any():
+                    out |= both & (_patch_difference(samples[i], samples[j]) <= limit)
+        return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
+
+    def corroborated(
+        self, image: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
+        """Inside ``box``: the pixels of ``where`` whose patch in ``image`` at least
+        SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE × the
+        noise) — for a stage-1 pixel, the sample it was copied from and at least one more."""
+        y0, y1, x0, x1 = box
+        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        if len(samples) == 0:
+            return np.zeros((y1 - y0, x1 - x0), bool)
+        value = image[y0:y1, x0:x1]
+        limit = DISOCCLUSION_NOISE * self.noise
+        agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
+        out = (valid & (p_back >= self.tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
+        return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
 
 
 def keep_plausible_rebuilds(
@@ -172,7 +170,7 @@ def keep_plausible_rebuilds(
         )
     out, out_how = image.copy(), how.copy()
     seen = count > 0
-    noise = float(np.median(mad[seen])) if seen.any() else 0.0
+    evidence_of = Evidence(timeline, float(np.median(mad[seen])) if seen.any() else 0.0, tau_back)
     flagged = seen & (how != Provenance.MEDIAN)  # the outliers, whatever became of them
     rows, cols = how.shape
     kernel = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
@@ -198,10 +196,10 @@ def keep_plausible_rebuilds(
             if kind == Provenance.CPT:  # synthesised: is it inside something seen moving off?
                 grown = cv2.dilate(region.astype(np.uint8), kernel) > 0
                 where[by0:by1, bx0:bx1] = grown & ~region & flagged[by0:by1, bx0:bx1]
-                hits = disocclusion_evidence(timeline, median, where, box, noise, tau_back)
+                hits = evidence_of.seen_past(median, where, box)
             else:  # recovered: did a second frame see the same background?
                 where[by0:by1, bx0:bx1] = region
-                hits = corroboration(timeline, image, where, box, noise, tau_back)
+                hits = evidence_of.corroborated(image, where, box)
             total = int(where.sum())
             evidence = float(hits.sum() / total) if total else 0.0
             keep = evidence >= min_evidence
