@@ -964,10 +964,14 @@ def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> N
             SimpleNamespace(i=i, j=i + 1, misalignment_px=px, misalignment_patches=40)
             for i, px in enumerate(left_px)
         ]
+        # What stage 2 synthesised (and the rebuild check left): the waiting pixels not kept.
+        provenance = np.full(count.size, Provenance.MEDIAN, np.uint8)
+        provenance[: waiting - kept if steps else 0] = Provenance.CPT
         return SimpleNamespace(
             robust=SimpleNamespace(count=count),
             inpaint=inpaint,
             registration=SimpleNamespace(pairs=pairs),
+            provenance=provenance.reshape(count.shape),
         )
 
     assert mosaic_warnings(result(400, 0, 10, 0.2, float("nan"))) == []  # 4 %, aligned

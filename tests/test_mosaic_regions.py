@@ -28,13 +28,15 @@ H, W = 60, 80
 NOISE_MAD = 2.0
 
 
-def _scene(past: list[float], *, kind: Provenance = Provenance.CPT) -> tuple[np.ndarray, ...]:
+def _scene(
+    past: list[float], *, kind: Provenance = Provenance.CPT, grain: float = 0.5
+) -> tuple[np.ndarray, ...]:
     """A 60 × 80 grey canvas whose median shows an occluder (200) over rows/cols 15:45, 20:60,
     rebuilt (``kind``) in its core 22:38, 28:52 with 90; the ring between core and occluder's
     edge is flagged and waiting. Frame t (one per entry of ``past``) sees the occluder
     everywhere but in the flagged ring and core, where it sees ``past[t]`` as likely
     background — or the occluder again, where ``past[t]`` is NaN. Five frames in all, the
-    others seeing the occluder."""
+    others seeing the occluder; each sample with Gaussian noise of σ ``grain``."""
     rng = np.random.default_rng(3)
     median = np.full((H, W, 1), 120.0, np.float32)
     median[15:45, 20:60] = 200.0
@@ -48,7 +50,7 @@ def _scene(past: list[float], *, kind: Provenance = Provenance.CPT) -> tuple[np.
         f = median.copy()
         if t < len(past) and np.isfinite(past[t]):
             f[15:45, 20:60] = past[t]
-        frames.append(f + rng.normal(0, 0.5, f.shape).astype(np.float32))
+        frames.append(f + rng.normal(0, grain, f.shape).astype(np.float32))
     samples = np.stack(frames)
     valid = np.ones(samples.shape[:3], bool)
     p_back = np.where(np.abs(samples[..., 0] - 200.0) < 5, 0.1, 0.9).astype(np.float32)
@@ -95,6 +97,22 @@ def test_one_frame_or_two_that_disagree_are_no_evidence_and_the_median_comes_bac
         assert np.all(how[22:38, 28:52] == Provenance.KEPT_MEDIAN)
         assert np.all(scene[0][22:38, 28:52] == 90.0)  # the input untouched
         assert np.all(how[15:22] == scene[1][15:22])  # nothing else changed
+
+
+def test_the_evidence_is_the_same_tile_by_tile(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Small tiles (7 px, so a region's box is cut into dozens) give every verdict the whole
+    box gives: each tile is grown by the patch's half-width."""
+    import facadebot.mosaic.regions as regions
+
+    # Grain that puts two samples' patch difference about at the limit (3 × the noise level
+    # of 2): which pixels pass depends on every pixel of their patch.
+    scene = _scene([100.0, 100.0, float("nan"), 100.0], grain=5.3)
+    whole = _check(scene)
+    assert 0.05 < whole[2][0].evidence < 0.95  # neither all nor nothing: the test can tell
+    monkeypatch.setattr(regions, "TILE_PX", 7)
+    tiled = _check(scene)
+    assert [v.evidence for v in tiled[2]] == [v.evidence for v in whole[2]]
+    assert np.array_equal(tiled[1], whole[1])
 
 
 def test_a_recovered_region_needs_a_second_frame_that_saw_the_same() -> None:

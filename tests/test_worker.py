@@ -600,6 +600,13 @@ def test_a_mosaic_left_building_by_a_dead_worker_is_resumed_published_and_answer
     ]
     assert len(errors) >= 8
     assert float(np.median(errors)) < 1.0
+    # The worker's mosaic says which pixels were invented, as the CLI's does.
+    for name in ("provenance.png", "provenance_codes.png", "confidence.png"):
+        assert (mosaic_dir / name).is_file()
+    classes = summary["provenance"]["classes"]
+    assert sum(c["px"] for c in classes.values()) == (
+        summary["canvas"]["width"] * summary["canvas"]["height"]
+    )
 
 
 @pytest.mark.parametrize("bad", [b"", b"\x00" * 40, b"FBCF" + b"\x01" * 60])

@@ -42,6 +42,7 @@ the images; it is not implemented.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -57,6 +58,8 @@ FloatArray = npt.NDArray[np.float32]
 
 DISOCCLUSION_NOISE = 3.0
 """A sample differs from the median when their summed difference exceeds this × the noise."""
+TILE_PX = 128
+"""The evidence tests' tile side (a 200-frame timeline of one tile: about 40 MB)."""
 PATCH_PX = 5
 """Samples are compared over PATCH_PX × PATCH_PX patches (single pixels agree by chance)."""
 SEEN_PAST_FRAMES = 2
@@ -93,7 +96,11 @@ def _patch_difference(a: FloatArray, b: FloatArray) -> FloatArray:
 @dataclass(frozen=True)
 class Evidence:
     """What the frames say about a canvas window: the timelines, the sequence's noise level
-    (grey levels, summed over channels) and the background likelihood a sample needs."""
+    (grey levels, summed over channels) and the background likelihood a sample needs.
+
+    Both tests run tile by tile (TILE_PX a side, each grown by the patch's half-width so that
+    a patch never sees a tile's edge): a region on a long wall seen by hundreds of frames
+    never warps them all into its whole bounding box at once."""
 
     timeline: TimelinePatches
     noise: float
@@ -108,6 +115,42 @@ class Evidence:
         each other within it: the same background behind the median's content, not a
         parallax sweep over a textured surface (whose samples differ from each other as much
         as from their median)."""
+        return self._tiled(self._seen_past, median, where, box)
+
+    def corroborated(
+        self, image: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
+        """Inside ``box``: the pixels of ``where`` whose patch in ``image`` at least
+        SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE × the
+        noise) — for a stage-1 pixel, the sample it was copied from and at least one more."""
+        return self._tiled(self._corroborated, image, where, box)
+
+    def _tiled(
+        self,
+        test: Callable[[FloatArray, tuple[int, int, int, int]], npt.NDArray[np.bool_]],
+        image: FloatArray,
+        where: npt.NDArray[np.bool_],
+        box: tuple[int, int, int, int],
+    ) -> npt.NDArray[np.bool_]:
+        y0, y1, x0, x1 = box
+        rows, cols = where.shape
+        m = PATCH_PX // 2
+        out = np.zeros((y1 - y0, x1 - x0), bool)
+        for ty in range(y0, y1, TILE_PX):
+            for tx in range(x0, x1, TILE_PX):
+                iy1, ix1 = min(ty + TILE_PX, y1), min(tx + TILE_PX, x1)
+                if not where[ty:iy1, tx:ix1].any():
+                    continue
+                oy0, ox0 = max(0, ty - m), max(0, tx - m)
+                grown = (oy0, min(rows, iy1 + m), ox0, min(cols, ix1 + m))
+                hits = test(image, grown)
+                inner = hits[ty - oy0 : iy1 - oy0, tx - ox0 : ix1 - ox0]
+                out[ty - y0 : iy1 - y0, tx - x0 : ix1 - x0] = inner & where[ty:iy1, tx:ix1]
+        return out
+
+    def _seen_past(
+        self, median: FloatArray, box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
         y0, y1, x0, x1 = box
         out = np.zeros((y1 - y0, x1 - x0), bool)
         samples, valid, p_back = self.timeline(y0, y1, x0, x1)
@@ -125,14 +168,11 @@ class Evidence:
                 both = past[i] & past[j] & ~out
                 if both.any():
                     out |= both & (_patch_difference(samples[i], samples[j]) <= limit)
-        return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
+        return out
 
-    def corroborated(
-        self, image: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
+    def _corroborated(
+        self, image: FloatArray, box: tuple[int, int, int, int]
     ) -> npt.NDArray[np.bool_]:
-        """Inside ``box``: the pixels of ``where`` whose patch in ``image`` at least
-        SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE × the
-        noise) — for a stage-1 pixel, the sample it was copied from and at least one more."""
         y0, y1, x0, x1 = box
         samples, valid, p_back = self.timeline(y0, y1, x0, x1)
         if len(samples) == 0:
@@ -140,8 +180,9 @@ class Evidence:
         value = image[y0:y1, x0:x1]
         limit = DISOCCLUSION_NOISE * self.noise
         agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
-        out = (valid & (p_back >= self.tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
-        return np.asarray(out & where[y0:y1, x0:x1], dtype=bool)
+        return np.asarray(
+            (valid & (p_back >= self.tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
+        )
 
 
 def keep_plausible_rebuilds(
