@@ -1,0 +1,254 @@
+"""Never worse than the median where the median is right: which rebuilt regions to keep.
+
+Stage 2 (CPT) invents texture, and stage 1 copies one frame's sample. Where the scene is not
+one plane — a set-back roof, a pole in front of the scene, rain on the glass — the MAD flags
+pixels that are *parallax*, not an occluder, and the rebuild replaces a median that was right.
+Each rebuilt region (a connected component, 8-neighbours, of the pixels one stage filled) is
+therefore tested against what the frames saw, and returned to the median (provenance
+``kept_median``) when its evidence is below ``min_evidence``:
+
+- **a region CPT synthesised** must lie *inside an occluder*. Its evidence is the share of its
+  flagged ring (the MAD outliers within ``ring_px`` of it, outside it: the unflagged pixels
+  agree with their median and say nothing) where two frames *saw past* the median: two
+  likely-background samples (p_back ≥ ``tau_back``) whose 5 × 5 patches differ from the
+  median's by more than DISOCCLUSION_NOISE × the sequence's noise level (its median summed
+  MAD) and agree with each other within it. An occluder is on another plane and moves over
+  the wall; around the part no frame saw clearly, several frames show the *same* wall where
+  the median shows the occluder (the far tree: 0.51–0.83 of its ring on the CMP sequences,
+  0.60–0.71 on the procedural ones). Parallax and mis-modelled structure have no such ring:
+  every frame sees the same thing there (a pole, a roof's edge) a few pixels apart, and what
+  differs from the median is one frame's refraction, or frames sweeping over a textured
+  surface that differ from each other as much as from their median (du2018's pole: 0.00;
+  xue2015_00003's set-back roof: at most 0.30; a recessed bay 3 m behind a rendered wall:
+  at most 0.38).
+- **a region stage 1 recovered** must be *seen as background by a second frame*: its
+  evidence is the share of its pixels whose recovered 5 × 5 patch at least SEEN_PAST_FRAMES
+  likely-background samples agree with (within DISOCCLUSION_NOISE × the noise) — the sample
+  it was copied from and one more. The far tree's recovered ring: 0.83–0.91; the roof
+  recovered from single raindrop-distorted frames in xue2015_00003: 0.26.
+
+``min_evidence`` (``[mosaic] rebuild_min_evidence``, 0.45) was set between those figures
+with the real sequences in view, so the real-sequence PSNR it gives is not an independent
+test of it (unlike the outlier settings, chosen without them). Its cost: small stage-2
+regions at the edge of a real occluder whose ring happens to hold few disocclusions are
+refused too (on the procedural seed-3 sequence with a bay, 13 % of the far tree's
+majority-occluded region keeps its median: 14.9 dB there against 15.5 without the check,
+11.1 for the median).
+
+What the test does not use: the capture geometry. The parallax that frames.json's poses
+predict for a plane set back from the wall would tell a roof from a tree without looking at
+the images; it is not implemented.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from facadebot.errors import InputError
+
+from .inpaint import TimelinePatches
+from .provenance import Provenance
+
+FloatArray = npt.NDArray[np.float32]
+
+DISOCCLUSION_NOISE = 3.0
+"""A sample differs from the median when their summed difference exceeds this × the noise."""
+TILE_PX = 128
+"""The evidence tests' tile side (a 200-frame timeline of one tile: about 40 MB)."""
+PATCH_PX = 5
+"""Samples are compared over PATCH_PX × PATCH_PX patches (single pixels agree by chance)."""
+SEEN_PAST_FRAMES = 2
+"""A pixel is disoccluded when at least this many frames saw past the median there: one
+frame's disagreement is as often noise, a raindrop's refraction or a misregistered edge."""
+
+
+@dataclass(frozen=True)
+class RegionVerdict:
+    """One rebuilt region: what rebuilt it (``cpt`` or ``timeline``), its pixel count,
+    bounding box (y0, y1, x0, x1), evidence and whether the rebuild was kept."""
+
+    kind: str
+    px: int
+    box: tuple[int, int, int, int]
+    evidence: float
+    rebuilt: bool
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "kind": self.kind,
+            "px": self.px,
+            "box_yyxx": list(self.box),
+            "evidence": round(self.evidence, 4),
+            "rebuilt": self.rebuilt,
+        }
+
+
+def _patch_difference(a: FloatArray, b: FloatArray) -> FloatArray:
+    """The PATCH_PX × PATCH_PX mean of |a − b| summed over channels (the last axis)."""
+    return np.asarray(cv2.blur(np.abs(a - b).sum(axis=-1), (PATCH_PX, PATCH_PX)), np.float32)
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What the frames say about a canvas window: the timelines, the sequence's noise level
+    (grey levels, summed over channels) and the background likelihood a sample needs.
+
+    Both tests run tile by tile (TILE_PX a side, each grown by the patch's half-width so that
+    a patch never sees a tile's edge): a region on a long wall seen by hundreds of frames
+    never warps them all into its whole bounding box at once."""
+
+    timeline: TimelinePatches
+    noise: float
+    tau_back: float
+
+    def seen_past(
+        self, median: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
+        """Inside ``box`` (y0, y1, x0, x1): the pixels of ``where`` at which two frames saw
+        past the median — two likely-background samples (p_back ≥ ``tau_back``) whose patches
+        differ from the median's by more than DISOCCLUSION_NOISE × the noise and agree with
+        each other within it: the same background behind the median's content, not a
+        parallax sweep over a textured surface (whose samples differ from each other as much
+        as from their median)."""
+        return self._tiled(self._seen_past, median, where, box)
+
+    def corroborated(
+        self, image: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
+        """Inside ``box``: the pixels of ``where`` whose patch in ``image`` at least
+        SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE × the
+        noise) — for a stage-1 pixel, the sample it was copied from and at least one more."""
+        return self._tiled(self._corroborated, image, where, box)
+
+    def _tiled(
+        self,
+        test: Callable[[FloatArray, tuple[int, int, int, int]], npt.NDArray[np.bool_]],
+        image: FloatArray,
+        where: npt.NDArray[np.bool_],
+        box: tuple[int, int, int, int],
+    ) -> npt.NDArray[np.bool_]:
+        y0, y1, x0, x1 = box
+        rows, cols = where.shape
+        m = PATCH_PX // 2
+        out = np.zeros((y1 - y0, x1 - x0), bool)
+        for ty in range(y0, y1, TILE_PX):
+            for tx in range(x0, x1, TILE_PX):
+                iy1, ix1 = min(ty + TILE_PX, y1), min(tx + TILE_PX, x1)
+                if not where[ty:iy1, tx:ix1].any():
+                    continue
+                oy0, ox0 = max(0, ty - m), max(0, tx - m)
+                grown = (oy0, min(rows, iy1 + m), ox0, min(cols, ix1 + m))
+                hits = test(image, grown)
+                inner = hits[ty - oy0 : iy1 - oy0, tx - ox0 : ix1 - ox0]
+                out[ty - y0 : iy1 - y0, tx - x0 : ix1 - x0] = inner & where[ty:iy1, tx:ix1]
+        return out
+
+    def _seen_past(
+        self, median: FloatArray, box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
+        y0, y1, x0, x1 = box
+        out = np.zeros((y1 - y0, x1 - x0), bool)
+        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        med = median[y0:y1, x0:x1]
+        med = med if med.ndim == 3 else med[..., None]
+        limit = DISOCCLUSION_NOISE * self.noise
+        past = [
+            valid[t] & (p_back[t] >= self.tau_back) & (_patch_difference(samples[t], med) > limit)
+            for t in range(len(samples))
+        ]
+        for i in range(len(samples)):
+            if not past[i].any():
+                continue
+            for j in range(i + 1, len(samples)):
+                both = past[i] & past[j] & ~out
+                if both.any():
+                    out |= both & (_patch_difference(samples[i], samples[j]) <= limit)
+        return out
+
+    def _corroborated(
+        self, image: FloatArray, box: tuple[int, int, int, int]
+    ) -> npt.NDArray[np.bool_]:
+        y0, y1, x0, x1 = box
+        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        if len(samples) == 0:
+            return np.zeros((y1 - y0, x1 - x0), bool)
+        value = image[y0:y1, x0:x1]
+        limit = DISOCCLUSION_NOISE * self.noise
+        agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
+        return np.asarray(
+            (valid & (p_back >= self.tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
+        )
+
+
+def keep_plausible_rebuilds(
+    image: npt.NDArray[np.float32],
+    how: npt.NDArray[np.uint8],
+    median: npt.NDArray[np.float32],
+    count: npt.NDArray[np.int32],
+    mad: npt.NDArray[np.float32],
+    timeline: TimelinePatches,
+    *,
+    tau_back: float,
+    min_evidence: float,
+    ring_px: int,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8], list[RegionVerdict]]:
+    """The image and provenance with every rebuilt region that fails its test (module
+    docstring) returned to the median and marked ``KEPT_MEDIAN``; and one verdict per region.
+    The inputs are not modified."""
+    if not 0.0 <= min_evidence <= 1.0:
+        raise InputError(f"the rebuild evidence threshold must be in [0, 1] (got {min_evidence})")
+    if ring_px < 1:
+        raise InputError(f"the rebuild ring must be at least 1 px wide (got {ring_px})")
+    if image.shape[:2] != how.shape or median.shape[:2] != how.shape:
+        raise InputError(
+            f"image {image.shape[:2]}, provenance {how.shape} and median {median.shape[:2]} "
+            "differ in size"
+        )
+    out, out_how = image.copy(), how.copy()
+    seen = count > 0
+    evidence_of = Evidence(timeline, float(np.median(mad[seen])) if seen.any() else 0.0, tau_back)
+    flagged = seen & (how != Provenance.MEDIAN)  # the outliers, whatever became of them
+    rows, cols = how.shape
+    kernel = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
+    verdicts = []
+    for kind in (Provenance.CPT, Provenance.TIMELINE):
+        rebuilt_px = how == kind
+        if not rebuilt_px.any():
+            continue
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            rebuilt_px.astype(np.uint8), connectivity=8
+        )
+        for k in range(1, n):
+            x, y, w, h, area = (int(v) for v in stats[k])
+            box = (
+                max(0, y - ring_px),
+                min(rows, y + h + ring_px),
+                max(0, x - ring_px),
+                min(cols, x + w + ring_px),
+            )
+            by0, by1, bx0, bx1 = box
+            region = labels[by0:by1, bx0:bx1] == k
+            where = np.zeros(how.shape, bool)
+            if kind == Provenance.CPT:  # synthesised: is it inside something seen moving off?
+                grown = cv2.dilate(region.astype(np.uint8), kernel) > 0
+                where[by0:by1, bx0:bx1] = grown & ~region & flagged[by0:by1, bx0:bx1]
+                hits = evidence_of.seen_past(median, where, box)
+            else:  # recovered: did a second frame see the same background?
+                where[by0:by1, bx0:bx1] = region
+                hits = evidence_of.corroborated(image, where, box)
+            total = int(where.sum())
+            evidence = float(hits.sum() / total) if total else 0.0
+            keep = evidence >= min_evidence
+            if not keep:
+                view = out[by0:by1, bx0:bx1]
+                view[region] = median[by0:by1, bx0:bx1][region]
+                out_how[by0:by1, bx0:bx1][region] = Provenance.KEPT_MEDIAN
+            verdicts.append(
+                RegionVerdict(kind.name.lower(), area, (y, y + h, x, x + w), evidence, keep)
+            )
+    return out, out_how, verdicts
