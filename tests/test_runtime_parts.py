@@ -22,7 +22,7 @@ from facadebot.planning.guards import Guard, Span
 from facadebot.planning.scene import build_scene
 from facadebot.runtime.failsafe import CONDITIONS, Failsafe, FailsafeInputs
 from facadebot.runtime.mission import MissionState, State, TransitionError
-from facadebot.runtime.navigator import Navigator, NavStatus, plan_path
+from facadebot.runtime.navigator import Navigator, NavStatus, plan_path, room_behind
 from facadebot.runtime.sd_notify import SdNotify
 from facadebot.runtime.shots import plan_shots
 from facadebot.runtime.state_store import StateStore
@@ -288,6 +288,14 @@ def test_a_stuck_truck_backs_up_swinging_its_nose_toward_the_path() -> None:
     cmd = nav.step(x, y, yaw, 0.0, 30.0)
     assert cmd.status == NavStatus.DRIVING
     assert cmd.throttle > 0.0  # forward again
+
+
+def test_the_room_behind_stops_short_of_a_building_behind_the_truck() -> None:
+    wall = shapely.box(-3.0, -5.0, -2.0, 5.0)  # 2 m behind a truck at the origin facing +x
+    assert room_behind(wall, 0.0, 0.0, 0.0, 1.0, 0.8) == pytest.approx(1.0)  # 1 m: clear
+    assert room_behind(wall, 0.0, 0.0, 0.0, 3.0, 0.75) == pytest.approx(1.2)  # 0.75 short of it
+    assert room_behind(wall, 0.0, 0.0, math.pi, 3.0, 0.8) == pytest.approx(3.0)  # facing it
+    assert room_behind(wall, -1.5, 0.0, 0.0, 1.0, 0.8) == 0.0  # already too close
 
 
 def test_a_back_up_that_is_blocked_ends_when_its_time_is_up() -> None:

@@ -64,7 +64,7 @@ from facadebot.world import FacadeWall, World, facade_walls, load_world
 from .capture_step import Capturer, CaptureSink, Encoder
 from .failsafe import Failsafe, FailsafeInputs
 from .mission import Change, MissionState, State
-from .navigator import Navigator, NavStatus, plan_path
+from .navigator import Navigator, NavStatus, plan_path, room_behind
 from .scan import ScanSource, build_source, scene_fingerprint, walls_complete
 from .sd_notify import SdNotify
 from .shots import plan_shots
@@ -76,6 +76,11 @@ log = logging.getLogger(__name__)
 
 CONTROL_PERIOD_S = 0.02
 """The failsafe check and the watchdog heartbeat run at 50 Hz."""
+BACKUP_MIN_M = 0.2
+"""Stuck with less room than this behind: re-plan without backing up."""
+BACKUP_MARGIN_M = 0.3
+"""Reversing keeps this much further from buildings than the geofence (the body behind the
+pose)."""
 STATUS_PERIOD_S = 5.0
 
 
@@ -443,13 +448,11 @@ class Onboard:
             return
         if cmd.status == NavStatus.STUCK:
             self._command(0.0, 0.0, "neutral: stuck")
-            if self.cfg.navigation.backup_m > 0:
-                log.warning(
-                    "stuck %s; backing up %g m",
-                    "on the way to the guard" if state == State.DRIVING else "on the way back",
-                    self.cfg.navigation.backup_m,
-                )
-                self.navigator.back_up(pose.x_m, pose.y_m, t)
+            room = self._room_behind(pose)
+            where = "on the way to the guard" if state == State.DRIVING else "on the way back"
+            if room >= BACKUP_MIN_M:
+                log.warning("stuck %s; backing up %.1f m", where, room)
+                self.navigator.back_up(pose.x_m, pose.y_m, t, room)
             elif state == State.DRIVING:
                 self._stuck(pose)
             else:
@@ -464,6 +467,16 @@ class Onboard:
             return
         reason = "backing up" if cmd.status == NavStatus.BACKING else "navigator"
         self._command(cmd.throttle, cmd.steering, reason)
+
+    def _room_behind(self, pose: VehiclePose) -> float:
+        """Room to back up: clear of every building by the geofence's limit plus
+        BACKUP_MARGIN_M (the body behind the pose)."""
+        clear = (
+            self.cfg.planning.clearance_m - self.cfg.failsafe.geofence_tolerance_m + BACKUP_MARGIN_M
+        )
+        return room_behind(
+            self._keep_out, pose.x_m, pose.y_m, pose.yaw_rad, self.cfg.navigation.backup_m, clear
+        )
 
     def _replan_return(self, pose: VehiclePose) -> None:
         """Backed up on the way back: a new path to the start from here, or a pause."""

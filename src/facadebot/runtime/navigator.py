@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from shapely.geometry import Point
+from shapely.geometry.base import BaseGeometry
 from shapely.ops import nearest_points
 
 from facadebot.config.schema import NavigationSection, VehicleSection
@@ -63,6 +64,22 @@ def plan_path(scene: Scene, start: npt.ArrayLike, goal: npt.ArrayLike) -> FloatA
     if lead:
         path = np.concatenate([np.array(lead), path])
     return np.asarray(path, dtype=float)
+
+
+def room_behind(
+    keep_out: BaseGeometry, x_m: float, y_m: float, yaw_rad: float, max_m: float, clear_m: float
+) -> float:
+    """How far a truck at this pose may reverse straight back (up to ``max_m``, in 0.1 m
+    steps) with every point of the way at least ``clear_m`` from ``keep_out`` — blind
+    reversing into a neighbour is worse than being stuck."""
+    bx, by = -math.cos(yaw_rad), -math.sin(yaw_rad)
+    room = 0.0
+    for k in range(1, round(max_m / 0.1) + 1):
+        d = 0.1 * k
+        if keep_out.distance(Point(x_m + bx * d, y_m + by * d)) < clear_m:
+            break
+        room = d
+    return room
 
 
 class NavStatus(enum.StrEnum):
@@ -98,8 +115,8 @@ class Navigator:
         self._best_remaining = math.inf
         self._best_t_s: float | None = None
         self._held_since_s: float | None = None
-        self._backup: tuple[FloatArray, float] | None = None
-        """While backing up: where it began and when."""
+        self._backup: tuple[FloatArray, float, float] | None = None
+        """While backing up: where it began, when, and how far to go."""
 
     def set_path(self, path: npt.ArrayLike, t_s: float) -> None:
         pts = np.asarray(path, dtype=float).reshape(-1, 2)
@@ -112,11 +129,13 @@ class Navigator:
         self._held_since_s = None
         self._backup = None
 
-    def back_up(self, x_m: float, y_m: float, t_s: float) -> None:
+    def back_up(self, x_m: float, y_m: float, t_s: float, distance_m: float | None = None) -> None:
         """Reverse from here: the next steps drive backwards at ``backup_speed_mps`` until
-        ``backup_m`` is covered or ``backup_time_s`` is up, then say :attr:`NavStatus.BACKED_UP`
-        once (the caller re-plans with :meth:`set_path`)."""
-        self._backup = (np.array([x_m, y_m]), t_s)
+        ``distance_m`` (default ``backup_m``; the caller passes less where that much room is
+        not free behind) is covered or ``backup_time_s`` is up, then say
+        :attr:`NavStatus.BACKED_UP` once (the caller re-plans with :meth:`set_path`)."""
+        d = self.nav.backup_m if distance_m is None else min(distance_m, self.nav.backup_m)
+        self._backup = (np.array([x_m, y_m]), t_s, d)
 
     def hold(self, t_s: float) -> None:
         """The truck is held (a failsafe, a pause, a capture): from ``t_s`` until the next
@@ -139,7 +158,8 @@ class Navigator:
             if self._best_t_s is not None:
                 self._best_t_s += max(0.0, t_s - self._held_since_s)
             if self._backup is not None:
-                self._backup = (self._backup[0], self._backup[1] + t_s - self._held_since_s)
+                origin, t0, d = self._backup
+                self._backup = (origin, t0 + t_s - self._held_since_s, d)
             self._held_since_s = None
         p = np.array([x_m, y_m])
         if self._backup is not None:
@@ -181,9 +201,9 @@ class Navigator:
         """Reverse, steering so that the nose swings toward the path's next point (with the
         speed negative, the yaw rate's sign is the steering's opposite)."""
         assert self._backup is not None
-        origin, t0 = self._backup
+        origin, t0, distance = self._backup
         moved = float(np.hypot(*(p - origin)))
-        if moved >= self.nav.backup_m or t_s - t0 >= self.nav.backup_time_s:
+        if moved >= distance or t_s - t0 >= self.nav.backup_time_s:
             self._backup = None
             return NavCommand(0.0, 0.0, NavStatus.BACKED_UP, 0.0, self.length_m, 0.0)
         toward = self._point_at(self._progress_s + self.nav.lookahead_min_m) - p
