@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import errno
 import itertools
+import logging
+import os
+import threading
 import time
 
 import can
@@ -18,14 +22,18 @@ from facadebot.messages import EscStatus
 _channels = itertools.count()
 
 
-def run(body, *, node_timeout_s: float = 3.0) -> None:
+def run(body, *, node_timeout_s: float = 3.0, **driver_kw: object) -> None:
     channel = f"facadebot-test-{next(_channels)}"
 
     async def main() -> None:
         node_bus = can.Bus(interface="virtual", channel=channel)
         esc, servo = MockNode(node_bus, 20), MockNode(node_bus, 21)
         driver = EscDriver(
-            interface="virtual", channel=channel, node_id=100, node_timeout_s=node_timeout_s
+            interface="virtual",
+            channel=channel,
+            node_id=100,
+            node_timeout_s=node_timeout_s,
+            **driver_kw,  # type: ignore[arg-type]
         )
         started = asyncio.Event()
         try:
@@ -117,6 +125,48 @@ def test_the_stream_keeps_its_period_through_a_busy_loop_and_pauses_in_a_stall()
         await commands_reach(esc, 0.3)  # the loop runs again: so does the stream
 
     run(body)
+
+
+def test_the_stream_thread_runs_sched_fifo_or_says_why_not(caplog) -> None:  # type: ignore[no-untyped-def]
+    policy: list[int] = []
+
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        await commands_reach(esc, 0.0)
+        (thread,) = [t for t in threading.enumerate() if t.name == "esc-stream"]
+        assert thread.native_id is not None
+        policy.append(os.sched_getscheduler(thread.native_id))
+        assert os.sched_getparam(thread.native_id).sched_priority == (
+            7 if policy[0] == os.SCHED_FIFO else 0
+        )
+
+    with caplog.at_level(logging.WARNING, logger="facadebot.drivers.esc"):
+        run(body, stream_priority=7)
+    refused = [r for r in caplog.records if "SCHED_FIFO 7 refused" in r.getMessage()]
+    if policy[0] == os.SCHED_FIFO:  # allowed here (root, CAP_SYS_NICE or RLIMIT_RTPRIO ≥ 7)
+        assert not refused
+    else:  # refused: said once, with what to do
+        assert policy[0] == os.SCHED_OTHER
+        assert len(refused) == 1
+        assert "LimitRTPRIO=7" in refused[0].getMessage()
+
+
+def test_a_refused_real_time_priority_is_said_once_and_the_stream_goes_on(
+    caplog, monkeypatch
+) -> None:  # type: ignore[no-untyped-def]
+    def refuse(*_a: object) -> None:
+        raise PermissionError(errno.EPERM, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+
+    async def body(driver, drv, nodes, esc, servo) -> None:
+        driver.set(0.2, 0.0)
+        await commands_reach(esc, 0.2)
+
+    with caplog.at_level(logging.WARNING, logger="facadebot.drivers.esc"):
+        run(body, stream_priority=7)
+    (said,) = [r.getMessage() for r in caplog.records if "refused" in r.getMessage()]
+    assert "SCHED_FIFO 7 refused (Operation not permitted)" in said
+    assert "LimitRTPRIO=7" in said
 
 
 async def _opened(channel: str) -> EscDriver:

@@ -448,6 +448,10 @@ class CanBusDevice(Section):
     port: Port = 43113
     """``udp_multicast`` only: the UDP port. Buses on one host are told apart by it, not by
     their group (Linux delivers a multicast datagram to every socket on its port)."""
+    stream_priority: Annotated[int, Field(ge=0, le=99)] = 10
+    """SCHED_FIFO priority of the 50 Hz command stream's thread (0: the normal scheduler).
+    Needs CAP_SYS_NICE or an RLIMIT_RTPRIO at least this high (the onboard unit's
+    ``LimitRTPRIO=``); refused, the thread runs at normal priority and says so once."""
 
 
 class MavlinkDevice(Section):

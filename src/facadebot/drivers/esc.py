@@ -21,6 +21,8 @@ our code only awaits ``AsyncBufferedReader``.
 from __future__ import annotations
 
 import asyncio
+import logging
+import os
 import threading
 import time
 from typing import Any
@@ -31,6 +33,8 @@ from facadebot.messages import EscStatus, NodeStatus
 from . import dronecan_codec as codec
 from .base import Driver, Health, LinkError
 from .can_bus import DEFAULT_HOP_LIMIT, DEFAULT_PORT, open_can_bus
+
+log = logging.getLogger(__name__)
 
 MAX_SEND_FAILURES = 25
 LOOP_STALE_S = 0.1
@@ -66,6 +70,7 @@ class EscDriver(Driver):
         slcan_open_delay_s: float = 2.0,
         hop_limit: int = DEFAULT_HOP_LIMIT,
         port: int = DEFAULT_PORT,
+        stream_priority: int = 0,
         **kw: Any,
     ) -> None:
         super().__init__(**kw)
@@ -78,6 +83,8 @@ class EscDriver(Driver):
         self.slcan_open_delay_s = slcan_open_delay_s
         """slcan: wait after opening the serial port (USB adapters that reset on open)."""
         self.hop_limit = hop_limit
+        self.stream_priority = stream_priority
+        """SCHED_FIFO priority of the stream thread (0: the normal scheduler)."""
         self.port = port
         """udp_multicast: the UDP port (it, not the group, separates buses on one host)."""
         """udp_multicast: 0 keeps the frames on this host (see :mod:`.can_bus`)."""
@@ -271,6 +278,7 @@ class EscDriver(Driver):
         while the loop has not beaten for ``LOOP_STALE_S``: a stalled or dead process falls
         silent, and the ESC's own command timeout stops the truck, as a loop-driven stream
         would."""
+        self._realtime()
         next_t = time.monotonic()
         next_status = next_t
         while True:
@@ -299,6 +307,24 @@ class EscDriver(Driver):
                     ),
                     loop,
                 )
+
+    def _realtime(self) -> None:
+        """On the stream thread: SCHED_FIFO at ``stream_priority``, where allowed. The thread
+        still needs the GIL to send — the daemon shortens the interpreter's switch interval so
+        that a busy loop hands it over within a millisecond."""
+        if self.stream_priority <= 0 or not hasattr(os, "sched_setscheduler"):
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.stream_priority))
+        except OSError as err:
+            log.warning(
+                "esc: the command stream runs at normal priority: SCHED_FIFO %d refused (%s); "
+                "allow it with LimitRTPRIO=%d in the unit, or set [devices.can] "
+                "stream_priority = 0",
+                self.stream_priority,
+                err.strerror,
+                self.stream_priority,
+            )
 
     def _send_commands(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
         with self._send_lock:  # transfer ids too: the stream and the loop-stall threads send

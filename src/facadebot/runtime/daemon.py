@@ -33,6 +33,7 @@ import contextlib
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -76,6 +77,10 @@ log = logging.getLogger(__name__)
 
 CONTROL_PERIOD_S = 0.02
 """The failsafe check and the watchdog heartbeat run at 50 Hz."""
+SWITCH_INTERVAL_S = 0.001
+"""The interpreter's thread switch interval while the daemon runs (CPython's default 5 ms):
+the ESC stream's thread waits at most about this long for the GIL when the loop is busy in
+Python code (bench/runtime.py: the stream's p99 period error)."""
 BACKUP_MIN_M = 0.2
 """Stuck with less room than this behind: re-plan without backing up."""
 BACKUP_MARGIN_M = 0.3
@@ -266,6 +271,8 @@ class Onboard:
                 add(self._on_driver_health)
         stall = threading.Thread(target=self._stall_watch, name="loop-stall-watch", daemon=True)
         stall.start()
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         code = 0
         try:
             async with asyncio.TaskGroup() as tg:
@@ -283,6 +290,7 @@ class Onboard:
             self._stop.set()
             self.drivers.esc.neutral()
             self.notify.close()
+            sys.setswitchinterval(switch_interval)
         return code
 
     def _on_driver_health(self, _driver: Driver) -> None:
