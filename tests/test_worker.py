@@ -122,6 +122,23 @@ def test_frames_are_stored_atomically_indexed_and_acknowledged_once_durable(tmp_
     db.close()
 
 
+def test_the_mission_report_reads_every_stored_frame_with_or_without_a_complete_pass(
+    tmp_path: Path,
+) -> None:
+    """Coverage is what was stored: a mission cut short has frames in passes never completed
+    (the NE49 run stopped by Ctrl-C reported 0 % with 21 frames stored)."""
+    from facadebot.sim.report import stored_metas
+
+    store = open_store(tmp_path)
+    store.ingest([capture(5, wall=3), capture(1), capture(2), capture(9, robot="truck-2")])
+    store.ingest([pass_event(3, (1, 2))])  # wall 2's pass is complete, wall 3's is not
+    found = stored_metas(tmp_path, "truck-1")  # the worker still has the index open
+    assert {w: [m.seq for m in metas] for w, metas in found.items()} == {2: [1, 2], 3: [5]}
+    assert found[3][0] == make_meta(5, wall=3, robot="truck-1")
+    store.close()
+    assert stored_metas(tmp_path / "nowhere", "truck-1") == {}
+
+
 def test_storing_is_idempotent_by_robot_and_seq_and_a_reused_seq_is_a_conflict(
     tmp_path: Path,
 ) -> None:

@@ -25,10 +25,12 @@ What is measured, and how:
 from __future__ import annotations
 
 import base64
+import contextlib
 import csv
 import io
 import json
 import math
+import sqlite3
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -255,18 +257,23 @@ def score(run: MissionRun) -> dict[str, Any]:
         if mosaic_dir:
             passes[int(w["wall"])] = Path(mosaic_dir).parent
     small = scaled(k, RENDER_SCALE)
-    for wall_id, folder in passes.items():
-        doc = json.loads((folder / "frames" / "frames.json").read_text())
+    stored = stored_metas(run.store, robot.capture.robot_id) if run.store is not None else {}
+    for wall_id, metas in stored.items():
         views = []
-        for entry in doc["frames"]:
-            meta = CaptureMeta.from_json(json.dumps(entry["capture"]))
+        for meta in metas:
             pose, t_s = true_camera(truth, meta)
             views.append(FrameView(meta, pose, t_s, renderer.render(pose, small, t_s).ids))
         views_by_wall[wall_id] = views
     coverage, coverage_times = measure_coverage(world, robot, scene, views_by_wall, small)
     walls = []
     for wall in scene.walls.walls:
-        views = views_by_wall.get(wall.id, [])
+        # The mosaic is scored with the frames of its pass (the newest), coverage with every
+        # stored frame: a mission cut short has frames stored in passes never completed.
+        in_pass = set()
+        if wall.id in passes:
+            doc = json.loads((passes[wall.id] / "frames" / "frames.json").read_text())
+            in_pass = {int(entry["capture"]["seq"]) for entry in doc["frames"]}
+        views = [v for v in views_by_wall.get(wall.id, []) if v.meta.seq in in_pass]
         ws = WallScore(wall.id, len(views), None, coverage["walls"].get(wall.id))
         if wall.id in passes and (passes[wall.id] / "mosaic" / "mosaic.png").is_file():
             score_mosaic(ws, scene, wall, passes[wall.id], truth, k, views, small)
@@ -278,6 +285,22 @@ def score(run: MissionRun) -> dict[str, Any]:
 
     write_html(out / "report.html", report, run, world, truth, walls, coverage_times)
     return report
+
+
+def stored_metas(store: Path, robot_id: str) -> dict[int, list[CaptureMeta]]:
+    """Every frame the worker's store holds for the robot, by wall in sequence order (its
+    index, read-only: the worker may still have it open)."""
+    index = store / "index.sqlite3"
+    if not index.is_file():
+        return {}
+    found: dict[int, list[CaptureMeta]] = {}
+    with contextlib.closing(sqlite3.connect(f"{index.as_uri()}?mode=ro", uri=True)) as db:
+        rows = db.execute(
+            "SELECT wall, meta FROM frames WHERE robot = ? ORDER BY seq", (robot_id,)
+        ).fetchall()
+    for wall, meta in rows:
+        found.setdefault(int(wall), []).append(CaptureMeta.from_json(meta))
+    return found
 
 
 def store_passes(store: Path, robot_id: str) -> dict[int, Path]:
