@@ -81,6 +81,17 @@ class WheelSpeed:
 
 
 @dataclass(frozen=True, slots=True)
+class Acceleration:
+    """The IMU's specific force in the body frame (REP-103: x forward, y left, z up), m/s²:
+    level and at rest it reads +g on z."""
+
+    t_ns: int
+    forward_mps2: float
+    left_mps2: float
+    up_mps2: float
+
+
+@dataclass(frozen=True, slots=True)
 class ReferencePose:
     """A log's own estimate or ground truth, for comparison (local frame of the log, metres)."""
 
@@ -90,6 +101,8 @@ class ReferencePose:
     north_m: float | None = None
     east_m: float | None = None
     source: str = ""
+    truth: bool = False
+    """The log's ground truth (a simulator's state), not an estimate."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,4 +184,4 @@ class DriveCommand:
     """Who decided: ``navigator``, ``neutral: <why>``, ``manual``."""
 
 
-SensorMessage = GpsFix | Attitude | YawRate | WheelSpeed | ReferencePose
+SensorMessage = GpsFix | Attitude | YawRate | WheelSpeed | Acceleration | ReferencePose

@@ -3,13 +3,14 @@
 | format | files | library | messages used |
 | --- | --- | --- | --- |
 | ROS 1 / ROS 2 bag | ``.bag``, a ROS 2 bag folder, ``.db3``, ``.mcap`` | rosbags | ``sensor_msgs/NavSatFix``, ``sensor_msgs/Imu``, ``nav_msgs/Odometry`` |
-| ArduPilot DataFlash | ``.bin`` | pymavlink | GPS, ATT, IMU (gyro), EKF1/NKF1/XKF1 (reference) |
-| MAVLink telemetry | ``.tlog`` | pymavlink | GPS_RAW_INT, ATTITUDE, GLOBAL_POSITION_INT (reference) |
+| ArduPilot DataFlash | ``.bin`` | pymavlink | GPS, ATT, IMU (gyro, accelerations), EKF1/NKF1/XKF1 (reference), SIM (truth) |
+| MAVLink telemetry | ``.tlog`` | pymavlink | GPS_RAW_INT, ATTITUDE, SCALED_IMU/RAW_IMU/HIGHRES_IMU (accelerations), GLOBAL_POSITION_INT (reference), SIMSTATE (truth) |
 | PX4 ULog | ``.ulg`` | pyulog | vehicle_gps_position / sensor_gps, vehicle_attitude, sensor_combined, vehicle_local_position (reference) |
 | NMEA 0183 / u-blox UBX | ``.nmea``, ``.log``, ``.txt``, ``.ubx`` | our codec | GGA/GNS/RMC/GLL + VTG + GST + ZDA; UBX-NAV-PVT |
 
 Conventions are converted here, at the edge: NED yaw (compass) to ENU yaw
-(ψ = π/2 − yaw_ned), FRD gyro z to an ENU yaw rate (−gz), and an IMU mounted rotated in the
+(ψ = π/2 − yaw_ned), FRD gyro z to an ENU yaw rate (−gz), FRD accelerations to FLU
+(x, −y, −z), and an IMU mounted rotated in the
 vehicle (``imu_mount_ypr_deg``: yaw, pitch, roll of the IMU frame in the body frame, as ROS's
 static_transform_publisher) back to the body: R_world_body = R_world_imu · R_body_imuᵀ.
 Timestamps are the log's own clock in nanoseconds.
@@ -33,6 +34,7 @@ from scipy.spatial.transform import Rotation
 from facadebot.drivers.gps_decoder import ReceiverDecoder
 from facadebot.errors import InputError
 from facadebot.messages import (
+    Acceleration,
     Attitude,
     FixQuality,
     GpsFix,
@@ -54,6 +56,8 @@ class LogData:
     counts: Counter[str] = field(default_factory=Counter)
     reference_name: str | None = None
     """What the log's ReferencePose messages are (e.g. ``ArduPilot EKF1``)."""
+    repeated_fixes: int = 0
+    """GPS messages that repeated the previous fix (same fix time) and were left out."""
 
     def of_type(self, kind: type) -> list[Any]:
         return [m for m in self.messages if isinstance(m, kind)]
@@ -211,6 +215,7 @@ def _read_mavlink(path: Path, *, tlog: bool) -> LogData:
     out: list[SensorMessage] = []
     reference = None
     convert = _tlog_messages if tlog else _dataflash_messages
+    last_gps_usec, repeats = -1, 0
     types = list(TLOG_TYPES if tlog else DATAFLASH_TYPES)
     # pymavlink's Python parser prints what it skips to stdout or stderr; those lines are caught
     # here and summed up in one log line or in the error. (Its C indexer writes "bad header"
@@ -222,9 +227,18 @@ def _read_mavlink(path: Path, *, tlog: bool) -> LogData:
             msg = conn.recv_match(type=types)
             if msg is None:
                 break
-            converted = convert(msg, msg.get_type())
+            kind = msg.get_type()
+            if tlog and kind == "GPS_RAW_INT":
+                # An autopilot streams GPS_RAW_INT at its own rate, repeating the last fix
+                # (same time_usec) when the receiver is slower: a repeat is an old fix.
+                stamp = int(msg.time_usec)
+                if stamp and stamp == last_gps_usec:
+                    repeats += 1
+                    continue
+                last_gps_usec = stamp
+            converted = convert(msg, kind)
             out.extend(converted)
-            if converted and isinstance(converted[-1], ReferencePose):
+            if converted and isinstance(converted[-1], ReferencePose) and not converted[-1].truth:
                 reference = converted[-1].source
     complaints = [line for line in chatter.getvalue().splitlines() if line.strip()]
     if complaints and not out:
@@ -235,11 +249,28 @@ def _read_mavlink(path: Path, *, tlog: bool) -> LogData:
         )
     if complaints:
         log.warning("%s: pymavlink reported damaged data, skipped: %s", path, complaints[0])
-    return LogData(path, "tlog" if tlog else "dataflash", out, reference_name=reference)
+    data = LogData(path, "tlog" if tlog else "dataflash", out, reference_name=reference)
+    data.repeated_fixes = repeats
+    return data
 
 
-TLOG_TYPES = ("GPS_RAW_INT", "ATTITUDE", "GLOBAL_POSITION_INT")
-DATAFLASH_TYPES = ("GPS", "ATT", "IMU", "EKF1", "NKF1", "XKF1")
+TLOG_TYPES = (
+    "GPS_RAW_INT",
+    "ATTITUDE",
+    "GLOBAL_POSITION_INT",
+    "SCALED_IMU",
+    "RAW_IMU",
+    "HIGHRES_IMU",
+    "SIMSTATE",
+)
+DATAFLASH_TYPES = ("GPS", "ATT", "IMU", "EKF1", "NKF1", "XKF1", "SIM")
+MG_MPS2 = 9.80665e-3
+"""One milli-g (SCALED_IMU and ArduPilot's RAW_IMU accelerations are in mG)."""
+
+
+def _frd_accel(t_ns: int, ax: float, ay: float, az: float) -> Acceleration:
+    """Body FRD specific force → our body FLU (REP-103)."""
+    return Acceleration(t_ns, float(ax), -float(ay), -float(az))
 
 
 def _tlog_messages(msg: Any, kind: str) -> list[SensorMessage]:
@@ -264,6 +295,16 @@ def _tlog_messages(msg: Any, kind: str) -> list[SensorMessage]:
         return [
             Attitude(t_ns, math.pi / 2 - float(msg.yaw), -float(msg.pitch), float(msg.roll)),
             YawRate(t_ns, -float(msg.yawspeed)),
+        ]
+    if kind in ("SCALED_IMU", "RAW_IMU"):  # mG (ArduPilot fills RAW_IMU with mG too)
+        return [_frd_accel(t_ns, msg.xacc * MG_MPS2, msg.yacc * MG_MPS2, msg.zacc * MG_MPS2)]
+    if kind == "HIGHRES_IMU":  # m/s²
+        return [_frd_accel(t_ns, msg.xacc, msg.yacc, msg.zacc)]
+    if kind == "SIMSTATE":  # a simulator's truth (ArduPilot SITL)
+        return [
+            ReferencePose(
+                t_ns, lat_deg=msg.lat * 1e-7, lon_deg=msg.lng * 1e-7, source="SIMSTATE", truth=True
+            )
         ]
     return [
         ReferencePose(
@@ -304,7 +345,16 @@ def _dataflash_messages(msg: Any, kind: str) -> list[SensorMessage]:
             )
         ]
     if kind == "IMU":
-        return [YawRate(t_ns, -float(msg.GyrZ))]
+        out: list[SensorMessage] = [YawRate(t_ns, -float(msg.GyrZ))]
+        if "AccX" in msg.get_fieldnames():
+            out.append(_frd_accel(t_ns, msg.AccX, msg.AccY, msg.AccZ))
+        return out
+    if kind == "SIM":  # a simulator's truth (ArduPilot SITL)
+        return [
+            ReferencePose(
+                t_ns, lat_deg=float(msg.Lat), lon_deg=float(msg.Lng), source="SIM", truth=True
+            )
+        ]
     return [
         ReferencePose(t_ns, north_m=float(msg.PN), east_m=float(msg.PE), source=f"ArduPilot {kind}")
     ]
