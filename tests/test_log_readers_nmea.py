@@ -423,7 +423,7 @@ def test_a_log_without_usable_messages_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "quiet.nmea"
     path.write_bytes(nmea_sentence("GPGSV,1,1,00"))
     log = read_log(path)
-    with pytest.raises(InputError, match="no gps, gyro, heading, wheel messages"):
+    with pytest.raises(InputError, match="no accel, gps, gyro, heading, wheel messages"):
         replay(log)
     assert json.dumps(dict(log.counts)) == "{}"
 

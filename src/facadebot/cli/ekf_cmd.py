@@ -53,7 +53,7 @@ def register(commands: Any) -> None:
         "--config", type=Path, help="a tools, sim or robot config; its [ekf] section is used"
     )
     rep.add_argument(
-        "--sensors", help="comma-separated subset of gps,heading,gyro,wheel (default: all)"
+        "--sensors", help="comma-separated subset of gps,heading,gyro,wheel,accel (default: all)"
     )
     rep.add_argument(
         "--motion", choices=["truck", "free"], help="motion model (default: the config's, truck)"

@@ -351,8 +351,24 @@ class EkfSection(Section):
     """Random walk of that offset, degrees per √s."""
     declination_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 0.0
     """Magnetic declination, east positive, added to compass headings."""
-    heading_offset_deg: Annotated[float, Field(ge=-180.0, le=180.0)] = 0.0
-    """Mounting yaw of the compass or IMU relative to the vehicle's forward axis."""
+    heading_offset_deg: Annotated[float | None, Field(ge=-180.0, le=180.0)] = None
+    """Mounting yaw of the compass or IMU relative to the vehicle's forward axis. Unset: the
+    filter uses 0 and estimates it from the GPS course over the first
+    ``heading_calibration_distance_m`` driven (then applies it, and reports it)."""
+    heading_calibration_distance_m: PositiveFloat = 15.0
+    """Distance driven (straight-ish, at speed) over which the heading offset is estimated."""
+    gps_latency_s: Annotated[float | None, Field(ge=0.0, le=2.0)] = None
+    """Age of a GPS fix when it is stamped (receiver output and link). The fix is compared with
+    the position that long ago (p − latency·v). Unset: 0 in the filter; ``facadebot ekf
+    replay`` estimates it from the log (GPS course against the heading in turns)."""
+    adaptive_process_noise: bool = True
+    """Grow the process noise while GPS innovations run above their χ² bound (a motion model
+    that does not fit: a fast vehicle, a hard turn), and shrink it back when they fit."""
+    imu_accel_noise_mps2: Annotated[float, Field(gt=0.0)] = 0.8
+    """σ of the acceleration error when the IMU's accelerations drive the prediction (spectral
+    density σ², m²/s³), instead of ``accel_noise_mps2`` + ``accel_noise_per_mps``·|v|."""
+    lateral_slip_deg: Annotated[float, Field(ge=0.0, lt=45.0)] = 3.0
+    """The truck's sideways speed σ grows with speed by |v|·tan(this): tyres slip at speed."""
     gyro_sigma_radps: Annotated[float, Field(gt=0.0)] = 0.02
     wheel_sigma_mps: Annotated[float, Field(gt=0.0)] = 0.1
     lateral_sigma_mps: Annotated[float, Field(gt=0.0)] = 0.1

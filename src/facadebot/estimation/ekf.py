@@ -74,7 +74,15 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
 from facadebot.config import EkfSection
-from facadebot.messages import Attitude, FixQuality, GpsFix, ReferencePose, WheelSpeed, YawRate
+from facadebot.messages import (
+    Acceleration,
+    Attitude,
+    FixQuality,
+    GpsFix,
+    ReferencePose,
+    WheelSpeed,
+    YawRate,
+)
 from facadebot.world.local_frame import LocalFrame
 
 FloatArray = npt.NDArray[np.float64]
@@ -83,9 +91,44 @@ N_STATE = 8
 MAX_STEP_S = 1.0
 SETTLE_FIXES = 5
 """A position is not called healthy until this many GPS fixes were fused after (re)initialising."""
-GPS_RESET_AFTER = 10
-"""After this many GPS fixes in a row fail the gate, the position is reset to the GPS: the
-filter, not every receiver at once, has diverged (a heading error, a long dead-reckoning)."""
+GPS_MISFIT_AFTER = 3
+"""After this many GPS fixes in a row fail the gate, the filter, not every receiver at once,
+is wrong (a model that does not fit, a heading error, a long dead reckoning): its position and
+velocity uncertainty is grown until the fix fits (counted as an *inflation*), or, where the
+fix is further than ``GPS_JUMP_M`` away, the position is reset to it (a *reset*)."""
+GPS_JUMP_M = 50.0
+"""A GPS disagreement this large that persists is a genuine jump (the vehicle was carried, the
+receiver re-acquired elsewhere): reset, not inflate."""
+ADAPT_ALPHA = 0.2
+"""Weight of the newest GPS NIS in its running mean (≈ the last 2/α − 1 = 9 fixes)."""
+ADAPT_BOUND = float(chi2.ppf(0.99, 18) / 18)
+"""The running mean of NIS/dof above this (the 99 % χ² bound of a mean of 9 fixes, 2-D) says
+the model does not fit: the process noise grows."""
+ADAPT_RHO_BOUND = 0.75
+"""ρ (see :meth:`PoseEkf._adapt`) of white innovations has σ ≈ 0.24 over 9 fixes: above this
+bound (3σ) they run on one side."""
+ADAPT_GROWTH_MAX = 3.0
+"""Per fix a scale grows by at most this factor: the running mean lags, and compounding on it
+would overshoot."""
+Q_SCALE_MAX = 1000.0
+Q_SCALE_MAX_ODOMETRY = 1.0
+R_SCALE_MAX = 25.0
+R_SCALE_DEGRADED = 4.0
+"""A GPS whose innovations say its σ is over twice what it reports is called degraded."""
+"""The GPS's R grows to at most this (its σ to 5×) from the innovations."""
+Q_SCALE_DECAY = 0.8
+"""Per GPS fix while the innovations are below their expectation (mean NIS/dof < 1), the
+scales shrink by this factor, back toward 1."""
+ACCEL_HOLD_S = 0.5
+"""An IMU acceleration drives the prediction for at most this long after it was measured."""
+CAL_MIN_SPEED_MPS = 1.0
+CAL_MAX_YAW_RATE_RADPS = 0.15
+CAL_MIN_SAMPLES = 8
+CAL_MAX_SPREAD_DEG = 20.0
+"""The heading-offset calibration waits until its samples agree within this (median absolute
+deviation)."""
+CAL_COURSE_BASE_M = 3.0
+"""Without a GPS course, the course is taken between fixes at least this far apart."""
 REBASE_AFTER = 20
 REBASE_GROWTH_S = 1.0
 UERE_SCALE = {
@@ -96,7 +139,7 @@ UERE_SCALE = {
     FixQuality.RTK_FIXED: 0.02,
 }
 """UERE relative to ``gps_uere_m`` per fix quality, for fixes without GST sigmas."""
-SENSORS = ("gps", "gps_velocity", "heading", "gyro", "wheel", "lateral")
+SENSORS = ("gps", "gps_velocity", "heading", "gyro", "wheel", "lateral", "accel")
 
 
 def wrap_angle(a: float) -> float:
@@ -145,6 +188,38 @@ class Pose:
         return float(math.sqrt(max(np.linalg.eigvalsh(self.cov_xy).max(), 0.0)))
 
 
+@dataclass
+class HeadingCalibration:
+    """The compass/IMU heading's offset from the GPS course, learnt while driving straight.
+
+    Each sample is (GPS course − heading before any offset): from the fix's course over
+    ground at speed, or, for fixes without one, from the direction between fixes
+    :data:`CAL_COURSE_BASE_M` apart against the mean heading between them. Once the samples
+    span ``distance_m`` driven and agree (median absolute deviation under
+    :data:`CAL_MAX_SPREAD_DEG`), their circular median is the offset.
+    """
+
+    distance_m: float
+    samples: list[float] = field(default_factory=list)
+    driven_m: float = 0.0
+    offset_rad: float | None = None
+    anchor: tuple[float, float, float, float] | None = None
+    """(t, x, y, heading) of the fix the course is measured from."""
+
+    def add(self, course_minus_heading_rad: float, distance_m: float) -> None:
+        self.samples.append(wrap_angle(course_minus_heading_rad))
+        self.driven_m += distance_m
+        if self.driven_m < self.distance_m or len(self.samples) < CAL_MIN_SAMPLES:
+            return
+        a = np.asarray(self.samples)
+        centre = math.atan2(float(np.sin(a).mean()), float(np.cos(a).mean()))
+        dev = _wrap_array(a - centre)
+        median = wrap_angle(centre + float(np.median(dev)))
+        spread = float(np.median(np.abs(_wrap_array(a - median))))
+        if math.degrees(spread) <= CAL_MAX_SPREAD_DEG:
+            self.offset_rad = median
+
+
 @dataclass(frozen=True)
 class Health:
     """``healthy`` / ``degraded`` / ``failed`` with the reason; per sensor the same words."""
@@ -161,16 +236,26 @@ class _Ekf(ExtendedKalmanFilter):  # type: ignore[misc]
         super().__init__(dim_x=N_STATE, dim_z=1)
         self.dt = 0.0
         self.truck = True
+        self.accel: tuple[float, float] | None = None
+        """Levelled IMU acceleration (forward, left) in m/s² driving this step, or None."""
 
     def predict_x(self, u: Any = 0) -> None:
         x, dt = self.x, self.dt
-        vx, vy, w = float(x[VX, 0]), float(x[VY, 0]), float(x[W, 0])
-        x[PX, 0] += vx * dt
-        x[PY, 0] += vy * dt
-        if self.truck:
-            c, s = math.cos(w * dt), math.sin(w * dt)
-            x[VX, 0], x[VY, 0] = c * vx - s * vy, s * vx + c * vy
-        x[YAW, 0] = wrap_angle(float(x[YAW, 0]) + w * dt)  # b_g and b_ψ stay
+        vx, vy, w, yaw = float(x[VX, 0]), float(x[VY, 0]), float(x[W, 0]), float(x[YAW, 0])
+        if self.accel is not None:
+            c, s = math.cos(yaw), math.sin(yaw)
+            ax = c * self.accel[0] - s * self.accel[1]
+            ay = s * self.accel[0] + c * self.accel[1]
+            x[PX, 0] += vx * dt + 0.5 * ax * dt * dt
+            x[PY, 0] += vy * dt + 0.5 * ay * dt * dt
+            x[VX, 0], x[VY, 0] = vx + ax * dt, vy + ay * dt
+        else:
+            x[PX, 0] += vx * dt
+            x[PY, 0] += vy * dt
+            if self.truck:
+                c, s = math.cos(w * dt), math.sin(w * dt)
+                x[VX, 0], x[VY, 0] = c * vx - s * vy, s * vx + c * vy
+        x[YAW, 0] = wrap_angle(yaw + w * dt)  # b_g and b_ψ stay
 
 
 class PoseEkf:
@@ -210,9 +295,30 @@ class PoseEkf:
         self._gps_rejected_run = 0
         self._fixes_since_init = 0
         self.gps_resets = 0
+        self.gps_inflations = 0
+        """Times the position/velocity uncertainty was grown to take a run of misfit fixes."""
+        self.q_scale = 1.0
+        """Process-noise scale from the GPS innovations (1: the model fits)."""
+        self.q_scale_max_seen = 1.0
+        self.r_scale = 1.0
+        """Scale of the GPS's R from the innovations (1: the receiver is as good as it says)."""
+        self.r_scale_max_seen = 1.0
+        self._nis_mean = 1.0
+        self._rho_mean = 0.0
+        self._white_prev: FloatArray | None = None
         self._pitch = 0.0
+        self._roll = 0.0
+        self._raw_heading: tuple[float, float] | None = None
+        """(t, heading before the offset) of the last attitude: the calibration's input."""
+        self.calibration = (
+            HeadingCalibration(self.cfg.heading_calibration_distance_m)
+            if self.cfg.heading_offset_deg is None
+            else None
+        )
         self._last_fix: GpsFix | None = None
         self._gates = {d: float(chi2.ppf(self.cfg.gate_probability, d)) for d in (1, 2)}
+        self._accel_in: tuple[float, float] | None = None
+        self._accel_t = -math.inf
         self._i = np.eye(N_STATE)
 
     # ----------------------------------------------------------------------- inputs
@@ -227,6 +333,8 @@ class PoseEkf:
             return self.update_yaw_rate(msg)
         if isinstance(msg, WheelSpeed):
             return self.update_wheel_speed(msg)
+        if isinstance(msg, Acceleration):
+            return self.update_acceleration(msg)
         if isinstance(msg, ReferencePose):
             return False
         raise TypeError(f"PoseEkf cannot fuse {type(msg).__name__}")
@@ -248,45 +356,166 @@ class PoseEkf:
         x, y = self.frame.from_wgs84(fix.lon_deg, fix.lat_deg)
         z = np.array([float(x), float(y)])
         r = self._gps_covariance(fix)
-        if not self.position_initialized or self._gps_rejected_run >= GPS_RESET_AFTER:
-            if self.position_initialized:
-                self.gps_resets += 1
-            self._kf.x[PX, 0], self._kf.x[PY, 0] = z
-            self._kf.P[PX : PY + 1, :] = 0.0
-            self._kf.P[:, PX : PY + 1] = 0.0
-            self._kf.P[PX : PY + 1, PX : PY + 1] = r
-            self.position_initialized = True
-            self._gps_rejected_run = 0
-            self._fixes_since_init = 0
+        latency = self.cfg.gps_latency_s or 0.0
+        if not self.position_initialized:
+            self._reset_position(z, r)
             st.accepted += 1
             st.last_t_s = t
             fused = True
         else:
+            # The fix tells where the vehicle was ``latency`` ago: h = p − latency·v.
             h = np.zeros((2, N_STATE))
             h[0, PX] = h[1, PY] = 1.0
+            h[0, VX] = h[1, VY] = -latency
             fused = self._update("gps", z, h @ self._kf.x[:, 0], h, r, t)
             self._gps_rejected_run = 0 if fused else self._gps_rejected_run + 1
-            self._fixes_since_init += int(fused)
+            if not fused and self._gps_rejected_run >= GPS_MISFIT_AFTER:
+                fused = self._gps_misfit(z, h, r, t)
+        self._fixes_since_init += int(fused)
         vel = self._gps_velocity(fix)
         if vel is not None:
             hv = np.zeros((2, N_STATE))
             hv[0, VX] = hv[1, VY] = 1.0
+            hvx = hv @ self._kf.x[:, 0]
             sigma = self.cfg.gps_speed_sigma_mps
-            fused |= self._update(
-                "gps_velocity", vel, hv @ self._kf.x[:, 0], hv, np.eye(2) * sigma**2, t
-            )
+            if self._kf.accel is not None:  # the velocity latency ago: v − latency·a
+                hvx = hvx - latency * self._world_accel()
+            else:
+                sigma += latency * self._sigma_accel(float(np.hypot(*vel)))
+            fused |= self._update("gps_velocity", vel, hvx, hv, np.eye(2) * sigma**2, t)
+            if self._kf.truck:
+                fused |= self._update_lateral(t)
+        if self.calibration is not None and self.calibration.offset_rad is None:
+            self._calibrate_heading(fix, z, t)
         return fused
+
+    def _reset_position(self, z: FloatArray, r: FloatArray) -> None:
+        if self.position_initialized:
+            self.gps_resets += 1
+        self._kf.x[PX, 0], self._kf.x[PY, 0] = z
+        self._kf.P[PX : PY + 1, :] = 0.0
+        self._kf.P[:, PX : PY + 1] = 0.0
+        self._kf.P[PX : PY + 1, PX : PY + 1] = r
+        self.position_initialized = True
+        self._gps_rejected_run = 0
+        self._fixes_since_init = 0
+
+    def _gps_misfit(self, z: FloatArray, h: FloatArray, r: FloatArray, t: float) -> bool:
+        """A run of fixes that fail the gate: reset to a genuine jump, else grow the position
+        and velocity uncertainty (P ← D P D, D = √λ on px, py, vx, vy) until the fix fits,
+        and fuse it."""
+        kf = self._kf
+        y = z - h @ kf.x[:, 0]
+        if float(np.hypot(*y)) > GPS_JUMP_M:
+            self._reset_position(z, r)
+            self.stats["gps"].accepted += 1
+            self.stats["gps"].last_t_s = t
+            return True
+        target = float(chi2.ppf(0.99, 2))
+        d = np.ones(N_STATE)
+        lam = 1.0
+        for _ in range(40):
+            lam *= 2.0
+            d[[PX, PY, VX, VY]] = math.sqrt(lam)
+            p = kf.P * np.outer(d, d)
+            s = h @ p @ h.T + r
+            if float(y @ np.linalg.solve(s, y)) <= target:
+                break
+        kf.P = p
+        self.gps_inflations += 1
+        self._gps_rejected_run = 0
+        if self.cfg.adaptive_process_noise:
+            self.q_scale = min(self._q_scale_max(), max(self.q_scale, lam))
+            self.q_scale_max_seen = max(self.q_scale_max_seen, self.q_scale)
+        return self._update("gps", z, h @ kf.x[:, 0], h, r, t)
+
+    def _update_lateral(self, t: float) -> bool:
+        """The truck's sideways speed is ~0, its σ growing with speed (tyre slip)."""
+        x = self._kf.x[:, 0]
+        c, s = math.cos(x[YAW]), math.sin(x[YAW])
+        hl = np.zeros((1, N_STATE))
+        hl[0, VX], hl[0, VY], hl[0, YAW] = -s, c, -c * x[VX] - s * x[VY]
+        sigma = self.cfg.lateral_sigma_mps + math.hypot(x[VX], x[VY]) * math.tan(
+            math.radians(self.cfg.lateral_slip_deg)
+        )
+        return self._update(
+            "lateral",
+            np.array([0.0]),
+            np.array([-s * x[VX] + c * x[VY]]),
+            hl,
+            np.array([[sigma**2]]),
+            t,
+        )
+
+    def _calibrate_heading(self, fix: GpsFix, z: FloatArray, t: float) -> None:
+        """Feed the heading-offset calibration one fix (see :class:`HeadingCalibration`)."""
+        cal = self.calibration
+        assert cal is not None
+        raw = self._raw_heading
+        if raw is None or t - raw[0] > 0.3 or abs(float(self._kf.x[W, 0])) > CAL_MAX_YAW_RATE_RADPS:
+            cal.anchor = None
+            return
+        speed_min = max(CAL_MIN_SPEED_MPS, self.cfg.gps_velocity_min_speed_mps)
+        if fix.course_deg is not None and fix.speed_mps is not None:
+            if fix.speed_mps >= speed_min and cal.anchor is not None:
+                course = math.pi / 2 - math.radians(fix.course_deg)
+                cal.add(course - raw[1], fix.speed_mps * (t - cal.anchor[0]))
+            cal.anchor = (t, float(z[0]), float(z[1]), raw[1])
+        elif cal.anchor is None or t - cal.anchor[0] > 5.0:
+            cal.anchor = (t, float(z[0]), float(z[1]), raw[1])
+        else:
+            _t0, x0, y0, h0 = cal.anchor
+            dist = math.hypot(z[0] - x0, z[1] - y0)
+            if dist >= CAL_COURSE_BASE_M:
+                heading = h0 + 0.5 * wrap_angle(raw[1] - h0)
+                cal.add(math.atan2(z[1] - y0, z[0] - x0) - heading, dist)
+                cal.anchor = (t, float(z[0]), float(z[1]), raw[1])
+        if cal.offset_rad is not None:  # found: restart the yaw from the corrected heading
+            self.heading_initialized = False
+            self._kf.x[BH, 0] = 0.0
+            self._kf.P[BH, :] = 0.0
+            self._kf.P[:, BH] = 0.0
+            self._kf.P[BH, BH] = math.radians(self.cfg.heading_bias_sigma_deg) ** 2
+
+    @property
+    def heading_offset_rad(self) -> float:
+        """The offset added to every heading: configured, else calibrated, else 0."""
+        if self.cfg.heading_offset_deg is not None:
+            return math.radians(self.cfg.heading_offset_deg)
+        if self.calibration is not None and self.calibration.offset_rad is not None:
+            return self.calibration.offset_rad
+        return 0.0
+
+    def update_acceleration(self, msg: Acceleration) -> bool:
+        """Hold the IMU's levelled acceleration as the prediction's input from now on."""
+        st = self.stats["accel"]
+        t = msg.t_ns * 1e-9
+        if not self._advance(t, st):
+            return False
+        # Level with the last roll and pitch: f_h = (R_y(θ) R_x(φ) f)_xy in the heading frame.
+        cp, sp = math.cos(self._pitch), math.sin(self._pitch)
+        cr, sr = math.cos(self._roll), math.sin(self._roll)
+        fy = cr * msg.left_mps2 - sr * msg.up_mps2
+        fz = sr * msg.left_mps2 + cr * msg.up_mps2
+        fx = cp * msg.forward_mps2 + sp * fz
+        self._accel_in = (fx, fy)
+        self._accel_t = t
+        self._kf.accel = self._accel_in
+        st.accepted += 1
+        st.last_t_s = t
+        return True
 
     def update_attitude(self, att: Attitude) -> bool:
         st = self.stats["heading"]
         t = att.t_ns * 1e-9
         if not self._advance(t, st):
             return False
-        self._pitch = att.pitch_rad
-        yaw = att.yaw_rad + math.radians(self.cfg.heading_offset_deg)
+        self._pitch, self._roll = att.pitch_rad, att.roll_rad
+        yaw = att.yaw_rad
         if att.source == "compass":
             yaw -= math.radians(self.cfg.declination_deg)  # ENU yaw turns the other way
-        yaw = wrap_angle(yaw)
+        self._raw_heading = (t, wrap_angle(yaw))
+        yaw = wrap_angle(yaw + self.heading_offset_rad)
         sigma = att.yaw_sigma_rad or math.radians(self.cfg.heading_sigma_deg)
         if not self.heading_initialized:
             # ψ = z − b_ψ: its variance is R + P_bb and it is anti-correlated with the bias.
@@ -345,18 +574,7 @@ class PoseEkf:
             t,
         )
         if self._kf.truck:
-            x = self._kf.x[:, 0]
-            c, s = math.cos(x[YAW]), math.sin(x[YAW])
-            hl = np.zeros((1, N_STATE))
-            hl[0, VX], hl[0, VY], hl[0, YAW] = -s, c, -c * x[VX] - s * x[VY]
-            fused |= self._update(
-                "lateral",
-                np.array([0.0]),
-                np.array([-s * x[VX] + c * x[VY]]),
-                hl,
-                np.array([[self.cfg.lateral_sigma_mps**2]]),
-                t,
-            )
+            fused |= self._update_lateral(t)
         return fused
 
     def predict_to(self, t_s: float) -> None:
@@ -447,7 +665,27 @@ class PoseEkf:
             for name, s in self.stats.items()
         }
         out["gps"]["resets"] = self.gps_resets
+        out["gps"]["inflations"] = self.gps_inflations
         return out
+
+    def calibration_report(self) -> dict[str, float | None]:
+        """What the filter learnt from the data: the heading offset (configured or
+        calibrated), the GPS latency it compensates, and how far the process noise grew."""
+        cal = self.calibration
+        return {
+            "heading_offset_deg": None
+            if self.cfg.heading_offset_deg is None and (cal is None or cal.offset_rad is None)
+            else round(math.degrees(self.heading_offset_rad), 2),
+            "heading_offset_source": "config"
+            if self.cfg.heading_offset_deg is not None
+            else ("calibrated" if cal is not None and cal.offset_rad is not None else "none yet"),
+            "heading_calibration_samples": None if cal is None else len(cal.samples),
+            "gps_latency_s": self.cfg.gps_latency_s,
+            "process_noise_scale_max": round(self.q_scale_max_seen, 2),
+            "process_noise_scale_final": round(self.q_scale, 2),
+            "gps_noise_scale_max": round(math.sqrt(self.r_scale_max_seen), 2),
+            "gps_noise_scale_final": round(math.sqrt(self.r_scale), 2),
+        }
 
     # ----------------------------------------------------------------------- internals
 
@@ -478,25 +716,69 @@ class PoseEkf:
             self._predict_step(step)
             dt -= step
 
+    def _q_scale_max(self) -> float:
+        """While wheel odometry measures the speed, a slow truck's GPS misfit is far more
+        likely the GPS's own slowly varying error (multipath) than a motion the wheels did not
+        see: the scale stops at :data:`Q_SCALE_MAX_ODOMETRY`."""
+        last = self.stats["wheel"].last_t_s
+        if last is not None and (self.t_s or 0.0) - last < 1.0:
+            return Q_SCALE_MAX_ODOMETRY
+        return Q_SCALE_MAX
+
+    def _yaw_q_scale(self) -> float:
+        """The GPS-driven scale applies to the yaw model only while no heading or gyro
+        measures the yaw: where one does, a yaw misfit shows in its own innovations, and the
+        GPS's point at the translation."""
+        now = self.t_s or 0.0
+        for name in ("heading", "gyro"):
+            last = self.stats[name].last_t_s
+            if last is not None and now - last < 1.0:
+                return 1.0
+        return self.q_scale
+
+    def _sigma_accel(self, speed_mps: float) -> float:
+        """σ of the unmodelled acceleration: the IMU's error when it drives the prediction,
+        else a₀ + k·|v| (faster vehicles accelerate and turn harder)."""
+        if self._kf.accel is not None:
+            return self.cfg.imu_accel_noise_mps2
+        return self.cfg.accel_noise_mps2 + self.cfg.accel_noise_per_mps * speed_mps
+
+    def _world_accel(self) -> FloatArray:
+        acc = self._kf.accel or (0.0, 0.0)
+        yaw = float(self._kf.x[YAW, 0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([c * acc[0] - s * acc[1], s * acc[0] + c * acc[1]])
+
     def _predict_step(self, dt: float) -> None:
         kf, cfg = self._kf, self.cfg
         x = kf.x
         vx, vy, w = float(x[VX, 0]), float(x[VY, 0]), float(x[W, 0])
+        if kf.accel is not None and (self.t_s or 0.0) - self._accel_t > ACCEL_HOLD_S:
+            kf.accel = None  # the IMU went quiet: back to the motion model alone
         f = self._i.copy()
         f[PX, VX] = f[PY, VY] = f[YAW, W] = dt
-        if kf.truck:
+        if kf.accel is not None:
+            # v' = v + R(ψ) a dt, p' = p + v dt + ½ R(ψ) a dt²: ∂/∂ψ through R'(ψ) a.
+            yaw = float(x[YAW, 0])
+            c, s = math.cos(yaw), math.sin(yaw)
+            dax = -s * kf.accel[0] - c * kf.accel[1]
+            day = c * kf.accel[0] - s * kf.accel[1]
+            f[VX, YAW], f[VY, YAW] = dax * dt, day * dt
+            f[PX, YAW], f[PY, YAW] = 0.5 * dax * dt * dt, 0.5 * day * dt * dt
+        elif kf.truck:
             c, s = math.cos(w * dt), math.sin(w * dt)
             vx1, vy1 = c * vx - s * vy, s * vx + c * vy
             f[VX, VX], f[VX, VY], f[VX, W] = c, -s, -dt * vy1
             f[VY, VX], f[VY, VY], f[VY, W] = s, c, dt * vx1
-        sigma_a = cfg.accel_noise_mps2 + cfg.accel_noise_per_mps * math.hypot(vx, vy)
+        scale = self.q_scale
+        sigma_a2 = self._sigma_accel(math.hypot(vx, vy)) ** 2 * scale
         # Continuous white-noise acceleration: the same growth whatever the step size.
         d3, d2 = dt**3 / 3.0, dt**2 / 2.0
         q = np.zeros((N_STATE, N_STATE))
         for (p, v), spectral in (
-            ((PX, VX), sigma_a**2),
-            ((PY, VY), sigma_a**2),
-            ((YAW, W), cfg.yaw_accel_noise_radps2**2),
+            ((PX, VX), sigma_a2),
+            ((PY, VY), sigma_a2),
+            ((YAW, W), cfg.yaw_accel_noise_radps2**2 * self._yaw_q_scale()),
         ):
             q[p, p] = spectral * d3
             q[p, v] = q[v, p] = spectral * d2
@@ -522,7 +804,10 @@ class PoseEkf:
             y = _wrap_array(y)
         s = h @ kf.P @ h.T + r
         nis = float(y[0] * y[0] / s[0, 0]) if len(y) == 1 else float(y @ np.linalg.solve(s, y))
-        accept = nis <= self._gates[len(z)]
+        gate = self._gates[len(z)]
+        accept = nis <= gate
+        if sensor == "gps" and self.cfg.adaptive_process_noise:
+            self._adapt(y, s, nis, gate)
         st.nis.append((nis, len(z), accept))
         if len(st.nis) > self.cfg.nis_window:
             st.nis.popleft()
@@ -550,13 +835,51 @@ class PoseEkf:
         st.last_t_s = t
         return True
 
+    def _adapt(self, y: FloatArray, s: FloatArray, nis: float, gate: float) -> None:
+        """Noise from the GPS innovations (covariance matching on running means).
+
+        Two statistics of the whitened innovation ỹ = L⁻¹y (S = L Lᵀ), each capped at the gate
+        so one outlier moves them little: m, the mean of |ỹ|²/2 (1 when S is right), and ρ,
+        the mean of ỹₖ·ỹₖ₋₁/2 (0 when the innovations are white). m above
+        :data:`ADAPT_BOUND` says S is too small; which part is wrong, the innovations say:
+        correlated ones (ρ > :data:`ADAPT_RHO_BOUND`, a run on one side: the model lags the
+        vehicle) grow the process noise, white ones grow the GPS's R (a receiver noisier than
+        its HDOP says). Each grows by m / bound per fix and shrinks back toward its configured
+        value while m < 1.
+        """
+        try:
+            w = np.linalg.solve(np.linalg.cholesky(s), y)
+        except np.linalg.LinAlgError:
+            return
+        cap = math.sqrt(gate / max(nis, 1e-12)) if nis > gate else 1.0
+        w = w * cap
+        prev, self._white_prev = self._white_prev, w
+        m = (1.0 - ADAPT_ALPHA) * self._nis_mean + ADAPT_ALPHA * float(w @ w) / len(w)
+        self._nis_mean = m
+        if prev is not None and len(prev) == len(w):
+            rho = float(w @ prev) / len(w)
+            self._rho_mean = (1.0 - ADAPT_ALPHA) * self._rho_mean + ADAPT_ALPHA * rho
+        if m > ADAPT_BOUND:
+            growth = min(m / ADAPT_BOUND, ADAPT_GROWTH_MAX)
+            if self._rho_mean > ADAPT_RHO_BOUND:
+                self.q_scale = min(self._q_scale_max(), self.q_scale * growth)
+                self.q_scale_max_seen = max(self.q_scale_max_seen, self.q_scale)
+            else:
+                self.r_scale = min(R_SCALE_MAX, self.r_scale * growth)
+                self.r_scale_max_seen = max(self.r_scale_max_seen, self.r_scale)
+        elif m < 1.0:
+            self.q_scale = max(1.0, self.q_scale * Q_SCALE_DECAY)
+            self.r_scale = max(1.0, self.r_scale * Q_SCALE_DECAY)
+
     def _gps_covariance(self, fix: GpsFix) -> FloatArray:
         if fix.sigma_east_m is not None and fix.sigma_north_m is not None:
-            return np.diag([max(fix.sigma_east_m, 0.01) ** 2, max(fix.sigma_north_m, 0.01) ** 2])
+            return self.r_scale * np.diag(
+                [max(fix.sigma_east_m, 0.01) ** 2, max(fix.sigma_north_m, 0.01) ** 2]
+            )
         scale = UERE_SCALE.get(fix.quality, 1.0)
         hdop = fix.hdop if fix.hdop is not None and fix.hdop > 0 else 2.0
         sigma = hdop * self.cfg.gps_uere_m * scale
-        return np.eye(2) * sigma**2
+        return np.eye(2) * (self.r_scale * sigma**2)
 
     def _gps_velocity(self, fix: GpsFix) -> FloatArray | None:
         if fix.speed_mps is None or fix.course_deg is None:
@@ -587,4 +910,9 @@ class PoseEkf:
                 return f"degraded (NIS {total:.0f} over {len(window)} updates, limit {limit:.0f})"
             if rejected >= 0.2:
                 return f"degraded ({100 * rejected:.0f} % of the last {len(window)} rejected)"
+        if name == "gps" and self.r_scale > R_SCALE_DEGRADED:
+            return (
+                f"degraded (noisier than it reports: its σ ×{math.sqrt(self.r_scale):.1f} "
+                "from the innovations)"
+            )
         return "healthy"

@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from facadebot.config import EkfSection
 from facadebot.errors import InputError
-from facadebot.messages import Attitude, GpsFix, ReferencePose, WheelSpeed, YawRate
+from facadebot.messages import Acceleration, Attitude, GpsFix, ReferencePose, WheelSpeed, YawRate
 from facadebot.world.local_frame import LocalFrame
 
 from .ekf import PoseEkf
@@ -30,6 +30,7 @@ SENSOR_TYPES: dict[str, type] = {
     "heading": Attitude,
     "gyro": YawRate,
     "wheel": WheelSpeed,
+    "accel": Acceleration,
 }
 
 
@@ -223,3 +224,93 @@ def heading_offset_deg(
             mid = float(np.interp((t[i] + t[j]) / 2, ta, yaw))
             offsets.append(math.degrees(math.remainder(course - mid, 2 * math.pi)))
     return float(np.median(offsets)) if offsets else None
+
+
+LATENCY_MAX_S = 1.0
+LATENCY_STEP_S = 0.01
+LATENCY_MIN_SPEED_MPS = 2.0
+LATENCY_MAX_RESIDUAL_DEG = 8.0
+"""Above this robust RMS of (course − heading) the heading does not follow the course (a
+copter, a crabbing plane): no latency is estimated from it."""
+
+
+@dataclass(frozen=True)
+class LatencyEstimate:
+    latency_s: float
+    heading_offset_deg: float
+    residual_deg: float
+    """Robust RMS of course − (heading + offset) at that latency."""
+    residual_at_zero_deg: float
+    fixes: int
+
+
+def estimate_gps_latency(log: LogData) -> LatencyEstimate | None:
+    """The GPS's latency from the log: the lag τ that best lines up the GPS course with the
+    heading, course(t) ≈ heading(t − τ) + offset, over the fixes at speed (≥
+    :data:`LATENCY_MIN_SPEED_MPS`) — in a turn a late fix's course lags the heading by τ·ψ̇.
+
+    Returns None where the log cannot tell: no course or no heading, too few fixes at speed,
+    no turns (the course does not change, τ is unobservable), or a heading that does not
+    follow the course at all (residual above :data:`LATENCY_MAX_RESIDUAL_DEG`). An NMEA
+    log's fixes carry their own UTC: their latency is 0 by construction (and None here).
+    """
+    fixes = [
+        m
+        for m in log.messages
+        if isinstance(m, GpsFix)
+        and m.quality > 0
+        and m.course_deg is not None
+        and m.speed_mps is not None
+        and m.speed_mps >= LATENCY_MIN_SPEED_MPS
+    ]
+    atts = [m for m in log.messages if isinstance(m, Attitude)]
+    if len(fixes) < 20 or len(atts) < 20:
+        return None
+    ta = np.array([a.t_ns * 1e-9 for a in atts])
+    yaw = np.unwrap([a.yaw_rad for a in atts])
+    tf = np.array([f.t_ns * 1e-9 for f in fixes])
+    course = np.array([math.pi / 2 - math.radians(f.course_deg or 0.0) for f in fixes])
+    inside = (tf - LATENCY_MAX_S > ta[0]) & (tf < ta[-1])
+    tf, course = tf[inside], course[inside]
+    if len(tf) < 20:
+        return None
+    # On a uniform 100 Hz grid, smoothed over 0.5 s (a centred mean keeps a steady turn as it
+    # is): interpolating the raw samples would favour lags between them, where it averages two.
+    grid = np.arange(ta[0], ta[-1], 0.01)
+    width = 51
+    smooth = np.convolve(np.interp(grid, ta, yaw), np.ones(width) / width, mode="valid")
+    ta, yaw = grid[width // 2 : width // 2 + len(smooth)], smooth
+    rate = np.gradient(yaw, ta)
+    if float(np.percentile(np.abs(np.interp(tf, ta, rate)), 90)) < 0.05:
+        return None  # no turns worth the name
+    clip = math.radians(10.0)
+
+    def cost(lag: float) -> tuple[float, float]:
+        r = _wrap(course - np.interp(tf - lag, ta, yaw))
+        off = math.atan2(float(np.sin(r).mean()), float(np.cos(r).mean()))
+        d = _wrap(r - off)
+        return float(np.sqrt(np.mean(np.minimum(d * d, clip * clip)))), off
+
+    lags = np.arange(0.0, LATENCY_MAX_S + 1e-9, LATENCY_STEP_S)
+    costs = [cost(float(lag)) for lag in lags]
+    k = int(np.argmin([c for c, _o in costs]))
+    best, off = costs[k]
+    if math.degrees(best) > LATENCY_MAX_RESIDUAL_DEG:
+        return None
+    lag = float(lags[k])
+    if 0 < k < len(lags) - 1:  # parabola through the neighbours
+        c0, c1, c2 = costs[k - 1][0], best, costs[k + 1][0]
+        den = c0 - 2 * c1 + c2
+        if den > 0:
+            lag += 0.5 * (c0 - c2) / den * LATENCY_STEP_S
+    return LatencyEstimate(
+        round(lag, 3),
+        round(math.degrees(off), 2),
+        round(math.degrees(best), 2),
+        round(math.degrees(costs[0][0]), 2),
+        len(tf),
+    )
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    return np.asarray(np.pi - np.mod(np.pi - a, 2.0 * np.pi), dtype=float)
