@@ -61,7 +61,17 @@ def register(commands: Any) -> None:
     rep.add_argument(
         "--imu-mount-ypr-deg", metavar="Y,P,R", help="IMU mounting yaw,pitch,roll in the body frame"
     )
-    rep.add_argument("--heading-offset-deg", type=float, help="added to every heading")
+    rep.add_argument(
+        "--heading-offset-deg",
+        type=float,
+        help="added to every heading (default: the config's, else calibrated from the GPS "
+        "course over the first metres driven)",
+    )
+    rep.add_argument(
+        "--gps-latency-s",
+        type=float,
+        help="age of each GPS fix when logged (default: the config's, else estimated from the log)",
+    )
     rep.add_argument("--json", action="store_true", help="print the summary as JSON")
     rep.set_defaults(run=_replay)
 
@@ -75,6 +85,8 @@ def _ekf_config(args: argparse.Namespace) -> EkfSection:
         data["motion"] = args.motion
     if args.heading_offset_deg is not None:
         data["heading_offset_deg"] = args.heading_offset_deg
+    if args.gps_latency_s is not None:
+        data["gps_latency_s"] = args.gps_latency_s
     if args.imu_mount_ypr_deg is not None:
         try:
             data["imu_mount_ypr_deg"] = [float(v) for v in args.imu_mount_ypr_deg.split(",")]
@@ -87,7 +99,14 @@ def _ekf_config(args: argparse.Namespace) -> EkfSection:
 
 def _replay(args: argparse.Namespace) -> int:
     from facadebot.estimation.log_readers import read_log
-    from facadebot.estimation.replay import compare_to_reference, heading_offset_deg, replay
+    from facadebot.estimation.replay import (
+        compare_to_reference,
+        comparison,
+        heading_offset_deg,
+        reference_is_geodetic,
+        replay,
+        tuned_config,
+    )
 
     config = _ekf_config(args)
     sensors = (
@@ -97,6 +116,8 @@ def _replay(args: argparse.Namespace) -> int:
         progress("reading the log", 0, 1)
         log = read_log(args.log, imu_mount_ypr_deg=config.imu_mount_ypr_deg)
         out = output_dir(args.output)  # a folder that cannot be made fails before the work
+        progress("calibrating from the log", 0, 1)
+        config, tuning = tuned_config(log, config)
         result = replay(
             log, config, sensors=sensors, progress=lambda d, n: progress("filtering", d, n)
         )
@@ -126,11 +147,19 @@ def _replay(args: argparse.Namespace) -> int:
         "measurements": result.counts,
         "health_changes": result.health_changes,
         "heading_vs_gps_course_deg": heading_offset_deg(log),
+        "calibration": {**result.calibration, **tuning},
+        "repeated_gps_fixes_dropped": log.repeated_fixes,
+        "comparison": comparison(result, log),
     }
     if result.reference is not None and len(result.track):
         summary["reference"] = {
             "source": log.reference_name,
-            **compare_to_reference(result, result.t0_s, float(result.track[-1, 0])),
+            **compare_to_reference(
+                result,
+                float(result.gps[0, 0]) if len(result.gps) else result.t0_s,
+                float(result.track[-1, 0]),
+                align=not reference_is_geodetic(log),
+            ),
         }
     summary["health"] = health_shares(result.health_changes, result.track)
     summary["notes"] = replay_notes(summary, config, sensors, result)
@@ -156,16 +185,66 @@ def _replay(args: argparse.Namespace) -> int:
     )
     if "reference" in summary:
         r = summary["reference"]
-        print(
-            f"against {r['source']}: RMSE {r['rmse_m']:.2f} m (frames aligned by "
-            f"{r['offset_x_m']:.2f}, {r['offset_y_m']:.2f} m)"
+        frames = (
+            "the same frame (geodetic)"
+            if reference_is_geodetic(log)
+            else f"frames aligned by {r['offset_x_m']:.2f}, {r['offset_y_m']:.2f} m"
         )
+        print(f"against {r['source']}: RMSE {r['rmse_m']:.2f} m ({frames})")
+    for line in comparison_lines(summary["comparison"]):
+        print(line)
+    print(calibration_line(summary["calibration"], result.counts))
     for note in summary["notes"]:
         print(f"note: {note}")
     print(
         f"wrote {out / 'track.csv'}, {out / 'track.geojson'}, {out / 'track.png'}, {out / 'summary.json'}"
     )
     return EXIT_OK
+
+
+def comparison_lines(comp: dict[str, Any]) -> list[str]:
+    """The comparison of our track, the raw GPS and the autopilot, in words."""
+    lines = []
+    if comp.get("vs_truth"):
+        vt = comp["vs_truth"]
+        parts = [f"ours {vt['ekf']['rmse_m']:.2f} m", f"raw GPS {vt['gps']['rmse_m']:.2f} m"]
+        if "autopilot" in vt:
+            parts.append(f"autopilot ({comp['autopilot']}) {vt['autopilot']['rmse_m']:.2f} m")
+        ratio = f"; ours/GPS {comp['ekf_over_gps']:.2f}" if comp.get("ekf_over_gps") else ""
+        if comp.get("ekf_over_autopilot"):
+            ratio += f", ours/autopilot {comp['ekf_over_autopilot']:.2f}"
+        lines.append(f"RMSE against the truth ({comp['truth']}): " + ", ".join(parts) + ratio)
+    between = comp.get("between", {})
+    if between:
+        lines.append(
+            "distances (RMS): "
+            + ", ".join(
+                f"{k.replace('_vs_', '–')} {v['rmse_m']:.2f} m"
+                for k, v in between.items()
+                if v.get("samples")
+            )
+        )
+    return lines
+
+
+def calibration_line(cal: dict[str, Any], counts: dict[str, dict[str, int]]) -> str:
+    """What the filter learnt from the data, and how often it had to grow or reset."""
+    heading = (
+        f"heading offset {cal['heading_offset_deg']:+.1f}° ({cal['heading_offset_source']})"
+        if cal.get("heading_offset_deg") is not None
+        else f"heading offset {cal['heading_offset_source']}"
+    )
+    latency = (
+        f"GPS latency {cal['gps_latency_s']:.3f} s ({cal['gps_latency_source']})"
+        if cal.get("gps_latency_s") is not None
+        else f"GPS latency {cal['gps_latency_source']}"
+    )
+    gps = counts.get("gps", {})
+    return (
+        f"calibration: {heading}; {latency}; process noise up to ×{cal['process_noise_scale_max']:g}, "
+        f"GPS σ up to ×{cal['gps_noise_scale_max']:g} from the innovations; "
+        f"{gps.get('inflations', 0)} inflations, {gps.get('resets', 0)} resets"
+    )
 
 
 HEADING_OFF_DEG = 10.0
@@ -214,12 +293,23 @@ def replay_notes(
         )
     offset = summary.get("heading_vs_gps_course_deg")
     uses_heading = sensors is None or "heading" in sensors
+    applied = config.heading_offset_deg
+    if applied is None:  # calibrated while driving, or 0 until then
+        applied = result.calibration.get("heading_offset_deg") or 0.0
     if offset is not None and uses_heading:
-        left = math.degrees(
-            math.remainder(math.radians(offset - config.heading_offset_deg), 2 * math.pi)
+        left = math.degrees(math.remainder(math.radians(offset - applied), 2 * math.pi))
+        calibrated = config.heading_offset_deg is None and (
+            result.calibration.get("heading_offset_deg") is not None
         )
-        if abs(left) > HEADING_OFF_DEG:
-            suggested = round(config.heading_offset_deg + left, 1)
+        if abs(left) > HEADING_OFF_DEG and calibrated:
+            notes.append(
+                f"the heading offset calibrated over the first metres driven "
+                f"({applied:+.1f}°) is {-left:+.1f}° from the median over the whole run "
+                f"({offset:+.1f}°): the heading source drifts; the filter's heading-bias "
+                "state follows it as fast as [ekf] heading_bias_walk_deg allows"
+            )
+        elif abs(left) > HEADING_OFF_DEG:
+            suggested = round(applied + left, 1)
             notes.append(
                 f"the heading source is {left:+.1f}° off the GPS course (median while "
                 "moving): its mounting or declination is wrong, so the track is turned by "
@@ -322,9 +412,15 @@ def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, ax2) = plt.subplots(
-        1, 2, figsize=(14, 6.5), dpi=110, gridspec_kw={"width_ratios": [1.3, 1]}
-    )
+    compare_to = result.truth if result.truth is not None else result.reference
+    if compare_to is not None:
+        fig, (ax, ax3, ax2) = plt.subplots(
+            1, 3, figsize=(19, 6.5), dpi=110, gridspec_kw={"width_ratios": [1.3, 1, 1]}
+        )
+    else:
+        fig, (ax, ax2) = plt.subplots(
+            1, 2, figsize=(14, 6.5), dpi=110, gridspec_kw={"width_ratios": [1.3, 1]}
+        )
     tr = result.track
     if len(result.gps):
         ax.scatter(
@@ -338,10 +434,29 @@ def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
             result.reference[:, 2] + oy,
             color="#30a030",
             linewidth=1.0,
-            label=f"{ref.get('source') or 'reference'} (aligned)",
+            label=f"{ref.get('source') or 'reference'}" + (" (aligned)" if ox or oy else ""),
             zorder=2,
         )
-    ax.plot(tr[:, 1], tr[:, 2], color="#1f5fbf", linewidth=1.2, label="EKF estimate", zorder=3)
+    if result.truth is not None:
+        ax.plot(
+            result.truth[:, 1],
+            result.truth[:, 2],
+            color="black",
+            linewidth=0.8,
+            linestyle="--",
+            label=f"truth ({summary['comparison'].get('truth')})",
+            zorder=4,
+        )
+    comp = summary.get("comparison", {})
+    ours_label = "EKF estimate"
+    if comp.get("vs_truth"):
+        ours_label += f" (RMSE {comp['vs_truth']['ekf']['rmse_m']:.2f} m)"
+    ax.plot(tr[:, 1], tr[:, 2], color="#1f5fbf", linewidth=1.2, label=ours_label, zorder=3)
+    text = "\n".join(comparison_lines(comp))
+    if text:
+        fig.suptitle(text, fontsize=8)
+    if compare_to is not None:
+        _draw_distances(ax3, result, compare_to, summary)
     ax.set_aspect("equal")
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
@@ -367,3 +482,43 @@ def _draw(path: Path, result: Any, summary: dict[str, Any]) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def _draw_distances(ax: Any, result: Any, compare_to: Any, summary: dict[str, Any]) -> None:
+    """Distance over time of our track, the GPS fixes and the autopilot's estimate from the
+    truth (or, without truth, of ours and the GPS from the autopilot's estimate)."""
+    t0 = float(result.track[0, 0])
+    truth = result.truth is not None
+    ref = summary.get("reference", {})
+    shift = (ref.get("offset_x_m", 0.0), ref.get("offset_y_m", 0.0))
+    series = [
+        ("EKF estimate", result.track[:, :3], "#1f5fbf", 1.0),
+        ("GPS fixes", result.gps, "#e08030", 0.6),
+    ]
+    if truth and result.reference is not None:
+        aligned = result.reference.copy()
+        aligned[:, 1] += shift[0]
+        aligned[:, 2] += shift[1]
+        series.append(("autopilot", aligned, "#30a030", 0.8))
+    base = compare_to.copy()
+    if not truth:
+        base[:, 1] += shift[0]
+        base[:, 2] += shift[1]
+    for name, track, color, width in series:
+        if len(track) < 2:
+            continue
+        sel = (track[:, 0] >= base[0, 0]) & (track[:, 0] <= base[-1, 0])
+        bx = np.interp(track[sel, 0], base[:, 0], base[:, 1])
+        by = np.interp(track[sel, 0], base[:, 0], base[:, 2])
+        d = np.hypot(track[sel, 1] - bx, track[sel, 2] - by)
+        ax.plot(track[sel, 0] - t0, d, color=color, linewidth=width, label=name)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("distance [m]")
+    ax.set_title(
+        f"distance from the truth ({summary['comparison'].get('truth')})"
+        if truth
+        else f"distance from {summary['comparison'].get('autopilot') or 'the reference'}",
+        fontsize=10,
+    )
+    ax.grid(True, linewidth=0.3)
+    ax.legend(fontsize=8)

@@ -312,9 +312,11 @@ class PoseEkf:
         """(t, heading before the offset) of the last attitude: the calibration's input."""
         self.calibration = (
             HeadingCalibration(self.cfg.heading_calibration_distance_m)
-            if self.cfg.heading_offset_deg is None
+            if self.cfg.heading_offset_deg is None and self.cfg.motion == "truck"
             else None
         )
+        """Only a truck's heading follows its course; a ``free`` vehicle (a copter) flies any
+        way it faces, so its offset cannot be learnt from the course."""
         self._last_fix: GpsFix | None = None
         self._gates = {d: float(chi2.ppf(self.cfg.gate_probability, d)) for d in (1, 2)}
         self._accel_in: tuple[float, float] | None = None
@@ -678,7 +680,11 @@ class PoseEkf:
             else round(math.degrees(self.heading_offset_rad), 2),
             "heading_offset_source": "config"
             if self.cfg.heading_offset_deg is not None
-            else ("calibrated" if cal is not None and cal.offset_rad is not None else "none yet"),
+            else "calibrated from the GPS course"
+            if cal is not None and cal.offset_rad is not None
+            else "not learnt: free motion, the heading need not follow the course"
+            if cal is None
+            else "not learnt yet: no straight drive at speed with a heading",
             "heading_calibration_samples": None if cal is None else len(cal.samples),
             "gps_latency_s": self.cfg.gps_latency_s,
             "process_noise_scale_max": round(self.q_scale_max_seen, 2),

@@ -47,6 +47,10 @@ class ReplayResult:
     health_changes: list[dict[str, Any]] = field(default_factory=list)
     counts: dict[str, dict[str, int]] = field(default_factory=dict)
     messages: int = 0
+    truth: FloatArray | None = None
+    """Rows: t_s, x_m, y_m of the log's ground truth (a simulator's), when it has one."""
+    calibration: dict[str, Any] = field(default_factory=dict)
+    """What the filter learnt or was told: heading offset, GPS latency, noise scales."""
 
     @property
     def t0_s(self) -> float:
@@ -119,6 +123,8 @@ def replay(
         changes,
         ekf.counts(),
         total,
+        truth_track(log, ekf.frame),
+        ekf.calibration_report(),
     )
 
 
@@ -145,7 +151,17 @@ def _fusable(log: LogData, sensors: set[str] | None) -> list[Any]:
 
 def reference_track(log: LogData, frame: LocalFrame | None) -> FloatArray | None:
     """The log's own estimate as (t_s, x_m, y_m): lat/lon through ``frame``, or its north/east."""
-    refs = [m for m in log.messages if isinstance(m, ReferencePose)]
+    refs = [m for m in log.messages if isinstance(m, ReferencePose) and not m.truth]
+    return _pose_track(refs, frame)
+
+
+def truth_track(log: LogData, frame: LocalFrame | None) -> FloatArray | None:
+    """The log's ground truth (SIMSTATE, SIM) as (t_s, x_m, y_m) through ``frame``."""
+    refs = [m for m in log.messages if isinstance(m, ReferencePose) and m.truth]
+    return _pose_track(refs, frame)
+
+
+def _pose_track(refs: list[ReferencePose], frame: LocalFrame | None) -> FloatArray | None:
     if not refs:
         return None
     t = np.array([r.t_ns * 1e-9 for r in refs])
@@ -187,6 +203,116 @@ def compare_to_reference(
         "offset_x_m": off[0],
         "offset_y_m": off[1],
         "samples": int(sel.sum()),
+    }
+
+
+def track_distance(a: FloatArray, b: FloatArray, *, align: bool = False) -> dict[str, float]:
+    """Horizontal distance of track ``a`` (rows t_s, x_m, y_m) from track ``b``, interpolated
+    at ``a``'s times inside ``b``'s span: RMS, median, max and the sample count. With ``align``
+    the mean offset between the two (frames with different origins) is removed first."""
+    if len(a) == 0 or len(b) < 2:
+        return {"rmse_m": math.nan, "median_m": math.nan, "max_m": math.nan, "samples": 0}
+    sel = (a[:, 0] >= b[0, 0]) & (a[:, 0] <= b[-1, 0])
+    if not np.any(sel):
+        return {"rmse_m": math.nan, "median_m": math.nan, "max_m": math.nan, "samples": 0}
+    dx = a[sel, 1] - np.interp(a[sel, 0], b[:, 0], b[:, 1])
+    dy = a[sel, 2] - np.interp(a[sel, 0], b[:, 0], b[:, 2])
+    ok = np.isfinite(dx) & np.isfinite(dy)
+    dx, dy = dx[ok], dy[ok]
+    if align and len(dx):
+        dx, dy = dx - dx.mean(), dy - dy.mean()
+    err = np.hypot(dx, dy)
+    if not len(err):
+        return {"rmse_m": math.nan, "median_m": math.nan, "max_m": math.nan, "samples": 0}
+    return {
+        "rmse_m": float(np.sqrt(np.mean(err**2))),
+        "median_m": float(np.median(err)),
+        "max_m": float(err.max()),
+        "samples": len(err),
+    }
+
+
+def positioned(result: ReplayResult) -> FloatArray:
+    """(t_s, x_m, y_m) of the track once it has a position (from the first GPS fix fused;
+    before it the position is the unknown start)."""
+    tr = result.track
+    if not len(result.gps):
+        return tr[:, :3]
+    return tr[tr[:, 0] >= result.gps[0, 0], :3]
+
+
+def reference_is_geodetic(log: LogData) -> bool:
+    """Whether the log's own estimate is in latitude/longitude (then in our frame as it is),
+    rather than north/east from an origin of its own (then aligned by its mean offset)."""
+    ref = next((m for m in log.messages if isinstance(m, ReferencePose) and not m.truth), None)
+    return ref is not None and ref.lat_deg is not None
+
+
+def comparison(result: ReplayResult, log: LogData) -> dict[str, Any]:
+    """Our track, the raw GPS fixes and the autopilot's estimate (where the log has one),
+    each against the truth (where it has one) and against each other.
+
+    The autopilot's estimate in its own north/east frame (EKF1/XKF1/NKF1, PX4 local
+    position) is aligned by its mean offset; a geodetic one (GLOBAL_POSITION_INT) is not.
+    The ratios are RMSE over RMSE against the truth, or, without truth, ours against the
+    autopilot is reported as a distance only.
+    """
+    tracks: dict[str, FloatArray] = {"ekf": positioned(result), "gps": result.gps}
+    geodetic_ref = reference_is_geodetic(log)
+    if result.reference is not None:
+        tracks["autopilot"] = result.reference
+    out: dict[str, Any] = {
+        "autopilot": log.reference_name if result.reference is not None else None,
+        "truth": None,
+    }
+    if result.truth is not None:
+        out["truth"] = next(
+            (m.source for m in log.messages if isinstance(m, ReferencePose) and m.truth), "truth"
+        )
+        against = {
+            name: track_distance(tr, result.truth, align=name == "autopilot" and not geodetic_ref)
+            for name, tr in tracks.items()
+        }
+        out["vs_truth"] = {k: _rounded(v) for k, v in against.items()}
+        ours, gps = against["ekf"]["rmse_m"], against["gps"]["rmse_m"]
+        out["ekf_over_gps"] = round(ours / gps, 3) if gps > 0 else None
+        if "autopilot" in against and against["autopilot"]["rmse_m"] > 0:
+            out["ekf_over_autopilot"] = round(ours / against["autopilot"]["rmse_m"], 3)
+    between = {}
+    names = list(tracks)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            align = "autopilot" in (a, b) and not geodetic_ref
+            between[f"{a}_vs_{b}"] = _rounded(track_distance(tracks[a], tracks[b], align=align))
+    out["between"] = between
+    return out
+
+
+def _rounded(d: dict[str, float]) -> dict[str, float]:
+    return {
+        k: (round(v, 3) if isinstance(v, float) and math.isfinite(v) else v) for k, v in d.items()
+    }
+
+
+def tuned_config(log: LogData, config: EkfSection) -> tuple[EkfSection, dict[str, Any]]:
+    """``config`` with what the log can tell filled in where it is unset: the GPS latency
+    (:func:`estimate_gps_latency`). Returns the config and what was found, with why."""
+    if config.gps_latency_s is not None:
+        return config, {"gps_latency_s": config.gps_latency_s, "gps_latency_source": "config"}
+    est = estimate_gps_latency(log)
+    if est is None:
+        why = (
+            "not observable from this log (it needs GPS course and a heading, at speed, in "
+            "turns; an NMEA stream's fixes carry their own time)"
+        )
+        return config, {"gps_latency_s": None, "gps_latency_source": why}
+    tuned = config.model_copy(update={"gps_latency_s": est.latency_s})
+    return tuned, {
+        "gps_latency_s": est.latency_s,
+        "gps_latency_source": (
+            f"estimated: GPS course against the heading over {est.fixes} fixes at speed, "
+            f"residual {est.residual_deg:.2f}° (at 0 s: {est.residual_at_zero_deg:.2f}°)"
+        ),
     }
 
 
