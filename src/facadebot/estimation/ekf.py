@@ -151,6 +151,13 @@ def _wrap_array(a: FloatArray) -> FloatArray:
     return np.asarray(np.pi - np.mod(np.pi - a, 2.0 * np.pi), dtype=float)
 
 
+def _inv2(s: FloatArray) -> FloatArray:
+    """Inverse of a 2 × 2 matrix in closed form."""
+    a, b, c, d = s[0, 0], s[0, 1], s[1, 0], s[1, 1]
+    det = a * d - b * c
+    return np.array([[d, -b], [-c, a]]) / det
+
+
 def _angle_residual(a: FloatArray, b: FloatArray) -> FloatArray:
     return _wrap_array(np.asarray(a, float) - np.asarray(b, float))
 
@@ -809,7 +816,12 @@ class PoseEkf:
         if angle:
             y = _wrap_array(y)
         s = h @ kf.P @ h.T + r
-        nis = float(y[0] * y[0] / s[0, 0]) if len(y) == 1 else float(y @ np.linalg.solve(s, y))
+        if len(y) == 1:
+            s_inv = None
+            nis = float(y[0] * y[0] / s[0, 0])
+        else:
+            s_inv = _inv2(s) if len(y) == 2 else np.linalg.inv(s)
+            nis = float(y @ s_inv @ y)
         gate = self._gates[len(z)]
         accept = nis <= gate
         if sensor == "gps" and self.cfg.adaptive_process_noise:
@@ -832,7 +844,7 @@ class PoseEkf:
             # The same Joseph-form update as filterpy's, reusing the S of the gate instead of
             # inverting it again with scipy (half the cost; equal results, see the tests).
             pht = kf.P @ h.T
-            k = pht / s[0, 0] if len(y) == 1 else pht @ np.linalg.inv(s)
+            k = pht / s[0, 0] if s_inv is None else pht @ s_inv
             kf.x = kf.x + k @ y.reshape(-1, 1)
             i_kh = self._i - k @ h
             kf.P = i_kh @ kf.P @ i_kh.T + k @ r @ k.T
@@ -853,10 +865,15 @@ class PoseEkf:
         its HDOP says). Each grows by m / bound per fix and shrinks back toward its configured
         value while m < 1.
         """
-        try:
-            w = np.linalg.solve(np.linalg.cholesky(s), y)
-        except np.linalg.LinAlgError:
+        # ỹ = L⁻¹y with S = L Lᵀ, L = [[a, 0], [b, c]] (2 × 2, in closed form: numpy's
+        # general routines cost more than the whole update here).
+        a = math.sqrt(s[0, 0])
+        b = s[1, 0] / a
+        c2 = s[1, 1] - b * b
+        if c2 <= 0.0:
             return
+        w0 = y[0] / a
+        w = np.array([w0, (y[1] - b * w0) / math.sqrt(c2)])
         cap = math.sqrt(gate / max(nis, 1e-12)) if nis > gate else 1.0
         w = w * cap
         prev, self._white_prev = self._white_prev, w

@@ -206,6 +206,15 @@ def compare_to_reference(
     }
 
 
+def set_truth(result: ReplayResult, truth_lonlat: FloatArray) -> None:
+    """Give ``result`` a truth the log does not carry (rows t_s, lon_deg, lat_deg; a
+    simulator's, for an NMEA stream), in the result's frame."""
+    if result.frame is None:
+        raise InputError("the replay has no geodetic frame (no GPS fix): a truth cannot be placed")
+    x, y = result.frame.from_wgs84(truth_lonlat[:, 1], truth_lonlat[:, 2])
+    result.truth = np.column_stack([truth_lonlat[:, 0], x, y])
+
+
 def track_distance(a: FloatArray, b: FloatArray, *, align: bool = False) -> dict[str, float]:
     """Horizontal distance of track ``a`` (rows t_s, x_m, y_m) from track ``b``, interpolated
     at ``a``'s times inside ``b``'s span: RMS, median, max and the sample count. With ``align``
@@ -267,7 +276,8 @@ def comparison(result: ReplayResult, log: LogData) -> dict[str, Any]:
     }
     if result.truth is not None:
         out["truth"] = next(
-            (m.source for m in log.messages if isinstance(m, ReferencePose) and m.truth), "truth"
+            (m.source for m in log.messages if isinstance(m, ReferencePose) and m.truth),
+            "simulator",
         )
         against = {
             name: track_distance(tr, result.truth, align=name == "autopilot" and not geodetic_ref)

@@ -93,6 +93,19 @@ class SimulatedDrive:
             [np.interp(t_s, tr[:, 0], tr[:, 1]), np.interp(t_s, tr[:, 0], tr[:, 2])]
         )
 
+    def truth_lonlat(self) -> FloatArray:
+        """Rows: t_s on the logs' clock (UTC seconds), lon_deg, lat_deg of the truth."""
+        lon, lat = self.frame.to_wgs84(self.truth[:, 1], self.truth[:, 2])
+        return np.column_stack([self.truth[:, 0] + UTC0_S, lon, lat])
+
+    def write(self, path: Path) -> Path:
+        """The log named by ``path``'s suffix: ``.tlog`` or ``.nmea``."""
+        if path.suffix == ".tlog":
+            return self.write_tlog(path)
+        if path.suffix == ".nmea":
+            return self.write_nmea(path)
+        raise ValueError(f"{path}: a simulated drive is written as .tlog or .nmea")
+
     def gps_rmse_m(self) -> float:
         """RMSE of the raw GPS fixes against the truth at their log times (latency included)."""
         t = np.array([t for t, _e in self.gps])
