@@ -203,3 +203,20 @@ def test_fault_jittered_timestamps(
     result = replay(replace(bag1, messages=jittered), bag1_gps_config)
     assert math.dist(final_xy(result), final_xy(bag1_with_gps)) < 0.5
     assert sum(c["late"] for c in result.counts.values()) == 0  # within max_delay_s: all fused
+
+
+def test_bag1_heading_offset_learnt_while_driving(bag1: LogData) -> None:
+    """No offset given: the filter learns the IMU's (drifting) yaw reference from the GPS
+    over the first metres and then follows the fixes as with the hand-set 114.7°."""
+    result = replay(bag1, EkfSection(heading_bias_sigma_deg=20.0, heading_bias_walk_deg=1.0))
+    assert result.calibration["heading_offset_source"] == "calibrated from the GPS course"
+    learnt = result.calibration["heading_offset_deg"]
+    assert learnt is not None
+    assert 105.0 < learnt < 140.0  # the IMU reads ~129° early on, ~100° late (it drifts)
+    gps, tr = result.gps, result.track
+    ex = np.interp(gps[:, 0], tr[:, 0], tr[:, 1])
+    ey = np.interp(gps[:, 0], tr[:, 0], tr[:, 2])
+    dist = np.hypot(ex - gps[:, 1], ey - gps[:, 2])
+    assert np.median(dist) < 3.0
+    assert np.percentile(dist, 95) < 6.0
+    assert result.counts["gps"]["resets"] == 0

@@ -111,7 +111,7 @@ ADAPT_GROWTH_MAX = 3.0
 """Per fix a scale grows by at most this factor: the running mean lags, and compounding on it
 would overshoot."""
 Q_SCALE_MAX = 1000.0
-Q_SCALE_MAX_ODOMETRY = 1.0
+Q_SCALE_MAX_ODOMETRY = 3.0
 R_SCALE_MAX = 25.0
 R_SCALE_DEGRADED = 4.0
 """A GPS whose innovations say its σ is over twice what it reports is called degraded."""
@@ -154,8 +154,8 @@ def _wrap_array(a: FloatArray) -> FloatArray:
 def _inv2(s: FloatArray) -> FloatArray:
     """Inverse of a 2 × 2 matrix in closed form."""
     a, b, c, d = s[0, 0], s[0, 1], s[1, 0], s[1, 1]
-    det = a * d - b * c
-    return np.array([[d, -b], [-c, a]]) / det
+    det = float(a * d - b * c)
+    return np.array([[d, -b], [-c, a]], dtype=float) / det
 
 
 def _angle_residual(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -677,7 +677,7 @@ class PoseEkf:
         out["gps"]["inflations"] = self.gps_inflations
         return out
 
-    def calibration_report(self) -> dict[str, float | None]:
+    def calibration_report(self) -> dict[str, float | str | int | None]:
         """What the filter learnt from the data: the heading offset (configured or
         calibrated), the GPS latency it compensates, and how far the process noise grew."""
         cal = self.calibration

@@ -127,10 +127,10 @@ class SimulatedDrive:
         mav = mavlink.MAVLink(sink, srcSystem=1, srcComponent=1)
         tr = self.truth
         events: list[tuple[float, int, object]] = []
-        stream = list(self.gps)
+        stream: list[tuple[float, GnssEpoch, float]] = []
+        """(log time, epoch, log time of the fix it repeats)"""
         if p.gps_stream_hz is not None:
             times = [t for t, _e in self.gps]
-            stream = []
             for t in _ticks(p.gps_stream_hz, p.duration_s):
                 k = int(np.searchsorted(times, t, side="right")) - 1
                 if k >= 0:
