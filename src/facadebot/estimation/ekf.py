@@ -36,17 +36,36 @@ likewise for (ψ, ω), so the covariance grows the same whatever the step size (
 
 **Measurements** (h(x), Jacobian H):
 
-- GPS position: h = [px, py], H = [I₂ 0]; R from the fix's GST or covariance sigmas, else
-  (HDOP · UERE(quality))² on each axis. Fixes without a position (quality NONE) are not fused.
+- GPS position, ``gps_latency_s`` = τ old: h = [px − τ·vx, py − τ·vy], ∂h/∂p = I₂,
+  ∂h/∂v = −τ·I₂; R from the fix's GST or covariance sigmas, else (HDOP · UERE(quality))² on
+  each axis, times the adaptive scale (below). Fixes without a position are not fused.
 - GPS velocity from speed s and course c (compass degrees) above a minimum speed:
-  z = s·[sin c, cos c], h = [vx, vy].
+  z = s·[sin c, cos c], h = [vx, vy] − τ·a (a the IMU's world acceleration; without one, σ
+  grows by τ·σ_a instead).
 - Heading: h = ψ + b_ψ, H = [0 0 0 0 1 0 0 1], residual wrapped to (−π, π]; compass
   headings get the declination and the configured mounting offset first.
 - Gyro: h = ω + b_g, H = [0 0 0 0 0 1 1 0].
 - Wheel speed (along the body's x axis, projected to the horizontal with the last pitch):
   h = cos ψ·vx + sin ψ·vy, ∂h/∂vx = cos ψ, ∂h/∂vy = sin ψ, ∂h/∂ψ = −sin ψ·vx + cos ψ·vy.
-- Sideways speed 0 (truck only, with every wheel update): h = −sin ψ·vx + cos ψ·vy,
-  ∂h/∂vx = −sin ψ, ∂h/∂vy = cos ψ, ∂h/∂ψ = −cos ψ·vx − sin ψ·vy.
+- Sideways speed 0 (truck only, with every wheel update and every GPS velocity):
+  h = −sin ψ·vx + cos ψ·vy, ∂h/∂vx = −sin ψ, ∂h/∂vy = cos ψ, ∂h/∂ψ = −cos ψ·vx − sin ψ·vy;
+  σ = ``lateral_sigma_mps`` + |v|·tan(``lateral_slip_deg``).
+
+**IMU accelerations** (levelled with the last roll and pitch: a = (a_fwd, a_left) in the
+heading frame) replace the motion model while they come (for at most :data:`ACCEL_HOLD_S`
+after the last): v' = v + R(ψ)a·dt, p' = p + v·dt + ½R(ψ)a·dt², ψ' = ψ + ω·dt, with
+∂v'/∂ψ = R'(ψ)a·dt, ∂p'/∂ψ = ½R'(ψ)a·dt², R'(ψ)a = [−sin ψ·a₁ − cos ψ·a₂, cos ψ·a₁ − sin ψ·a₂],
+and σ_a = ``imu_accel_noise_mps2``.
+
+**Adaptive noise** (:meth:`PoseEkf._adapt`): from the GPS position innovations, the process
+noise (a model that lags: innovations that run on one side) or the GPS's R (a receiver
+noisier than it says: white innovations) grows while the running mean NIS is above its χ²
+bound and shrinks back while it is below 1. A run of :data:`GPS_MISFIT_AFTER` fixes outside
+the gate grows the position covariance until the fix fits (an *inflation*), or resets the
+position where they are more than :data:`GPS_JUMP_M` away (a *reset*).
+
+**Heading offset**: with ``heading_offset_deg`` unset, a truck learns it from the GPS course
+(:class:`HeadingCalibration`) and restarts its yaw from the corrected heading.
 
 Updates are Joseph form (filterpy's ``ExtendedKalmanFilter.update``) after a Mahalanobis
 gate: a measurement with yᵀS⁻¹y above the χ² quantile ``gate_probability`` is rejected and
@@ -93,8 +112,8 @@ SETTLE_FIXES = 5
 """A position is not called healthy until this many GPS fixes were fused after (re)initialising."""
 GPS_MISFIT_AFTER = 3
 """After this many GPS fixes in a row fail the gate, the filter, not every receiver at once,
-is wrong (a model that does not fit, a heading error, a long dead reckoning): its position and
-velocity uncertainty is grown until the fix fits (counted as an *inflation*), or, where the
+is wrong (a model that does not fit, a heading error, a long dead reckoning): its position
+uncertainty is grown until the fix fits (counted as an *inflation*), or, where the
 fix is further than ``GPS_JUMP_M`` away, the position is reset to it (a *reset*)."""
 GPS_JUMP_M = 50.0
 """A GPS disagreement this large that persists is a genuine jump (the vehicle was carried, the
@@ -303,7 +322,7 @@ class PoseEkf:
         self._fixes_since_init = 0
         self.gps_resets = 0
         self.gps_inflations = 0
-        """Times the position/velocity uncertainty was grown to take a run of misfit fixes."""
+        """Times the position uncertainty was grown to take a run of misfit fixes."""
         self.q_scale = 1.0
         """Process-noise scale from the GPS innovations (1: the model fits)."""
         self.q_scale_max_seen = 1.0
@@ -411,8 +430,9 @@ class PoseEkf:
 
     def _gps_misfit(self, z: FloatArray, h: FloatArray, r: FloatArray, t: float) -> bool:
         """A run of fixes that fail the gate: reset to a genuine jump, else grow the position
-        and velocity uncertainty (P ← D P D, D = √λ on px, py, vx, vy) until the fix fits,
-        and fuse it."""
+        uncertainty (P ← D P D, D = √λ on px and py: their cross-covariances grow by √λ only,
+        so the fix moves the velocity and yaw little) until the fix fits, and fuse it; the
+        process-noise scale takes λ, so a model that lags keeps up from then on."""
         kf = self._kf
         y = z - h @ kf.x[:, 0]
         if float(np.hypot(*y)) > GPS_JUMP_M:
@@ -425,7 +445,7 @@ class PoseEkf:
         lam = 1.0
         for _ in range(40):
             lam *= 2.0
-            d[[PX, PY, VX, VY]] = math.sqrt(lam)
+            d[[PX, PY]] = math.sqrt(lam)
             p = kf.P * np.outer(d, d)
             s = h @ p @ h.T + r
             if float(y @ np.linalg.solve(s, y)) <= target:
