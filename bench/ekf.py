@@ -79,34 +79,23 @@ def per_update_us(filterpy_update: bool) -> dict[str, float]:
                 Acceleration(int((t + 0.005) * S), rng.normal(0, 0.1), rng.normal(0, 0.1), 9.81),
             )
         )
-        if k % 20 == 10:
-            msgs.append(
-                (
-                    "GPS + velocity + sideways, latency (2-D + 2-D + 1-D)",
-                    GpsFix(
-                        int((t + 0.006) * S),
-                        float(lat),
-                        float(lon),
-                        FixQuality.AUTONOMOUS,
-                        hdop=0.5,
-                        speed_mps=1.0 + rng.normal(0, 0.05),
-                        course_deg=90.0 - math.degrees(0.3),
-                    ),
-                )
+        if k % 20 in (0, 10):  # GPS at 5 Hz: alternately a plain fix and one with velocity
+            with_velocity = k % 20 == 10
+            fix = GpsFix(
+                int((t + 0.006) * S),
+                float(lat),
+                float(lon),
+                FixQuality.AUTONOMOUS,
+                hdop=0.5,
+                speed_mps=1.0 + rng.normal(0, 0.05) if with_velocity else None,
+                course_deg=90.0 - math.degrees(0.3) if with_velocity else None,
             )
-        if k % 20 == 0:
-            msgs.append(
-                (
-                    "GPS (2-D)",
-                    GpsFix(
-                        int((t + 0.006) * S),
-                        float(lat),
-                        float(lon),
-                        FixQuality.AUTONOMOUS,
-                        hdop=0.5,
-                    ),
-                )
+            name = (
+                "GPS + velocity + sideways, latency (2-D + 2-D + 1-D)"
+                if with_velocity
+                else "GPS (2-D)"
             )
+            msgs.append((name, fix))
         for name, m in msgs:
             t0 = time.perf_counter()
             ekf.process(m)

@@ -64,11 +64,14 @@ def drive(
             ekf.process(fix_at(t, x + rng.normal(0, 0.8), y + rng.normal(0, 0.8), hdop=0.6))
 
 
-def test_motion_jacobian_matches_finite_differences() -> None:
+def numeric_motion_jacobian(
+    x0: np.ndarray, dt: float, accel: tuple[float, float] | None = None
+) -> np.ndarray:
+    """∂f/∂x of the nonlinear prediction (truck), by central differences: the reference the
+    analytic Jacobian is checked against."""
     kf = _Ekf()
     kf.truck = True
-    dt = 0.1
-    x0 = np.array([[1.0], [2.0], [0.7], [-0.4], [0.3], [0.25], [0.01], [0.02]])
+    kf.accel = accel
 
     def f(x: np.ndarray) -> np.ndarray:
         kf.x, kf.dt = x.copy(), dt
@@ -80,6 +83,13 @@ def test_motion_jacobian_matches_finite_differences() -> None:
         e = np.zeros((N_STATE, 1))
         e[j] = 1e-6
         num[:, j] = (f(x0 + e) - f(x0 - e)) / 2e-6
+    return num
+
+
+def test_motion_jacobian_matches_finite_differences() -> None:
+    dt = 0.1
+    x0 = np.array([[1.0], [2.0], [0.7], [-0.4], [0.3], [0.25], [0.01], [0.02]])
+    num = numeric_motion_jacobian(x0, dt)
     ekf = PoseEkf(EkfSection(motion="truck"))
     ekf._kf.x = x0.copy()
     ekf._predict_step(dt)

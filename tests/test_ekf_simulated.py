@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from facadebot.config import EkfSection
-from facadebot.estimation.ekf import N_STATE, PoseEkf, _Ekf
+from facadebot.estimation.ekf import PoseEkf
 from facadebot.estimation.log_readers import LogData, read_log
 from facadebot.estimation.replay import (
     ReplayResult,
@@ -158,22 +158,11 @@ def test_imu_accelerations_are_read_and_drive_the_prediction(tmp_path: Path) -> 
 
 
 def test_acceleration_jacobian_matches_finite_differences() -> None:
-    kf = _Ekf()
-    kf.truck = True
-    kf.accel = (1.5, -0.7)
+    from .test_ekf import numeric_motion_jacobian
+
     dt = 0.05
     x0 = np.array([[1.0], [2.0], [7.0], [-3.0], [0.6], [0.2], [0.01], [0.02]])
-
-    def f(x: np.ndarray) -> np.ndarray:
-        kf.x, kf.dt = x.copy(), dt
-        kf.predict_x()
-        return kf.x[:, 0].copy()
-
-    num = np.zeros((N_STATE, N_STATE))
-    for j in range(N_STATE):
-        e = np.zeros((N_STATE, 1))
-        e[j] = 1e-6
-        num[:, j] = (f(x0 + e) - f(x0 - e)) / 2e-6
+    num = numeric_motion_jacobian(x0, dt, accel=(1.5, -0.7))
     ekf = PoseEkf(EkfSection())
     ekf._kf.x = x0.copy()
     ekf._kf.accel = (1.5, -0.7)
