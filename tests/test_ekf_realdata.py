@@ -220,3 +220,15 @@ def test_bag1_heading_offset_learnt_while_driving(bag1: LogData) -> None:
     assert np.median(dist) < 3.0
     assert np.percentile(dist, 95) < 6.0
     assert result.counts["gps"]["resets"] == 0
+
+
+def test_log171_imu_accelerations_are_read_in_the_body_frame(log171: LogData) -> None:
+    """The DataFlash IMU's AccX/Y/Z (FRD, specific force) come out FLU: a hovering copter's
+    up axis reads about +1 g, its forward and left about 0."""
+    from facadebot.messages import Acceleration
+
+    accels = log171.of_type(Acceleration)
+    assert len(accels) > 1000
+    assert np.median([a.up_mps2 for a in accels]) == pytest.approx(9.8, abs=1.0)
+    assert abs(np.median([a.forward_mps2 for a in accels])) < 1.0
+    assert abs(np.median([a.left_mps2 for a in accels])) < 1.0
