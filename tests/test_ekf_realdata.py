@@ -203,3 +203,32 @@ def test_fault_jittered_timestamps(
     result = replay(replace(bag1, messages=jittered), bag1_gps_config)
     assert math.dist(final_xy(result), final_xy(bag1_with_gps)) < 0.5
     assert sum(c["late"] for c in result.counts.values()) == 0  # within max_delay_s: all fused
+
+
+def test_bag1_heading_offset_learnt_while_driving(bag1: LogData) -> None:
+    """No offset given: the filter learns the IMU's (drifting) yaw reference from the GPS
+    over the first metres and then follows the fixes as with the hand-set 114.7°."""
+    result = replay(bag1, EkfSection(heading_bias_sigma_deg=20.0, heading_bias_walk_deg=1.0))
+    assert result.calibration["heading_offset_source"] == "calibrated from the GPS course"
+    learnt = result.calibration["heading_offset_deg"]
+    assert learnt is not None
+    assert 105.0 < learnt < 140.0  # the IMU reads ~129° early on, ~100° late (it drifts)
+    gps, tr = result.gps, result.track
+    ex = np.interp(gps[:, 0], tr[:, 0], tr[:, 1])
+    ey = np.interp(gps[:, 0], tr[:, 0], tr[:, 2])
+    dist = np.hypot(ex - gps[:, 1], ey - gps[:, 2])
+    assert np.median(dist) < 3.0
+    assert np.percentile(dist, 95) < 6.0
+    assert result.counts["gps"]["resets"] == 0
+
+
+def test_log171_imu_accelerations_are_read_in_the_body_frame(log171: LogData) -> None:
+    """The DataFlash IMU's AccX/Y/Z (FRD, specific force) come out FLU: a hovering copter's
+    up axis reads about +1 g, its forward and left about 0."""
+    from facadebot.messages import Acceleration
+
+    accels = log171.of_type(Acceleration)
+    assert len(accels) > 1000
+    assert np.median([a.up_mps2 for a in accels]) == pytest.approx(9.8, abs=1.0)
+    assert abs(np.median([a.forward_mps2 for a in accels])) < 1.0
+    assert abs(np.median([a.left_mps2 for a in accels])) < 1.0
