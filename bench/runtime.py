@@ -101,8 +101,15 @@ def failsafe_and_process(cycles: int, minutes: float, out: Path) -> dict[str, An
                 notices.append(_ms_since(lost["ts"], t0))
             sim.control({"clear": "gps_unplug"})
         deadline = time.monotonic() + minutes * 60
+        scan_end: tuple[float, float, float] | None = None  # CPU s, wall s, RSS at complete
         while time.monotonic() < deadline and daemon.proc.poll() is None:
             time.sleep(1.0)
+            if scan_end is None and daemon.reached("complete"):
+                scan_end = (
+                    proc_cpu_s(daemon.proc.pid),
+                    time.monotonic(),
+                    proc_rss_mb(daemon.proc.pid),
+                )
         cpu1, wall1 = proc_cpu_s(daemon.proc.pid), time.monotonic()
         rss1 = proc_rss_mb(daemon.proc.pid)
         captures = len(spool_captures(Path(sim.devices["robot_config"]).parent / "spool"))
@@ -116,6 +123,13 @@ def failsafe_and_process(cycles: int, minutes: float, out: Path) -> dict[str, An
         "notices_missed": missed,
         "cpu_share": (cpu1 - cpu0) / (wall1 - wall0),
         "window_s": wall1 - wall0,
+        "scan": None
+        if scan_end is None
+        else {
+            "cpu_share": (scan_end[0] - cpu0) / (scan_end[1] - wall0),
+            "window_s": scan_end[1] - wall0,
+            "rss_mb": scan_end[2],
+        },
         "rss_mb": (rss0, rss1),
         "captures": captures,
     }
@@ -322,21 +336,37 @@ def main() -> None:
     print(markdown_table(["while", "periods", "p50 ms", "p99 ms", "max ms"], rows))
     print("\nDaemon process at steady state (a separate process, the simulator beside it)\n")
     r0, r1 = proc["rss_mb"]
+    rows = []
+    scan = proc["scan"]
+    if scan is not None:
+        rows.append(
+            [
+                "the scan: first drive → complete (driving, capturing at 10 frames/s)",
+                f"{scan['window_s']:.0f}",
+                f"{100 * scan['cpu_share']:.1f} %",
+                f"{r0:.0f}",
+                f"{scan['rss_mb']:.0f}",
+                "CPU ≤ 25 %",
+            ]
+        )
+    rows.append(
+        [
+            "the whole window (the scan, then complete and idle)"
+            if scan is not None
+            else "the whole window (the scan did not complete in it)",
+            f"{proc['window_s']:.0f}",
+            f"{100 * proc['cpu_share']:.1f} %",
+            f"{r0:.0f}",
+            f"{r1:.0f}",
+            "RSS flat over 30 min",
+        ]
+    )
     print(
         markdown_table(
-            ["window s", "CPU of one core", "RSS start MiB", "RSS end MiB", "captures", "target"],
-            [
-                [
-                    f"{proc['window_s']:.0f}",
-                    f"{100 * proc['cpu_share']:.1f} %",
-                    f"{r0:.0f}",
-                    f"{r1:.0f}",
-                    proc["captures"],
-                    "CPU ≤ 25 %; RSS flat over 30 min",
-                ]
-            ],
+            ["window", "s", "CPU of one core", "RSS start MiB", "RSS end MiB", "target"], rows
         )
     )
+    print(f"\n{proc['captures']} captures in the spool at the end of the window.")
     print(
         "\nShare of the daemon's CPU per task (cProfile, cumulative time of each task's coroutine)\n"
     )

@@ -453,7 +453,7 @@ class PoseEkf:
             self.stats["gps"].accepted += 1
             self.stats["gps"].last_t_s = t
             return True
-        target = float(chi2.ppf(0.99, 2))
+        target = _chi2_bound(0.99, 2)
         d = np.ones(N_STATE)
         lam = 1.0
         for _ in range(40):
