@@ -265,6 +265,13 @@ class MosaicSection(Section):
     trust joins frames that do not overlap at all (a wall seen from guards far apart) by
     their predictions, where the images cannot. None: predictions only where a pair cannot
     be registered and the two overlap."""
+    joint_registration: bool = True
+    """Register every overlapping pair (each frame with its 4 most-overlapping frames), reject
+    the pairs whose loops i → j → k → i do not close, and fit all homographies at once over the
+    rest (robust least squares, the reference fixed), instead of chaining consecutive pairs —
+    one pair registered a window period off no longer moves every frame after it. A frame no
+    consistent pair places is placed by its prior (with ``prior_gate_px``) or dropped, with the
+    reason. False: the chain alone (faster by about 0.7 s on 17 frames of 360×240)."""
     exposure_compensation: bool = True
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0

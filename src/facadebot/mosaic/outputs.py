@@ -145,6 +145,14 @@ def write_outputs(
         ],
         "dropped_frames": dropped,
         "pairs": [{**p.to_dict(), "files": [names[p.i], names[p.j]]} for p in reg.pairs],
+        "registration_graph": {
+            # With [mosaic] joint_registration: every pair measured (consecutive, direct to
+            # the reference, overlapping), its loop checks, rejection and joint-fit residual.
+            "pairs": [
+                {**e.to_dict(), "files": [names[e.pair.i], names[e.pair.j]]} for e in reg.graph
+            ],
+            "rejected": sum(e.rejected is not None for e in reg.graph),
+        },
         "outlier_fraction": round(result.outlier_fraction, 5),
         "mad_png": {
             "full_scale": round(scale, 3),
@@ -178,6 +186,11 @@ def write_outputs(
             for d in dropped
         ]
         + [f"{names[i]}: {why}" for i, why in sorted(reg.placed_by_prior.items())]
+        + [
+            f"pair {names[e.pair.i]} → {names[e.pair.j]} left out of the joint fit: {e.rejected}"
+            for e in reg.graph
+            if e.rejected is not None
+        ]
         + mosaic_warnings(result),
         "config": cfg.model_dump(mode="json"),
         "frames_json": str(frame_set.meta_path) if frame_set.meta_path else None,

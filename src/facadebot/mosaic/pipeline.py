@@ -103,6 +103,7 @@ def build_mosaic(
         drop_unregistrable=cfg.drop_unregistrable,
         priors=priors,
         prior_gate_px=cfg.prior_gate_px,
+        joint=cfg.joint_registration,
         progress=lambda d, n: report("registration", d, n),
     )
     rect = _rebased(rectification, reg, reference, priors)

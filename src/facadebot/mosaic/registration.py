@@ -58,6 +58,12 @@ through the inverses.
    off matches itself on the images, so no image check can tell — is placed by its prior
    instead, re-fitted against the reference from there where they overlap (kept when it
    stays within the gate); ``Registration.placed_by_prior`` says which and why.
+10–12. **All pairs, loop checks, one joint fit** (``joint``, :mod:`.graph`): the chain above
+   is only the first estimate; every frame is registered to its most-overlapping frames too,
+   the pairs whose loops i → j → k → i do not close are rejected, and all the homographies
+   are fitted at once over the rest (robust least squares, the reference fixed); a frame no
+   consistent pair joins is placed by its prior or dropped, with the reason
+   (``Registration.graph`` holds every pair with its checks).
 """
 
 from __future__ import annotations
@@ -91,6 +97,7 @@ compromise between them, off the wall by pixels (``bench/mosaic.py`` measures th
 against the true homographies)."""
 OCCLUDER_QUANTILE = 0.2
 MAX_SCALE = 6.0
+REFINE_EXTRA = True
 """|det| of the affine part of H outside [1/MAX_SCALE², MAX_SCALE²] is a wild scale."""
 
 
@@ -151,6 +158,9 @@ class Registration:
     """Input frames left out because they could not be registered, with the reason."""
     placed_by_prior: dict[int, str] = field(default_factory=dict)
     """Input frames whose registration was replaced by their prior (the gate), and why."""
+    graph: list[Any] = field(default_factory=list)
+    """With the joint fit (steps 10–12): every pair measured, a :class:`.graph.Edge` with its
+    loop checks, rejection and residual after the fit; empty when chained."""
 
 
 def gray(image: Image) -> Image:
@@ -435,6 +445,7 @@ def register(
     drop_unregistrable: bool = False,
     priors: Sequence[FloatArray | None] | None = None,
     prior_gate_px: float | None = None,
+    joint: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
@@ -445,7 +456,12 @@ def register(
     blur, a thumb over the lens) is left out when the frame after it registers to that one
     instead — or, at the ends of the sequence, when it is the first or the last; the result
     says which were dropped and why. Two bad frames in a row, or fewer than two frames left,
-    are still a :class:`RegistrationError`."""
+    are still a :class:`RegistrationError`.
+
+    With ``joint`` (steps 10–12, :mod:`.graph`) the chain is only the first estimate: every
+    overlapping pair is registered, pairs whose loops do not close are rejected, and all the
+    homographies are fitted at once over the pairs left; a frame no pair joins any more is
+    placed by its prior (with a gate) or dropped, with the reason."""
     n = len(frames)
     if n < 2:
         raise InputError(f"registration needs at least 2 frames (got {n})")
@@ -460,7 +476,7 @@ def register(
         if progress is not None:
             progress(min(steps[0], steps[1]), steps[1])
 
-    def pair_of(i: int, j: int) -> PairResult:
+    def pair_of(i: int, j: int, refine: bool = True) -> PairResult:
         a, b = greys[i], brightness_matched(greys[j], greys[i])
         try:
             pair = match_pair(a, b, method=method, i=i, j=j)
@@ -470,7 +486,7 @@ def register(
                 raise
             log.info("frames %d and %d registered from the prior (%s)", i, j, err)
             pair = prior
-        if ecc:
+        if ecc and refine:
             pair = refine_ecc(pair, a, b)
         px, patches = local_misalignment(a, b, pair.homography)
         step()
@@ -493,9 +509,101 @@ def register(
                     to_ref[t], direct[t] = better, True
                 step()
     placed: dict[int, str] = {}
+    edges: list[Any] = []
+    if joint and len(used) > 2:
+        from .graph import jointly
+
+        def measure(i: int, j: int) -> PairResult | None:
+            try:  # no ECC: the joint fit averages many pairs; ECC would double their cost
+                return pair_of(i, j, refine=REFINE_EXTRA)
+            except RegistrationError:
+                return None
+
+        gate = prior_gate_px if priors is not None else None
+        chained = list(to_ref)
+        solved = jointly(greys, used, ref, pairs, to_ref, direct, priors, gate, measure, ecc)
+        edges, unplaced = solved.edges, solved.unplaced
+        for t, frame in enumerate(used):
+            if frame in solved.to_ref:
+                to_ref[t] = solved.to_ref[frame]
+                direct[t] = frame in solved.direct
+        if gate is not None and priors is not None:
+            moved = _moved_by_priors(used, ref, chained, to_ref, priors, gate, greys[0].shape)
+            placed.update(moved)
+        for frame, why in unplaced.items():
+            t = used.index(frame)
+            by_prior = None
+            if gate is not None and priors is not None:
+                by_prior = _place_by_prior(subset, used, ref, t, priors, gate)
+            if by_prior is None:
+                dropped[frame] = why
+                log.warning("frame %d left out: %s", frame, why)
+                continue
+            to_ref[t], direct[t], how = by_prior
+            placed[frame] = f"{why}: placed by {how}"
+            log.warning("frame %d %s", frame, placed[frame])
+        keep = [t for t, f in enumerate(used) if f not in dropped]
+        ref = keep.index(ref)
+        to_ref, direct = [to_ref[t] for t in keep], [direct[t] for t in keep]
+        used, subset = [used[t] for t in keep], [subset[t] for t in keep]
     if priors is not None and prior_gate_px is not None:
-        placed = _gate_by_priors(subset, used, ref, to_ref, direct, priors, prior_gate_px)
-    return Registration(ref, to_ref, pairs, direct, used, dropped, placed)
+        placed.update(_gate_by_priors(subset, used, ref, to_ref, direct, priors, prior_gate_px))
+    return Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges)
+
+
+def _moved_by_priors(
+    used: list[int],
+    ref: int,
+    chained: list[FloatArray],
+    to_ref: list[FloatArray],
+    priors: Sequence[FloatArray | None],
+    gate_px: float,
+    shape: tuple[int, ...],
+) -> dict[int, str]:
+    """The frames the images alone (the chain) placed beyond the gate from their prior and
+    the joint fit, over pairs re-fitted from the priors, placed within it (input index →
+    why): placed by their prior, and said so."""
+    p_ref = priors[used[ref]]
+    if p_ref is None:
+        return {}
+    base = np.linalg.inv(np.asarray(p_ref, float))
+    moved: dict[int, str] = {}
+    for t, frame in enumerate(used):
+        prior = priors[frame]
+        if t == ref or prior is None:
+            continue
+        predicted = base @ np.asarray(prior, float)
+        predicted = predicted / predicted[2, 2]
+        before = prior_offset_px(chained[t], predicted, shape)
+        if before > gate_px >= prior_offset_px(to_ref[t], predicted, shape):
+            moved[frame] = (
+                f"registered {before:.0f} px from where its prior puts it (gate {gate_px:g} "
+                "px): placed by its prior, its pairs re-fitted from the priors and fitted jointly"
+            )
+            log.warning("frame %d %s", frame, moved[frame])
+    return moved
+
+
+def _place_by_prior(
+    subset: list[Image],
+    used: list[int],
+    ref: int,
+    t: int,
+    priors: Sequence[FloatArray | None],
+    gate_px: float,
+) -> tuple[FloatArray, bool, str] | None:
+    """Frame ``t`` (among ``used``) placed by its prior: re-fitted against the reference from
+    the prediction where that stays within the gate, else as predicted — H_{t→ref}, whether it
+    was re-fitted, and how; None without a prior for it and the reference."""
+    p_ref, prior = priors[used[ref]], priors[used[t]]
+    if p_ref is None or prior is None:
+        return None
+    predicted = np.linalg.inv(np.asarray(p_ref, float)) @ np.asarray(prior, float)
+    predicted = predicted / predicted[2, 2]
+    refit = _direct_to_reference(subset[ref], brightness_matched(subset[t], subset[ref]), predicted)
+    if refit is not None and prior_offset_px(refit, predicted, subset[ref].shape) <= gate_px:
+        return refit, True, "its prior, re-fitted on the reference"
+    return predicted, False, "its prior as predicted"
 
 
 def _gate_by_priors(
@@ -520,17 +628,12 @@ def _gate_by_priors(
         if t == ref or prior is None:
             continue
         predicted = base @ np.asarray(prior, float)
-        predicted = predicted / predicted[2, 2]
-        off = prior_offset_px(to_ref[t], predicted, shape)
+        off = prior_offset_px(to_ref[t], predicted / predicted[2, 2], shape)
         if off <= gate_px:
             continue
-        refit = _direct_to_reference(
-            subset[ref], brightness_matched(subset[t], subset[ref]), predicted
-        )
-        if refit is not None and prior_offset_px(refit, predicted, shape) <= gate_px:
-            to_ref[t], direct[t], how = refit, True, "its prior, re-fitted on the reference"
-        else:
-            to_ref[t], direct[t], how = predicted, False, "its prior as predicted"
+        by_prior = _place_by_prior(subset, used, ref, t, priors, gate_px)
+        assert by_prior is not None  # both priors exist
+        to_ref[t], direct[t], how = by_prior
         placed[frame] = (
             f"registered {off:.0f} px from where its prior puts it (gate {gate_px:g} px): "
             f"placed by {how}"
@@ -594,6 +697,7 @@ def keep_in_scale(
         [reg.frames[t] for t in keep],
         dropped,
         {f: why for f, why in reg.placed_by_prior.items() if f not in dropped},
+        reg.graph,
     )
 
 
