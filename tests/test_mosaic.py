@@ -17,6 +17,8 @@ from facadebot.mosaic.pipeline import build_mosaic
 from facadebot.mosaic.provenance import SHOWS_MEDIAN, Provenance
 from facadebot.mosaic.registration import (
     RegistrationError,
+    brightness_matched,
+    gray,
     grid_error,
     homography_problem,
     local_misalignment,
@@ -25,7 +27,7 @@ from facadebot.mosaic.registration import (
     reference_index,
     register,
 )
-from facadebot.sim.sequence import SequenceSpec, render_sequence
+from facadebot.sim.sequence import SequenceSpec, render_sequence, window_grid_sequence
 from tests.conftest import require_data
 
 
@@ -327,6 +329,160 @@ def test_a_pair_registered_one_window_period_off_is_caught_by_the_priors(sequenc
     assert sorted(gated.placed_by_prior) == [3, 4, 5]
     for k, prior in enumerate(priors):
         assert prior_offset_px(gated.to_reference[k], prior, shape) < 1.0
+
+
+def frame_error_px(h_est: np.ndarray, h_true: np.ndarray, shape: tuple[int, ...]) -> float:
+    """How far ``h_est`` (a frame → the reference) places the frame from the truth, in the
+    frame's own pixels (median over a 20 × 20 grid of it): defined for a frame that does not
+    overlap the reference, unlike ``grid_error``. An independent, obvious computation."""
+    rows, cols = shape[:2]
+    gx, gy = np.meshgrid(np.linspace(0, cols - 1, 20), np.linspace(0, rows - 1, 20))
+    pts = np.vstack([gx.ravel(), gy.ravel(), np.ones(400)])
+    back = np.linalg.inv(h_true) @ h_est @ pts
+    return float(np.median(np.hypot(*(back[:2] / back[2] - pts[:2]))))
+
+
+def test_every_overlapping_pair_and_the_aliases_the_images_refuse(sequence) -> None:
+    """Every overlapping pair of the window-grid facade (each frame with its 4 most-overlapping
+    ones). Two of them, four frames apart (0 → 4, 12 → 16), register one window period (83 px)
+    off when tracked from no guess — the alias nearer no motion. They disagree with the chain;
+    re-fitted from it they match the images better (the bricks are not periodic), so they are
+    corrected; every pair kept is within 1.5 px of the truth, every frame within 0.5 px."""
+    shape = sequence.frames[0].shape
+    reg = register(sequence.frames)
+    assert len(reg.graph) > 2 * len(reg.pairs)  # more than the chain's pairs
+    corrected = {
+        (e.pair.i, e.pair.j) for e in reg.graph if "re-fitted from the chain" in e.pair.method
+    }
+    assert corrected == {(0, 4), (12, 16)}
+    for i, j in corrected:  # as tracked from no guess: one period off
+        truth = np.linalg.inv(sequence.to_reference[j]) @ sequence.to_reference[i]
+        a = gray(sequence.frames[i])
+        blind = match_pair(a, brightness_matched(gray(sequence.frames[j]), a))  # as register does
+        assert prior_offset_px(blind.homography, truth, shape) > 50
+    for e in reg.graph:
+        truth = np.linalg.inv(sequence.to_reference[e.pair.j]) @ sequence.to_reference[e.pair.i]
+        assert e.rejected is None
+        assert prior_offset_px(e.pair.homography, truth, shape) < 1.5  # in frame i's pixels
+        assert e.loops_failed <= e.loops_passed
+    errors = [
+        frame_error_px(h, g, shape)
+        for h, g in zip(reg.to_reference, sequence.to_reference, strict=True)
+    ]
+    assert max(errors) < 0.5
+    assert reg.dropped == {}
+    chained = register(sequence.frames, joint=False)  # the chain alone: no graph
+    assert chained.graph == []
+
+
+def _window_grid_sequence(seed: int):
+    return window_grid_sequence(seed, n_frames=9, period_px=100.0, prior_sigma_px=8.0)
+
+
+@pytest.mark.parametrize("seed", [1, 3, 4, 5])
+def test_a_window_grid_moving_near_its_period_is_placed_within_a_pixel_and_a_half(
+    seed: int,
+) -> None:
+    """Motion 0.9 of the window period: KLT locks onto the nearer alias (−0.1 period) in
+    every pair. The chain, gated by the priors frame by frame, leaves the far frames — which
+    do not overlap the reference to be re-fitted on it — several pixels off (up to 14 px);
+    gating every pair by the priors (re-fitted from their prediction), checking the loops
+    and fitting all frames jointly puts every frame within 1.5 px of the truth."""
+    seq, priors = _window_grid_sequence(seed)
+    shape = seq.frames[0].shape
+    cfg = {"drop_unregistrable": True, "priors": priors, "prior_gate_px": 40.0}
+    blind = register(seq.frames, drop_unregistrable=True)
+    blind_errors = [
+        frame_error_px(h, seq.to_reference[f], shape)
+        for h, f in zip(blind.to_reference, blind.frames, strict=True)
+    ]
+    assert max(blind_errors) > 50  # aliased: the images alone cannot place this facade
+    chained = register(seq.frames, joint=False, **cfg)
+    chained_errors = [
+        frame_error_px(h, seq.to_reference[f], shape)
+        for h, f in zip(chained.to_reference, chained.frames, strict=True)
+    ]
+    assert max(chained_errors) > 5
+    joint = register(seq.frames, **cfg)
+    assert joint.frames == list(range(9))  # nothing dropped: each frame's pairs re-fitted
+    errors = [
+        frame_error_px(h, seq.to_reference[f], shape)
+        for h, f in zip(joint.to_reference, joint.frames, strict=True)
+    ]
+    assert max(errors) < 1.5
+    assert any("re-fitted from the priors" in e.pair.method for e in joint.graph)
+    # The frames the images alone put beyond the gate are named: placed with the priors.
+    aliased = {f for f, e in zip(blind.frames, blind_errors, strict=True) if e > 40}
+    assert aliased <= set(joint.placed_by_prior) | {joint.frames[joint.reference]}
+    assert all("fitted jointly" in why for why in joint.placed_by_prior.values())
+
+
+def test_a_prior_beyond_the_gate_overrules_a_consistent_registration_and_says_so() -> None:
+    """Seed 2 of the same facade: frame 5's prior is 42 px from the truth relative to the
+    reference's, past the 40 px gate. The joint fit places frame 5 right (its pairs to
+    frames 3, 6, 7, 8 agree), but the gate, trusting the prior, places it by the prior
+    instead — wrong by 42 px, and said so: the gate's semantics (a prior this coarse against
+    a gate this tight is a limit), never silent."""
+    seq, priors = _window_grid_sequence(2)
+    shape = seq.frames[0].shape
+    joint = register(seq.frames, drop_unregistrable=True, priors=priors, prior_gate_px=40.0)
+    errors = {
+        f: frame_error_px(h, seq.to_reference[f], shape)
+        for h, f in zip(joint.to_reference, joint.frames, strict=True)
+    }
+    assert errors[5] > 30
+    assert "placed by its prior as predicted" in joint.placed_by_prior[5]
+    # Frames 2–8 but 5 within 1.5 px; the far end (frames 0 and 1, four and three pairs of
+    # 90 px from the reference) is 1.9–3.2 px off on this seed: not met here (the bench's
+    # registration table).
+    assert max(e for f, e in errors.items() if f >= 2 and f != 5) < 1.5
+
+
+def test_the_joint_fit_rejects_what_its_loops_refuse_and_leaves_out_an_unplaceable_frame() -> None:
+    """On known homographies (no images): seven frames 60 px apart with a slight perspective,
+    every pair within 4 frames measured to 0.2 px, one pair (1 → 3) one period (100 px) off,
+    and frame 6 registered inconsistently to each of its neighbours (a different alias each
+    time). The aliased pair and all of frame 6's pairs fail their loops and are rejected;
+    frame 6 is left unplaced, with the reason; the others are placed within the pairs' noise
+    of the truth."""
+    from facadebot.mosaic.graph import jointly
+    from facadebot.mosaic.registration import PairResult
+
+    shape = (240, 360)
+    rng = np.random.default_rng(5)
+    wall = [  # the wall → frame t
+        np.array([[1.0, 0.002 * t, 60.0 * (t - 3)], [0.0, 1.0, 2.0 * t], [1e-6 * t, 0.0, 1.0]])
+        for t in range(7)
+    ]
+    truth = [wall[3] @ np.linalg.inv(h) for h in wall]  # frame t → frame 3 (the reference)
+    truth = [h / h[2, 2] for h in truth]
+
+    def shift(dx: float) -> np.ndarray:
+        return np.array([[1.0, 0.0, dx], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+    def true_pair(i: int, j: int) -> np.ndarray:
+        noise = shift(rng.normal(0, 0.2)) @ np.array(
+            [[1.0, 0.0, 0.0], [0.0, 1.0, rng.normal(0, 0.2)], [0.0, 0.0, 1.0]]
+        )
+        return noise @ np.linalg.inv(truth[j]) @ truth[i]
+
+    aliases = {(1, 3): 100.0, (2, 6): 100.0, (3, 6): -100.0, (4, 6): 200.0, (5, 6): -200.0}
+
+    def measure(i: int, j: int) -> PairResult:
+        h = shift(aliases.get((i, j), 0.0)) @ true_pair(i, j)
+        return PairResult(i, j, h, "klt", 100, 90, 0.1)
+
+    chain = [measure(t, t + 1) for t in range(6)]
+    start = [shift(-60.0 * (t - 3)) for t in range(7)]  # roughly: the overlaps to pair by
+    greys = [np.zeros(shape, np.uint8)] * 7
+    solved = jointly(greys, list(range(7)), 3, chain, start, [False] * 7, None, None, measure)
+    rejected = {e.key for e in solved.edges if e.rejected is not None}
+    assert rejected == {(1, 3), (2, 6), (3, 6), (4, 6), (5, 6)}
+    assert list(solved.unplaced) == [6]
+    assert "loop checks" in solved.unplaced[6]
+    assert set(solved.to_ref) == {0, 1, 2, 3, 4, 5}
+    for t in range(6):  # each pair is 0.2 px (σ) off the truth
+        assert frame_error_px(solved.to_ref[t], truth[t], shape) < 0.4
 
 
 def test_frames_that_do_not_overlap_are_joined_by_their_priors(sequence) -> None:

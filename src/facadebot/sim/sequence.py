@@ -137,6 +137,36 @@ def procedural_facade(width_px: int, height_px: int, rng: np.random.Generator) -
     return img
 
 
+def window_grid_facade(
+    columns: int, rows: int, period_px: int, rng: np.random.Generator, brick_tone: float = 14.0
+) -> Image:
+    """A facade of ``columns`` × ``rows`` identical windows on a strict lattice of
+    ``period_px`` (BGR, ``columns · period_px`` wide): the case that aliases a registration —
+    shifted by one period the windows match themselves exactly. Only the bricks between them
+    differ (each brick's tone drawn with a spread of ``brick_tone`` grey levels; 0: a
+    perfectly periodic facade, which no image can place)."""
+    width, height = columns * period_px, rows * period_px
+    img = np.zeros((height, width, 3), np.uint8)
+    base = np.array([60, 80, 150], float)
+    img[:] = base.astype(np.uint8)
+    brick_h, brick_w = max(3, period_px // 16), max(6, period_px // 6)
+    for r in range(0, height, brick_h):
+        shift = (r // brick_h % 2) * brick_w // 2
+        for c in range(-shift, width, brick_w):
+            tone = np.clip(base + rng.normal(0, brick_tone, 3), 0, 255)
+            cv2.rectangle(
+                img, (c + 1, r + 1), (c + brick_w - 2, r + brick_h - 2), tone.tolist(), -1
+            )
+    win_w, win_h = period_px // 2, int(period_px * 0.6)
+    for row in range(rows):
+        for col in range(columns):
+            x, y = col * period_px + period_px // 4, row * period_px + period_px // 5
+            cv2.rectangle(img, (x - 4, y - 4), (x + win_w + 4, y + win_h + 4), (225, 225, 225), -1)
+            cv2.rectangle(img, (x, y), (x + win_w, y + win_h), (120, 95, 60), -1)
+            cv2.line(img, (x + win_w // 2, y), (x + win_w // 2, y + win_h), (225, 225, 225), 3)
+    return img
+
+
 def _tree(rng: np.random.Generator, size: int) -> tuple[Image, npt.NDArray[np.float32]]:
     tex = np.zeros((size, size, 3), np.uint8)
     alpha = np.zeros((size, size), np.float32)
@@ -373,6 +403,47 @@ def render_sequence(spec: SequenceSpec, texture: Image | None = None) -> Sequenc
     if bay is not None:
         bay_view = cv2.warpPerspective(bay.opening, wall_h_of[ref], size) > 0.5
     return Sequence(frames, masks, clean, [h / h[2, 2] for h in homs], ref, meta, bay_view)
+
+
+def window_grid_sequence(
+    seed: int,
+    *,
+    n_frames: int = 9,
+    period_px: float = 100.0,
+    motion_periods: float = 0.9,
+    prior_sigma_px: float = 8.0,
+) -> tuple[Sequence, list[FloatArray]]:
+    """A :func:`window_grid_facade` seen at 360×240 (60°) with windows ``period_px`` apart in
+    the image, the camera moving ``motion_periods`` of a period between frames — so that each
+    frame also matches the next one a period off — with the usual occluders; and priors (a
+    robot's pose prediction): each frame's true homography moved by a seeded Gaussian
+    ``prior_sigma_px`` (σ, px, per axis)."""
+    spec = SequenceSpec()
+    f = (spec.width / 2) / math.tan(math.radians(spec.fov_h_deg) / 2)
+    depth = spec.wall_depth_m
+    travel = (n_frames - 1) * motion_periods * period_px * depth / f
+    m_per_period = period_px * depth / f
+    view_m = 2 * depth * math.tan(math.radians(spec.fov_h_deg) / 2)
+    columns = math.ceil((view_m + travel) * 1.1 / m_per_period)
+    texture_period = 160
+    rng = np.random.default_rng(seed)
+    texture = window_grid_facade(columns, 3, texture_period, rng)
+    seq = render_sequence(
+        SequenceSpec(
+            seed=seed,
+            n_frames=n_frames,
+            travel_m=travel,
+            pan_deg=2.0,
+            metres_per_px=m_per_period / texture_period,
+        ),
+        texture,
+    )
+    noise = np.random.default_rng(100 + seed)
+    priors = []
+    for h in seq.to_reference:
+        dx, dy = noise.normal(0, prior_sigma_px, 2)
+        priors.append(np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]]) @ h)
+    return seq, priors
 
 
 def _distort(img: Image, k: FloatArray, k1: float) -> Image:
