@@ -97,7 +97,6 @@ compromise between them, off the wall by pixels (``bench/mosaic.py`` measures th
 against the true homographies)."""
 OCCLUDER_QUANTILE = 0.2
 MAX_SCALE = 6.0
-REFINE_EXTRA = True
 """|det| of the affine part of H outside [1/MAX_SCALE², MAX_SCALE²] is a wild scale."""
 
 
@@ -476,7 +475,7 @@ def register(
         if progress is not None:
             progress(min(steps[0], steps[1]), steps[1])
 
-    def pair_of(i: int, j: int, refine: bool = True) -> PairResult:
+    def pair_of(i: int, j: int) -> PairResult:
         a, b = greys[i], brightness_matched(greys[j], greys[i])
         try:
             pair = match_pair(a, b, method=method, i=i, j=j)
@@ -486,7 +485,7 @@ def register(
                 raise
             log.info("frames %d and %d registered from the prior (%s)", i, j, err)
             pair = prior
-        if ecc and refine:
+        if ecc:
             pair = refine_ecc(pair, a, b)
         px, patches = local_misalignment(a, b, pair.homography)
         step()
@@ -514,8 +513,9 @@ def register(
         from .graph import jointly
 
         def measure(i: int, j: int) -> PairResult | None:
-            try:  # no ECC: the joint fit averages many pairs; ECC would double their cost
-                return pair_of(i, j, refine=REFINE_EXTRA)
+            try:  # ECC too: without it, on the recessed bay or a far tree, the extra pairs
+                # are 1–3 px off and pull the fit (half the joint step's time)
+                return pair_of(i, j)
             except RegistrationError:
                 return None
 
@@ -551,6 +551,24 @@ def register(
     return Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges)
 
 
+def _predicted(
+    used: list[int], ref: int, priors: Sequence[FloatArray | None]
+) -> list[tuple[int, int, FloatArray]]:
+    """(t, input index, H_{t→ref} the priors predict) of every frame used but the reference
+    that has a prior, where the reference has one."""
+    p_ref = priors[used[ref]]
+    if p_ref is None:
+        return []
+    base = np.linalg.inv(np.asarray(p_ref, float))
+    found = []
+    for t, frame in enumerate(used):
+        prior = priors[frame]
+        if t != ref and prior is not None:
+            h = base @ np.asarray(prior, float)
+            found.append((t, frame, h / h[2, 2]))
+    return found
+
+
 def _moved_by_priors(
     used: list[int],
     ref: int,
@@ -563,17 +581,8 @@ def _moved_by_priors(
     """The frames the images alone (the chain) placed beyond the gate from their prior and
     the joint fit, over pairs re-fitted from the priors, placed within it (input index →
     why): placed by their prior, and said so."""
-    p_ref = priors[used[ref]]
-    if p_ref is None:
-        return {}
-    base = np.linalg.inv(np.asarray(p_ref, float))
     moved: dict[int, str] = {}
-    for t, frame in enumerate(used):
-        prior = priors[frame]
-        if t == ref or prior is None:
-            continue
-        predicted = base @ np.asarray(prior, float)
-        predicted = predicted / predicted[2, 2]
+    for t, frame, predicted in _predicted(used, ref, priors):
         before = prior_offset_px(chained[t], predicted, shape)
         if before > gate_px >= prior_offset_px(to_ref[t], predicted, shape):
             moved[frame] = (
@@ -617,18 +626,10 @@ def _gate_by_priors(
 ) -> dict[int, str]:
     """Step 9 of the module docstring, in place on ``to_ref`` and ``direct``: the frames
     placed by their prior (input index → why)."""
-    p_ref = priors[used[ref]]
-    if p_ref is None:
-        return {}
-    base = np.linalg.inv(np.asarray(p_ref, float))
     shape = subset[ref].shape
     placed: dict[int, str] = {}
-    for t, frame in enumerate(used):
-        prior = priors[frame]
-        if t == ref or prior is None:
-            continue
-        predicted = base @ np.asarray(prior, float)
-        off = prior_offset_px(to_ref[t], predicted / predicted[2, 2], shape)
+    for t, frame, predicted in _predicted(used, ref, priors):
+        off = prior_offset_px(to_ref[t], predicted, shape)
         if off <= gate_px:
             continue
         by_prior = _place_by_prior(subset, used, ref, t, priors, gate_px)
