@@ -22,8 +22,13 @@ textures (b0006 and b0029, three seeds each: :data:`CHOSEN_ON`) than those repor
 - the rebuild check on and off on every sequence with a reference (the real obstruction
   sequences, the CMP sequences, the procedural facade with a recessed bay).
 
+- registration, chained against joint (all overlapping pairs, loop checks, one robust fit), on
+  every rendered sequence with true homographies — the procedural facade, the CMP sequences,
+  window grids moving 0.9 of their period per frame — and the whole pipeline's time with each.
+
 Run: ``make bench`` (or ``python bench/mosaic.py``; ``--quick``: the CMP sequences and the
-rebuild check only); real images need FACADEBOT_DATA.
+rebuild check only; ``--registration``: the registration sections only); real images need
+FACADEBOT_DATA.
 """
 
 from __future__ import annotations
@@ -53,9 +58,16 @@ from facadebot.mosaic.registration import (
     grid_error,
     local_misalignment,
     match_pair,
+    prior_offset_px,
+    register,
     sift_matches,
 )
-from facadebot.sim.sequence import SequenceSpec, majority_occluded, render_sequence
+from facadebot.sim.sequence import (
+    SequenceSpec,
+    majority_occluded,
+    render_sequence,
+    window_grid_sequence,
+)
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "bench" / "mosaic"
 
@@ -532,6 +544,110 @@ def memory_rows() -> list[list[str]]:
     ]
 
 
+def _registration_cases(data: Path | None) -> list[tuple[str, Any, Any, float | None]]:
+    """(name, sequence, priors, gate) of every rendered sequence with true homographies."""
+    cases: list[tuple[str, Any, Any, float | None]] = [
+        (
+            "procedural window grid, seed 1 (17 frames)",
+            render_sequence(SequenceSpec(seed=1)),
+            None,
+            None,
+        )
+    ]
+    if data is not None:
+        for name, seed in REPORTED:
+            texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
+            seq = render_sequence(SequenceSpec(seed=seed), texture)
+            cases.append((f"CMP {name}, seed {seed} (17 frames)", seq, None, None))
+    for seed in range(1, 6):
+        seq, priors = window_grid_sequence(seed)
+        label = f"window grid, motion 0.9 period, seed {seed} (9 frames)"
+        cases.append((f"{label}, priors σ 8 px, gate 40 px", seq, priors, 40.0))
+        if seed == 1:
+            cases.append((f"{label}, no priors", seq, None, None))
+    return cases
+
+
+def registration_rows(data: Path | None) -> list[list[str]]:
+    """Chained against joint registration (``[mosaic] joint_registration``) on the same
+    frames: each kept frame's error against the truth — the median over a 20 × 20 grid of
+    the frame of |x − H_true⁻¹ H x|, in its own pixels — its max and median over the frames,
+    the frames dropped or placed by their priors, the pairs rejected and the time."""
+    rows = []
+    for name, seq, priors, gate in _registration_cases(data):
+        shape = seq.frames[0].shape
+        for joint in (False, True):
+            start = time.perf_counter()
+            reg = register(
+                seq.frames,
+                drop_unregistrable=True,
+                priors=priors,
+                prior_gate_px=gate,
+                joint=joint,
+            )
+            elapsed = time.perf_counter() - start
+            base = np.linalg.inv(seq.to_reference[reg.frames[reg.reference]])
+            errors = [
+                prior_offset_px(h, base @ seq.to_reference[f], shape)
+                for h, f in zip(reg.to_reference, reg.frames, strict=True)
+            ]
+            rejected = sum(e.rejected is not None for e in reg.graph)
+            rows.append(
+                [
+                    name,
+                    "joint" if joint else "chained",
+                    f"{len(reg.frames)} / {len(reg.dropped)} / {len(reg.placed_by_prior)}",
+                    f"{len(reg.graph)} / {rejected}" if joint else f"{len(reg.pairs)} / –",
+                    f"{max(errors):.2f}",
+                    f"{np.median(errors):.2f}",
+                    f"{elapsed:.2f}",
+                ]
+            )
+    return rows
+
+
+def pipeline_time_rows(data: Path | None) -> list[list[str]]:
+    """The whole pipeline on 17 frames of 360×240 (the procedural facade, seed 1), chained
+    and joint registration alternated in one run, best of two each."""
+    seq = render_sequence(SequenceSpec(seed=1))
+    register(seq.frames[:3])  # imports (scipy.optimize: 0.3–0.7 s once per process) and caches
+    best: dict[bool, dict[str, float]] = {}
+    for _round in range(2):
+        for joint in (False, True):
+            result = build_mosaic(seq.frames, MosaicSection(joint_registration=joint))
+            t = result.timings_s
+            if joint not in best or t["total"] < best[joint]["total"]:
+                best[joint] = t
+    return [
+        [
+            "joint" if joint else "chained",
+            f"{best[joint]['registration']:.2f}",
+            f"{best[joint]['total']:.2f}",
+        ]
+        for joint in (False, True)
+    ]
+
+
+REGISTRATION_SECTION: tuple[str, list[str], Any] = (
+    "Registration against the truth: chained (joint_registration = false) and joint, same frames",
+    [
+        "sequence",
+        "registration",
+        "frames kept / dropped / placed by prior",
+        "pairs / rejected",
+        "max error px",
+        "median error px",
+        "time s",
+    ],
+    registration_rows,
+)
+
+PIPELINE_TIME_SECTION: tuple[str, list[str], Any] = (
+    "Whole pipeline, 17 × 360×240 frames (procedural facade, seed 1), best of two, one run",
+    ["registration", "registration s", "total s"],
+    pipeline_time_rows,
+)
+
 REBUILD_CHECK_SECTION: tuple[str, list[str], Any] = (
     "The rebuild check: PSNR dB against the reference with rebuild_check off and on "
     "(real sequences: frames halved, against Liu 2020's background, where the median is the bar)",
@@ -635,6 +751,10 @@ SECTIONS: list[tuple[str, list[str], Any]] = [
 QUICK_SECTIONS = [SECTIONS[2], REBUILD_CHECK_SECTION]
 """``--quick``: the CMP sequences and the rebuild check only (about a minute on two cores)."""
 
+REGISTRATION_SECTIONS = [REGISTRATION_SECTION, PIPELINE_TIME_SECTION]
+"""``--registration``: chained against joint registration, and the pipeline's time with each
+(about two minutes on two cores); also run by ``make bench``."""
+
 
 def main(quick: bool = False) -> None:
     root = os.environ.get("FACADEBOT_DATA")
@@ -646,6 +766,9 @@ def main(quick: bool = False) -> None:
             print(f"\n## {title}\n")
             print(markdown_table(header, rows(data)))
         return
+    for title, header, rows in REGISTRATION_SECTIONS:
+        print(f"## {title}\n")
+        print(markdown_table(header, rows(data)) + "\n")
     for k, (title, header, rows) in enumerate(SECTIONS):
         if k >= 2 and data is None:
             print("\n(real images skipped: FACADEBOT_DATA/images not found)")
@@ -732,7 +855,15 @@ if __name__ == "__main__":
         choose(Path(root))
     elif sys.argv[1:] == ["--quick"]:
         main(quick=True)
+    elif sys.argv[1:] == ["--registration"]:
+        root = os.environ.get("FACADEBOT_DATA")
+        found = Path(root) if root and Path(root, "images").is_dir() else None
+        for title, header, rows in REGISTRATION_SECTIONS:
+            print(f"\n## {title}\n")
+            print(markdown_table(header, rows(found)))
     elif sys.argv[1:]:
-        raise SystemExit(f"usage: {sys.argv[0]} [--quick | --choose | --memory-case]")
+        raise SystemExit(
+            f"usage: {sys.argv[0]} [--quick | --registration | --choose | --memory-case]"
+        )
     else:
         main()

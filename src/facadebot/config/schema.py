@@ -271,7 +271,7 @@ class MosaicSection(Section):
     rest (robust least squares, the reference fixed), instead of chaining consecutive pairs —
     one pair registered a window period off no longer moves every frame after it. A frame no
     consistent pair places is placed by its prior (with ``prior_gate_px``) or dropped, with the
-    reason. False: the chain alone (faster by about 0.7 s on 17 frames of 360×240)."""
+    reason. False: the chain alone (0.7–1.0 s faster on 17 frames of 360×240, bench/mosaic.py)."""
     exposure_compensation: bool = True
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0
