@@ -856,6 +856,14 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     assert len(summary["frames"][0]["exposure_gain"]) == 3
     assert len(summary["pairs"]) == 8
     assert all(0.0 <= p["misalignment_px"] < 1.0 for p in summary["pairs"])
+    graph = summary["registration_graph"]  # the joint registration's pairs, each checked
+    assert len(graph["pairs"]) > 8
+    assert graph["rejected"] == sum(p["rejected"] is not None for p in graph["pairs"])
+    assert {"chain", "loops_passed", "loops_failed", "worst_loop_px", "fit_residual_px"} <= set(
+        graph["pairs"][0]
+    )
+    assert sum(p["chain"] for p in graph["pairs"]) >= 8
+    assert all(p["fit_residual_px"] < 3.0 for p in graph["pairs"] if p["rejected"] is None)
     # The simulator's frames.json carries the true homographies: ours against them.
     assert summary["frames_json"] == str(seq_dir / "frames" / "frames.json")
     assert all(f["metadata_error_px"] < 0.5 for f in summary["frames"])
