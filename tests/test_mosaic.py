@@ -375,6 +375,44 @@ def test_every_overlapping_pair_and_the_aliases_the_images_refuse(sequence) -> N
     assert chained.graph == []
 
 
+def test_a_frame_no_consistent_pair_places_is_dropped_with_the_reason(
+    sequence, monkeypatch, caplog
+) -> None:
+    """Fault injected into the loop checks: every pair of frame 5 refused. No pair joins it
+    to the reference any more and it has no prior, so it is dropped — named with its pairs'
+    reasons, warned about — and the others keep their places."""
+    from dataclasses import replace
+
+    from facadebot.mosaic import graph
+
+    real = graph.check_loops
+
+    def refusing_frame_5(edges, shape):  # type: ignore[no-untyped-def]
+        return real(
+            [
+                replace(e, rejected="refused by the test") if 5 in (e.pair.i, e.pair.j) else e
+                for e in edges
+            ],
+            shape,
+        )
+
+    monkeypatch.setattr(graph, "check_loops", refusing_frame_5)
+    frames = sequence.frames[2:11]  # input 0 … 8, the reference input 4 (sequence frame 6)
+    with caplog.at_level("WARNING"):
+        reg = register(frames)
+    assert list(reg.dropped) == [5]
+    assert reg.dropped[5].startswith("no consistent registration joins it to the reference")
+    assert "refused by the test" in reg.dropped[5]
+    assert "frame 5 left out" in caplog.text
+    assert reg.frames == [0, 1, 2, 3, 4, 6, 7, 8]
+    assert len(reg.to_reference) == len(reg.direct) == 8
+    assert reg.frames[reg.reference] == 4
+    to_ref4 = np.linalg.inv(sequence.to_reference[6])
+    shape = frames[0].shape
+    for h, f in zip(reg.to_reference, reg.frames, strict=True):
+        assert frame_error_px(h, to_ref4 @ sequence.to_reference[2 + f], shape) < 0.5
+
+
 def _window_grid_sequence(seed: int):
     return window_grid_sequence(seed, n_frames=9, period_px=100.0, prior_sigma_px=8.0)
 
