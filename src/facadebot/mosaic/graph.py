@@ -77,6 +77,9 @@ reference) weighs this much against a chain pair: those are refined on the image
 the misalignment check) over a larger overlap, and on a scene that is not one plane (a
 set-back bay, a far tree) the others are off by 1–3 px where the chain's are within 0.5.
 They check the chain (the loops) and carry a frame whose chain pair is rejected."""
+MISALIGNED_PX = 0.5
+"""A pair that leaves its two images this misaligned (:func:`.local_misalignment`) weighs
+half as much as a perfect one: on du2018's fence a pair four frames apart is 1.7 px off."""
 MAX_REFITS = 4
 """At most this many pairs are rejected by the joint fit (one per refit)."""
 
@@ -363,10 +366,13 @@ def joint_fit(
 
 
 def _weight(e: Edge) -> float:
-    """How much pair ``e`` weighs in the joint fit (before its overlap's share)."""
+    """How much pair ``e`` weighs in the joint fit (before its overlap's share): less as the
+    images say it leaves them misaligned (:data:`MISALIGNED_PX`)."""
     if e.pair.method == "prior":
         return PRIOR_WEIGHT
-    return 1.0 if e.backbone else EXTRA_WEIGHT
+    mis = e.pair.misalignment_px
+    images = 1.0 if math.isnan(mis) else 1.0 / (1.0 + (mis / MISALIGNED_PX) ** 2)
+    return (1.0 if e.backbone else EXTRA_WEIGHT) * images
 
 
 def _fit_once(
@@ -584,8 +590,11 @@ def jointly(
     keys = {e.key for e in initial}
     for t, frame in enumerate(used):
         key = (min(frame, root), max(frame, root))
-        if direct[t] and t != ref and key not in keys:  # the direct re-fit is a pair too
+        if direct[t] and t != ref:  # the direct re-fit is a pair too
             direct_pair = PairResult(frame, root, to_ref[t], "direct", 0, 0, math.nan)
+            # Beside the reference it replaces the consecutive pair: the chain took it for
+            # leaving the two images less misaligned.
+            initial = [e for e in initial if e.key != key]
             initial.append(Edge(direct_pair, backbone=True))
             keys.add(key)
     edges = measure_graph(initial, to_ref, used, greys, priors, measure)
