@@ -203,15 +203,17 @@ class Navigator:
         assert self._backup is not None
         origin, t0, distance = self._backup
         moved = float(np.hypot(*(p - origin)))
+        remaining = max(self.length_m - self._progress_s, 0.0)
         if moved >= distance or t_s - t0 >= self.nav.backup_time_s:
             self._backup = None
-            return NavCommand(0.0, 0.0, NavStatus.BACKED_UP, 0.0, self.length_m, 0.0)
+            return NavCommand(0.0, 0.0, NavStatus.BACKED_UP, 0.0, remaining, 0.0)
         toward = self._point_at(self._progress_s + self.nav.lookahead_min_m) - p
         alpha = math.atan2(toward[1], toward[0]) - yaw_rad
         alpha = math.atan2(math.sin(alpha), math.cos(alpha))
         steering = float(np.clip(-alpha / (math.pi / 2), -1.0, 1.0))
         throttle = -self.nav.backup_speed_mps / self.vehicle.max_speed_mps
-        return NavCommand(throttle, steering, NavStatus.BACKING, -self.nav.backup_speed_mps, 0, 0)
+        speed = -self.nav.backup_speed_mps
+        return NavCommand(throttle, steering, NavStatus.BACKING, speed, remaining, 0.0)
 
     def _stuck(self, remaining: float, t_s: float) -> bool:
         if remaining < self._best_remaining - self.nav.stuck_progress_m or self._best_t_s is None:

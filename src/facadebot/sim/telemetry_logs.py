@@ -106,15 +106,6 @@ class SimulatedDrive:
             return self.write_nmea(path)
         raise ValueError(f"{path}: a simulated drive is written as .tlog or .nmea")
 
-    def gps_rmse_m(self) -> float:
-        """RMSE of the raw GPS fixes against the truth at their log times (latency included)."""
-        t = np.array([t for t, _e in self.gps])
-        lon = np.array([e.lon_deg for _t, e in self.gps])
-        lat = np.array([e.lat_deg for _t, e in self.gps])
-        x, y = self.frame.from_wgs84(lon, lat)
-        tx = self.truth_at(t)
-        return float(np.sqrt(np.mean((x - tx[:, 0]) ** 2 + (y - tx[:, 1]) ** 2)))
-
     # ------------------------------------------------------------------- writers
 
     def write_tlog(self, path: Path) -> Path:
