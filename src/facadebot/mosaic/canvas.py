@@ -267,8 +267,31 @@ def outlier_mask(
     a quantile flags a fixed share of pixels even where nothing is occluded), plus
     ``gradient_px`` × the median's local gradient. The defaults are ``[mosaic]``'s."""
     seen = robust.count >= min_count
+    limit = mad_limit(
+        robust,
+        threshold=threshold,
+        quantile=quantile,
+        noise_factor=noise_factor,
+        gradient_px=gradient_px,
+        min_count=min_count,
+    )
+    raw = seen & (robust.mad > limit)
+    return majority_filter(raw, majority_px) & seen
+
+
+def mad_limit(
+    robust: Robust,
+    *,
+    threshold: float | None = None,
+    quantile: float | None = None,
+    noise_factor: float = _SHIPPED.mad_noise_factor,
+    gradient_px: float = _SHIPPED.mad_gradient_px,
+    min_count: int = 1,
+) -> npt.NDArray[np.float32] | float:
+    """The summed-MAD limit above which :func:`outlier_mask` flags a pixel (its rules): a
+    number, or per pixel with the gradient term."""
     if threshold is None:
-        values = robust.mad[seen]
+        values = robust.mad[robust.count >= min_count]
         if quantile is not None:
             if not 0.0 < quantile < 1.0:
                 raise InputError(f"the MAD quantile must be in (0, 1) (got {quantile})")
@@ -277,11 +300,9 @@ def outlier_mask(
             if not noise_factor > 0.0:
                 raise InputError(f"the MAD noise factor must be positive (got {noise_factor})")
             threshold = noise_factor * float(np.median(values)) if values.size else 0.0
-    limit: npt.NDArray[np.float32] | float = threshold
     if gradient_px > 0:
-        limit = threshold + gradient_px * gradient_magnitude(robust.median)
-    raw = seen & (robust.mad > limit)
-    return majority_filter(raw, majority_px) & seen
+        return threshold + gradient_px * gradient_magnitude(robust.median)
+    return threshold
 
 
 def gradient_magnitude(image: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:

@@ -25,7 +25,7 @@ from .canvas import (
     Rectification,
     Robust,
     canvas_for,
-    gradient_magnitude,
+    mad_limit,
     median_mad,
     outlier_mask,
 )
@@ -155,9 +155,9 @@ def build_mosaic(
     )
     lap("inpainting")
     image, how, regions = _checked_rebuilds(filled, robust, model, cfg)
-    confidence = confidence_map(
-        how, robust.count, robust.mad, _mad_limit(robust, cfg), filled.confidence
-    )
+    # τ of the confidence map: the noise rule's limit, whichever rule flagged the outliers.
+    tau = mad_limit(robust, noise_factor=cfg.mad_noise_factor, gradient_px=cfg.mad_gradient_px)
+    confidence = confidence_map(how, robust.count, robust.mad, tau, filled.confidence)
     lap("rebuild_check")
     timings = {**lap.timings, "total": sum(lap.timings.values())}
     return MosaicResult(
@@ -236,16 +236,6 @@ class _Laps:
         now = time.perf_counter()
         self.timings[stage] = now - self._last
         self._last = now
-
-
-def _mad_limit(robust: Robust, cfg: MosaicSection) -> npt.NDArray[np.float32]:
-    """The noise rule's MAD threshold per pixel (``mad_noise_factor`` × the noise level plus
-    ``mad_gradient_px`` × the median's gradient): the confidence map's scale, whichever rule
-    flagged the outliers."""
-    seen = robust.count > 0
-    noise = float(np.median(robust.mad[seen])) if seen.any() else 0.0
-    gradient = gradient_magnitude(robust.median)
-    return np.asarray(cfg.mad_noise_factor * noise + cfg.mad_gradient_px * gradient, np.float32)
 
 
 def _outliers(robust: Robust, cfg: MosaicSection) -> npt.NDArray[np.bool_]:
