@@ -22,12 +22,20 @@ from facadebot.planning.guards import Guard, Span
 from facadebot.planning.scene import build_scene
 from facadebot.runtime.failsafe import CONDITIONS, Failsafe, FailsafeInputs
 from facadebot.runtime.mission import MissionState, State, TransitionError
-from facadebot.runtime.navigator import Navigator, NavStatus, plan_path, room_behind
+from facadebot.runtime.navigator import (
+    FenceEscape,
+    Navigator,
+    NavStatus,
+    fence_depth,
+    plan_path,
+    room_behind,
+)
 from facadebot.runtime.sd_notify import SdNotify
 from facadebot.runtime.shots import plan_shots
 from facadebot.runtime.state_store import StateStore
 from facadebot.runtime.supervisor import CriticalTaskError, Restart, Supervisor, TaskSpec
 from facadebot.runtime.topics import Topics
+from facadebot.sim.vehicle import Vehicle, VehicleParams, VehicleState
 from facadebot.world import FacadeWall, build_world
 from facadebot.world.footprints import geojson_footprints
 from facadebot.world.sample import sample_world
@@ -321,6 +329,100 @@ def test_time_held_by_a_failsafe_does_not_count_toward_stuck() -> None:
     assert nav.step(0.0, 0.0, 0.0, 0.0, 34.9).status == NavStatus.DRIVING  # 4 s driven
     assert nav.step(0.0, 0.0, 0.0, 0.0, 35.8).status == NavStatus.DRIVING  # 4.9 s
     assert nav.step(0.0, 0.0, 0.0, 0.0, 36.0).status == NavStatus.STUCK  # 5.1 s
+
+
+def test_the_look_ahead_shrinks_round_a_corner_so_the_truck_keeps_clear_of_the_building() -> None:
+    """Pure pursuit at 3 m/s looks 4.5 m ahead and cuts a building's corner well inside the
+    clearance (on the simulated NE49 mission a cut chord led into a neighbour); told of the
+    buildings, the chord to the look-ahead point keeps clearance − corner_cut_m (0.75 m)."""
+    box = shapely.box(0.0, 0.0, 10.0, 10.0)
+    # Round the corner at (0, 10) 1 m out, as the roadmap's grown corners do.
+    path = np.array([[-1.0, -8.0], [-1.0, 10.0], [-0.71, 10.71], [0.0, 11.0], [12.0, 11.0]])
+    vehicle = VehicleSection(max_speed_mps=4.0, cruise_speed_mps=3.0)
+    closest = {}
+    for told in (False, True):
+        nav = Navigator(vehicle, NavigationSection(), box if told else None, 1.0)
+        nav.set_path(path, 0.0)
+        cmd, track = drive(nav, -1.0, -8.0, yaw=math.pi / 2, steps=4000)
+        assert cmd is not None
+        assert cmd.status == NavStatus.ARRIVED
+        closest[told] = min(box.distance(shapely.Point(p)) for p in track)
+    assert closest[False] < 0.7  # the corner cut
+    assert closest[True] >= 0.75
+
+
+def escape_drive(escape: FenceEscape, truck: Vehicle, t0: float = 0.0, steps: int = 1000):  # type: ignore[no-untyped-def]
+    """Drive the simulator's truck with the escape's commands at 50 Hz; the commands sent."""
+    dt, sent = 0.02, []
+    for k in range(steps):
+        st = truck.state
+        command = escape.step(st.x_m, st.y_m, st.yaw_rad, t0 + k * dt)
+        if command is None:
+            break
+        sent.append(command)
+        assert truck.step(dt, *command, t0 + k * dt) is None, "the escape hit the building"
+    return sent
+
+
+def fence_escape(keep_out, site=None, time_s: float = 10.0) -> FenceEscape:  # type: ignore[no-untyped-def]
+    site = shapely.box(-50.0, -50.0, 50.0, 50.0) if site is None else site
+    return FenceEscape(keep_out, site, 0.5, 5.0, 0.3, time_s, 0.3, 4.0)
+
+
+def test_a_truck_nose_in_past_the_fence_backs_straight_out_of_it() -> None:
+    box = shapely.box(0.0, 0.0, 10.0, 10.0)
+    truck = Vehicle(VehicleParams(max_speed_mps=4.0), VehicleState(-0.45, 5.0, 0.0), [("b", box)])
+    escape = fence_escape(box)
+    assert fence_depth(box, escape.site, (-0.45, 5.0), 0.5, 5.0) == pytest.approx(0.05)
+    assert escape.begin(-0.45, 5.0, 0.0, 0.0) is None
+    assert escape.reverse
+    sent = escape_drive(escape, truck)
+    assert escape.outcome == "out"
+    assert all(throttle < 0.0 for throttle, _ in sent)
+    assert box.distance(shapely.Point(truck.state.x_m, truck.state.y_m)) >= 0.8 - 1e-9
+    assert abs(truck.state.y_m - 5.0) < 0.05  # straight back
+
+
+def test_a_truck_alongside_a_wall_past_the_fence_drives_forward_turning_away() -> None:
+    box = shapely.box(0.0, 0.0, 10.0, 10.0)
+    start = VehicleState(-0.4, 3.0, math.pi / 2)  # along the wall, heading +y
+    truck = Vehicle(VehicleParams(max_speed_mps=4.0), start, [("b", box)])
+    escape = fence_escape(box)
+    assert escape.begin(-0.4, 3.0, math.pi / 2, 0.0) is None
+    assert not escape.reverse
+    sent = escape_drive(escape, truck)
+    assert escape.outcome == "out"
+    assert sent[0][0] > 0.0
+    assert sent[0][1] > 0.0
+    assert truck.state.x_m < -0.8 + 1e-9
+
+
+def test_a_truck_outside_the_site_backs_toward_it() -> None:
+    site = shapely.box(-20.0, -20.0, 20.0, 20.0)
+    far = shapely.box(100.0, 100.0, 110.0, 110.0)  # no building near
+    truck = Vehicle(VehicleParams(max_speed_mps=4.0), VehicleState(25.2, 0.0, 0.0))
+    escape = fence_escape(far, site)
+    assert escape.begin(25.2, 0.0, 0.0, 0.0) is None
+    assert escape.reverse  # facing away from the site
+    escape_drive(escape, truck)
+    assert escape.outcome == "out"
+    assert truck.state.x_m <= 20.0 + 5.0 - 0.3 + 1e-9
+
+
+def test_a_fence_escape_that_cannot_move_gives_up_and_one_inside_a_building_does_not_begin() -> (
+    None
+):
+    box = shapely.box(0.0, 0.0, 10.0, 10.0)
+    escape = fence_escape(box)
+    assert escape.begin(-0.45, 5.0, 0.0, 0.0) is None
+    t = 0.0
+    while escape.step(-0.45, 5.0, 0.0, t) is not None:  # wheels held: the pose never moves
+        t += 0.02
+    assert escape.outcome.startswith("no progress")
+    assert 3.0 < t < 3.1
+    assert (
+        fence_escape(box).begin(5.0, 5.0, 0.0, 0.0) == "no way out: the pose is inside a building"
+    )
 
 
 # --------------------------------------------------------------------------- failsafe table

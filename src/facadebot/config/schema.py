@@ -748,6 +748,12 @@ class NavigationSection(Section):
     backup_speed_mps: PositiveFloat = 0.3
     backup_time_s: PositiveFloat = 8.0
     """A back-up that has not covered ``backup_m`` by then ends there (blocked behind too)."""
+    corner_cut_m: Annotated[float, Field(ge=0.0)] = 0.25
+    """The chord to the look-ahead point may pass this much closer to a building than
+    planning.clearance_m; where it would pass closer (a corner of the path round a building),
+    the look-ahead — and with it the speed, v ≤ look-ahead / lookahead_time_s — shrinks until
+    it does not. Pure pursuit cuts every corner by a fraction of its look-ahead: at 3 m/s the
+    4.5 m look-ahead cut a building's corner to 0.36 m."""
 
 
 DriverName = Literal["gps", "imu", "esc", "ptz", "camera"]
@@ -776,6 +782,17 @@ class FailsafeSection(Section):
     """A condition must be healthy this long before the robot may go on."""
     resume: Literal["auto", "operator"] = "auto"
     """``auto``: resume by itself; ``operator``: stay in hold until a continue command."""
+    fence_recovery: Literal["back_away", "hold"] = "back_away"
+    """A geofence breach while driving, with every other condition healthy: ``back_away``
+    drives slowly (navigation.backup_speed_mps), forward or in reverse, whichever leads
+    away, straight out of the fence and ``fence_recovery_margin_m`` beyond it, then holds
+    as usual (ArduPilot's fence actions let a rover return inside); ``hold``: neutral where
+    it stands — nothing can make the condition healthy again but the operator."""
+    fence_recovery_margin_m: Annotated[float, Field(ge=0.0, le=2.0)] = 0.3
+    """How far past the fence's limit the recovery drives (so noise does not re-trip it)."""
+    fence_recovery_time_s: PositiveFloat = 10.0
+    """A recovery that is not out by then (or that has not gained 0.1 m in its first 3 s)
+    stops and holds."""
 
 
 class RuntimeSection(Section):

@@ -65,7 +65,7 @@ from facadebot.world import FacadeWall, World, facade_walls, load_world
 from .capture_step import Capturer, CaptureSink, Encoder
 from .failsafe import Failsafe, FailsafeInputs
 from .mission import Change, MissionState, State
-from .navigator import Navigator, NavStatus, plan_path, room_behind
+from .navigator import FenceEscape, Navigator, NavStatus, plan_path, room_behind
 from .scan import ScanSource, build_source, scene_fingerprint, walls_complete
 from .sd_notify import SdNotify
 from .shots import plan_shots
@@ -165,7 +165,11 @@ class Onboard:
         self.ekf = PoseEkf(config.ekf, self.world.frame)
         self.topics = Topics(clock=clock)
         self.mission = MissionState()
-        self.navigator = Navigator(config.vehicle, config.navigation)
+        self._keep_out = shapely.unary_union(list(self.world.blocks))
+        self._site = self.scene.free.buffer(config.planning.clearance_m)
+        self.navigator = Navigator(
+            config.vehicle, config.navigation, self._keep_out, config.planning.clearance_m
+        )
         self.failsafe = Failsafe(config.failsafe)
         self.store = StateStore(
             config.runtime.state_dir, scene_fingerprint(self.scene, config.planning)
@@ -203,8 +207,12 @@ class Onboard:
         self._beat_ns = clock()
         self._stall_s: float | None = None
         self._stall_lock = threading.Lock()
-        self._keep_out = shapely.unary_union(list(self.world.blocks))
-        self._site = self.scene.free.buffer(config.planning.clearance_m)
+        self._escape: FenceEscape | None = None
+        """Driving out of a geofence breach ([failsafe] fence_recovery)."""
+        self._escape_spent = False
+        """This failsafe's escape has run (or could not): the next waits for the next one."""
+        self._replan_here = False
+        """The escape moved the truck off its path: re-plan from where it stands."""
         self.extra_tasks = extra_tasks or []
         self.supervisor = Supervisor(self.task_table(), on_critical=self._on_critical)
         self._restore()
@@ -436,10 +444,22 @@ class Onboard:
 
     def _control(self, pose: VehiclePose) -> None:
         state = self.mission.state
+        if self._escape is not None and state != State.FAILSAFE:
+            self._escape = None  # resumed (or stopped) while still backing away
+            self._replan_here = True
         if self.failsafe.tripped or not self.mission.moves:
+            if self._escaping(pose):
+                self.navigator.hold(self._now_s())
+                return
             self._command(0.0, 0.0, f"neutral: {state.value}")
             self.navigator.hold(self._now_s())
             return
+        if self._replan_here and state in (State.DRIVING, State.RETURNING):
+            self._replan_here = False
+            if state == State.DRIVING:
+                self._replan_to_guard(pose)
+            else:
+                self._replan_return(pose)
         if state == State.MANUAL:
             throttle, steering = self.manual
             self._command(throttle, steering, "manual")
@@ -475,6 +495,87 @@ class Onboard:
             return
         reason = "backing up" if cmd.status == NavStatus.BACKING else "navigator"
         self._command(cmd.throttle, cmd.steering, reason)
+
+    def _escaping(self, pose: VehiclePose) -> bool:
+        """Drive out of a geofence breach while it is the only condition tripped and the
+        mission was driving (``[failsafe] fence_recovery``); False: hold as usual."""
+        cfg = self.cfg.failsafe
+        if (
+            cfg.fence_recovery != "back_away"
+            or self.mission.state != State.FAILSAFE
+            or self.mission.failsafe_from not in (State.DRIVING, State.RETURNING)
+        ):
+            self._escape = None
+            return False
+        t = self._now_s()
+        if self._escape is None:
+            if self._escape_spent or set(self.failsafe.tripped) != {"geofence"}:
+                return False
+            self._escape_spent = True
+            escape = FenceEscape(
+                self._keep_out,
+                self._site,
+                self.cfg.planning.clearance_m - cfg.geofence_tolerance_m,
+                cfg.site_margin_m,
+                cfg.fence_recovery_margin_m,
+                cfg.fence_recovery_time_s,
+                self.cfg.navigation.backup_speed_mps,
+                self.cfg.vehicle.max_speed_mps,
+            )
+            why_not = escape.begin(pose.x_m, pose.y_m, pose.yaw_rad, t)
+            if why_not is not None:
+                log.warning(
+                    "fence breach: holding (%s)", why_not, extra={"failsafe": "fence_recovery"}
+                )
+                return False
+            way = "in reverse" if escape.reverse else "forward"
+            log.warning(
+                "fence breach: backing away %s, %.2f m in",
+                way,
+                escape.depth0_m,
+                extra={"failsafe": "fence_recovery"},
+            )
+            for listener in self.listeners:
+                listener.text("warning", f"Fence breach: backing away {way}")
+            self._escape = escape
+        elif set(self.failsafe.tripped) - {"geofence"}:
+            log.warning(
+                "fence breach: recovery stopped (%s)",
+                self.failsafe.reason(),
+                extra={"failsafe": "fence_recovery"},
+            )
+            self._escape = None
+            return False
+        command = self._escape.step(pose.x_m, pose.y_m, pose.yaw_rad, t)
+        if command is None:
+            outcome = self._escape.outcome
+            self._escape = None
+            if outcome == "out":
+                log.info(
+                    "fence breach: out, %.2f m clear",
+                    self.cfg.failsafe.fence_recovery_margin_m,
+                    extra={"failsafe": "fence_recovery"},
+                )
+                self._replan_here = True
+            else:
+                log.warning(
+                    "fence breach: holding (%s)", outcome, extra={"failsafe": "fence_recovery"}
+                )
+            return False
+        self._command(command[0], command[1], "fence recovery")
+        return True
+
+    def _replan_to_guard(self, pose: VehiclePose) -> None:
+        """A new path from here to the current guard (after a fence recovery), or a skip."""
+        cur = self.current
+        if cur is None:
+            return
+        try:
+            path = plan_path(self.scene, (pose.x_m, pose.y_m), cur.guard.xy)
+        except GiveUpError as err:
+            self._skip_guard(f"no path after the fence recovery: {err}")
+            return
+        self.navigator.set_path(path, self._now_s())
 
     def _room_behind(self, pose: VehiclePose) -> float:
         """Room to back up: clear of every building by the geofence's limit plus
@@ -562,7 +663,7 @@ class Onboard:
         if "gcs_lost" in tripped and state == State.RETURNING and len(tripped) == 1:
             return  # already on the way back
         if tripped:
-            if state != State.IDLE:
+            if state != State.IDLE and self._escape is None:
                 self.drivers.esc.keep_neutral()
             if state not in (State.IDLE, State.FAILSAFE):
                 self.fire("failsafe", self.failsafe.reason())
@@ -940,6 +1041,8 @@ class Onboard:
         if change is None:
             return
         self._state_changed.set()
+        if change.source == State.FAILSAFE:
+            self._escape_spent = False
         if not self.mission.moves:
             self.drivers.esc.neutral()
         if event in ("start", "arm") and self.home is None:

@@ -11,6 +11,11 @@ the throttle and steering to command.
   path from the closest point; with α the angle to it in the vehicle frame (rear axle) and
   wheelbase b, the steering angle is δ = atan(2 b sin α / L) (Coulter 1992), clipped to the
   truck's limit and sent as δ / δ_max (positive left).
+- **Corners**: pure pursuit cuts every corner by a fraction of its look-ahead (at 3 m/s,
+  1.5 s of look-ahead is 4.5 m). Given the buildings, the look-ahead shrinks until the chord
+  from the pose to its point keeps ``clearance_m − corner_cut_m`` from them (or as much as
+  the pose and the point themselves have), and the speed with it (v ≤ L / t_L): the
+  collision-checked look-ahead of regulated pure pursuit (Macenski et al. 2023).
 - **Speed**: cruise, capped by √(2 a_dec · remaining) into the guard, by √(a_lat / κ) in
   curves (κ = 2 sin α / L, the arc pure pursuit drives), floored at a crawl until arrival;
   throttle = v / v_max (feedforward) + k (v − v_measured), clipped to 0 … 1 (reversing only
@@ -31,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from shapely.geometry import Point
+from shapely.geometry import LineString, Point
 from shapely.geometry.base import BaseGeometry
 from shapely.ops import nearest_points
 
@@ -105,9 +110,20 @@ class NavCommand:
 class Navigator:
     """Follows one path at a time (see the module docstring)."""
 
-    def __init__(self, vehicle: VehicleSection, nav: NavigationSection) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleSection,
+        nav: NavigationSection,
+        keep_out: BaseGeometry | None = None,
+        clearance_m: float = 0.0,
+    ) -> None:
         self.vehicle = vehicle
         self.nav = nav
+        self.keep_out = keep_out
+        """The buildings (None: look-ahead not checked against them)."""
+        self.chord_clear_m = max(clearance_m - nav.corner_cut_m, 0.0)
+        self._near: BaseGeometry | None = None
+        """The buildings within reach of the current path's look-ahead chords."""
         self.max_steer_rad = math.radians(vehicle.max_steer_deg)
         self.path: FloatArray = np.zeros((0, 2))
         self._cum: FloatArray = np.zeros(0)
@@ -128,6 +144,13 @@ class Navigator:
         self._best_remaining, self._best_t_s = math.inf, t_s
         self._held_since_s = None
         self._backup = None
+        self._near = None
+        if self.keep_out is not None and len(self.path) > 0:
+            reach = self.vehicle.max_speed_mps * self.nav.lookahead_time_s
+            reach = max(reach, self.nav.lookahead_min_m) + self.chord_clear_m + 1.0
+            around = LineString(self.path) if len(self.path) > 1 else Point(self.path[0])
+            near = self.keep_out.intersection(around.buffer(reach))
+            self._near = None if near.is_empty else near
 
     def back_up(self, x_m: float, y_m: float, t_s: float, distance_m: float | None = None) -> None:
         """Reverse from here: the next steps drive backwards at ``backup_speed_mps`` until
@@ -175,6 +198,7 @@ class Navigator:
             return NavCommand(0.0, 0.0, NavStatus.STUCK, 0.0, remaining, cross)
 
         lookahead = max(self.nav.lookahead_min_m, abs(speed_mps) * self.nav.lookahead_time_s)
+        lookahead = self._clear_lookahead(p, lookahead)
         target = self._point_at(self._progress_s + lookahead) if remaining > lookahead else goal
         d = target - p
         alpha = math.atan2(d[1], d[0]) - yaw_rad
@@ -190,12 +214,29 @@ class Navigator:
             v = min(v, math.sqrt(self.nav.lateral_accel_mps2 / abs(curvature)))
         if abs(alpha) > math.pi / 2:  # the path is behind: turn round slowly
             v = min(v, 0.5 * self.vehicle.cruise_speed_mps)
+        if self.nav.lookahead_time_s > 0:  # a shortened look-ahead slows the truck with it
+            v = min(v, lookahead / self.nav.lookahead_time_s)
         v = max(v, self.nav.min_speed_mps)
         throttle = v / self.vehicle.max_speed_mps + self.nav.speed_gain * (v - speed_mps)
         throttle = float(np.clip(throttle, 0.0, 1.0))
         return NavCommand(
             throttle, steer / self.max_steer_rad, NavStatus.DRIVING, v, remaining, cross
         )
+
+    def _clear_lookahead(self, p: FloatArray, lookahead: float) -> float:
+        """The longest look-ahead, from ``lookahead`` down in steps of a quarter (to 0.25 m),
+        whose chord from ``p`` keeps ``chord_clear_m`` from the buildings — or at least what
+        the pose and the point have themselves (a pose already closer must still move)."""
+        if self._near is None:
+            return lookahead
+        here = self._near.distance(Point(*p))
+        length = lookahead
+        while True:
+            target = self._point_at(self._progress_s + length)
+            need = min(self.chord_clear_m, here, self._near.distance(Point(*target))) - 0.01
+            if length <= 0.25 or self._near.distance(LineString([p, target])) >= need:
+                return length
+            length = max(0.25, 0.75 * length)
 
     def _backing(self, p: FloatArray, yaw_rad: float, t_s: float) -> NavCommand:
         """Reverse, steering so that the nose swings toward the path's next point (with the
@@ -242,3 +283,112 @@ class Navigator:
         seg = self._cum[k + 1] - self._cum[k]
         u = 0.0 if seg <= 0 else (s - self._cum[k]) / seg
         return np.asarray(self.path[k] + u * (self.path[k + 1] - self.path[k]), dtype=float)
+
+
+def fence_depth(
+    keep_out: BaseGeometry,
+    site: BaseGeometry,
+    p: npt.ArrayLike,
+    limit_m: float,
+    site_margin_m: float,
+) -> float:
+    """How far ``p`` is inside the geofence's breach (> 0: breached, as the failsafe's
+    ``geofence`` condition judges it; ≤ 0: that far clear of it)."""
+    pt = Point(*np.asarray(p, dtype=float).reshape(2))
+    return max(limit_m - keep_out.distance(pt), site.distance(pt) - site_margin_m)
+
+
+def _escape_direction(
+    keep_out: BaseGeometry,
+    site: BaseGeometry,
+    p: FloatArray,
+    limit_m: float,
+    site_margin_m: float,
+) -> FloatArray | None:
+    """Unit vector out of the breach at ``p``: away from the nearest building, or toward the
+    site when that is the deeper breach; None where it is not defined (inside a building)."""
+    pt = Point(*p)
+    if limit_m - keep_out.distance(pt) >= site.distance(pt) - site_margin_m:
+        q = nearest_points(keep_out, pt)[0]
+        v = p - np.array([q.x, q.y])
+    else:
+        q = nearest_points(site, pt)[0]
+        v = np.array([q.x, q.y]) - p
+    n = float(np.hypot(*v))
+    return None if n < 1e-6 else v / n
+
+
+@dataclass
+class FenceEscape:
+    """Driving out of a geofence breach (``[failsafe] fence_recovery = "back_away"``): at
+    ``backup_speed_mps``, in reverse when the truck faces into the breach, else forward —
+    steering so that the direction of travel turns toward the way out (away
+    from the nearest building, or back toward the site), until the pose is
+    ``fence_recovery_margin_m`` clear of the fence; it gives up (the caller holds) when that
+    takes longer than ``fence_recovery_time_s`` or has not gained 0.1 m in 3 s.
+
+    Pure: :meth:`begin` looks at the pose, :meth:`step` returns each command."""
+
+    keep_out: BaseGeometry
+    site: BaseGeometry
+    limit_m: float
+    site_margin_m: float
+    margin_m: float
+    time_s: float
+    speed_mps: float
+    max_speed_mps: float
+    reverse: bool = False
+    t0_s: float = 0.0
+    depth0_m: float = 0.0
+    outcome: str = ""
+    """Why the escape ended: ``out`` or the reason it gave up (empty while it runs)."""
+
+    def depth(self, p: FloatArray) -> float:
+        return fence_depth(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
+
+    def begin(self, x_m: float, y_m: float, yaw_rad: float, t_s: float) -> str | None:
+        """Choose forward or reverse; returns why there is no way out (None: there is)."""
+        p = np.array([x_m, y_m])
+        n = _escape_direction(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
+        if n is None:
+            return "no way out: the pose is inside a building"
+        ahead = np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
+        # Reverse only when the truck faces into the breach; alongside it, forward turns out.
+        self.reverse = float(ahead @ n) < -0.2
+        way = -ahead if self.reverse else ahead
+        self.t0_s, self.depth0_m = t_s, self.depth(p)
+        gained = [self.depth0_m - self.depth(p + way * d) for d in (0.25, 0.5)]
+        if min(gained) <= 0.0 and abs(float(ahead @ n)) > 0.2:
+            return "no way out: straight ahead and straight back both lead further in"
+        return None
+
+    def step(
+        self, x_m: float, y_m: float, yaw_rad: float, t_s: float
+    ) -> tuple[float, float] | None:
+        """(throttle, steering) toward the way out, or None once it is over (see
+        :attr:`outcome`)."""
+        p = np.array([x_m, y_m])
+        depth = self.depth(p)
+        if depth <= -self.margin_m:
+            self.outcome = "out"
+            return None
+        elapsed = t_s - self.t0_s
+        if elapsed > self.time_s:
+            self.outcome = f"not out after {self.time_s:g} s ({depth:+.2f} m)"
+            return None
+        if elapsed > 3.0 and depth > self.depth0_m - 0.1:
+            self.outcome = (
+                f"no progress in {elapsed:.1f} s ({depth:+.2f} m, began {self.depth0_m:+.2f} m)"
+            )
+            return None
+        n = _escape_direction(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
+        if n is None:
+            self.outcome = "no way out: the pose is inside a building"
+            return None
+        travel = yaw_rad + (math.pi if self.reverse else 0.0)
+        beta = math.atan2(n[1], n[0]) - travel
+        beta = math.atan2(math.sin(beta), math.cos(beta))
+        # Reversing, the direction of travel turns opposite to the steering.
+        steering = float(np.clip((-beta if self.reverse else beta) / (math.pi / 2), -1.0, 1.0))
+        throttle = self.speed_mps / self.max_speed_mps
+        return (-throttle if self.reverse else throttle), steering
