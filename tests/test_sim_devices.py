@@ -27,7 +27,9 @@ from facadebot.drivers.esc import EscDriver
 from facadebot.drivers.gps import GpsDriver
 from facadebot.drivers.imu import ImuDriver
 from facadebot.drivers.ptz import PtzDriver
+from facadebot.errors import GiveUpError
 from facadebot.messages import Attitude, GpsFix
+from facadebot.sim.devices import free_can_port, lock_can_bus
 from facadebot.sim.launch import SimProcess, launch
 from facadebot.sim.render import Renderer
 from facadebot.sim.scenarios import SCENARIOS
@@ -93,6 +95,19 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sim]:
     # Clean shutdown: the ptys and the control socket are gone.
     for name in ("gps", "ptz", "control.sock"):
         assert not os.path.lexists(folder / "out" / name)
+
+
+def test_a_second_simulator_on_the_same_can_bus_is_refused(sim: Sim, tmp_path: Path) -> None:
+    """Two simulators on one udp_multicast bus each hear the other's daemon (equal node
+    ids): each truck obeyed both — found when two missions ran at once. The second is
+    refused, naming the bus and the holder; a mission finds a free one."""
+    with pytest.raises(GiveUpError, match=r"CAN bus .* is in use by another simulator") as err:
+        launch(tmp_path / "out", "--config", str(sim.config), timeout_s=30)
+    assert f"pid {sim.process.proc.pid}" in str(err.value)
+    assert free_can_port(TEST_CAN_GROUPS[1], TEST_CAN_PORTS[1]) > TEST_CAN_PORTS[1]
+    with lock_can_bus(TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2]):
+        assert free_can_port(TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2]) == TEST_CAN_PORTS[2] + 1
+    assert free_can_port(TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2]) == TEST_CAN_PORTS[2]
 
 
 def test_the_manifest_and_robot_config_point_at_the_running_devices(sim: Sim) -> None:

@@ -147,3 +147,52 @@ def test_with_people_walking_through_the_captures_every_wall_is_still_mosaicked(
     code, report, output = mission(tmp_path, "person")
     assert_complete_and_nothing_lost(code, report, output)
     assert_every_wall_mosaicked(report)
+
+
+def test_sigterm_stops_every_process_of_the_mission_and_still_writes_the_report(
+    tmp_path: Path,
+) -> None:
+    """A service manager's stop, ``kill``, or SIGINT ignored in a background job: before,
+    SIGTERM ended the harness at once and left the simulator, the worker and the daemon
+    running without it. Now it is Ctrl-C: every child stopped, the run scored."""
+    import os
+    import signal
+    import time
+
+    site = small_site(tmp_path / "site.geojson")
+    out = tmp_path / "mission"
+    harness = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "facadebot.cli", "sim", "mission", str(site)),
+            *("--target", "Box", "--config", str(SIM_CONFIG), "--scenario", "clean"),
+            *("--timeout", "400", "-o", str(out)),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    assert harness.stderr is not None
+    seen = []
+    for line in harness.stderr:  # its progress lines, until everything runs
+        seen.append(line)
+        if "on its way" in line:
+            break
+    assert any("on its way" in line for line in seen), "".join(seen)
+    pids = [json.loads((out / "sim" / "devices.json").read_text())["pid"]]
+    harness.send_signal(signal.SIGTERM)
+    _, err = harness.communicate(timeout=120)
+    assert harness.returncode == 1, "".join(seen) + err  # not complete: 1, scored
+    assert "interrupted; scoring against the truth" in err
+    report = json.loads((out / "mission.json").read_text())
+    assert report["outcome"] == "interrupted"
+    assert set(report["exit_codes"]) >= {"router", "worker", "onboard"}
+    assert all(code is not None for code in report["exit_codes"].values()), report["exit_codes"]
+    deadline = time.monotonic() + 10
+    while True:  # the simulator has exited (its pid gone, or a zombie no longer ours)
+        try:
+            os.kill(pids[0], 0)
+        except ProcessLookupError:
+            break
+        assert time.monotonic() < deadline, "the simulator still runs after the harness"
+        time.sleep(0.1)

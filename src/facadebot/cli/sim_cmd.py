@@ -4,6 +4,8 @@ simulated truck's devices (``sim devices``)."""
 from __future__ import annotations
 
 import argparse
+import signal
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -276,7 +278,7 @@ def _mission(args: argparse.Namespace) -> int:
     import json
     import sys
 
-    from facadebot.sim.mission import MissionOptions, run_mission
+    from facadebot.sim.mission import MissionOptions
     from facadebot.sim.report import score
 
     if not args.timeout > 0:
@@ -298,7 +300,7 @@ def _mission(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"sim mission: {line}", file=sys.stderr, flush=True)
 
-    run = run_mission(options, progress)
+    run = run_mission_until_stopped(options, progress)
     progress(f"{run.outcome}; scoring against the truth")
     report = score(run)
     if args.json:
@@ -319,3 +321,20 @@ def _mission(args: argparse.Namespace) -> int:
                     f"{w['median_psnr_db']:.1f} dB against the truth ({w['frames']} frames)"
                 )
     return EXIT_OK if report["outcome"] == "complete" and report["captures"]["lost"] == 0 else 1
+
+
+def run_mission_until_stopped(options: Any, progress: Callable[[str], None]) -> Any:
+    """``run_mission`` with SIGTERM taken as Ctrl-C: a service manager's stop (or ``kill``, or
+    a background job, where SIGINT is ignored) stops the children and scores the run too —
+    before, SIGTERM ended the harness at once and left the simulator, the worker and the
+    daemon running on their own."""
+    from facadebot.sim.mission import run_mission
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        return run_mission(options, progress)
+    finally:
+        signal.signal(signal.SIGTERM, previous)

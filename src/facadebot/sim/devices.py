@@ -37,6 +37,7 @@ import logging
 import math
 import os
 import socket
+import tempfile
 import time
 from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
@@ -95,24 +96,61 @@ def _preload() -> None:
 
 
 @contextlib.contextmanager
-def lock_folder(out: Path) -> Iterator[None]:
-    """Hold ``OUT/sim.lock`` (an exclusive advisory lock) for the run: two simulators in one
-    folder would fight over its ptys and sockets."""
+def _hold_lock(path: Path, busy: str) -> Iterator[None]:
+    """Hold ``path`` (an exclusive advisory lock, our pid inside) for the block; a held one
+    raises :class:`InputError` with ``busy`` and the holder's pid."""
     import fcntl
 
-    with (out / "sim.lock").open("a+") as f:
+    with path.open("a+") as f:
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as err:
             f.seek(0)
-            raise InputError(
-                f"{out}: another simulator is running there (pid {f.read().strip() or '?'})"
-            ) from err
+            raise InputError(f"{busy} (pid {f.read().strip() or '?'})") from err
         f.seek(0)
         f.truncate()
         f.write(f"{os.getpid()}\n")
         f.flush()
         yield
+
+
+def lock_folder(out: Path) -> contextlib.AbstractContextManager[None]:
+    """Hold ``OUT/sim.lock`` for the run: two simulators in one folder would fight over its
+    ptys and sockets."""
+    return _hold_lock(out / "sim.lock", f"{out}: another simulator is running there")
+
+
+def can_bus_lock_path(channel: str, port: int) -> Path:
+    return Path(tempfile.gettempdir()) / f"facadebot-sim-can-{channel}-{port}.lock"
+
+
+def lock_can_bus(channel: str, port: int) -> contextlib.AbstractContextManager[None]:
+    """Hold this host's lock of the simulated CAN bus ``channel``:``port`` for the run: two
+    simulators on one udp_multicast bus (same group and port) each hear the other's daemon —
+    found when two missions ran at once and each truck obeyed both daemons, node ids being
+    equal. :func:`free_can_port` finds a bus no simulator holds."""
+    return _hold_lock(
+        can_bus_lock_path(channel, port),
+        f"the simulated CAN bus {channel}:{port} is in use by another simulator on this host; "
+        "give it another port (--can-port, or [sim] can_port)",
+    )
+
+
+def free_can_port(channel: str, first: int, tries: int = 64) -> int:
+    """The first port from ``first`` whose simulated CAN bus no simulator on this host holds
+    (the simulator takes the lock itself; a race between two launches makes the second one
+    fail with the message above, not share the bus)."""
+    import fcntl
+
+    for port in range(first, min(first + tries, 65536)):
+        with can_bus_lock_path(channel, port).open("a+") as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                continue
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+            return port
+    raise InputError(f"no free simulated CAN bus on {channel} from port {first} ({tries} tried)")
 
 
 def zoom_magnification(counts: float, max_x: float, tele_counts: int) -> float:
@@ -517,6 +555,7 @@ class Simulator:
         the manifest, and run until cancelled; everything is closed on the way out."""
         async with contextlib.AsyncExitStack() as stack:
             stack.enter_context(lock_folder(self.out))
+            stack.enter_context(lock_can_bus(self.config.sim.can_channel, self.config.sim.can_port))
             await self._run(stack, ready)
 
     async def _run(

@@ -157,7 +157,19 @@ def sim_arguments(o: MissionOptions) -> list[str]:
             args += [flag, str(value)]
     if o.start is not None:
         args.append(f"--start={o.start}")
-    return args
+    return args + can_bus_arguments(o)
+
+
+def can_bus_arguments(o: MissionOptions) -> list[str]:
+    """``--can-port`` of a simulated CAN bus no other simulator on this host holds: two
+    missions at once must not share one (each truck would obey both daemons)."""
+    from facadebot.config import SimConfig
+
+    from .devices import free_can_port
+
+    config = SimConfig() if o.sim_config is None else load_config(o.sim_config, "sim")
+    assert isinstance(config, SimConfig)
+    return ["--can-port", str(free_can_port(config.sim.can_channel, config.sim.can_port))]
 
 
 def robot_config_for(sim_robot: Path, router: str, gcs: str | None, out: Path) -> Path:
