@@ -292,21 +292,41 @@ def test_tiles_and_memory_budget_do_not_change_the_result(sequence) -> None:
 
 
 def test_a_frame_registered_far_from_its_prior_is_placed_by_it_and_says_so(sequence) -> None:
-    """The prior gate (registration, step 9). With the true homographies as priors nothing is
-    moved. A prior 150 px from where the images put frame 12 — what a registration one window
-    period off looks like from the other side — outvotes them: the frame is placed within the
-    gate of it, and the registration names the frame and the offset."""
+    """The prior gate of the chain (registration, step 9, ``joint=False``). With the true
+    homographies as priors nothing is moved. A prior 150 px from where the images put frame
+    12 — what a registration one window period off looks like from the other side —
+    outvotes them: the chain has no loops to vouch for the frame, so it is placed within the
+    gate of its prior, and the registration names the frame and the offset."""
     truth, shape = sequence.to_reference, sequence.frames[0].shape
     assert register(sequence.frames, priors=truth, prior_gate_px=80.0).placed_by_prior == {}
     shifted = list(truth)
     shifted[12] = np.array([[1.0, 0.0, 150.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ truth[12]
-    reg = register(sequence.frames, priors=shifted, prior_gate_px=80.0)
+    reg = register(sequence.frames, priors=shifted, prior_gate_px=80.0, joint=False)
     assert list(reg.placed_by_prior) == [12]
     assert reg.placed_by_prior[12].startswith("registered 1")  # ~100-odd px in its own pixels
     assert "placed by its prior" in reg.placed_by_prior[12]
     assert prior_offset_px(reg.to_reference[12], shifted[12], shape) <= 80.0
     for t in (11, 13):  # its neighbours stay where the images put them
         assert prior_offset_px(reg.to_reference[t], truth[t], shape) < 1.0
+
+
+def test_a_prior_the_loops_and_images_contradict_does_not_overrule_them(sequence) -> None:
+    """The same prior, 150 px off, with the joint registration: frame 12's pairs, re-fitted
+    from the priors, land on aliases that match the images worse than the pairs as
+    registered, so those stay (said so in their method); their loops close, and the frame's
+    re-fit on the reference from its prior matches worse than the registration. The prior is
+    refused — named, with a warning — and the frame stays within half a pixel of the truth."""
+    truth, shape = sequence.to_reference, sequence.frames[0].shape
+    shifted = list(truth)
+    shifted[12] = np.array([[1.0, 0.0, 150.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ truth[12]
+    reg = register(sequence.frames, priors=shifted, prior_gate_px=80.0)
+    assert reg.placed_by_prior == {}
+    assert list(reg.prior_refused) == [12]
+    assert "the registration kept, the prior refused" in reg.prior_refused[12]
+    assert frame_error_px(reg.to_reference[12], truth[12], shape) < 0.5
+    kept = [e for e in reg.graph if 12 in e.key and "kept" in e.pair.method]
+    assert len(kept) >= 4
+    assert all(e.rejected is None and e.loops_passed > 0 for e in kept)
 
 
 def test_a_pair_registered_one_window_period_off_is_caught_by_the_priors(sequence) -> None:
@@ -455,25 +475,121 @@ def test_a_window_grid_moving_near_its_period_is_placed_within_a_pixel_and_a_hal
     assert all("fitted jointly" in why for why in joint.placed_by_prior.values())
 
 
-def test_a_prior_beyond_the_gate_overrules_a_consistent_registration_and_says_so() -> None:
+def test_a_prior_beyond_the_gate_does_not_overrule_a_loop_consistent_registration() -> None:
     """Seed 2 of the same facade: frame 5's prior is 42 px from the truth relative to the
     reference's, past the 40 px gate. The joint fit places frame 5 right (its pairs to
-    frames 3, 6, 7, 8 agree), but the gate, trusting the prior, places it by the prior
-    instead — wrong by 42 px, and said so: the gate's semantics (a prior this coarse against
-    a gate this tight is a limit), never silent."""
+    frames 6, 7, 8 close their loops), and re-fitted on the reference from its prior it does
+    not stay within the gate: the prior is the inconsistent one, refused and named, and the
+    frame keeps its registration. The far end (frames 0 and 1, four and three pairs of 90 px
+    from the reference) hangs on frame 3's right pair to the reference, which failed its loops
+    only with two re-fitted pairs 1–2 px off that were rejected before it: it stays for the
+    fit to judge. Every frame within 1.5 px of the truth."""
     seq, priors = _window_grid_sequence(2)
     shape = seq.frames[0].shape
     joint = register(seq.frames, drop_unregistrable=True, priors=priors, prior_gate_px=40.0)
-    errors = {
-        f: frame_error_px(h, seq.to_reference[f], shape)
+    errors = [
+        frame_error_px(h, seq.to_reference[f], shape)
         for h, f in zip(joint.to_reference, joint.frames, strict=True)
-    }
-    assert errors[5] > 30
-    assert "placed by its prior as predicted" in joint.placed_by_prior[5]
-    # Frames 2–8 but 5 within 1.5 px; the far end (frames 0 and 1, four and three pairs of
-    # 90 px from the reference) is 1.9–3.2 px off on this seed: not met here (the bench's
-    # registration table).
-    assert max(e for f, e in errors.items() if f >= 2 and f != 5) < 1.5
+    ]
+    assert joint.frames == list(range(9))
+    assert max(errors) < 1.5
+    assert list(joint.prior_refused) == [5]
+    assert "no re-fit from it within the gate" in joint.prior_refused[5]
+    assert 5 not in joint.placed_by_prior
+    (pair_3_4,) = [e for e in joint.graph if e.key == (3, 4)]
+    assert pair_3_4.rejected is None
+
+
+def _isotropic(sigma_px: float, n: int) -> list[np.ndarray]:
+    return [np.eye(2) * sigma_px**2] * n
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+def test_priors_gated_by_their_own_covariance_place_every_frame_within_a_pixel_and_a_half(
+    seed: int,
+) -> None:
+    """The window grids with each prior's σ (8 px per axis) given instead of a fixed gate:
+    pairs and frames are gated by the Mahalanobis distance of their offset from the priors'
+    prediction (both frames' covariances summed, χ² at 0.999: 3.72 σ). Every frame kept,
+    within 1.5 px of the truth; the aliased pairs re-fitted from the priors, with their
+    offset in σ."""
+    seq, priors = _window_grid_sequence(seed)
+    shape = seq.frames[0].shape
+    reg = register(
+        seq.frames,
+        drop_unregistrable=True,
+        priors=priors,
+        prior_cov_px2=_isotropic(8.0, len(priors)),
+    )
+    assert reg.frames == list(range(9))
+    errors = [
+        frame_error_px(h, seq.to_reference[f], shape)
+        for h, f in zip(reg.to_reference, reg.frames, strict=True)
+    ]
+    assert max(errors) < 1.5
+    refitted = [e for e in reg.graph if "re-fitted from the priors" in e.pair.method]
+    assert refitted
+    assert all(" σ off them" in e.pair.method for e in refitted)
+
+
+def test_the_covariance_gate_is_a_mahalanobis_test_against_chi_square() -> None:
+    """:class:`PriorGate` against an independent computation: translations d of a frame
+    against its prediction, each frame's covariance given; the squared Mahalanobis distance
+    dᵀ (C_i + C_j)⁻¹ d (the prediction a translation: its Jacobian is the identity) against
+    scipy's χ²₂ quantile. Where a frame has no covariance, the fixed gate holds."""
+    from scipy.stats import chi2
+
+    from facadebot.mosaic.registration import PriorGate, chi2_2dof
+
+    assert chi2_2dof(0.999) == pytest.approx(chi2.ppf(0.999, 2))
+    assert chi2_2dof(0.95) == pytest.approx(chi2.ppf(0.95, 2))
+    shape = (240, 360)
+    ci = np.array([[30.0, 10.0], [10.0, 20.0]])
+    cj = np.array([[34.0, -4.0], [-4.0, 44.0]])
+    gate = PriorGate(40.0, [ci, cj, None], chi2_2dof(0.999))
+    predicted = np.array([[1.0, 0.0, 50.0], [0.0, 1.0, -20.0], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(3)
+    for d in [np.array([20.0, 0.0]), np.array([0.0, 30.0]), *rng.normal(0, 25, (20, 2))]:
+        h = predicted @ np.array([[1.0, 0.0, d[0]], [0.0, 1.0, d[1]], [0.0, 0.0, 1.0]])
+        m2 = d @ np.linalg.inv(ci + cj) @ d
+        ok, words = gate.check(h, predicted, shape, 0, 1)
+        assert ok == (m2 <= chi2.ppf(0.999, 2))
+        assert words.endswith(f"{np.sqrt(m2):.1f} σ")
+        # frame 2 has no covariance: the fixed 40 px gate
+        assert gate.check(h, predicted, shape, 0, 2)[0] == (np.hypot(*d) <= 40.0)
+    assert gate.radius_px(0, 1, predicted, shape) == pytest.approx(
+        np.sqrt(chi2.ppf(0.999, 2) * np.linalg.eigvalsh(ci + cj).max())
+    )
+
+
+def test_a_registration_far_outside_a_tight_prior_is_rejected_and_inside_a_loose_one_kept(
+    sequence,
+) -> None:
+    """The pair gate (:func:`.graph.gated`) with each prior's covariance: a pair of frames 7
+    and 8 registered 12 px off the priors' (true) prediction. With σ 0.5 px (a 2.6 px gate)
+    it is re-fitted from the prediction, to within 0.5 px of the truth; where the images
+    cannot be re-fitted (blank frames) it is rejected, the reason in σ; with σ 8 px (a
+    42 px gate) it is kept as it is."""
+    from facadebot.mosaic.graph import Edge, gated
+    from facadebot.mosaic.registration import PairResult, PriorGate, chi2_2dof
+
+    shape = sequence.frames[0].shape
+    truth = sequence.to_reference
+    greys = [gray(f) for f in sequence.frames]
+    h_true = np.linalg.inv(truth[8]) @ truth[7]
+    off = np.array([[1.0, 0.0, 12.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ h_true
+    edge = Edge(PairResult(7, 8, off, "klt", 100, 90, 0.1))
+    tight = PriorGate(None, _isotropic(0.5, 17), chi2_2dof(0.999))
+    loose = PriorGate(None, _isotropic(8.0, 17), chi2_2dof(0.999))
+    refitted = gated(edge, greys, truth, tight, shape)
+    assert refitted.rejected is None
+    assert "re-fitted from the priors (12 px, 17.0 σ off them)" in refitted.pair.method
+    assert prior_offset_px(refitted.pair.homography, h_true, shape) < 0.5
+    blank = [np.full_like(g, 128) for g in greys]
+    rejected = gated(edge, blank, truth, tight, shape)
+    assert rejected.rejected is not None
+    assert "12 px, 17.0 σ from the priors' prediction (gate 3.72 σ" in rejected.rejected
+    assert gated(edge, greys, truth, loose, shape) == edge
 
 
 def test_the_joint_fit_rejects_what_its_loops_refuse_and_leaves_out_an_unplaceable_frame() -> None:
@@ -1011,6 +1127,30 @@ def test_cli_mosaic_leaves_out_a_frame_it_cannot_register(cli, tmp_path: Path) -
     assert "frame_002.png: left out of the mosaic" in result.err
 
 
+def test_frames_json_gives_each_priors_covariance_where_it_has_one(tmp_path: Path) -> None:
+    """``to_reference_cov_px2``: read per frame (None where a frame has none; None for the
+    set where no frame has one)."""
+    from facadebot.mosaic.frames import read_frames
+
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(str(tmp_path / name), np.zeros((40, 60, 3), np.uint8))
+    eye = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    doc = {
+        "frames": [
+            {"file": "a.png", "to_reference": eye, "to_reference_cov_px2": [[64, 3], [3, 49.5]]},
+            {"file": "b.png", "to_reference": eye},
+        ]
+    }
+    (tmp_path / "frames.json").write_text(json.dumps(doc))
+    covs = read_frames(tmp_path).prior_covariances()
+    assert covs is not None
+    assert covs[1] is None
+    np.testing.assert_array_equal(covs[0], [[64.0, 3.0], [3.0, 49.5]])
+    del doc["frames"][0]["to_reference_cov_px2"]
+    (tmp_path / "frames.json").write_text(json.dumps(doc))
+    assert read_frames(tmp_path).prior_covariances() is None
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -1030,6 +1170,15 @@ def test_cli_mosaic_leaves_out_a_frame_it_cannot_register(cli, tmp_path: Path) -
         (
             '{"frames": [{"file": "a.png", "to_reference": [[1, 0], [0, 1]]}]}',
             "frames[0].to_reference must be a 3 × 3 matrix",
+        ),
+        (
+            '{"frames": [{"file": "a.png", "to_reference_cov_px2": [[1, 2], [2, 1]]}]}',
+            "frames[0].to_reference_cov_px2 must be a symmetric, positive definite 2 × 2",
+        ),
+        (
+            '{"frames": [{"file": "a.png"}, {"file": "b.png", "to_reference_cov_px2": '
+            "[[4, 1], [0, 4]]}]}",
+            "frames[1].to_reference_cov_px2 must be a symmetric, positive definite 2 × 2",
         ),
         (
             '{"frames": [{"file": "a.png"}, {"file": "b.png"}], "reference": 0, "canvas": [1]}',

@@ -52,7 +52,9 @@ from facadebot.sim.sequence import SequenceSpec, render_sequence, write_sequence
 from facadebot.worker.notify import Notifier
 from facadebot.worker.prediction import (
     CANVAS_MARGIN_M,
+    PAN_TILT_SIGMA_DEG,
     frame_camera,
+    predicted_covariance_px2,
     predicted_to_reference,
     wall_canvas,
 )
@@ -299,6 +301,45 @@ def test_the_predicted_homography_agrees_with_projecting_wall_points_through_bot
     unknown = [m.model_copy(update={"geometry": "unknown"}) for m in metas]
     assert predicted_to_reference(unknown, 1) == [None, None, None]
     assert camera_pose(0, 0, 0, 0, 0, mount_height_m=1).centre[2] == 1
+
+
+def test_the_predictions_covariance_agrees_with_sampling_the_pose_and_the_head() -> None:
+    """frames.json's ``to_reference_cov_px2`` against an independent reference: poses and
+    head angles drawn from their covariance (seeded), each frame's centre projected onto the
+    wall from the drawn camera and back into the estimated one (project()), and the
+    displacements' sample covariance — within 5 % (10,000 draws)."""
+    doc = meta_doc(0)
+    doc["camera"] = {
+        **Intrinsics.from_fov(60.0, 46.8, 640, 480).to_dict(),
+        "mount_height_m": 0.6,
+        "mount_forward_m": 0.2,
+    }
+    doc["pose"]["covariance"] = [[0.09, 0.02, 0.001], [0.02, 0.04, 0.0], [0.001, 0.0, 0.0004]]
+    meta = CaptureMeta.from_json(json.dumps(doc))
+    cov = predicted_covariance_px2(meta)
+    assert cov is not None
+    k = meta.camera.intrinsics()
+    nominal = frame_camera(meta)
+    # The centre's ray from the estimated camera, met with the wall (x = 10 m).
+    ray = nominal.rotation.T @ np.linalg.solve(k.matrix, np.array([k.cx, k.cy, 1.0]))
+    rng = np.random.default_rng(7)
+    sigma = np.zeros((5, 5))
+    sigma[:3, :3] = doc["pose"]["covariance"]
+    sigma[3, 3] = sigma[4, 4] = np.radians(PAN_TILT_SIGMA_DEG) ** 2
+    draws = rng.multivariate_normal(np.zeros(5), sigma, 10_000)
+    base = np.array([1.5, -2.0, 0.3, np.radians(35.0), np.radians(15.0)])
+    moved = []
+    for e in draws:
+        q = base + e
+        cam = camera_pose(*q, mount_height_m=0.6, mount_forward_m=0.2)
+        r = cam.rotation.T @ np.linalg.solve(k.matrix, np.array([k.cx, k.cy, 1.0]))
+        point = cam.centre + r * (10.0 - cam.centre[0]) / r[0]  # the drawn camera's centre
+        px, _ = project(k, nominal, point[None])  # seen from the estimated camera
+        moved.append(px[0] - [k.cx, k.cy])
+    sample = np.cov(np.array(moved).T)
+    assert ray[0] > 0
+    np.testing.assert_allclose(cov, sample, rtol=0.05, atol=0.05 * np.abs(sample).max())
+    assert predicted_covariance_px2(meta.model_copy(update={"geometry": "unknown"})) is None
 
 
 def test_the_wall_canvas_maps_wall_points_seen_by_the_reference_to_their_metres() -> None:
@@ -611,6 +652,10 @@ def test_a_mosaic_left_building_by_a_dead_worker_is_resumed_published_and_answer
     assert frames_json["reference"] == math.ceil(9 / 2) - 1
     truth = np.array(doc["frames"][3]["to_reference"])
     assert np.allclose(frames_json["frames"][3]["to_reference"], truth, atol=1e-6)
+    assert all(  # each prediction with its covariance (px²) from the pose's
+        np.linalg.eigvalsh(np.array(f["to_reference_cov_px2"])).min() > 0
+        for f in frames_json["frames"]
+    )
     summary = json.loads((mosaic_dir / "mosaic.json").read_text())
     errors = [
         f["metadata_error_px"] for f in summary["frames"] if f["metadata_error_px"] is not None

@@ -96,6 +96,7 @@ def _mosaic(args: argparse.Namespace) -> int:
             cfg,
             reference=frame_set.reference,
             priors=frame_set.priors(),
+            prior_covariances=frame_set.prior_covariances(),
             rectification=frame_set.rectification,
             progress=progress,
         )

@@ -265,6 +265,13 @@ class MosaicSection(Section):
     trust joins frames that do not overlap at all (a wall seen from guards far apart) by
     their predictions, where the images cannot. None: predictions only where a pair cannot
     be registered and the two overlap."""
+    prior_gate_confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.999
+    """Where frames.json gives a frame's prediction its uncertainty (``to_reference_cov_px2``,
+    as the worker writes it from the pose's covariance), the gate is this confidence of a χ²
+    test with 2 degrees of freedom on the offset's Mahalanobis distance (both frames'
+    covariances summed; 0.999: 3.72 σ) instead of ``prior_gate_px``, which still holds for
+    frames without one. A prior the loop checks and the images contradict does not overrule
+    a registration in either case (``frames[].prior_refused`` in mosaic.json)."""
     joint_registration: bool = True
     """Register every overlapping pair (each frame with its 4 most-overlapping frames), reject
     the pairs whose loops i → j → k → i do not close, and fit all homographies at once over the

@@ -1,6 +1,8 @@
 """The input of a mosaic: a folder of frames, optionally with a ``frames.json`` that orders
 them, names the reference and carries per-frame metadata (a simulator's true homographies, a
-robot's pose prediction as ``to_reference``) — or a video file. Used by ``facadebot mosaic``
+robot's pose prediction as ``to_reference``, with its uncertainty as ``to_reference_cov_px2``:
+the 2 × 2 covariance, px², of where the prediction puts the frame, in its own pixels, x right
+and y down) — or a video file. Used by ``facadebot mosaic``
 and the worker.
 
 - :func:`read_frames`: a folder; ``pattern`` (a glob on the file name) keeps only the files
@@ -54,6 +56,17 @@ class FrameSet:
         ]
         return found if any(h is not None for h in found) else None
 
+    def prior_covariances(self) -> list[np.ndarray | None] | None:
+        """Each frame's ``to_reference_cov_px2`` from frames.json (2 × 2 px², None where it
+        has none); None when no frame has one."""
+        found = [
+            np.asarray(m["to_reference_cov_px2"], dtype=float)
+            if "to_reference_cov_px2" in m
+            else None
+            for m in self.meta
+        ]
+        return found if any(c is not None for c in found) else None
+
 
 def read_frames_json(path: Path) -> tuple[list[dict[str, Any]], int | None]:
     """``frames.json``'s entries (each with a ``file``) and its ``reference``, checked."""
@@ -94,6 +107,8 @@ def _parse_frames_json(
                 raise InputError(
                     f"{path}: frames[{k}].to_reference must be a 3 × 3 matrix of numbers"
                 )
+        if "to_reference_cov_px2" in entry:
+            _check_covariance(entry["to_reference_cov_px2"], f"{path}: frames[{k}]")
     reference = doc.get("reference")
     if reference is not None and (
         isinstance(reference, bool)
@@ -104,6 +119,25 @@ def _parse_frames_json(
             f"{path}: reference must be the index of one of its {len(entries)} frames (got {reference!r})"
         )
     return entries, reference, read_canvas(doc.get("canvas"), path)
+
+
+def _check_covariance(value: Any, where: str) -> None:
+    """``to_reference_cov_px2``: a symmetric, positive definite 2 × 2 matrix of numbers
+    (px²), or an :class:`InputError` naming ``where``."""
+    c = np.asarray(value, dtype=object)
+    ok = c.shape == (2, 2) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v) for v in c.ravel()
+    )
+    if ok:
+        m = c.astype(float)
+        ok = abs(m[0, 1] - m[1, 0]) <= 1e-9 * max(1.0, abs(m).max()) and bool(
+            np.all(np.linalg.eigvalsh(m) > 0)
+        )
+    if not ok:
+        raise InputError(
+            f"{where}.to_reference_cov_px2 must be a symmetric, positive definite 2 × 2 "
+            "matrix of numbers (px²)"
+        )
 
 
 def read_frames(

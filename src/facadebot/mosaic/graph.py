@@ -46,6 +46,7 @@ from .registration import (
     FloatArray,
     Image,
     PairResult,
+    PriorGate,
     _direct_to_reference,
     brightness_matched,
     homography_problem,
@@ -245,9 +246,13 @@ def check_loops(edges: list[Edge], shape: tuple[int, ...]) -> list[Edge]:
         bad = [k for k in alive if failed[k] > passed[k]]
         if not bad:
             # A pair whose loops failed and none passed — its partners rejected before it,
-            # now in no loop — is not vouched for by any loop: rejected too.
+            # now in no loop — is not vouched for by any loop: rejected too where it alone
+            # would join its frames (a bridge: a frame whose every pair is a different alias
+            # keeps the last of them). Where other pairs join them too it stays, for the
+            # joint fit to judge against them: a right pair beside the reference can fail
+            # loops only with re-fitted pairs 1–2 px off that are rejected before it.
             for k, worst in ever_failed.items():
-                if k in alive and passed[k] == 0:
+                if k in alive and passed[k] == 0 and _is_bridge(k, alive):
                     current[k] = replace(
                         current[k],
                         rejected=f"its loops failed (up to {worst:.1f} px, tolerance "
@@ -264,6 +269,24 @@ def check_loops(edges: list[Edge], shape: tuple[int, ...]) -> list[Edge]:
                 f"{worst_loop[k]:.1f} px, tolerance {LOOP_TOL_PX:g} px)"
             ),
         )
+
+
+def _is_bridge(key: tuple[int, int], alive: dict[tuple[int, int], Edge]) -> bool:
+    """Whether the pair ``key`` alone joins its two frames among the ``alive`` pairs."""
+    a, b = key
+    adjacent: dict[int, set[int]] = {}
+    for s, t in alive:
+        if (s, t) != key:
+            adjacent.setdefault(s, set()).add(t)
+            adjacent.setdefault(t, set()).add(s)
+    seen, todo = {a}, [a]
+    while todo:
+        for n in adjacent.get(todo.pop(), set()) - seen:
+            if n == b:
+                return False
+            seen.add(n)
+            todo.append(n)
+    return True
 
 
 def spanning_start(edges: list[Edge], frames: Sequence[int], ref: int) -> dict[int, FloatArray]:
@@ -488,6 +511,8 @@ def searched_start(a: Image, b: Image, predicted: FloatArray, gate_px: float) ->
     """``predicted`` (frame a → frame b) moved by the translation, within ``gate_px``, at which
     frame a warped by it best matches frame b (normalised cross-correlation of the overlap's
     core against b, one ``cv2.matchTemplate``); None where the overlap is too small."""
+    if not math.isfinite(gate_px):
+        return None
     g = math.ceil(gate_px)
     rows, cols = b.shape[:2]
     warped = cv2.warpPerspective(a, predicted, (cols, rows), flags=cv2.INTER_LINEAR)
@@ -512,21 +537,21 @@ def gated(
     e: Edge,
     greys: Sequence[Image],
     priors: Sequence[FloatArray | None],
-    gate_px: float,
+    gate: PriorGate,
     shape: tuple[int, ...],
     refine: bool = True,
 ) -> Edge:
-    """``e`` checked against the priors (step 10): as it is within ``gate_px`` of their
+    """``e`` checked against the priors (step 10): as it is within the ``gate`` of their
     prediction (or without priors for both frames), re-fitted from the prediction where it is
     not and the re-fit is within the gate, else rejected."""
     i, j = e.pair.i, e.pair.j
     pi, pj = priors[i], priors[j]
-    if pi is None or pj is None or e.rejected is not None:
+    if pi is None or pj is None or e.rejected is not None or not gate.applies(i, j):
         return e
     predicted = np.linalg.inv(np.asarray(pj, float)) @ np.asarray(pi, float)
     predicted = predicted / predicted[2, 2]
-    off = prior_offset_px(e.pair.homography, predicted, shape)
-    if off <= gate_px:
+    ok, off = gate.check(e.pair.homography, predicted, shape, i, j)
+    if ok:
         return e
     a, b = greys[i], brightness_matched(greys[j], greys[i])
     # Where the images disagree with the priors, the re-fit starts from the prediction
@@ -534,25 +559,38 @@ def gated(
     # px off, and started from it alone LK can settle on a sub-period of the texture (half a
     # window) — and from the prediction itself; the images choose between the two.
     found: list[tuple[float, FloatArray]] = []
-    searched = searched_start(greys[i], greys[j], predicted, gate_px)
+    searched = searched_start(greys[i], greys[j], predicted, gate.radius_px(i, j, predicted, shape))
     for start in [predicted] if searched is None else [searched, predicted]:
         refit = _direct_to_reference(greys[j], brightness_matched(greys[i], greys[j]), start)
-        if refit is not None and prior_offset_px(refit, predicted, shape) <= gate_px:
+        if refit is not None and gate.check(refit, predicted, shape, i, j)[0]:
             found.append((photometric_error(a, b, refit), refit))
     if found:
         refit = min(found, key=lambda f: f[0])[1]
         pair = replace(
             e.pair,
             homography=refit,
-            method=f"{e.pair.method}, re-fitted from the priors ({off:.0f} px off them)",
+            method=f"{e.pair.method}, re-fitted from the priors ({off} off them)",
         )
         if refine:
             pair = refine_ecc(pair, a, b)
+        # A prior the images contradict does not overrule them: where the pair as registered
+        # matches the two images better than the re-fit from the priors, it stays, for its
+        # loops and the joint fit to judge (an alias one period off matches worse wherever
+        # the facade is not perfectly periodic; on one that is, the tie goes to the priors).
+        if photometric_error(a, b, e.pair.homography) < photometric_error(a, b, pair.homography):
+            return replace(
+                e,
+                pair=replace(
+                    e.pair,
+                    method=f"{e.pair.method}, kept {off} off the priors (the images prefer it "
+                    "to the re-fit from them)",
+                ),
+            )
         px, patches = local_misalignment(a, b, pair.homography)
         return replace(e, pair=replace(pair, misalignment_px=px, misalignment_patches=patches))
     return replace(
         e,
-        rejected=f"registered {off:.0f} px from the priors' prediction (gate {gate_px:g} px), "
+        rejected=f"registered {off} from the priors' prediction ({gate.describe(i, j)}), "
         "and not re-fitted within it",
     )
 
@@ -577,7 +615,7 @@ def jointly(
     to_ref: Sequence[FloatArray],
     direct: Sequence[bool],
     priors: Sequence[FloatArray | None] | None,
-    gate_px: float | None,
+    gate: PriorGate | None,
     measure: Callable[[int, int], PairResult | None],
     refine: bool = True,
 ) -> Solved:
@@ -598,8 +636,8 @@ def jointly(
             initial.append(Edge(direct_pair, backbone=True))
             keys.add(key)
     edges = measure_graph(initial, to_ref, used, greys, priors, measure)
-    if gate_px is not None and priors is not None:
-        edges = [gated(e, greys, priors, gate_px, shape, refine) for e in edges]
+    if gate is not None and priors is not None:
+        edges = [gated(e, greys, priors, gate, shape, refine) for e in edges]
     edges = check_loops(edges, shape)
     fit = joint_fit(edges, used, ref, shape)
     unplaced = {}

@@ -130,6 +130,7 @@ def write_outputs(
                 "exposure_gain": np.round(g, 5).tolist(),
                 "metadata_error_px": e,
                 "placed_by_prior": reg.placed_by_prior.get(i),
+                "prior_refused": reg.prior_refused.get(i),
                 "meta": m,
             }
             for i, n, h, d, g, e, m in zip(
@@ -186,6 +187,7 @@ def write_outputs(
             for d in dropped
         ]
         + [f"{names[i]}: {why}" for i, why in sorted(reg.placed_by_prior.items())]
+        + [f"{names[i]}: {why}" for i, why in sorted(reg.prior_refused.items())]
         + [
             f"pair {names[e.pair.i]} → {names[e.pair.j]} left out of the joint fit: {e.rejected}"
             for e in reg.graph

@@ -81,13 +81,15 @@ def build_mosaic(
     *,
     reference: int | None = None,
     priors: Sequence[npt.NDArray[Any] | None] | None = None,
+    prior_covariances: Sequence[npt.NDArray[Any] | None] | None = None,
     rectification: Rectification | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
     """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉). Frames
     that cannot be registered are dropped where the rest still chain (``drop_unregistrable``
     in the config); ``priors`` (per frame, a predicted H to a common reference, or None) stand
-    in for a pair the images cannot register; everything after registration — and every
+    in for a pair the images cannot register, ``prior_covariances`` (per frame, 2 × 2 px², or
+    None) say how far each is trusted; everything after registration — and every
     per-frame list of the result — is over the frames used, ``result.registration.frames``.
     ``rectification`` (of ``reference``'s pixels onto its wall) puts the canvas on the wall:
     the mosaic is then the wall's texture at ``rectification.m_per_px``."""
@@ -103,6 +105,8 @@ def build_mosaic(
         drop_unregistrable=cfg.drop_unregistrable,
         priors=priors,
         prior_gate_px=cfg.prior_gate_px,
+        prior_cov_px2=prior_covariances,
+        prior_gate_confidence=cfg.prior_gate_confidence,
         joint=cfg.joint_registration,
         progress=lambda d, n: report("registration", d, n),
     )

@@ -57,7 +57,12 @@ through the inverses.
    the gate from where its prior puts it — a repetitive facade registered one window period
    off matches itself on the images, so no image check can tell — is placed by its prior
    instead, re-fitted against the reference from there where they overlap (kept when it
-   stays within the gate); ``Registration.placed_by_prior`` says which and why.
+   stays within the gate); ``Registration.placed_by_prior`` says which and why. Where the
+   priors carry their own covariance (frames.json's ``to_reference_cov_px2``) the gate is a
+   χ² test of the offset's Mahalanobis distance (:class:`PriorGate`) instead of the fixed
+   px. With the joint fit a prior never overrules a frame whose pairs close their loops
+   unless the images support it too (re-fitted from it on the reference, within the gate,
+   matching better): otherwise the prior is refused (``Registration.prior_refused``).
 10–12. **All pairs, loop checks, one joint fit** (``joint``, :mod:`.graph`): the chain above
    is only the first estimate; every frame is registered to its most-overlapping frames too,
    the pairs whose loops i → j → k → i do not close are rejected, and all the homographies
@@ -160,6 +165,9 @@ class Registration:
     graph: list[Any] = field(default_factory=list)
     """With the joint fit (steps 10–12): every pair measured, a :class:`.graph.Edge` with its
     loop checks, rejection and residual after the fit; empty when chained."""
+    prior_refused: dict[int, str] = field(default_factory=dict)
+    """Input frames whose prior the gate found inconsistent with a registration the loop
+    checks vouch for, and which kept the registration, and why."""
 
 
 def gray(image: Image) -> Image:
@@ -444,6 +452,8 @@ def register(
     drop_unregistrable: bool = False,
     priors: Sequence[FloatArray | None] | None = None,
     prior_gate_px: float | None = None,
+    prior_cov_px2: Sequence[FloatArray | None] | None = None,
+    prior_gate_confidence: float = 0.999,
     joint: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
@@ -460,7 +470,11 @@ def register(
     With ``joint`` (steps 10–12, :mod:`.graph`) the chain is only the first estimate: every
     overlapping pair is registered, pairs whose loops do not close are rejected, and all the
     homographies are fitted at once over the pairs left; a frame no pair joins any more is
-    placed by its prior (with a gate) or dropped, with the reason."""
+    placed by its prior (with a gate) or dropped, with the reason.
+
+    ``prior_cov_px2`` (per frame, 2 × 2 px², or None) is each prior's own uncertainty: frames
+    that both have one are gated by it (:class:`PriorGate`, χ² at ``prior_gate_confidence``)
+    instead of by ``prior_gate_px``."""
     n = len(frames)
     if n < 2:
         raise InputError(f"registration needs at least 2 frames (got {n})")
@@ -468,6 +482,14 @@ def register(
         raise InputError(f"reference frame {reference} is not one of the {n} frames")
 
     greys = [gray(f) for f in frames]
+    if prior_cov_px2 is not None and len(prior_cov_px2) != n:
+        raise InputError(f"{len(prior_cov_px2)} prior covariances for {n} frames")
+    has_cov = prior_cov_px2 is not None and any(c is not None for c in prior_cov_px2)
+    gate = (
+        PriorGate(prior_gate_px, prior_cov_px2, chi2_2dof(prior_gate_confidence))
+        if priors is not None and (prior_gate_px is not None or has_cov)
+        else None
+    )
     steps = [0, (n - 1) * (2 if direct_to_reference else 1)]  # done, total (an estimate)
 
     def step() -> None:
@@ -480,7 +502,7 @@ def register(
         try:
             pair = match_pair(a, b, method=method, i=i, j=j)
         except RegistrationError as err:
-            prior = _prior_pair(priors, i, j, a, b, joins_apart=prior_gate_px is not None)
+            prior = _prior_pair(priors, i, j, a, b, joins_apart=gate is not None)
             if prior is None:
                 raise
             log.info("frames %d and %d registered from the prior (%s)", i, j, err)
@@ -509,6 +531,7 @@ def register(
                 step()
     placed: dict[int, str] = {}
     edges: list[Any] = []
+    verified: set[int] = set()  # frames a surviving pair whose loops closed vouches for
     if joint and len(used) > 2:
         from .graph import jointly
 
@@ -519,7 +542,6 @@ def register(
             except RegistrationError:
                 return None
 
-        gate = prior_gate_px if priors is not None else None
         chained = list(to_ref)
         solved = jointly(greys, used, ref, pairs, to_ref, direct, priors, gate, measure, ecc)
         edges, unplaced = solved.edges, solved.unplaced
@@ -530,6 +552,12 @@ def register(
         if gate is not None and priors is not None:
             moved = _moved_by_priors(used, ref, chained, to_ref, priors, gate, greys[0].shape)
             placed.update(moved)
+            verified = {
+                f
+                for e in edges
+                if e.rejected is None and e.pair.method != "prior" and e.loops_passed > 0
+                for f in (e.pair.i, e.pair.j)
+            }
         for frame, why in unplaced.items():
             t = used.index(frame)
             by_prior = None
@@ -546,9 +574,15 @@ def register(
         ref = keep.index(ref)
         to_ref, direct = [to_ref[t] for t in keep], [direct[t] for t in keep]
         used, subset = [used[t] for t in keep], [subset[t] for t in keep]
-    if priors is not None and prior_gate_px is not None:
-        placed.update(_gate_by_priors(subset, used, ref, to_ref, direct, priors, prior_gate_px))
-    return Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges)
+    refused: dict[int, str] = {}
+    if priors is not None and gate is not None:
+        gated_placed, refused = _gate_by_priors(
+            subset, used, ref, to_ref, direct, priors, gate, verified if edges else set()
+        )
+        placed.update(gated_placed)
+        for frame in refused:
+            placed.pop(frame, None)
+    return Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges, refused)
 
 
 def _predicted(
@@ -575,19 +609,20 @@ def _moved_by_priors(
     chained: list[FloatArray],
     to_ref: list[FloatArray],
     priors: Sequence[FloatArray | None],
-    gate_px: float,
+    gate: PriorGate,
     shape: tuple[int, ...],
 ) -> dict[int, str]:
     """The frames the images alone (the chain) placed beyond the gate from their prior and
     the joint fit, over pairs re-fitted from the priors, placed within it (input index →
     why): placed by their prior, and said so."""
     moved: dict[int, str] = {}
+    root = used[ref]
     for t, frame, predicted in _predicted(used, ref, priors):
-        before = prior_offset_px(chained[t], predicted, shape)
-        if before > gate_px >= prior_offset_px(to_ref[t], predicted, shape):
+        before_ok, before = gate.check(chained[t], predicted, shape, frame, root)
+        if not before_ok and gate.check(to_ref[t], predicted, shape, frame, root)[0]:
             moved[frame] = (
-                f"registered {before:.0f} px from where its prior puts it (gate {gate_px:g} "
-                "px): placed by its prior, its pairs re-fitted from the priors and fitted jointly"
+                f"registered {before} from where its prior puts it ({gate.describe(frame, root)}"
+                "): placed by its prior, its pairs re-fitted from the priors and fitted jointly"
             )
             log.warning("frame %d %s", frame, moved[frame])
     return moved
@@ -599,7 +634,7 @@ def _place_by_prior(
     ref: int,
     t: int,
     priors: Sequence[FloatArray | None],
-    gate_px: float,
+    gate: PriorGate,
 ) -> tuple[FloatArray, bool, str] | None:
     """Frame ``t`` (among ``used``) placed by its prior: re-fitted against the reference from
     the prediction where that stays within the gate, else as predicted — H_{t→ref}, whether it
@@ -610,7 +645,8 @@ def _place_by_prior(
     predicted = np.linalg.inv(np.asarray(p_ref, float)) @ np.asarray(prior, float)
     predicted = predicted / predicted[2, 2]
     refit = _direct_to_reference(subset[ref], brightness_matched(subset[t], subset[ref]), predicted)
-    if refit is not None and prior_offset_px(refit, predicted, subset[ref].shape) <= gate_px:
+    shape = subset[ref].shape
+    if refit is not None and gate.check(refit, predicted, shape, used[t], used[ref])[0]:
         return refit, True, "its prior, re-fitted on the reference"
     return predicted, False, "its prior as predicted"
 
@@ -622,25 +658,49 @@ def _gate_by_priors(
     to_ref: list[FloatArray],
     direct: list[bool],
     priors: Sequence[FloatArray | None],
-    gate_px: float,
-) -> dict[int, str]:
+    gate: PriorGate,
+    verified: set[int],
+) -> tuple[dict[int, str], dict[int, str]]:
     """Step 9 of the module docstring, in place on ``to_ref`` and ``direct``: the frames
-    placed by their prior (input index → why)."""
+    placed by their prior, and the frames whose prior was refused (input index → why).
+
+    A frame in ``verified`` (a surviving pair of it closes its loops, :mod:`.graph`) is
+    placed by its prior only where the images support the prior too: re-fitted on the
+    reference from the prediction it stays within the gate and matches the reference no
+    worse than the registration does (an alias one window period off matches worse wherever
+    the facade is not perfectly periodic). Otherwise the prior is what is inconsistent — a
+    prior 42 px off with σ 8 px must not move a frame its loops place right — and the
+    registration stays, the prior refused and named."""
     shape = subset[ref].shape
     placed: dict[int, str] = {}
+    refused: dict[int, str] = {}
+    root = used[ref]
     for t, frame, predicted in _predicted(used, ref, priors):
-        off = prior_offset_px(to_ref[t], predicted, shape)
-        if off <= gate_px:
+        ok, off = gate.check(to_ref[t], predicted, shape, frame, root)
+        if ok:
             continue
-        by_prior = _place_by_prior(subset, used, ref, t, priors, gate_px)
+        by_prior = _place_by_prior(subset, used, ref, t, priors, gate)
         assert by_prior is not None  # both priors exist
-        to_ref[t], direct[t], how = by_prior
-        placed[frame] = (
-            f"registered {off:.0f} px from where its prior puts it (gate {gate_px:g} px): "
-            f"placed by {how}"
-        )
+        h, refitted, how = by_prior
+        why = f"registered {off} from where its prior puts it ({gate.describe(frame, root)})"
+        if frame in verified:
+            a = subset[ref]
+            b = brightness_matched(subset[t], a)
+            images_prefer_prior = refitted and photometric_error(a, b, _inv(h)) < photometric_error(
+                a, b, _inv(to_ref[t])
+            )
+            if not images_prefer_prior:
+                refused[frame] = (
+                    f"{why}, but its loops close and the images do not support the prior "
+                    f"({'no re-fit from it within the gate' if not refitted else 'they match the registration better'}"
+                    "): the registration kept, the prior refused"
+                )
+                log.warning("frame %d %s", frame, refused[frame])
+                continue
+        to_ref[t], direct[t] = h, refitted
+        placed[frame] = f"{why}: placed by {how}"
         log.warning("frame %d %s", frame, placed[frame])
-    return placed
+    return placed, refused
 
 
 MAX_SCALE_RATIO = 4.0
@@ -699,6 +759,7 @@ def keep_in_scale(
         dropped,
         {f: why for f, why in reg.placed_by_prior.items() if f not in dropped},
         reg.graph,
+        {f: why for f, why in reg.prior_refused.items() if f not in dropped},
     )
 
 
@@ -902,6 +963,108 @@ def prior_offset_px(
         return math.inf
     xy = back[:2, ok] / back[2, ok]
     return float(np.median(np.hypot(*(xy - pts[:2, ok]))))
+
+
+def prior_offset_vector(
+    h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], n: int = 20
+) -> FloatArray | None:
+    """Where ``h`` places the frame against ``predicted`` as one displacement in the frame's
+    own pixels (x, y): the per-axis median over an n × n grid of P⁻¹ H x − x (the vector
+    :func:`prior_offset_px` takes the length of, point by point); None where no point maps."""
+    rows, cols = shape[:2]
+    gx, gy = np.meshgrid(np.linspace(0, cols - 1, n), np.linspace(0, rows - 1, n))
+    pts = np.vstack([gx.ravel(), gy.ravel(), np.ones(n * n)])
+    there = h @ pts
+    back = np.linalg.inv(predicted) @ there
+    ok = (there[2] > 0) & ((predicted @ pts)[2] > 0) & (np.abs(back[2]) > 1e-12)
+    if not np.any(ok):
+        return None
+    d = back[:2, ok] / back[2, ok] - pts[:2, ok]
+    return np.asarray(np.median(d, axis=1), np.float64)
+
+
+def chi2_2dof(confidence: float) -> float:
+    """The χ² bound with 2 degrees of freedom at ``confidence``: −2 ln(1 − p) (the χ²₂
+    distribution is exponential with mean 2), e.g. 13.82 at 0.999 — a radius of 3.72 σ."""
+    return -2.0 * math.log1p(-confidence)
+
+
+def _local_jacobian(h: FloatArray, pt: FloatArray) -> FloatArray:
+    """The 2 × 2 Jacobian of the mapping ``h`` at the point ``pt`` (px)."""
+    p = h @ np.array([pt[0], pt[1], 1.0])
+    return np.asarray((h[:2, :2] * p[2] - np.outer(p[:2], h[2, :2])) / (p[2] * p[2]), np.float64)
+
+
+@dataclass(frozen=True)
+class PriorGate:
+    """How far a registration may land from what the priors predict (steps 8–10).
+
+    Per frame, the priors may carry a covariance (frames.json's ``to_reference_cov_px2``,
+    px²): that of the displacement of the frame's points, in its own pixels, by its own
+    prediction's error. A frame i registered to a frame j (the reference, or its partner in
+    a pair) is compared with the priors' P_j⁻¹ P_i by the offset d = median(P⁻¹ H x − x)
+    over the frame (:func:`prior_offset_vector`) and the two frames' covariances summed in
+    frame i's pixels, C = C_i + J C_j Jᵀ (J the Jacobian of frame j → frame i at frame i's
+    centre: to first order, P⁻¹ H x = x − δ_i + J δ_j) — it passes when dᵀ C⁻¹ d ≤
+    :attr:`chi2` (the bound at the configured confidence, 2 degrees of freedom). Frames'
+    errors are taken as independent: a robot's pose errors are correlated from frame to
+    frame, which makes the sum too wide, never too tight. Where either frame has none, the
+    fixed :attr:`px` gate (median |P⁻¹ H x − x|) holds; without it, such frames are not
+    gated."""
+
+    px: float | None
+    cov_px2: Sequence[FloatArray | None] | None = None
+    chi2: float = 13.815510557964274  # chi2_2dof(0.999)
+
+    def covariance(
+        self, i: int, j: int, predicted: FloatArray, shape: tuple[int, ...]
+    ) -> FloatArray | None:
+        """C of the offset of frame i against frame j (``predicted``: i → j), or None."""
+        if self.cov_px2 is None or self.cov_px2[i] is None or self.cov_px2[j] is None:
+            return None
+        rows, cols = shape[:2]
+        centre = np.array([(cols - 1) / 2.0, (rows - 1) / 2.0])
+        there = predicted @ np.array([centre[0], centre[1], 1.0])
+        back = np.asarray(np.linalg.inv(predicted), np.float64)
+        jac = _local_jacobian(back, np.asarray(there[:2] / there[2], np.float64))
+        ci, cj = np.asarray(self.cov_px2[i], float), np.asarray(self.cov_px2[j], float)
+        return np.asarray(ci + jac @ cj @ jac.T, np.float64)
+
+    def applies(self, i: int, j: int) -> bool:
+        """Whether frames i and j are gated at all."""
+        has_cov = self.cov_px2 is not None and (
+            self.cov_px2[i] is not None and self.cov_px2[j] is not None
+        )
+        return has_cov or self.px is not None
+
+    def check(
+        self, h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], i: int, j: int
+    ) -> tuple[bool, str]:
+        """Whether ``h`` (frame i → frame j) passes against ``predicted``, and the offset as
+        words (``42 px``; with covariances ``42 px, 3.8 σ``)."""
+        off = prior_offset_px(h, predicted, shape)
+        cov = self.covariance(i, j, predicted, shape)
+        if cov is None:
+            ok = self.px is not None and off <= self.px
+            return ok or self.px is None, f"{off:.0f} px"
+        d = prior_offset_vector(h, predicted, shape)
+        if d is None:
+            return False, f"{off:.0f} px"
+        m2 = float(d @ np.linalg.solve(cov, d))
+        return m2 <= self.chi2, f"{off:.0f} px, {math.sqrt(m2):.1f} σ"
+
+    def radius_px(self, i: int, j: int, predicted: FloatArray, shape: tuple[int, ...]) -> float:
+        """The gate's reach (px) along its widest axis: how far to search for a re-fit."""
+        cov = self.covariance(i, j, predicted, shape)
+        if cov is None:
+            return self.px if self.px is not None else math.inf
+        return math.sqrt(self.chi2 * float(np.linalg.eigvalsh(cov).max()))
+
+    def describe(self, i: int, j: int) -> str:
+        """The gate in words, for a reason."""
+        if self.cov_px2 is not None and self.cov_px2[i] is not None and self.cov_px2[j] is not None:
+            return f"gate {math.sqrt(self.chi2):.2f} σ of the priors' covariance"
+        return f"gate {self.px:g} px"
 
 
 def corner_error(h_est: FloatArray, h_true: FloatArray, shape: tuple[int, ...]) -> float:

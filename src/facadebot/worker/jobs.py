@@ -87,6 +87,7 @@ def build_pass_mosaic(job: MosaicJob) -> dict[str, Any]:
         cfg,
         reference=frame_set.reference,
         priors=frame_set.priors(),
+        prior_covariances=frame_set.prior_covariances(),
         rectification=frame_set.rectification,
     )
     folder = Path(job.folder)

@@ -7,6 +7,10 @@ the wall is the vertical plane through its two ends (:func:`wall_plane`). The pl
 homography from frame t's pixels to the reference frame's (:func:`plane_homography`) is the
 prediction that ``frames.json`` gives the mosaic as ``to_reference``: the registration's
 prior, and the check :func:`facadebot.mosaic.outputs.metadata_error_px` reports against.
+With it goes the prediction's uncertainty, ``to_reference_cov_px2``
+(:func:`predicted_covariance_px2`): the pose's covariance (and the head's, assumed
+:data:`PAN_TILT_SIGMA_DEG`) carried into the frame's pixels, by which the mosaic gates the
+registration against the prediction.
 """
 
 from __future__ import annotations
@@ -68,6 +72,69 @@ def predicted_to_reference(metas: Sequence[CaptureMeta], reference: int) -> list
             h = plane_homography(meta.camera.intrinsics(), pose, k_ref, pose_ref, normal, offset)
         out.append(h if np.all(np.isfinite(h)) else None)
     return out
+
+
+PAN_TILT_SIGMA_DEG = 0.2
+"""σ assumed for the head's reported pan and tilt (the capture carries no covariance for
+them): VISCA reports positions in steps of about 0.075°, and backlash and the mount's play
+add about as much again. 0.2° is about 1 px at 60° over 360 px."""
+_STEPS = (0.01, 0.01, 1e-4, 1e-4, 1e-4)
+"""Central-difference steps over (x m, y m, yaw rad, pan rad, tilt rad)."""
+
+
+def predicted_covariance_px2(meta: CaptureMeta) -> FloatArray | None:
+    """The 2 × 2 covariance (px², x right, y down) of where the frame's prediction puts its
+    centre, in its own pixels, from the uncertainty of its own camera: the pose's covariance
+    over (x, y, yaw) and :data:`PAN_TILT_SIGMA_DEG` on pan and tilt, carried to first order,
+    C = J Σ Jᵀ, with J the derivative of the centre's displacement H_e c − c by the five
+    parameters (central differences; H_e the wall-plane homography from the frame's pixels
+    seen from the perturbed camera to its pixels from the estimated one). The intrinsics and
+    the wall's plane are taken as exact. None where the geometry is unknown or the camera
+    sits on the wall's plane."""
+    if meta.geometry != "measured":
+        return None
+    normal, offset = wall_plane(meta.wall.start_m, meta.wall.end_m)
+    k = meta.camera.intrinsics()
+    base = np.array(
+        [
+            meta.pose.x_m,
+            meta.pose.y_m,
+            meta.pose.yaw_rad,
+            math.radians(meta.ptz.pan_deg),
+            math.radians(meta.ptz.tilt_deg),
+        ]
+    )
+
+    def camera(q: npt.NDArray[np.float64]) -> CameraPose:
+        return camera_pose(
+            *(float(v) for v in q),
+            mount_height_m=meta.camera.mount_height_m,
+            mount_forward_m=meta.camera.mount_forward_m,
+        )
+
+    nominal = camera(base)
+    if abs(offset - float(normal @ nominal.centre)) < 1e-6:
+        return None
+    centre = np.array([k.cx, k.cy, 1.0])
+    jac = np.zeros((2, 5))
+    for n, step in enumerate(_STEPS):
+        moved = []
+        for sign in (1.0, -1.0):
+            q = base.copy()
+            q[n] += sign * step
+            with np.errstate(all="ignore"):
+                h = plane_homography(k, camera(q), k, nominal, normal, offset)
+            p = h @ centre
+            moved.append(p[:2] / p[2])
+        jac[:, n] = (moved[0] - moved[1]) / (2 * step)
+    sigma = np.zeros((5, 5))
+    sigma[:3, :3] = np.asarray(meta.pose.covariance, dtype=float)
+    sigma[3, 3] = sigma[4, 4] = math.radians(PAN_TILT_SIGMA_DEG) ** 2
+    cov = jac @ sigma @ jac.T
+    cov = (cov + cov.T) / 2
+    if not np.all(np.isfinite(cov)) or np.any(np.linalg.eigvalsh(cov) <= 0):
+        return None
+    return np.asarray(cov, np.float64)
 
 
 CANVAS_MARGIN_M = 1.0
@@ -166,7 +233,8 @@ def frames_json(
     frames in the order they look along the wall (:func:`along_wall_m`; a pass gathers
     frames from several guards, and registration pairs each frame with the one before it),
     the middle one the reference, each with its predicted ``to_reference`` where known and
-    its capture metadata."""
+    its capture metadata, and the prediction's covariance ``to_reference_cov_px2`` (px², in
+    the frame's pixels: :func:`predicted_covariance_px2`)."""
     order = sorted(range(len(metas)), key=lambda k: (along_wall_m(metas[k]), metas[k].seq))
     metas = [metas[k] for k in order]
     names = [names[k] for k in order]
@@ -177,6 +245,9 @@ def frames_json(
         entry: dict[str, Any] = {"file": name, "seq": meta.seq}
         if h is not None:
             entry["to_reference"] = np.round(h, 10).tolist()
+            cov = predicted_covariance_px2(meta)
+            if cov is not None:
+                entry["to_reference_cov_px2"] = np.round(cov, 6).tolist()
         entry["capture"] = meta.model_dump(mode="json", by_alias=True)
         entries.append(entry)
     doc: dict[str, Any] = {
