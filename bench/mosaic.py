@@ -544,12 +544,14 @@ def memory_rows() -> list[list[str]]:
     ]
 
 
-def _registration_cases(data: Path | None) -> list[tuple[str, Any, Any, float | None]]:
-    """(name, sequence, priors, gate) of every rendered sequence with true homographies."""
-    cases: list[tuple[str, Any, Any, float | None]] = [
+def _registration_cases(data: Path | None) -> list[tuple[str, Any, Any, float | None, Any]]:
+    """(name, sequence, priors, gate, priors' covariances) of every rendered sequence with true
+    homographies."""
+    cases: list[tuple[str, Any, Any, float | None, Any]] = [
         (
             "procedural window grid, seed 1 (17 frames)",
             render_sequence(SequenceSpec(seed=1)),
+            None,
             None,
             None,
         )
@@ -558,13 +560,15 @@ def _registration_cases(data: Path | None) -> list[tuple[str, Any, Any, float | 
         for name, seed in REPORTED:
             texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
             seq = render_sequence(SequenceSpec(seed=seed), texture)
-            cases.append((f"CMP {name}, seed {seed} (17 frames)", seq, None, None))
+            cases.append((f"CMP {name}, seed {seed} (17 frames)", seq, None, None, None))
     for seed in range(1, 6):
         seq, priors = window_grid_sequence(seed)
         label = f"window grid, motion 0.9 period, seed {seed} (9 frames)"
-        cases.append((f"{label}, priors σ 8 px, gate 40 px", seq, priors, 40.0))
+        cases.append((f"{label}, priors σ 8 px, gate 40 px", seq, priors, 40.0, None))
+        covs = [np.eye(2) * 64.0] * len(priors)  # each prior's own σ, 8 px per axis
+        cases.append((f"{label}, priors σ 8 px with their covariance", seq, priors, None, covs))
         if seed == 1:
-            cases.append((f"{label}, no priors", seq, None, None))
+            cases.append((f"{label}, no priors", seq, None, None, None))
     return cases
 
 
@@ -574,7 +578,7 @@ def registration_rows(data: Path | None) -> list[list[str]]:
     the frame of |x − H_true⁻¹ H x|, in its own pixels — its max and median over the frames,
     the frames dropped or placed by their priors, the pairs rejected and the time."""
     rows = []
-    for name, seq, priors, gate in _registration_cases(data):
+    for name, seq, priors, gate, covs in _registration_cases(data):
         shape = seq.frames[0].shape
         for joint in (False, True):
             start = time.perf_counter()
@@ -583,6 +587,7 @@ def registration_rows(data: Path | None) -> list[list[str]]:
                 drop_unregistrable=True,
                 priors=priors,
                 prior_gate_px=gate,
+                prior_cov_px2=covs,
                 joint=joint,
             )
             elapsed = time.perf_counter() - start
@@ -596,7 +601,8 @@ def registration_rows(data: Path | None) -> list[list[str]]:
                 [
                     name,
                     "joint" if joint else "chained",
-                    f"{len(reg.frames)} / {len(reg.dropped)} / {len(reg.placed_by_prior)}",
+                    f"{len(reg.frames)} / {len(reg.dropped)} / {len(reg.placed_by_prior)}"
+                    f" / {len(reg.prior_refused)}",
                     f"{len(reg.graph)} / {rejected}" if joint else f"{len(reg.pairs)} / –",
                     f"{max(errors):.2f}",
                     f"{np.median(errors):.2f}",
@@ -633,7 +639,7 @@ REGISTRATION_SECTION: tuple[str, list[str], Any] = (
     [
         "sequence",
         "registration",
-        "frames kept / dropped / placed by prior",
+        "frames kept / dropped / placed by prior / prior refused",
         "pairs / rejected",
         "max error px",
         "median error px",
