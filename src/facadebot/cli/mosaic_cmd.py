@@ -98,6 +98,7 @@ def _mosaic(args: argparse.Namespace) -> int:
             priors=frame_set.priors(),
             prior_covariances=frame_set.prior_covariances(),
             rectification=frame_set.rectification,
+            viewpoints=frame_set.viewpoints(),
             progress=progress,
         )
     output_dir(out, OWNED)

@@ -301,6 +301,12 @@ class MosaicSection(Section):
     majority_px: Annotated[int, Field(ge=1, le=31)] = 5
     appearance_extend: bool = True
     """Add foreground-coloured regions touching the MAD outliers (flat occluders have a low MAD)."""
+    parallax_baseline_m: Annotated[float, Field(ge=0.0)] = 0.5
+    """Where frames.json says where each frame was seen from (``viewpoint_m``, or the capture's
+    pose), the background model's motion cue compares each frame with the two most
+    overlapping frames seen from at least this far away — a burst from one place, or a pan
+    about one centre, shows no parallax, so against its neighbours in order a tree in front
+    of the wall looks as still as the wall. 0: neighbours in order only (a video)."""
     keep_background_median: bool = True
     """Stage 2 leaves the waiting pixels whose median looks like background (appearance model)
     as the median instead of rebuilding them by CPT: on real, not quite planar scenes parallax

@@ -52,23 +52,77 @@ def _bin(colors: npt.NDArray[Any]) -> npt.NDArray[np.int64]:
 
 
 def _residual(
-    stack: FloatArray, valid: npt.NDArray[np.bool_], index: Sequence[int] | None = None
+    stack: FloatArray,
+    valid: npt.NDArray[np.bool_],
+    index: Sequence[int] | None = None,
+    parallax: Sequence[Sequence[int]] | None = None,
 ) -> FloatArray:
-    """Per sample, the 5 × 5 mean |W_t − W_{t±1}| to its nearer-agreeing valid neighbour
-    (``index``: the frame number of each stack entry, when the stack holds a subset)."""
+    """Per sample, the 5 × 5 mean |W_t − W_s| to its nearer-agreeing valid neighbour s
+    (``index``: the frame number of each stack entry, when the stack holds a subset).
+
+    The neighbours are t ± 1 — in a video, the next frames see the scene from a little
+    further on, so anything off the facade's plane has moved — unless ``parallax`` (per frame
+    number, the frames seen from another viewpoint: :func:`parallax_neighbours`) names some
+    that are valid there: a robot's burst of frames from one place (and a pan about one
+    centre) shows no parallax at all, and against t ± 1 a tree in front of the wall looks as
+    still as the wall."""
     n = len(stack)
     frame = list(range(n)) if index is None else list(index)
+    pos = {f: i for i, f in enumerate(frame)}
+    pairs: dict[tuple[int, int], FloatArray] = {}
+
+    def residual(t: int, s: int) -> FloatArray:
+        key = (min(t, s), max(t, s))  # symmetric: computed once per pair
+        if key not in pairs:
+            both = (valid[t] & valid[s]).astype(np.float32)
+            diff = np.abs(stack[t] - stack[s]).mean(axis=2) * both
+            num = cv2.boxFilter(diff, -1, (5, 5), normalize=False)
+            den = cv2.boxFilter(both, -1, (5, 5), normalize=False)
+            pairs[key] = np.where(den > 0, num / np.maximum(den, 1), np.inf).astype(np.float32)
+        return pairs[key]
+
     out = np.full(stack.shape[:3], np.inf, np.float32)
     for t in range(n):
-        for s in (t - 1, t + 1):
-            if 0 <= s < n and abs(frame[s] - frame[t]) == 1:
-                both = (valid[t] & valid[s]).astype(np.float32)
-                diff = np.abs(stack[t] - stack[s]).mean(axis=2) * both
-                num = cv2.boxFilter(diff, -1, (5, 5), normalize=False)
-                den = cv2.boxFilter(both, -1, (5, 5), normalize=False)
-                r = np.where(den > 0, num / np.maximum(den, 1), np.inf)
-                out[t] = np.minimum(out[t], r)
+        for f in (frame[t] - 1, frame[t] + 1):
+            if f in pos:
+                out[t] = np.minimum(out[t], residual(t, pos[f]))
+        if parallax is None:
+            continue
+        far = np.full(stack.shape[1:3], np.inf, np.float32)
+        for f in parallax[frame[t]]:
+            if f in pos:
+                far = np.minimum(far, residual(t, pos[f]))
+        out[t] = np.where(np.isfinite(far), far, out[t])
     return np.where(valid, out, np.inf).astype(np.float32)
+
+
+def parallax_neighbours(
+    viewpoints: Sequence[Sequence[float] | None],
+    boxes: Sequence[tuple[float, float, float, float]],
+    baseline_m: float,
+    count: int = 2,
+) -> list[tuple[int, ...]]:
+    """Per frame, the ``count`` frames seen from at least ``baseline_m`` away (its
+    ``viewpoint``, e.g. the robot's position at the capture) that overlap it most on the
+    canvas (``boxes``: x0, y0, x1, y1); () for a frame without a viewpoint."""
+    out: list[tuple[int, ...]] = []
+    for k, here in enumerate(viewpoints):
+        if here is None:
+            out.append(())
+            continue
+        bx0, by0, bx1, by1 = boxes[k]
+        scored = []
+        for s, there in enumerate(viewpoints):
+            if s == k or there is None:
+                continue
+            if float(np.hypot(*(np.asarray(there[:2]) - np.asarray(here[:2])))) < baseline_m:
+                continue
+            sx0, sy0, sx1, sy1 = boxes[s]
+            area = max(0.0, min(bx1, sx1) - max(bx0, sx0)) * max(0.0, min(by1, sy1) - max(by0, sy0))
+            if area > 0:
+                scored.append((-area, s))
+        out.append(tuple(s for _, s in sorted(scored)[:count]))
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,6 +149,8 @@ class BackgroundModel:
         *,
         tile_px: int = 512,
         budget_mb: float = 2048.0,
+        viewpoints: Sequence[Sequence[float] | None] | None = None,
+        baseline_m: float = 0.5,
     ) -> None:
         self.frames = list(frames)
         self.to_canvas = list(to_canvas)
@@ -104,6 +160,12 @@ class BackgroundModel:
         self.boxes = [
             footprint(f.shape, h) for f, h in zip(self.frames, self.to_canvas, strict=True)
         ]
+        self.parallax: list[tuple[int, ...]] | None = None
+        """Per frame, the frames its motion residual is taken against (seen from elsewhere)."""
+        if viewpoints is not None and baseline_m > 0:
+            self.parallax = parallax_neighbours(viewpoints, self.boxes, baseline_m)
+            if not any(self.parallax):
+                self.parallax = None
         seen = robust.count > 0
         hb = np.bincount(_bin(robust.median[seen & ~outliers]).ravel(), minlength=BINS**3).astype(
             np.float64
@@ -177,7 +239,7 @@ class BackgroundModel:
     def likelihood(
         self, stack: FloatArray, valid: npt.NDArray[np.bool_], index: Sequence[int] | None = None
     ) -> FloatArray:
-        return self._p_back(stack, valid, _residual(stack, valid, index))
+        return self._p_back(stack, valid, _residual(stack, valid, index, self.parallax))
 
     def _p_back(self, stack: FloatArray, valid: npt.NDArray[np.bool_], r: FloatArray) -> FloatArray:
         p_motion = np.exp(-np.square(np.where(np.isfinite(r), r, 1e3)) / (2 * SIGMA_R**2))
@@ -195,7 +257,7 @@ class BackgroundModel:
         ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
         inside = overlapping(self.boxes, xa, ya, xb - xa, yb - ya)
         stack, valid = self._stack(ya, yb, xa, xb, inside)
-        r = _residual(stack, valid, inside)
+        r = _residual(stack, valid, inside, self.parallax)
         sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
         return stack[sl], valid[sl], r[sl]
 
@@ -219,8 +281,10 @@ class BackgroundModel:
         rows, cols = self.canvas.height, self.canvas.width
         ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
         near = [s for s in (k - 1, k, k + 1) if 0 <= s < len(self.frames)]
+        if self.parallax is not None:
+            near = sorted(set(near) | set(self.parallax[k]))
         stack, valid = self._stack(ya, yb, xa, xb, near)
-        r = _residual(stack, valid, near)
+        r = _residual(stack, valid, near, self.parallax)
         t = near.index(k)
         sl = (slice(t, t + 1), slice(y0 - ya, y1 - ya), slice(x0 - xa, x1 - xa))
         p = self._p_back(stack[sl], valid[sl], r[sl])

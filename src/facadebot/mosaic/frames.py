@@ -56,6 +56,25 @@ class FrameSet:
         ]
         return found if any(h is not None for h in found) else None
 
+    def viewpoints(self) -> list[tuple[float, float] | None] | None:
+        """Where each frame was seen from, metres (frames.json's ``viewpoint_m``, else the
+        robot's position in its ``capture.pose``; None where neither is given); None when no
+        frame says. Frames from elsewhere show parallax: the background model's motion cue."""
+        found: list[tuple[float, float] | None] = []
+        for m in self.meta:
+            if "viewpoint_m" in m:
+                found.append((float(m["viewpoint_m"][0]), float(m["viewpoint_m"][1])))
+                continue
+            pose = m.get("capture", {}).get("pose") if isinstance(m.get("capture"), dict) else None
+            if isinstance(pose, dict) and all(
+                isinstance(pose.get(k), int | float) and np.isfinite(pose[k])
+                for k in ("x_m", "y_m")
+            ):
+                found.append((float(pose["x_m"]), float(pose["y_m"])))
+            else:
+                found.append(None)
+        return found if any(v is not None for v in found) else None
+
     def prior_covariances(self) -> list[np.ndarray | None] | None:
         """Each frame's ``to_reference_cov_px2`` from frames.json (2 × 2 px², None where it
         has none); None when no frame has one."""
@@ -106,6 +125,17 @@ def _parse_frames_json(
             ):
                 raise InputError(
                     f"{path}: frames[{k}].to_reference must be a 3 × 3 matrix of numbers"
+                )
+        if "viewpoint_m" in entry:
+            v = entry["viewpoint_m"]
+            if not (
+                isinstance(v, list)
+                and len(v) in (2, 3)
+                and all(isinstance(c, int | float) and not isinstance(c, bool) for c in v)
+                and all(np.isfinite(c) for c in v)
+            ):
+                raise InputError(
+                    f"{path}: frames[{k}].viewpoint_m must be [x, y] or [x, y, z] in metres"
                 )
         if "to_reference_cov_px2" in entry:
             _check_covariance(entry["to_reference_cov_px2"], f"{path}: frames[{k}]")

@@ -83,6 +83,7 @@ def build_mosaic(
     priors: Sequence[npt.NDArray[Any] | None] | None = None,
     prior_covariances: Sequence[npt.NDArray[Any] | None] | None = None,
     rectification: Rectification | None = None,
+    viewpoints: Sequence[Sequence[float] | None] | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
     """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉). Frames
@@ -92,7 +93,9 @@ def build_mosaic(
     None) say how far each is trusted; everything after registration — and every
     per-frame list of the result — is over the frames used, ``result.registration.frames``.
     ``rectification`` (of ``reference``'s pixels onto its wall) puts the canvas on the wall:
-    the mosaic is then the wall's texture at ``rectification.m_per_px``."""
+    the mosaic is then the wall's texture at ``rectification.m_per_px``. ``viewpoints`` (per
+    frame, where it was seen from in metres, or None) give the background model its parallax:
+    each frame's motion cue is taken against frames from ``parallax_baseline_m`` away."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
     lap = _Laps()
@@ -136,7 +139,15 @@ def build_mosaic(
     lap("outliers")
     report("background likelihood", 0, 1)
     model = BackgroundModel(
-        used, to_canvas, canvas, robust, outliers, tile_px=cfg.tile_px, budget_mb=cfg.max_memory_mb
+        used,
+        to_canvas,
+        canvas,
+        robust,
+        outliers,
+        tile_px=cfg.tile_px,
+        budget_mb=cfg.max_memory_mb,
+        viewpoints=None if viewpoints is None else [viewpoints[i] for i in reg.frames],
+        baseline_m=cfg.parallax_baseline_m,
     )
     if cfg.appearance_extend:
         outliers = extend_with_appearance(model, robust, outliers)

@@ -89,6 +89,7 @@ def build_pass_mosaic(job: MosaicJob) -> dict[str, Any]:
         priors=frame_set.priors(),
         prior_covariances=frame_set.prior_covariances(),
         rectification=frame_set.rectification,
+        viewpoints=frame_set.viewpoints(),
     )
     folder = Path(job.folder)
     partial, final = folder / "mosaic.partial", folder / "mosaic"
