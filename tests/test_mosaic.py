@@ -14,7 +14,7 @@ from facadebot.errors import InputError
 from facadebot.mosaic.canvas import Robust, canvas_for, majority_filter, median_mad, outlier_mask
 from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
-from facadebot.mosaic.provenance import SHOWS_MEDIAN, Provenance
+from facadebot.mosaic.provenance import LATTICE_WEIGHT, SHOWS_MEDIAN, Provenance
 from facadebot.mosaic.registration import (
     RegistrationError,
     brightness_matched,
@@ -920,12 +920,18 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     classes = summary["provenance"]["classes"]
     assert sum(c["px"] for c in classes.values()) == codes.size
     assert all(classes[p.name.lower()]["px"] == int((codes == p).sum()) for p in Provenance)
-    assert classes["cpt"]["px"] > 0  # the far tree's core is invented, and says so
+    # The far tree's core is rebuilt from the procedural facade's window lattice, and says so.
+    assert classes["lattice"]["px"] > 0
+    assert summary["lattice"]["found"]
+    assert summary["inpainting"]["lattice_copied_px"] > 0
     assert classes["median"]["fraction_of_seen"] > 0.5
     median = cv2.imread(str(out / "median.png"))
     shows_median = np.isin(codes, [int(p) for p in SHOWS_MEDIAN])
     assert np.array_equal(mosaic[shows_median], median[shows_median])
-    assert not np.array_equal(mosaic[codes == Provenance.CPT], median[codes == Provenance.CPT])
+    cpt_px = codes == Provenance.CPT
+    assert not cpt_px.any() or not np.array_equal(mosaic[cpt_px], median[cpt_px])
+    lattice_px = codes == Provenance.LATTICE
+    assert not np.array_equal(mosaic[lattice_px], median[lattice_px])
     assert np.all(mosaic[codes == Provenance.OUTSIDE] == 0)  # what no frame saw is black
     picture = cv2.imread(str(out / "provenance.png"))
     legend = summary["provenance"]["legend_px"]
@@ -934,12 +940,14 @@ def test_cli_mosaic_outputs_and_schema(cli, tmp_path: Path) -> None:
     assert confidence.shape == codes.shape
     assert confidence.dtype == np.uint8
     assert np.all(confidence[codes == Provenance.CPT] == 0)
+    assert np.all(confidence[lattice_px] <= round(255 * LATTICE_WEIGHT))  # the repeats' word
     assert np.all(confidence[codes == Provenance.OUTSIDE] == 0)
     assert np.median(confidence[codes == Provenance.MEDIAN]) > 150
     assert summary["confidence"]["mean_over_seen"] == pytest.approx(
         confidence[codes != Provenance.OUTSIDE].mean() / 255, abs=0.01
     )
-    assert all(r["kind"] in ("cpt", "timeline") for r in summary["provenance"]["regions"])
+    kinds = ("cpt", "lattice", "lattice+cpt", "timeline")
+    assert all(r["kind"] in kinds for r in summary["provenance"]["regions"])
 
 
 def test_cli_mosaic_follows_frames_json(cli, tmp_path: Path) -> None:

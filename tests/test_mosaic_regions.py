@@ -14,13 +14,14 @@ from facadebot.config import MosaicSection
 from facadebot.errors import InputError
 from facadebot.mosaic.pipeline import build_mosaic
 from facadebot.mosaic.provenance import (
+    LATTICE_WEIGHT,
     Provenance,
     class_counts,
     confidence_map,
     provenance_picture,
 )
 from facadebot.mosaic.quality import psnr
-from facadebot.mosaic.regions import keep_plausible_rebuilds
+from facadebot.mosaic.regions import SYNTHESISED, keep_plausible_rebuilds
 from facadebot.sim.sequence import SequenceSpec, majority_occluded, render_sequence
 from tests.conftest import require_data
 
@@ -197,8 +198,11 @@ def test_a_recessed_bay_keeps_its_median_where_a_rebuild_would_invent_wall(bay_a
     assert flagged > 0.5  # parallax: the MAD flags the bay
     how = _view(checked, checked.provenance, shape)[bay]
     naive = _view(unchecked, unchecked.provenance, shape)[bay]
-    assert np.mean(naive == Provenance.CPT) > 0.25  # without the check CPT rebuilds the bay …
-    assert np.mean(how == Provenance.CPT) < 0.03  # … with it, it does not
+    # Without the check stage 2 rebuilds the bay (from the wall's lattice: the procedural
+    # facade repeats) …
+    assert np.mean(np.isin(naive, SYNTHESISED)) > 0.25
+    assert np.mean(naive == Provenance.LATTICE) > 0.25
+    assert np.mean(np.isin(how, SYNTHESISED)) < 0.03  # … with it, it does not
     assert np.mean(how == Provenance.KEPT_MEDIAN) > 0.25  # and says so
     median = _view(checked, checked.robust.median, shape)
     final_db = psnr(_view(checked, checked.image, shape), clean, bay)
@@ -211,13 +215,16 @@ def test_the_far_tree_beside_the_bay_is_still_rebuilt_and_provenance_says_so(bay
     majority = majority_occluded(seq) & ~seq.setback_reference
     assert majority.sum() > 5000
     how = _view(checked, checked.provenance, majority.shape)[majority]
-    assert np.mean(how == Provenance.CPT) > 0.3  # invented, and marked as such
-    assert np.mean(np.isin(how, [Provenance.CPT, Provenance.TIMELINE])) > 0.9
+    # Synthesised (from the facade's lattice, or by CPT), and marked as such.
+    assert np.mean(np.isin(how, SYNTHESISED)) > 0.3
+    assert np.mean(np.isin(how, [*SYNTHESISED, Provenance.TIMELINE])) > 0.9
     clean = seq.clean_reference.astype(np.float32)
     median_db = psnr(_view(checked, checked.robust.median, clean.shape), clean, majority)
     assert psnr(_view(checked, checked.image, clean.shape), clean, majority) > median_db + 4.0
     conf = _view(checked, checked.confidence, majority.shape)
-    assert np.all(conf[_view(checked, checked.provenance, majority.shape) == Provenance.CPT] == 0)
+    codes = _view(checked, checked.provenance, majority.shape)
+    assert np.all(conf[codes == Provenance.CPT] == 0)
+    assert np.all(conf[codes == Provenance.LATTICE] <= LATTICE_WEIGHT)
 
 
 def _obstruction(name: str) -> tuple[list[np.ndarray], np.ndarray]:

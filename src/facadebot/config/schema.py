@@ -323,6 +323,24 @@ class MosaicSection(Section):
     to stay (the CMP far tree: 0.51–0.83 for CPT, 0.83–0.91 for stage 1; parallax on the real
     sequences: at most 0.30 for CPT, 0.26 for stage 1 — set between them with those
     sequences in view)."""
+    lattice: bool = True
+    """Stage 2 uses the facade's lattice (:mod:`facadebot.mosaic.lattice`): the periods along
+    and across the wall measured on the median mosaic's known pixels (masked normalised
+    autocorrelation); a hole is filled first from the same lattice position in the repeats
+    that were seen (the best-agreeing ``lattice_repeats``' per-pixel median), then by CPT whose
+    exemplars lie at lattice offsets, then by plain CPT (provenance ``lattice`` for the first
+    two). A wall that does not repeat (no axis scoring ``lattice_min_score``) gets plain CPT.
+    False: the paper's CPT stage."""
+    lattice_min_score: Annotated[float, Field(gt=0.0, le=1.0)] = 0.25
+    """An axis repeats when its autocorrelation peak stands this far (NCC) above the trough
+    between the repeats: 0.34–0.90 on the CMP and procedural facades the bench renders, at
+    most 0.16 on seeded plaster-like noise (``tests/test_mosaic_lattice.py``)."""
+    lattice_min_period_px: Annotated[int, Field(ge=2)] = 16
+    """The shortest period looked for (px): bricks and tiles repeat more finely than the bays
+    and storeys that matter for a hole."""
+    lattice_repeats: Annotated[int, Field(ge=1, le=16)] = 3
+    """At most this many repeats (the best-agreeing around the pixel) vote in a lattice
+    copy's per-pixel median."""
     patch_size_px: Annotated[int, Field(ge=3, le=101)] = 11
     search_radius_px: Annotated[int, Field(ge=1)] = 150
     tile_px: Annotated[int, Field(ge=64)] = 512

@@ -21,6 +21,15 @@ each target patch is copied from the one timeline patch Ψp^t most likely to be 
 pixels' confidence becomes that likelihood. A patch whose timeline patches all fall below
 ``tau_back`` waits. When only waiting patches are left on the front, stage 2 — plain CPT on
 what remains, from the stage-1 result — finishes the job.
+
+**The lattice** (``lattice``: a :class:`~.lattice.Lattice` the facade repeats on). Stage 2 (and
+:func:`cpt_inpaint`) then works in three steps: (1) every target pixel that the same lattice
+position in a seen repeat reaches is copied from the repeats
+(:func:`~.lattice.copy_from_repeats`: the best-agreeing ones' per-pixel median, from the
+original source region only); (2) CPT on what is left, each patch's exemplar searched only
+at the lattice's offsets from it (± LATTICE_JITTER_PX: the periods are measured, a rectified
+wall is not perfectly regular); (3) plain CPT for a patch no lattice offset offers a source
+patch to. Steps (1) and (2) mark their pixels ``LATTICE``.
 """
 
 from __future__ import annotations
@@ -35,7 +44,8 @@ import numpy.typing as npt
 
 from facadebot.errors import GiveUpError, InputError
 
-from .provenance import Provenance
+from .lattice import Lattice, copy_from_repeats
+from .provenance import N_FULL, Provenance
 
 FloatArray = npt.NDArray[np.float32]
 BoolArray = npt.NDArray[np.bool_]
@@ -43,6 +53,8 @@ ALPHA = 255.0
 STRIPE_ROWS = 8
 DATA_EPS = 1e-3
 """Added to D(p) so that on flat texture the order still follows confidence."""
+LATTICE_JITTER_PX = 2
+"""CPT on the lattice searches each lattice offset's source patch within this many pixels."""
 
 TimelinePatches = Callable[[int, int, int, int], tuple[FloatArray, BoolArray, FloatArray]]
 """(y0, y1, x0, x1) → (N, h, w, C) samples, (N, h, w) validity, (N, h, w) background likelihood."""
@@ -66,8 +78,12 @@ class InpaintResult:
     """Target pixels left as they came (the median) when stage 2 reached its step budget."""
     how: npt.NDArray[np.uint8] | None = None
     """Per pixel, how it got its value (:class:`~.provenance.Provenance` codes): ``TIMELINE``,
-    ``CPT``, ``BACKGROUND_MEDIAN`` (``keep``) or ``UNFILLED`` for target pixels, ``MEDIAN``
-    elsewhere (the caller marks what no frame saw)."""
+    ``LATTICE``, ``CPT``, ``BACKGROUND_MEDIAN`` (``keep``) or ``UNFILLED`` for target pixels,
+    ``MEDIAN`` elsewhere (the caller marks what no frame saw)."""
+    lattice_copied: int = 0
+    """With a lattice: target pixels copied from the lattice's repeats (step 1 of stage 2)."""
+    lattice_steps: int = 0
+    """With a lattice: of ``steps``, the patches whose exemplar was at a lattice offset."""
 
 
 class _Fill:
@@ -93,6 +109,9 @@ class _Fill:
         self.known = ~target.astype(bool)
         if source is not None:
             self.known &= source
+        self.source = self.known.copy()
+        """The original source region (what a lattice repeat may be copied from)."""
+        self.lattice_steps = 0
         self.target = target.astype(bool).copy()
         self.start_target = self.target.copy()
         self.conf = (
@@ -207,6 +226,22 @@ class _Fill:
         self.waiting[y0:y1, x0:x1] &= ~holes
         self._update(y0, y1, x0, x1)
 
+    def copy_mask(
+        self, mask: BoolArray, pixels: npt.NDArray[Any], conf: FloatArray, how: Provenance
+    ) -> int:
+        """Copy ``pixels`` into the target pixels of ``mask`` (whole-canvas arrays) at once;
+        how many there were."""
+        take = self.target & mask
+        self.img[take] = pixels.reshape(self.img.shape)[take]
+        self.how[take] = how
+        self.conf[take] = conf[take]
+        self.known[take] = True
+        self.target[take] = False
+        self.waiting[take] = False
+        rows, cols = self.target.shape
+        self._update(0, rows, 0, cols)
+        return int(take.sum())
+
     def wait(self, py: int, px: int) -> None:
         self.waiting[py, px] = True
         self.priority[py, px] = -1.0
@@ -258,12 +293,41 @@ def _best_exemplar(
     return None
 
 
+def _lattice_exemplar(
+    st: _Fill, y0: int, y1: int, x0: int, x1: int, py: int, px: int, lattice: Lattice
+) -> tuple[int, int] | None:
+    """Centre of the best source patch at one of the lattice's offsets from (py, px)
+    (± LATTICE_JITTER_PX), or None where no offset offers one."""
+    rows, cols = st.target.shape
+    template = st.img[y0:y1, x0:x1]
+    tmask = np.repeat(st.known[y0:y1, x0:x1, None].astype(np.float32), template.shape[2], axis=2)
+    j = LATTICE_JITTER_PX
+    best, best_ssd = None, np.inf
+    for dx, dy in lattice.offsets(cols, rows):
+        qy, qx = round(py + dy), round(px + dx)
+        wy0, wx0 = qy - j - (py - y0), qx - j - (px - x0)
+        wy1, wx1 = qy + j + (y1 - py), qx + j + (x1 - px)
+        if wy0 < 0 or wx0 < 0 or wy1 > rows or wx1 > cols:
+            continue
+        ok = st.valid_source[qy - j : qy + j + 1, qx - j : qx + j + 1]
+        if not ok.any():
+            continue
+        ssd = cv2.matchTemplate(st.img[wy0:wy1, wx0:wx1], template, cv2.TM_SQDIFF, mask=tmask)
+        ssd = np.where(ok & np.isfinite(ssd), ssd, np.inf)
+        k = int(np.argmin(ssd))
+        if ssd.flat[k] < best_ssd:
+            i, m = divmod(k, ssd.shape[1])
+            best, best_ssd = (qy - j + i, qx - j + m), float(ssd.flat[k])
+    return best
+
+
 def _run_cpt(
     st: _Fill,
     radius: int,
     progress: Callable[[int, int], None] | None,
     total: int,
     max_steps: int | None = None,
+    lattice: Lattice | None = None,
 ) -> int:
     steps = 0
     while True:
@@ -278,14 +342,20 @@ def _run_cpt(
             return steps
         py, px = p
         y0, y1, x0, x1 = st.patch_bounds(py, px)
-        q = _best_exemplar(st, y0, y1, x0, x1, py, px, radius)
+        q = None if lattice is None else _lattice_exemplar(st, y0, y1, x0, x1, py, px, lattice)
+        how, conf = Provenance.LATTICE, st.confidence_at(y0, y1, x0, x1) / N_FULL
+        if q is None:
+            q = _best_exemplar(st, y0, y1, x0, x1, py, px, radius)
+            how, conf = Provenance.CPT, st.confidence_at(y0, y1, x0, x1)
+        else:
+            st.lattice_steps += 1
         if q is None:
             raise GiveUpError(
                 "no source patch lies fully in the known region: the hole is too large for the patch size"
             )
         qy, qx = q
         src = st.img[qy - (py - y0) : qy + (y1 - py), qx - (px - x0) : qx + (x1 - px)]
-        st.copy_in(y0, y1, x0, x1, src, st.confidence_at(y0, y1, x0, x1), Provenance.CPT)
+        st.copy_in(y0, y1, x0, x1, src, conf, how)
         steps += 1
         if progress is not None and steps % 25 == 0:
             progress(total - int(st.target.sum()), total)
@@ -298,17 +368,41 @@ def cpt_inpaint(
     patch: int = 11,
     radius: int = 150,
     source: BoolArray | None = None,
+    lattice: Lattice | None = None,
+    lattice_repeats: int = 3,
+    lattice_tau: float = 1.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> InpaintResult:
     """Fill ``target`` in ``image`` by CPT exemplar inpainting (see the module docstring).
 
     ``source`` (optional) restricts where exemplars come from, e.g. to canvas pixels that a
-    frame saw.
+    frame saw. With a ``lattice`` (that found a period), the lattice's repeats first, then CPT
+    on its offsets, then plain CPT (the module docstring; ``lattice_repeats`` and
+    ``lattice_tau`` as for :func:`timeline_inpaint`).
     """
     st = _Fill(image, target, patch, source, None)
     total = int(st.target.sum())
-    steps = _run_cpt(st, radius, progress, total)
-    return InpaintResult(st.img, st.conf, st.start_target, steps, how=st.how)
+    use = lattice if lattice is not None and lattice.found else None
+    copied = _lattice_copy(st, use, lattice_repeats, lattice_tau) if use is not None else 0
+    steps = _run_cpt(st, radius, progress, total, lattice=use)
+    return InpaintResult(
+        st.img,
+        st.conf,
+        st.start_target,
+        steps,
+        how=st.how,
+        lattice_copied=copied,
+        lattice_steps=st.lattice_steps,
+    )
+
+
+def _lattice_copy(st: _Fill, lattice: Lattice, repeats: int, tau: float) -> int:
+    """Step 1 of stage 2 with a lattice: the target pixels the repeats reach, copied from
+    them with their confidence (:mod:`.provenance`: support × agreement)."""
+    copy = copy_from_repeats(st.img, st.target, st.source, lattice, max_repeats=repeats)
+    support = np.minimum(copy.repeats, N_FULL).astype(np.float32) / N_FULL
+    agree = 1.0 / (1.0 + np.square(copy.spread / (2.0 * max(tau, 1e-6))))
+    return st.copy_mask(copy.copied, copy.values, support * agree, Provenance.LATTICE)
 
 
 def timeline_inpaint(
@@ -323,13 +417,21 @@ def timeline_inpaint(
     stage2: bool = True,
     keep: BoolArray | None = None,
     max_steps: int | None = None,
+    lattice: Lattice | None = None,
+    lattice_repeats: int = 3,
+    lattice_tau: float = 1.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> InpaintResult:
     """Stage 1 from the timelines, then (``stage2``) plain CPT on what is left — except the
     pixels in ``keep``, which keep the value they came with (the pipeline passes the pixels
     whose median looks like background: flagged by parallax or misregistration, not hidden
     by an occluder, they are better left as the median than rebuilt from elsewhere). Stage 2
-    takes at most ``max_steps`` patches; what is left then keeps its value (``unfilled``)."""
+    takes at most ``max_steps`` patches; what is left then keeps its value (``unfilled``).
+
+    With a ``lattice`` that found a period, stage 2 first copies from the lattice's repeats
+    (at most ``lattice_repeats`` of them a pixel; ``lattice_tau``: the noise rule's flat
+    threshold, grey levels summed over channels, that their spread is measured against),
+    then runs CPT on the lattice's offsets, then plain CPT (the module docstring)."""
     st = _Fill(image, target, patch, source, None)
     total = int(st.target.sum())
     t_steps = 0
@@ -360,10 +462,25 @@ def timeline_inpaint(
     stage1 = st.img.copy()
     steps = 0
     kept = st.settle(keep, 0.5) if keep is not None and waiting else 0
+    copied = 0
     if stage2 and waiting - kept:
         st.release_waiting()
-        steps = _run_cpt(st, radius, progress, total, max_steps)
+        use = lattice if lattice is not None and lattice.found else None
+        if use is not None:
+            copied = _lattice_copy(st, use, lattice_repeats, lattice_tau)
+        steps = _run_cpt(st, radius, progress, total, max_steps, lattice=use)
     unfilled = int(st.target.sum())
     return InpaintResult(
-        st.img, st.conf, st.start_target, steps, t_steps, waiting, stage1, kept, unfilled, st.how
+        st.img,
+        st.conf,
+        st.start_target,
+        steps,
+        t_steps,
+        waiting,
+        stage1,
+        kept,
+        unfilled,
+        st.how,
+        copied,
+        st.lattice_steps,
     )

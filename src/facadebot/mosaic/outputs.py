@@ -4,7 +4,7 @@ to its 99th percentile, with a scale strip below the canvas), ``outliers.png``, 
 canvas), ``provenance_codes.png`` (8-bit grey: each pixel's class code, see
 :mod:`.provenance`), ``confidence.png`` (8-bit grey: confidence × 255) and ``mosaic.json``
 (canvas, reference, every frame's homography, exposure gain, error against its metadata and
-metadata, dropped frames, pairs, inpainting counts, provenance class counts and the rebuild
+metadata, dropped frames, pairs, inpainting counts, the lattice, provenance class counts and the rebuild
 check's verdict on every region, timings, warnings, the config). Used by ``facadebot mosaic``
 and the worker."""
 
@@ -27,7 +27,8 @@ from .provenance import Provenance, class_counts, provenance_picture
 from .registration import prior_offset_px
 
 REBUILT_WARN = 0.05
-"""Warn when exemplar inpainting (stage 2) rebuilt more than this share of the canvas."""
+"""Warn when stage 2 (exemplar inpainting, the lattice) rebuilt more than this share of the
+canvas."""
 MISALIGNED_WARN_PX = 1.0
 """Warn when a registered pair still disagrees by more than this on the images."""
 
@@ -35,7 +36,7 @@ MISALIGNED_WARN_PX = 1.0
 def mosaic_warnings(result: MosaicResult) -> list[str]:
     """What a person should look at before trusting ``mosaic.png``."""
     seen = int((result.robust.count > 0).sum())
-    rebuilt = int((result.provenance == Provenance.CPT).sum())
+    rebuilt = int(np.isin(result.provenance, [Provenance.CPT, Provenance.LATTICE]).sum())
     out = []
     if result.inpaint.unfilled:
         out.append(
@@ -165,7 +166,11 @@ def write_outputs(
             "left_for_stage2_px": result.inpaint.waiting,
             "kept_median_px": result.inpaint.kept,
             "unfilled_px": result.inpaint.unfilled,
+            "lattice_copied_px": result.inpaint.lattice_copied,
+            "lattice_cpt_steps": result.inpaint.lattice_steps,
         },
+        # [mosaic] lattice: the facade's periods stage 2 used (null: off, or nothing to fill).
+        "lattice": None if result.lattice is None else result.lattice.to_dict(),
         "provenance": {
             "codes_png": "provenance_codes.png",
             "legend_px": picture.shape[0] - result.canvas.height,

@@ -1,7 +1,9 @@
 """The mosaic pipeline: frames in, a clean facade texture out.
 
 register → canvas → exposure compensation → timelines (median, MAD) → MAD outliers → background likelihood →
-timeline inpainting stage 1 → CPT stage 2 → the rebuild check (:mod:`.regions`: a stage-2
+timeline inpainting stage 1 → stage 2 (with ``lattice``: the facade's lattice, :mod:`.lattice`,
+detected on the median's known pixels — copies from its repeats, CPT on its offsets — then
+CPT) → the rebuild check (:mod:`.regions`: a stage-2
 region with no evidence of an occluder gets its median back) → provenance and confidence
 (:mod:`.provenance`). Each stage's output and time is kept in the :class:`MosaicResult`.
 """
@@ -31,6 +33,7 @@ from .canvas import (
 )
 from .exposure import apply_gains, exposure_gains
 from .inpaint import InpaintResult, timeline_inpaint
+from .lattice import Lattice, detect_lattice
 from .provenance import Provenance, confidence_map
 from .regions import RegionVerdict, keep_plausible_rebuilds
 from .registration import Registration, keep_in_scale, register
@@ -59,6 +62,8 @@ class MosaicResult:
     regions: list[RegionVerdict] = field(default_factory=list)
     """The rebuild check's verdict on every stage-2 region (empty without the check)."""
     timings_s: dict[str, float] = field(default_factory=dict)
+    lattice: Lattice | None = None
+    """The facade's lattice stage 2 used (None: ``lattice`` off, or nothing to fill)."""
 
     @property
     def mosaic(self) -> npt.NDArray[np.uint8]:
@@ -137,6 +142,18 @@ def build_mosaic(
     if cfg.appearance_extend:
         outliers = extend_with_appearance(model, robust, outliers)
     lap("background_likelihood")
+    seen = robust.count > 0
+    lattice = None
+    if cfg.lattice and outliers.any():
+        lattice = detect_lattice(
+            robust.median,
+            seen & ~outliers,
+            min_period_px=cfg.lattice_min_period_px,
+            min_score=cfg.lattice_min_score,
+        )
+        log.info("lattice: %s", lattice.to_dict())
+    lap("lattice")
+    noise = float(np.median(robust.mad[seen])) if seen.any() else 0.0
     filled = timeline_inpaint(
         robust.median,
         outliers,
@@ -151,6 +168,9 @@ def build_mosaic(
             else None
         ),
         max_steps=cfg.max_inpaint_steps,
+        lattice=lattice,
+        lattice_repeats=cfg.lattice_repeats,
+        lattice_tau=cfg.mad_noise_factor * noise,
         progress=lambda d, n: report("inpainting", d, n),
     )
     lap("inpainting")
@@ -173,6 +193,7 @@ def build_mosaic(
         confidence,
         regions,
         timings,
+        lattice,
     )
 
 

@@ -19,9 +19,14 @@ code   name                    the pixel is …
                                background (``keep_background_median``): the median
 6      ``unfilled``            flagged, left for stage 2, which reached its step budget
                                (``max_inpaint_steps``): the median
+7      ``lattice``             rebuilt by stage 2 from the facade's lattice
+                               (:mod:`.lattice`, ``[mosaic] lattice``): the median of the
+                               same lattice position in the repeats that were seen, or a
+                               patch copied from one repeat (CPT restricted to the lattice's
+                               offsets) — the wall's own repeats, not this pixel's frames
 =====  ======================  ===========================================================
 
-(No lattice-copy class: lattice inpainting is not implemented.)
+The codes are stable: a new class gets the next code.
 
 **Confidence** (``confidence.png``, 0–255 for 0–1): for a pixel that shows the median
 (``median``, ``kept_median``, ``background_median``, ``unfilled``)
@@ -35,7 +40,13 @@ nearly full confidence; at the threshold 0.8 × the support, at twice it 0.5, an
 pixels that kept their median (MAD 3–13 × the noise on the real sequences) mostly below
 0.3. A ``timeline`` pixel gets
 TIMELINE_WEIGHT × the background likelihood of the sample it was copied from (one frame's
-word, not a consensus). ``cpt`` and ``outside`` pixels are 0: nothing saw them.
+word, not a consensus). A ``lattice`` pixel gets LATTICE_WEIGHT × the confidence it was
+copied with: min(r, N_FULL) / N_FULL · 1 / (1 + (s / 2τ)²) for r repeats whose values spread
+by s (their summed median absolute deviation from the copy) where τ is the noise rule's flat
+threshold (``mad_noise_factor`` × the noise level) — three repeats agreeing within the noise
+give 0.6 × LATTICE_WEIGHT — and 1 / N_FULL of the patch's for one repeat's patch (CPT on the
+lattice's offsets). Nothing saw the pixel itself; the wall's repeats predict it. ``cpt`` and
+``outside`` pixels are 0: nothing saw them.
 """
 
 from __future__ import annotations
@@ -50,6 +61,9 @@ N_FULL = 5
 """Frames that, agreeing, make a median pixel fully trusted."""
 TIMELINE_WEIGHT = 0.5
 """A pixel recovered from one frame's sample: at most half the trust of a consensus."""
+LATTICE_WEIGHT = 0.25
+"""A pixel predicted by the wall's repeats: at most a quarter of the trust of a consensus
+(the repeat is another window, not this one: a blind down, a broken pane differ)."""
 
 
 class Provenance(IntEnum):
@@ -62,6 +76,7 @@ class Provenance(IntEnum):
     KEPT_MEDIAN = 4
     BACKGROUND_MEDIAN = 5
     UNFILLED = 6
+    LATTICE = 7
 
 
 COLOURS_BGR: dict[Provenance, tuple[int, int, int]] = {
@@ -72,8 +87,10 @@ COLOURS_BGR: dict[Provenance, tuple[int, int, int]] = {
     Provenance.KEPT_MEDIAN: (230, 160, 40),
     Provenance.BACKGROUND_MEDIAN: (200, 200, 120),
     Provenance.UNFILLED: (0, 200, 255),
+    Provenance.LATTICE: (200, 60, 200),
 }
-"""``provenance.png``'s colours: invented pixels red, recovered green, medians grey/blue."""
+"""``provenance.png``'s colours: invented pixels red, predicted by the lattice magenta,
+recovered green, medians grey/blue."""
 
 SHOWS_MEDIAN = (
     Provenance.MEDIAN,
@@ -104,11 +121,12 @@ def confidence_map(
     count: npt.NDArray[np.int32],
     mad: npt.NDArray[np.float32],
     threshold: npt.NDArray[np.float32] | float,
-    timeline_p_back: npt.NDArray[np.float32],
+    fill_confidence: npt.NDArray[np.float32],
 ) -> npt.NDArray[np.float32]:
-    """Per-pixel confidence in [0, 1] (see the module docstring). ``timeline_p_back``: the
-    background likelihood each stage-1 pixel was copied with (read where ``how`` is
-    ``TIMELINE``); ``threshold``: τ, per pixel or one value, grey levels summed over
+    """Per-pixel confidence in [0, 1] (see the module docstring). ``fill_confidence``: what
+    each filled pixel was copied with — the background likelihood of a stage-1 pixel's sample
+    (read where ``how`` is ``TIMELINE``), a lattice pixel's repeat confidence (where it is
+    ``LATTICE``); ``threshold``: τ, per pixel or one value, grey levels summed over
     channels."""
     tau = np.maximum(np.asarray(threshold, np.float32), 1e-6)
     support = np.minimum(count, N_FULL).astype(np.float32) / N_FULL
@@ -117,7 +135,9 @@ def confidence_map(
     median_like = np.isin(how, [int(p) for p in SHOWS_MEDIAN])
     out[median_like] = (support * agree)[median_like]
     timeline = how == Provenance.TIMELINE
-    out[timeline] = TIMELINE_WEIGHT * np.clip(timeline_p_back[timeline], 0.0, 1.0)
+    out[timeline] = TIMELINE_WEIGHT * np.clip(fill_confidence[timeline], 0.0, 1.0)
+    lattice = how == Provenance.LATTICE
+    out[lattice] = LATTICE_WEIGHT * np.clip(fill_confidence[lattice], 0.0, 1.0)
     return out
 
 

@@ -7,7 +7,7 @@ Each rebuilt region (a connected component, 8-neighbours, of the pixels one stag
 therefore tested against what the frames saw, and returned to the median (provenance
 ``kept_median``) when its evidence is below ``min_evidence``:
 
-- **a region CPT synthesised** must lie *inside an occluder*. Its evidence is the share of its
+- **a region CPT (or the lattice) synthesised** must lie *inside an occluder*. Its evidence is the share of its
   flagged ring (the MAD outliers within ``ring_px`` of it, outside it: the unflagged pixels
   agree with their median and say nothing) where two frames *saw past* the median: two
   likely-background samples (p_back ≥ ``tau_back``) whose 5 × 5 patches differ from the
@@ -35,6 +35,14 @@ refused too (on the procedural seed-3 sequence with a bay, 13 % of the far tree'
 majority-occluded region keeps its median: 14.9 dB there against 15.5 without the check,
 11.1 for the median).
 
+**Lattice regions** (stage 2 with ``[mosaic] lattice``: copied from the facade's repeats, or
+CPT on its offsets) are synthesised like CPT's — no frame saw them either — and are tested as
+CPT regions are, together with any CPT pixels they touch (one region, ``kind`` ``lattice``,
+``cpt`` or ``lattice+cpt``): the lattice says what the wall *would* show there, not that an
+occluder hid it. That the repeats agree is no evidence against parallax — a recessed bay
+filled from the wall's windows would agree with the windows — so lattice agreement does not
+count towards the evidence; only the ring's disocclusions do, as for CPT.
+
 What the test does not use: the capture geometry. The parallax that frames.json's poses
 predict for a plane set back from the wall would tell a roof from a tree without looking at
 the images; it is not implemented.
@@ -58,6 +66,8 @@ FloatArray = npt.NDArray[np.float32]
 
 DISOCCLUSION_NOISE = 3.0
 """A sample differs from the median when their summed difference exceeds this × the noise."""
+SYNTHESISED = (int(Provenance.CPT), int(Provenance.LATTICE))
+"""The classes a region is synthesised in: what no frame saw there, copied from elsewhere."""
 TILE_PX = 128
 """The evidence tests' tile side (a 200-frame timeline of one tile: about 40 MB)."""
 PATCH_PX = 5
@@ -69,7 +79,8 @@ frame's disagreement is as often noise, a raindrop's refraction or a misregister
 
 @dataclass(frozen=True)
 class RegionVerdict:
-    """One rebuilt region: what rebuilt it (``cpt`` or ``timeline``), its pixel count,
+    """One rebuilt region: what rebuilt it (``cpt``, ``lattice``, ``lattice+cpt`` or
+    ``timeline``), its pixel count,
     bounding box (y0, y1, x0, x1), evidence and whether the rebuild was kept."""
 
     kind: str
@@ -217,7 +228,9 @@ def keep_plausible_rebuilds(
     kernel = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
     verdicts = []
     for kind in (Provenance.CPT, Provenance.TIMELINE):
-        rebuilt_px = how == kind
+        # Synthesised: by CPT or from the lattice's repeats — one region wherever they touch.
+        synthesised = kind == Provenance.CPT
+        rebuilt_px = np.isin(how, SYNTHESISED) if synthesised else how == kind
         if not rebuilt_px.any():
             continue
         n, labels, stats, _ = cv2.connectedComponentsWithStats(
@@ -234,7 +247,7 @@ def keep_plausible_rebuilds(
             by0, by1, bx0, bx1 = box
             region = labels[by0:by1, bx0:bx1] == k
             where = np.zeros(how.shape, bool)
-            if kind == Provenance.CPT:  # synthesised: is it inside something seen moving off?
+            if synthesised:  # is it inside something seen moving off?
                 grown = cv2.dilate(region.astype(np.uint8), kernel) > 0
                 where[by0:by1, bx0:bx1] = grown & ~region & flagged[by0:by1, bx0:bx1]
                 hits = evidence_of.seen_past(median, where, box)
@@ -248,7 +261,13 @@ def keep_plausible_rebuilds(
                 view = out[by0:by1, bx0:bx1]
                 view[region] = median[by0:by1, bx0:bx1][region]
                 out_how[by0:by1, bx0:bx1][region] = Provenance.KEPT_MEDIAN
-            verdicts.append(
-                RegionVerdict(kind.name.lower(), area, (y, y + h, x, x + w), evidence, keep)
-            )
+            name = kind.name.lower()
+            if synthesised:
+                from_lattice = how[by0:by1, bx0:bx1][region] == Provenance.LATTICE
+                name = (
+                    "lattice"
+                    if from_lattice.all()
+                    else ("lattice+cpt" if from_lattice.any() else "cpt")
+                )
+            verdicts.append(RegionVerdict(name, area, (y, y + h, x, x + w), evidence, keep))
     return out, out_how, verdicts
