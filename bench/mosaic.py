@@ -26,8 +26,12 @@ textures (b0006 and b0029, three seeds each: :data:`CHOSEN_ON`) than those repor
   every rendered sequence with true homographies — the procedural facade, the CMP sequences,
   window grids moving 0.9 of their period per frame — and the whole pipeline's time with each.
 
-Run: ``make bench`` (or ``python bench/mosaic.py``; ``--quick``: the CMP sequences and the
-rebuild check only; ``--registration``: the registration sections only); real images need
+- stage 2 on the facade's lattice against the paper's CPT stage (``[mosaic] lattice`` on and
+  off) in the majority-occluded region of the CMP sequences, the procedural facade and a
+  window grid: PSNR and SSIM, the lattice found, and a crop figure per case.
+
+Run: ``make bench`` (or ``python bench/mosaic.py``; ``--quick``: the CMP sequences, the
+lattice comparison and the rebuild check only; ``--registration``: the registration sections only); real images need
 FACADEBOT_DATA.
 """
 
@@ -51,6 +55,7 @@ from facadebot.config import MosaicSection
 from facadebot.mosaic.canvas import median_mad
 from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
+from facadebot.mosaic.provenance import Provenance
 from facadebot.mosaic.quality import psnr, ssim
 from facadebot.mosaic.registration import (
     corner_error,
@@ -231,6 +236,111 @@ def _cmp_timing_row(name: str, run: dict[str, Any]) -> list[str]:
         f"inpaint {t['inpainting']:.2f} s (CPT alone {run['cpt_s']:.2f} s)",
         f"total {t['total']:.2f} s",
     ]
+
+
+def _lattice_cases(data: Path | None) -> list[tuple[str, Any]]:
+    """(name, sequence) of the majority-occluded cases: the reported CMP sequences and the
+    rendered procedural facade (seeds 1–3) and window grid (seed 1)."""
+    cases = []
+    if data is not None:
+        for name, seed in REPORTED:
+            texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
+            cases.append(
+                (f"{name} (seed {seed})", render_sequence(SequenceSpec(seed=seed), texture))
+            )
+    for seed in (1, 2, 3):
+        cases.append((f"procedural, seed {seed}", render_sequence(SequenceSpec(seed=seed))))
+    cases.append(("window grid, seed 1 (9 frames)", window_grid_sequence(1)[0]))
+    return cases
+
+
+def _crop_figure(path: Path, panels: list[tuple[str, np.ndarray]], region: np.ndarray) -> None:
+    """The panels cropped to ``region``'s bounding box (with a 12 px margin), side by side,
+    each titled, the region outlined in red."""
+    ys, xs = np.nonzero(region)
+    m = 12
+    y0, y1 = max(0, ys.min() - m), min(region.shape[0], ys.max() + m + 1)
+    x0, x1 = max(0, xs.min() - m), min(region.shape[1], xs.max() + m + 1)
+    crop = region[y0:y1, x0:x1].astype(np.uint8)
+    contours, _ = cv2.findContours(crop, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    tiles = []
+    for title, img in panels:
+        tile = np.clip(img[y0:y1, x0:x1], 0, 255).astype(np.uint8).copy()
+        cv2.drawContours(tile, contours, -1, (0, 0, 255), 1)
+        bar = np.full((22, tile.shape[1], 3), 255, np.uint8)
+        cv2.putText(bar, title, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+        tiles.append(np.vstack([bar, tile]))
+    gap = np.full((tiles[0].shape[0], 4, 3), 255, np.uint8)
+    imwrite(path, np.hstack([t for tile in tiles for t in (tile, gap)][:-1]))
+
+
+def lattice_rows(data: Path | None) -> list[list[str]]:
+    """The majority-occluded region of every case: the median, the paper's stage 2 (plain
+    CPT after timeline inpainting: ``lattice = false``) and stage 2 on the lattice (the
+    shipped setting), PSNR and SSIM against the clean view; the lattice found; a crop figure
+    per case (out/bench/mosaic/lattice_CASE.png: truth, median, CPT, lattice); and the mean
+    over the CMP sequences."""
+    rows, cmp_scores = [], []
+    for name, seq in _lattice_cases(data):
+        clean = seq.clean_reference.astype(np.float32)
+        majority = majority_occluded(seq)
+        paper = build_mosaic(seq.frames, MosaicSection(lattice=False))
+        ours = build_mosaic(seq.frames, MosaicSection(lattice=True))
+        views = [
+            reference_view(paper, paper.robust.median, clean.shape),
+            reference_view(paper, paper.image, clean.shape),
+            reference_view(ours, ours.image, clean.shape),
+        ]
+        scores = [(psnr(v, clean, majority), ssim(v, clean, majority)) for v in views]
+        if name.startswith("cmp"):
+            cmp_scores.append(scores)
+        slug = name.split(" (")[0].replace(", ", "_").replace(" ", "_")
+        _crop_figure(
+            OUT / f"lattice_{slug}.png",
+            [
+                ("truth", clean),
+                ("median", views[0]),
+                ("paper: CPT", views[1]),
+                ("lattice", views[2]),
+            ],
+            majority,
+        )
+        lat = ours.lattice
+        found = "—" if lat is None else _periods(lat)
+        lattice_px = int((ours.provenance == Provenance.LATTICE).sum())
+        rows.append(
+            [
+                name,
+                *(f"{db:.2f} / {ss:.3f}" for db, ss in scores),
+                f"{scores[2][0] - scores[1][0]:+.2f}",
+                found,
+                f"{lattice_px} / {ours.inpaint.lattice_steps}",
+                f"{paper.timings_s['inpainting']:.2f} / "
+                f"{ours.timings_s['lattice'] + ours.timings_s['inpainting']:.2f}",
+            ]
+        )
+    if cmp_scores:
+        mean = np.mean(np.array(cmp_scores), axis=0)
+        rows.append(
+            [
+                "CMP mean",
+                *(f"{db:.2f} / {ss:.3f}" for db, ss in mean),
+                f"{mean[2][0] - mean[1][0]:+.2f}",
+                "",
+                "",
+                "",
+            ]
+        )
+    return rows
+
+
+def _periods(lat: Any) -> str:
+    """A lattice's periods and scores as the table shows them."""
+    parts = []
+    for axis, found in (("x", lat.x), ("y", lat.y)):
+        period = "none" if found.period_px is None else f"{found.period_px:.1f} px"
+        parts.append(f"{axis} {period} ({found.score:.2f})")
+    return ", ".join(parts)
 
 
 def oxford_rows(data: Path) -> list[list[str]]:
@@ -648,6 +758,22 @@ PIPELINE_TIME_SECTION: tuple[str, list[str], Any] = (
     pipeline_time_rows,
 )
 
+LATTICE_SECTION: tuple[str, list[str], Any] = (
+    "Stage 2 on the facade's lattice against the paper's CPT: majority-occluded region, PSNR dB "
+    "/ SSIM against the clean reference view (figures: out/bench/mosaic/lattice_*.png)",
+    [
+        "sequence",
+        "median",
+        "paper: timeline + CPT (lattice = false)",
+        "timeline + lattice (shipped)",
+        "lattice − CPT dB",
+        "lattice found (period, score)",
+        "lattice px / lattice CPT steps",
+        "stage 2 s, CPT / lattice",
+    ],
+    lattice_rows,
+)
+
 REBUILD_CHECK_SECTION: tuple[str, list[str], Any] = (
     "The rebuild check: PSNR dB against the reference with rebuild_check off and on "
     "(real sequences: frames halved, against Liu 2020's background, where the median is the bar)",
@@ -703,6 +829,7 @@ SECTIONS: list[tuple[str, list[str], Any]] = [
         ],
         cmp_rows,
     ),
+    LATTICE_SECTION,
     (
         "Oxford wall registration against ground truth",
         [
@@ -748,8 +875,9 @@ SECTIONS: list[tuple[str, list[str], Any]] = [
 """(title, header, rows of FACADEBOT_DATA or None); the first two need no real data."""
 
 
-QUICK_SECTIONS = [SECTIONS[2], REBUILD_CHECK_SECTION]
-"""``--quick``: the CMP sequences and the rebuild check only (about a minute on two cores)."""
+QUICK_SECTIONS = [SECTIONS[2], LATTICE_SECTION, REBUILD_CHECK_SECTION]
+"""``--quick``: the CMP sequences, the lattice against the paper's CPT and the rebuild check
+only (about two minutes on two cores)."""
 
 REGISTRATION_SECTIONS = [REGISTRATION_SECTION, PIPELINE_TIME_SECTION]
 """``--registration``: chained against joint registration, and the pipeline's time with each

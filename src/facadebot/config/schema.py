@@ -331,10 +331,13 @@ class MosaicSection(Section):
     exemplars lie at lattice offsets, then by plain CPT (provenance ``lattice`` for the first
     two). A wall that does not repeat (no axis scoring ``lattice_min_score``) gets plain CPT.
     False: the paper's CPT stage."""
-    lattice_min_score: Annotated[float, Field(gt=0.0, le=1.0)] = 0.25
-    """An axis repeats when its autocorrelation peak stands this far (NCC) above the trough
-    between the repeats: 0.34–0.90 on the CMP and procedural facades the bench renders, at
-    most 0.16 on seeded plaster-like noise (``tests/test_mosaic_lattice.py``)."""
+    lattice_min_score: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
+    """An axis repeats when its autocorrelation peak's score (:mod:`facadebot.mosaic.lattice`:
+    its prominence above the trough between the repeats, weighed by the overlap) reaches
+    this: 0.22–0.76 on the axes of the CMP and procedural facades the bench renders that
+    repeat, at most 0.16 on 40 seeds of plaster-like noise with stains and a shopfront
+    (``tests/test_mosaic_lattice.py``). Set between those by hand, with the bench's CMP
+    sequences in view (so their figures are not an independent test of it)."""
     lattice_min_period_px: Annotated[int, Field(ge=2)] = 16
     """The shortest period looked for (px): bricks and tiles repeat more finely than the bays
     and storeys that matter for a hole."""

@@ -23,6 +23,9 @@ Along each axis the period is read off the profile NCC(d, 0) (x) or NCC(0, d) (y
   (between the repeats), or minus 0 where that is negative (a score in [0, 1]). A wall that does not repeat along an axis has no prominent peak —
   plaster, a one-off shopfront — and one that is the same at every shift (a string course,
   horizontal bands, along x) has a high but flat profile: prominence near 0 in both cases.
+  The prominence is weighed by √(N(p) / N(0)) (a correlation over fewer pairs is noisier), and
+  is 0 where the shift 2p is in range but no peak near it reaches half NCC(p): a lattice
+  repeats more than once where it has room to, a chance alignment of two stains does not.
   The axis repeats when the score is at least ``min_score`` (``[mosaic] lattice_min_score``);
 - the period is refined to sub-pixel: a parabola through the peak and its neighbours, and
   then the least-squares fit p = Σ k·p_k / Σ k² over the refined peaks p_k near k·p (k ≥ 1)
@@ -199,7 +202,8 @@ def axis_period(profile: FloatArray, overlap: FloatArray, min_period_px: int) ->
     # 3p, … are as high as at p (higher, by chance or a facade's pairs of bays).
     best = min(i for i in peaks if profile[i] >= SUBMULTIPLE_SHARE * top)
     trough = float(profile[max(1, best // 2) : best + 1].min())
-    score = float(profile[best]) - max(trough, 0.0)
+    # A correlation over fewer pairs is noisier: the prominence is weighed by √(overlap share).
+    score = (float(profile[best]) - max(trough, 0.0)) * float(np.sqrt(overlap[best] / overlap[0]))
     period = _parabola(profile, best)
     # Refine with the multiples k·p that are peaks within the range.
     ks, ps = [1.0], [period]
@@ -216,6 +220,9 @@ def axis_period(profile: FloatArray, overlap: FloatArray, min_period_px: int) ->
             continue
         ks.append(float(k))
         ps.append(_parabola(profile, i))
+    if 2 * period < last - 1 and 2.0 not in ks:
+        # Room for a second repeat and none there: one chance alignment, not a lattice.
+        score = 0.0
     k_arr, p_arr = np.array(ks), np.array(ps)
     refined = float((k_arr * p_arr).sum() / (k_arr * k_arr).sum())
     return AxisPeriod(refined, score, float(profile[best]))
@@ -226,7 +233,7 @@ def detect_lattice(
     known: BoolArray,
     *,
     min_period_px: int = 16,
-    min_score: float = 0.25,
+    min_score: float = 0.2,
 ) -> Lattice:
     """The lattice of ``image`` (H × W or H × W × C) from its ``known`` pixels (module
     docstring): each axis's period where its score reaches ``min_score``."""
