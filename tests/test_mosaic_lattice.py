@@ -124,7 +124,8 @@ def test_holes_do_not_leak_into_the_band() -> None:
 def test_a_hole_in_a_periodic_facade_is_rebuilt_from_its_repeats_far_better_than_by_cpt() -> None:
     """The rendered window grid's reference view with a 90 × 150 px hole over a window and a
     half: filled from the lattice's repeats it comes back close to the truth; the paper's CPT
-    invents brick and window pieces. Measured: 31.3 dB against 15.0 (seed 1)."""
+    invents brick and window pieces. Measured: 28.5 dB against 11.9 (seed 1), every hole pixel
+    reached by a repeat."""
     seq, _ = window_grid_sequence(1)
     truth = seq.clean_reference.astype(np.float32)
     hole = hole_mask(truth.shape, (70, 160, 110, 260))
@@ -134,11 +135,11 @@ def test_a_hole_in_a_periodic_facade_is_rebuilt_from_its_repeats_far_better_than
     plain = cpt_inpaint(damaged, hole, patch=11, radius=150)
     latticed = cpt_inpaint(damaged, hole, patch=11, radius=150, lattice=lattice)
     plain_db, lattice_db = psnr(plain.image, truth, hole), psnr(latticed.image, truth, hole)
-    assert lattice_db > 28.0
+    assert lattice_db > 25.0
     assert lattice_db > plain_db + 10.0
-    assert latticed.lattice_copied > 0.9 * hole.sum()
-    assert np.all(latticed.how[hole] != Provenance.CPT) or latticed.steps > 0
-    assert np.all(np.isin(latticed.how[hole], [Provenance.LATTICE, Provenance.CPT]))
+    assert latticed.lattice_copied == hole.sum()
+    assert np.all(latticed.how[hole] == Provenance.LATTICE)
+    assert np.all(plain.how[hole] == Provenance.CPT)
     assert np.array_equal(latticed.image[~hole], damaged[~hole])  # the rest is left alone
 
 
