@@ -1159,6 +1159,28 @@ def test_frames_json_gives_each_priors_covariance_where_it_has_one(tmp_path: Pat
     assert read_frames(tmp_path).prior_covariances() is None
 
 
+def test_frames_json_says_where_each_frame_was_seen_from(tmp_path: Path) -> None:
+    """``viewpoint_m``, else the worker's ``capture.pose`` (the robot's x, y); None where a
+    frame says neither, and None for the set where none does."""
+    from facadebot.mosaic.frames import read_frames
+
+    for name in ("a.png", "b.png", "c.png"):
+        cv2.imwrite(str(tmp_path / name), np.zeros((40, 60, 3), np.uint8))
+    doc = {
+        "frames": [
+            {"file": "a.png", "viewpoint_m": [1.5, -2, 0.5]},
+            {"file": "b.png", "capture": {"pose": {"x_m": 3.0, "y_m": 4.0, "yaw_rad": 0.1}}},
+            {"file": "c.png"},
+        ]
+    }
+    (tmp_path / "frames.json").write_text(json.dumps(doc))
+    assert read_frames(tmp_path).viewpoints() == [(1.5, -2.0), (3.0, 4.0), None]
+    (tmp_path / "frames.json").write_text(
+        json.dumps({"frames": [{"file": "a.png"}, {"file": "c.png"}]})
+    )
+    assert read_frames(tmp_path).viewpoints() is None
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -1178,6 +1200,10 @@ def test_frames_json_gives_each_priors_covariance_where_it_has_one(tmp_path: Pat
         (
             '{"frames": [{"file": "a.png", "to_reference": [[1, 0], [0, 1]]}]}',
             "frames[0].to_reference must be a 3 × 3 matrix",
+        ),
+        (
+            '{"frames": [{"file": "a.png", "viewpoint_m": [1, "x"]}]}',
+            "frames[0].viewpoint_m must be [x, y] or [x, y, z] in metres",
         ),
         (
             '{"frames": [{"file": "a.png", "to_reference_cov_px2": [[1, 2], [2, 1]]}]}',
@@ -1341,3 +1367,45 @@ def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> N
     assert warning.startswith("frames 1 and 2 still disagree by 1.7 px")
     (warning,) = mosaic_warnings(result(400, 0, 10, unfilled=250))  # budget reached
     assert warning.startswith("250 px kept the median: stage 2 reached its budget")
+
+
+def test_a_tree_still_within_each_burst_is_learnt_as_foreground_from_the_other_viewpoint() -> None:
+    """A robot captures bursts from one place: within a burst a tree in front of the wall
+    does not move, and against its neighbours in order it looks as still as the wall. Told
+    where each frame was seen from (frames.json's pose), the model compares frames from
+    different places, where the tree has moved with its parallax: its green is learnt as
+    foreground, and the tree's core — in every frame, so not a MAD outlier — joins the target
+    region by its colour (found on the simulated mission's near trees: the tree stayed)."""
+    from facadebot.mosaic.background import BINS, BackgroundModel, _bin, extend_with_appearance
+    from facadebot.mosaic.canvas import canvas_for, median_mad
+
+    rng = np.random.default_rng(7)
+    h, w = 60, 240  # the wall much larger than the tree, as a facade is
+    wall = np.empty((h, w, 3), np.uint8)
+    wall[:] = (60, 120, 170)  # brown plaster (BGR)
+    wall[:, ::12] = (40, 40, 40)  # joints
+    frames, viewpoints = [], []
+    for place, (x0, x1) in enumerate([(20, 70), (60, 110)]):  # the tree, seen from two places
+        for _ in range(3):  # a burst of three
+            f = wall.copy()
+            f[5:55, x0:x1] = (40, 140, 40)
+            f = np.clip(f + rng.normal(0, 2, f.shape), 0, 255).astype(np.uint8)
+            frames.append(f)
+            viewpoints.append((6.0 * place, 0.0))
+    eye = [np.eye(3) for _ in frames]
+    canvas = canvas_for(eye, frames[0].shape)
+    to_canvas = [canvas.frame_to_canvas(x) for x in eye]
+    robust = median_mad(frames, to_canvas, canvas)
+    outliers = np.zeros((canvas.height, canvas.width), bool)
+    outliers[5:55, 20:60] = outliers[5:55, 70:110] = True  # where the tree is in half the frames
+    green = _bin(np.array([[40, 140, 40]], np.uint8))[0]
+    assert green < BINS**3
+    in_order = BackgroundModel(frames, to_canvas, canvas, robust, outliers)
+    placed = BackgroundModel(frames, to_canvas, canvas, robust, outliers, viewpoints=viewpoints)
+    assert placed.parallax is not None
+    assert set(placed.parallax[0]) == {3, 4}  # two frames of the other burst
+    assert placed.p_app[green] < 0.25
+    assert in_order.p_app[green] > placed.p_app[green] + 0.1
+    core = (slice(10, 50), slice(62, 68))  # the tree in all six frames
+    assert not outliers[core].any()
+    assert extend_with_appearance(placed, robust, outliers)[core].all()

@@ -524,6 +524,46 @@ def test_a_wide_span_gets_overlapping_shots_that_cover_it_and_a_narrow_one_one()
     assert one.tilt_rad == pytest.approx(math.radians(15.0))
 
 
+def test_a_tall_wall_close_by_gets_rows_of_tilts_up_to_its_top_and_a_far_one_one_row() -> None:
+    """From 6 m a 15 m wall's top is 67.5° up: one row at the guard's tilt (23.4°, the
+    goodness's φ/2) sees up to 46.8° — the lower 6.9 m (found on NE49's alley: 42 frames of a
+    wall, 24 % of it covered). A second row, 20.7° higher, frames the top; from 26 m one row
+    sees it all."""
+    wall = FacadeWall(0, np.array([6.0, -20.0]), np.array([6.0, 20.0]), np.array([1.0, 0.0]), 15.0)
+    narrow = Span(0, 18.0, 22.0, 0.0, 90.0, 20.0, 0.8)
+    guard = Guard(0.0, 0.0, 0.0, 0.0, 1.0, 0.5, 23.4, (narrow,))
+    kwargs = {"yaw_rad": 0.0, "fov_h_deg": 60.0, "overlap": 0.5, "pan_limit_deg": 170.0}
+    shots = plan_shots(
+        guard, (wall,), x_m=0.0, y_m=0.0, mount_height_m=0.5, fov_v_deg=46.8, max_rows=3, **kwargs
+    )
+    assert [s.row for s in shots] == [0, 1]
+    assert [s.shot for s in shots] == [0, 1]
+    assert all(s.n_shots == 2 for s in shots)
+    tilts = [math.degrees(s.tilt_rad) for s in shots]
+    assert tilts[0] == pytest.approx(23.4)
+    assert tilts[1] + 23.4 == pytest.approx(math.degrees(math.atan2(14.5, 6.0)))  # top framed
+    assert tilts[1] - tilts[0] <= 46.8 * 0.5 + 1e-9  # rows overlap by half a view at least
+    one_row = plan_shots(guard, (wall,), x_m=0.0, y_m=0.0, mount_height_m=0.5, **kwargs)
+    assert len(one_row) == 1  # no vertical field of view given: the guard's tilt only
+    far = plan_shots(
+        guard, (wall,), x_m=-20.0, y_m=0.0, mount_height_m=0.5, fov_v_deg=46.8, max_rows=3, **kwargs
+    )
+    assert [s.row for s in far] == [0]
+    capped = plan_shots(
+        guard,
+        (wall,),
+        x_m=4.0,
+        y_m=0.0,
+        mount_height_m=0.5,
+        fov_v_deg=46.8,
+        max_rows=2,
+        tilt_max_deg=40.0,
+        **kwargs,
+    )
+    # 2 m off, the span is 90° wide: two pans in each of the two rows, the top one at the limit
+    assert [round(math.degrees(s.tilt_rad), 1) for s in capped] == [23.4, 23.4, 40.0, 40.0]
+
+
 # --------------------------------------------------------------------------- state and systemd
 
 

@@ -750,6 +750,12 @@ class ScanSection(Section):
     """Lens position used for scanning (VISCA counts; the [camera] fields of view are at it)."""
     pan_limit_deg: Annotated[float, Field(gt=0.0, le=180.0)] = 170.0
     """The head's pan range (±); a shot beyond it is clamped to it, with a warning."""
+    tilt_rows_max: Annotated[int, Field(ge=1, le=6)] = 3
+    """A wall whose top is above the view at the guard's tilt (close by, in an alley) gets
+    more rows of shots, each tilted up by fov_v × (1 − overlap), until its top is framed —
+    at most this many rows; 1: one row at the guard's tilt only."""
+    tilt_max_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 60.0
+    """The head's highest tilt (no row is aimed above it)."""
     shot_retries: Annotated[int, Field(ge=0, le=10)] = 2
     """A shot whose PTZ move or frame fails is tried this many more times, then its guard is skipped."""
 

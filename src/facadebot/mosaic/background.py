@@ -11,7 +11,11 @@ available to us, so this is our definition, in that spirit:
 - **appearance**: colour histograms (8 bins per channel) of the background — median-mosaic
   pixels outside the MAD outlier mask — and of the foreground — samples inside the outlier
   mask whose motion residual exceeds :data:`MOVING_GREY` (the coarse motion segmentation);
-  p_app(c) = (h_b(c) + ε) / (h_b(c) + h_f(c) + 2ε) with both histograms normalised.
+  p_app(c) = (h_b(c) + ε) / (h_b(c) + h_f(c) + 2ε) with both histograms normalised. Where
+  the frames say where they were seen from (a robot's captures: bursts from one place, pans
+  about one centre — no parallax between neighbours in order), that segmentation compares
+  each frame with the frames seen from elsewhere instead (:func:`parallax_neighbours`): a
+  tree in front of the wall moves between two guards, not within a burst.
 - p_back = p_app · p_motion.
 
 The motion cue alone fails exactly where timeline inpainting is needed — inside a far, flat
@@ -65,7 +69,8 @@ def _residual(
     number, the frames seen from another viewpoint: :func:`parallax_neighbours`) names some
     that are valid there: a robot's burst of frames from one place (and a pan about one
     centre) shows no parallax at all, and against t ± 1 a tree in front of the wall looks as
-    still as the wall."""
+    still as the wall. (Only the foreground's colours are learnt so: against frames from
+    elsewhere the wall behind the tree disagrees as much as the tree does.)"""
     n = len(stack)
     frame = list(range(n)) if index is None else list(index)
     pos = {f: i for i, f in enumerate(frame)}
@@ -177,7 +182,7 @@ class BackgroundModel:
                 h, w = min(tile, canvas.height - y0), min(tile, canvas.width - x0)
                 if not outliers[y0 : y0 + h, x0 : x0 + w].any():
                     continue
-                stack, valid, r = self._window(y0, y0 + h, x0, x0 + w)
+                stack, valid, r = self._window(y0, y0 + h, x0, x0 + w, parallax=True)
                 fg = (
                     valid
                     & (r > MOVING_GREY)
@@ -239,7 +244,7 @@ class BackgroundModel:
     def likelihood(
         self, stack: FloatArray, valid: npt.NDArray[np.bool_], index: Sequence[int] | None = None
     ) -> FloatArray:
-        return self._p_back(stack, valid, _residual(stack, valid, index, self.parallax))
+        return self._p_back(stack, valid, _residual(stack, valid, index))
 
     def _p_back(self, stack: FloatArray, valid: npt.NDArray[np.bool_], r: FloatArray) -> FloatArray:
         p_motion = np.exp(-np.square(np.where(np.isfinite(r), r, 1e3)) / (2 * SIGMA_R**2))
@@ -247,17 +252,19 @@ class BackgroundModel:
         return np.where(valid, p_app * p_motion, 0.0).astype(np.float32)
 
     def _window(
-        self, y0: int, y1: int, x0: int, x1: int
+        self, y0: int, y1: int, x0: int, x1: int, parallax: bool = False
     ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
         """Samples, validity and motion residual of the frames that reach a canvas window,
         the residual computed with the 5 × 5 support it needs beyond the window — so that
-        it is the same whatever windows (tiles, patches) the canvas is cut into."""
+        it is the same whatever windows (tiles, patches) the canvas is cut into. With
+        ``parallax``, each frame's residual is against frames seen from elsewhere where there
+        are some (:attr:`parallax`): the cue that trains the foreground's colours."""
         m = 2
         rows, cols = self.canvas.height, self.canvas.width
         ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
         inside = overlapping(self.boxes, xa, ya, xb - xa, yb - ya)
         stack, valid = self._stack(ya, yb, xa, xb, inside)
-        r = _residual(stack, valid, inside, self.parallax)
+        r = _residual(stack, valid, inside, self.parallax if parallax else None)
         sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
         return stack[sl], valid[sl], r[sl]
 
@@ -281,10 +288,8 @@ class BackgroundModel:
         rows, cols = self.canvas.height, self.canvas.width
         ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
         near = [s for s in (k - 1, k, k + 1) if 0 <= s < len(self.frames)]
-        if self.parallax is not None:
-            near = sorted(set(near) | set(self.parallax[k]))
         stack, valid = self._stack(ya, yb, xa, xb, near)
-        r = _residual(stack, valid, near, self.parallax)
+        r = _residual(stack, valid, near)
         t = near.index(k)
         sl = (slice(t, t + 1), slice(y0 - ya, y1 - ya), slice(x0 - xa, x1 - xa))
         p = self._p_back(stack[sl], valid[sl], r[sl])

@@ -816,6 +816,9 @@ class Onboard:
             pan_limit_deg=self.cfg.scan.pan_limit_deg,
             mount_height_m=self.cfg.camera.mount_height_m,
             mount_forward_m=self.cfg.camera.mount_forward_m,
+            fov_v_deg=self.cfg.camera.fov_v_deg,
+            max_rows=self.cfg.scan.tilt_rows_max,
+            tilt_max_deg=self.cfg.scan.tilt_max_deg,
         )
         per_shot = self.cfg.scan.frames_per_shot
         todo = [

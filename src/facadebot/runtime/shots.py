@@ -4,7 +4,10 @@ A guard covers one or more *spans* (a stretch [s0, s1] of one facade wall). Seen
 camera at the guard, a span spans an angle w between the azimuths of its two ends. One shot
 sees the horizontal field of view θ; consecutive shots are ``step = θ (1 − overlap)`` apart,
 so a span needs ``n = 1 + ⌈(w − θ) / step⌉`` shots (one when w ≤ θ), centred on the span. The
-tilt is the guard's (the goodness assumed the camera tilted up by φ/2). Pans are relative to
+tilt is the guard's (the goodness assumed the camera tilted up by φ/2), and where the wall's
+top is not in view at that tilt — a tall wall close by, a guard in an alley — further rows
+are tilted up by ``φ (1 − overlap)`` each (at most ``max_rows``) until the top row frames
+the top of the wall as seen from the span's nearest point. Pans are relative to
 the vehicle's yaw at the guard and must lie within the head's range; a shot outside it is
 clamped to the limit and says so (the frame then shows part of the span).
 """
@@ -32,6 +35,8 @@ class Shot:
     pan_rad: float
     tilt_rad: float
     clamped: bool = False
+    row: int = 0
+    """Which row of tilts (0: the guard's)."""
 
 
 def wrap(a: float) -> float:
@@ -50,8 +55,13 @@ def plan_shots(
     pan_limit_deg: float,
     mount_height_m: float,
     mount_forward_m: float = 0.0,
+    fov_v_deg: float | None = None,
+    max_rows: int = 1,
+    tilt_max_deg: float = 90.0,
 ) -> list[Shot]:
-    """Every shot of every span of ``guard`` from the vehicle pose (x, y, yaw)."""
+    """Every shot of every span of ``guard`` from the vehicle pose (x, y, yaw): its pans, in
+    rows of tilts where the wall is taller than one row sees (``fov_v_deg``, ``max_rows``;
+    no row above ``tilt_max_deg``, the head's limit)."""
     centre = camera_pose(
         x_m, y_m, yaw_rad, 0.0, 0.0, mount_height_m=mount_height_m, mount_forward_m=mount_forward_m
     ).centre[:2]
@@ -68,20 +78,62 @@ def plan_shots(
         width = wrap(a1 - a0)
         n = 1 if abs(width) <= fov else 1 + math.ceil((abs(width) - fov) / step - 1e-9)
         mid = a0 + width / 2.0
-        for j in range(n):
-            azimuth = mid + math.copysign(step, width) * (j - (n - 1) / 2.0)
-            pan = wrap(azimuth - yaw_rad)
-            clamped = abs(pan) > limit
-            shots.append(
-                Shot(
-                    span.wall_id,
-                    k,
-                    j,
-                    n,
-                    (span.s0_m, span.s1_m),
-                    float(np.clip(pan, -limit, limit)),
-                    tilt,
-                    clamped,
+        rows = tilt_rows(
+            tilt,
+            _distance_to(centre, *ends),
+            wall.height_m - mount_height_m,
+            fov_v_deg,
+            overlap,
+            max_rows,
+            tilt_max_deg,
+        )
+        for r, row_tilt in enumerate(rows):
+            for j in range(n):
+                azimuth = mid + math.copysign(step, width) * (j - (n - 1) / 2.0)
+                pan = wrap(azimuth - yaw_rad)
+                clamped = abs(pan) > limit
+                shots.append(
+                    Shot(
+                        span.wall_id,
+                        k,
+                        r * n + j,
+                        n * len(rows),
+                        (span.s0_m, span.s1_m),
+                        float(np.clip(pan, -limit, limit)),
+                        row_tilt,
+                        clamped,
+                        r,
+                    )
                 )
-            )
     return shots
+
+
+def tilt_rows(
+    tilt_rad: float,
+    distance_m: float,
+    rise_m: float,
+    fov_v_deg: float | None,
+    overlap: float,
+    max_rows: int,
+    tilt_max_deg: float = 90.0,
+) -> list[float]:
+    """The tilts of a span's rows: the guard's, then up by ``φ (1 − overlap)`` each until
+    the top row's upper edge reaches the wall's top (``rise_m`` above the camera at
+    ``distance_m``), at most ``max_rows``, evenly spaced, none above ``tilt_max_deg``."""
+    if fov_v_deg is None or max_rows <= 1:
+        return [tilt_rad]
+    half = math.radians(fov_v_deg) / 2.0
+    top_edge = math.atan2(rise_m, max(distance_m, 0.1))
+    step = 2.0 * half * (1.0 - overlap)
+    highest = min(top_edge - half, tilt_rad + (max_rows - 1) * step, math.radians(tilt_max_deg))
+    if highest <= tilt_rad + 1e-9:
+        return [tilt_rad]
+    n = 1 + math.ceil((highest - tilt_rad) / step - 1e-9)
+    return [float(t) for t in np.linspace(tilt_rad, highest, n)]
+
+
+def _distance_to(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from ``p`` to the segment ``a``–``b`` (the span's nearest point)."""
+    ab = b - a
+    u = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+    return float(np.hypot(*(a + u * ab - p)))
