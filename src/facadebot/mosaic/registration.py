@@ -953,16 +953,8 @@ def prior_offset_px(
     (points either maps behind the reference's camera left out; inf where all are). Unlike a
     distance in the reference's pixels it stays finite and comparable for a frame that does
     not overlap the reference (a long wall), where the reference's perspective magnifies."""
-    rows, cols = shape[:2]
-    gx, gy = np.meshgrid(np.linspace(0, cols - 1, n), np.linspace(0, rows - 1, n))
-    pts = np.vstack([gx.ravel(), gy.ravel(), np.ones(n * n)])
-    there = h @ pts
-    back = np.linalg.inv(predicted) @ there
-    ok = (there[2] > 0) & ((predicted @ pts)[2] > 0) & (np.abs(back[2]) > 1e-12)
-    if not np.any(ok):
-        return math.inf
-    xy = back[:2, ok] / back[2, ok]
-    return float(np.median(np.hypot(*(xy - pts[:2, ok]))))
+    d = _prior_displacements(h, predicted, shape, n)
+    return math.inf if d is None else float(np.median(np.hypot(*d)))
 
 
 def prior_offset_vector(
@@ -971,6 +963,15 @@ def prior_offset_vector(
     """Where ``h`` places the frame against ``predicted`` as one displacement in the frame's
     own pixels (x, y): the per-axis median over an n × n grid of P⁻¹ H x − x (the vector
     :func:`prior_offset_px` takes the length of, point by point); None where no point maps."""
+    d = _prior_displacements(h, predicted, shape, n)
+    return None if d is None else np.asarray(np.median(d, axis=1), np.float64)
+
+
+def _prior_displacements(
+    h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], n: int
+) -> FloatArray | None:
+    """(2, k) P⁻¹ H x − x over an n × n grid of the frame, the points either maps behind the
+    reference's camera left out; None where all are."""
     rows, cols = shape[:2]
     gx, gy = np.meshgrid(np.linspace(0, cols - 1, n), np.linspace(0, rows - 1, n))
     pts = np.vstack([gx.ravel(), gy.ravel(), np.ones(n * n)])
@@ -979,8 +980,7 @@ def prior_offset_vector(
     ok = (there[2] > 0) & ((predicted @ pts)[2] > 0) & (np.abs(back[2]) > 1e-12)
     if not np.any(ok):
         return None
-    d = back[:2, ok] / back[2, ok] - pts[:2, ok]
-    return np.asarray(np.median(d, axis=1), np.float64)
+    return np.asarray(back[:2, ok] / back[2, ok] - pts[:2, ok], np.float64)
 
 
 def chi2_2dof(confidence: float) -> float:
