@@ -18,6 +18,7 @@ EVERYWHERE = {"errors", "log", "camera_geometry"}
 """Leaf modules any package may use (camera_geometry: numpy only)."""
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
+    "timebase": set(),  # the process's clock: not for the pure libraries, which have none
     "messages": set(),
     "log": set(),
     "camera_geometry": set(),
@@ -26,8 +27,8 @@ ALLOWED: dict[str, set[str]] = {
     "planning": {"world", "config", "messages"},
     "mosaic": {"config", "messages"},
     "estimation": {"world", "drivers", "config", "messages"},
-    "drivers": {"config", "messages"},
-    "capture": {"config", "messages"},
+    "drivers": {"config", "messages", "timebase"},
+    "capture": {"config", "messages", "timebase"},
     "runtime": {
         "world",
         "planning",
@@ -37,9 +38,10 @@ ALLOWED: dict[str, set[str]] = {
         "capture",
         "config",
         "messages",
+        "timebase",
     },
-    "worker": {"capture", "mosaic", "config", "messages"},
-    "sim": {"world", "planning", "drivers", "capture", "config", "messages", "mosaic"},
+    "worker": {"capture", "mosaic", "config", "messages", "timebase"},
+    "sim": {"world", "planning", "drivers", "capture", "config", "messages", "mosaic", "timebase"},
     "cli": {"*"},
 }
 PURE = {"world", "planning", "mosaic", "estimation"}
@@ -60,6 +62,8 @@ def imports() -> dict[str, set[str]]:
                     base = package[: len(package) - node.level + 1]
                     name = ".".join(base + ([node.module] if node.module else []))
                     found[module].add("facadebot." + name)
+                elif node.module == "facadebot":  # from facadebot import timebase
+                    found[module].update(f"facadebot.{alias.name}" for alias in node.names)
                 elif node.module:
                     found[module].add(node.module)
             elif isinstance(node, ast.Import):
@@ -84,7 +88,11 @@ def test_every_package_imports_only_what_its_row_allows() -> None:
                 continue
             inner = name.removeprefix("facadebot.")
             other = top(inner)
-            if other in (own, "", "__init__") or other in EVERYWHERE or "*" in allowed:
+            if (
+                other in (own, "", "__init__", "__version__")
+                or other in EVERYWHERE
+                or "*" in allowed
+            ):
                 continue
             if other not in allowed:
                 problems.append(f"facadebot.{module} imports {name}")

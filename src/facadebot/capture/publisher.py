@@ -38,6 +38,7 @@ from typing import Any, Literal
 
 import zenoh
 
+from facadebot import timebase
 from facadebot.config.schema import CaptureSection
 
 from .handoff import Handoff
@@ -102,7 +103,7 @@ class Publisher:
         config: CaptureSection,
         *,
         key_prefix: str,
-        clock: Callable[[], int] = time.monotonic_ns,
+        clock: Callable[[], int] = timebase.monotonic_ns,
     ) -> None:
         if spool.robot_id != config.robot_id:
             raise ValueError(

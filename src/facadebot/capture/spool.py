@@ -46,6 +46,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Literal
 
+from facadebot import timebase
 from facadebot.config.schema import SpoolSection
 from facadebot.errors import InputError, RetryLaterError
 
@@ -400,7 +401,7 @@ class Spool:
                 seq=seq,
                 wall_id=wall_id,
                 frames=frames,
-                t_utc_s=time.time() if t_utc_s is None else t_utc_s,
+                t_utc_s=timebase.utc() if t_utc_s is None else t_utc_s,
             )
             data = event.to_json()
             path = self._passes_dir / f"{seq:020d}.pass"

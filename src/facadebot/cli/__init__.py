@@ -11,7 +11,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from facadebot import __version__
+from facadebot import __version__, timebase
 from facadebot.errors import FacadebotError, InputError
 from facadebot.log import native_stderr_to_log, setup_logging
 
@@ -99,6 +99,7 @@ def log_level(quiet: bool, verbose: int) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     try:
+        timebase.process()  # a bad FACADEBOT_TIME_SCALE is refused here, before anything runs
         code: int = args.run(args)
         return code
     except InputError as err:

@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
 from pathlib import Path
 from typing import Any
 
+from facadebot import timebase
 from facadebot.config import load_config
 from facadebot.config.schema import RobotConfig
 from facadebot.errors import InputError
 from facadebot.log import setup_logging
 
 from .common import HelpFormatter
+
+log = logging.getLogger(__name__)
 
 
 def register(commands: Any) -> None:
@@ -29,7 +31,9 @@ def register(commands: Any) -> None:
         "  facadebot onboard --config /etc/facadebot/robot.toml\n"
         "  facadebot sim devices -o out/sim &   # simulated devices, then:\n"
         "  facadebot onboard --config out/sim/robot.toml\n\n"
-        "exit codes: 0 stopped by a signal, 1 a critical task failed, 2 bad config",
+        "exit codes: 0 stopped by a signal, 1 a critical task failed, 2 bad config\n\n"
+        "FACADEBOT_TIME_SCALE (simulation only; unset on a robot): simulated seconds per real "
+        "second,\nset by facadebot sim mission --speed for the daemon and the simulator alike",
     )
     p.add_argument("--config", type=Path, required=True, help="the robot config (robot.toml)")
     p.set_defaults(run=_onboard)
@@ -46,4 +50,12 @@ def _onboard(args: argparse.Namespace) -> int:
             getattr(logging, config.logging.level.upper()),
             json_lines=args.log_json or config.logging.json_lines,
         )
-    return asyncio.run(run_onboard(config))
+    clock = timebase.process()
+    if not clock.real:  # a simulation's harness asked for it; never on a robot
+        log.warning(
+            "simulated time: %g× real time (%s); every period and timeout runs that much faster",
+            clock.scale,
+            timebase.ENV_SCALE,
+        )
+    # The stock asyncio loop at scale 1 (on the robot); a ScaledEventLoop otherwise.
+    return clock.run(run_onboard(config))

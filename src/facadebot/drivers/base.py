@@ -43,12 +43,13 @@ from __future__ import annotations
 import asyncio
 import enum
 import logging
-import time
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Self
+
+from facadebot import timebase
 
 if TYPE_CHECKING:
     from facadebot.config.schema import Section
@@ -129,7 +130,7 @@ class Driver(ABC):
         backoff_initial_s: float = 0.1,
         backoff_max_s: float = 5.0,
         health_check_period_s: float | None = None,
-        clock: Callable[[], int] = time.monotonic_ns,
+        clock: Callable[[], int] = timebase.monotonic_ns,
     ) -> None:
         self.timeout_s = timeout_s
         self.backoff_initial_s = backoff_initial_s

@@ -24,9 +24,9 @@ import asyncio
 import logging
 import os
 import threading
-import time
 from typing import Any
 
+from facadebot import timebase
 from facadebot.errors import InputError
 from facadebot.messages import EscStatus, NodeStatus
 
@@ -96,7 +96,7 @@ class EscDriver(Driver):
         self.send_failures = 0
         self.last_send_error = ""
         self.command_times: list[float] = []
-        """``time.monotonic()`` of the last 1000 command periods (for the jitter benchmarks;
+        """``timebase.monotonic()`` of the last 1000 command periods (for the jitter benchmarks;
         appended by the stream thread: copy it with ``list()`` before reading)."""
         self._bus: Any = None
         self._notifier: Any = None
@@ -106,7 +106,7 @@ class EscDriver(Driver):
         """Throttle and steering of the last command pair handed to the bus."""
         self.stream_paused = 0
         """Periods not sent because the event loop had stalled (see :data:`LOOP_STALE_S`)."""
-        self._loop_beat = time.monotonic()
+        self._loop_beat = timebase.monotonic()
         self._send_lock = threading.RLock()
         """Serialises sends of the loop and of :meth:`neutral_from_thread`."""
         self._started_ns = self.clock()
@@ -265,7 +265,7 @@ class EscDriver(Driver):
         thread.start()
         try:
             while True:  # the loop's beat: the thread streams only while the loop runs
-                self._loop_beat = time.monotonic()
+                self._loop_beat = timebase.monotonic()
                 await asyncio.sleep(self.period_s)
         finally:
             stop.set()
@@ -279,25 +279,25 @@ class EscDriver(Driver):
         silent, and the ESC's own command timeout stops the truck, as a loop-driven stream
         would."""
         self._realtime()
-        next_t = time.monotonic()
+        next_t = timebase.monotonic()
         next_status = next_t
         while True:
             next_t += self.period_s
-            now = time.monotonic()
+            now = timebase.monotonic()
             if now - next_t > self.period_s:
                 next_t = now  # after a stall, skip the missed periods instead of bursting them
-            if stop.wait(max(0.0, next_t - now)):
+            if timebase.wait(stop, max(0.0, next_t - now)):
                 return
             if self._bus is None:
-                next_t = time.monotonic()
+                next_t = timebase.monotonic()
                 continue
-            if time.monotonic() - self._loop_beat > LOOP_STALE_S:
+            if timebase.monotonic() - self._loop_beat > LOOP_STALE_S:
                 self.stream_paused += 1
                 continue
-            self.command_times.append(time.monotonic())
+            self.command_times.append(timebase.monotonic())
             del self.command_times[:-1000]
             self._send_commands(loop)
-            if time.monotonic() >= next_status:
+            if timebase.monotonic() >= next_status:
                 next_status += 1.0
                 uptime = int((self.clock() - self._started_ns) * 1e-9)
                 health = 0 if self.health == Health.OK else 1

@@ -17,10 +17,10 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
+from facadebot import timebase
 from facadebot.camera_geometry import Intrinsics
 from facadebot.capture.message import CameraRef, CaptureMeta, PoseEstimate, PtzState, WallRef
 from facadebot.config.schema import RobotConfig
@@ -67,7 +67,7 @@ class Capturer:
         *,
         robot_id: str,
         intrinsics: Intrinsics,
-        clock: Callable[[], int] = time.monotonic_ns,
+        clock: Callable[[], int] = timebase.monotonic_ns,
     ) -> None:
         self.cfg = config
         self.ptz, self.topics, self.sink, self.encode = ptz, topics, sink, encode
@@ -159,7 +159,7 @@ class Capturer:
             guard_id=guard_id,
             shot=shot.shot,
             t_mono_ns=frame.t_ns,
-            t_utc_s=time.time() - (self.clock() - frame.t_ns) * 1e-9,
+            t_utc_s=timebase.utc() - (self.clock() - frame.t_ns) * 1e-9,
             pose=PoseEstimate(
                 x_m=pose.x_m,
                 y_m=pose.y_m,

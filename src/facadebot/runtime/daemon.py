@@ -35,13 +35,13 @@ import math
 import signal
 import sys
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import shapely
 
+from facadebot import timebase
 from facadebot.camera_geometry import Intrinsics
 from facadebot.capture.message import CaptureMeta
 from facadebot.config.schema import RobotConfig
@@ -132,7 +132,7 @@ class Onboard:
         robot_id: str,
         drivers: RobotDrivers | None = None,
         extra_tasks: list[TaskSpec] | None = None,
-        clock: Callable[[], int] = time.monotonic_ns,
+        clock: Callable[[], int] = timebase.monotonic_ns,
         environ: dict[str, str] | None = None,
     ) -> None:
         self.cfg = config
@@ -705,7 +705,7 @@ class Onboard:
         self._beat_ns = self.clock()
         worst_ns = 0
         while not self._stop.is_set():
-            time.sleep(limit_ns * 1e-9 / 4)
+            timebase.sleep(limit_ns * 1e-9 / 4)
             age = self.clock() - self._beat_ns
             if age > limit_ns:
                 if worst_ns == 0:

@@ -34,12 +34,12 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
-import time
 from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import all as mavlink
 
+from facadebot import timebase
 from facadebot.config.schema import GcsSection
 
 from . import gcs_codec as codec
@@ -96,7 +96,7 @@ class GcsLink:
         config: GcsSection,
         vehicle: GcsVehicle,
         *,
-        clock: Callable[[], int] = time.monotonic_ns,
+        clock: Callable[[], int] = timebase.monotonic_ns,
         tick_s: float = 0.05,
     ) -> None:
         self.config = config

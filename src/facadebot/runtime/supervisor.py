@@ -25,11 +25,11 @@ from __future__ import annotations
 import asyncio
 import enum
 import logging
-import time
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any
 
+from facadebot import timebase
 from facadebot.errors import FacadebotError
 
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ class Supervisor:
     backoff_initial_s: float = 0.2
     backoff_max_s: float = 5.0
     backoff_reset_s: float = 30.0
-    clock: Callable[[], float] = time.monotonic
+    clock: Callable[[], float] = timebase.monotonic
     states: dict[str, TaskState] = field(default_factory=dict)
     critical_failure: str | None = None
 

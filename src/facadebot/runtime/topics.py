@@ -15,11 +15,11 @@ Times are the injected monotonic clock in nanoseconds (the messages' own ``t_ns`
 from __future__ import annotations
 
 import asyncio
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
+from facadebot import timebase
 from facadebot.messages import (
     Attitude,
     CameraFrame,
@@ -106,7 +106,10 @@ class Topics:
     """The registry's live state (see the module docstring)."""
 
     def __init__(
-        self, specs: tuple[TopicSpec, ...] = TOPICS, *, clock: Callable[[], int] = time.monotonic_ns
+        self,
+        specs: tuple[TopicSpec, ...] = TOPICS,
+        *,
+        clock: Callable[[], int] = timebase.monotonic_ns,
     ) -> None:
         self.specs = {s.name: s for s in specs}
         self.clock = clock
