@@ -122,7 +122,9 @@ def _register_devices(sub: Any) -> None:
         '{"clear": "all"}, {"state": true}, {"watch": true}.',
         epilog="examples:\n  facadebot sim devices -o out/sim\n"
         "  facadebot sim devices map.osm --target 29716669 --scenario person -o out/sim\n"
-        "  facadebot sim devices --config config/sim.toml --start=-20,-40,90 -o out/sim --json",
+        "  facadebot sim devices --config config/sim.toml --start=-20,-40,90 -o out/sim --json\n"
+        "  FACADEBOT_TIME_SCALE=2 facadebot sim devices --speed 2 -o out/sim   # and then:\n"
+        "  FACADEBOT_TIME_SCALE=2 facadebot onboard --config out/sim/robot.toml",
     )
     dev.add_argument(
         "world", type=Path, nargs="?", help="footprint file (default: the sample campus)"
@@ -136,6 +138,13 @@ def _register_devices(sub: Any) -> None:
         metavar="X,Y,YAW",
         help="the truck's start: local metres and ENU degrees (negative values as --start=-5,3,90); "
         "default: in front of the target's longest wall",
+    )
+    dev.add_argument(
+        "--speed",
+        type=float,
+        metavar="X",
+        help="simulated seconds per real second ([sim] realtime_factor); other than 1 this "
+        "process, and the daemon you point at it, must run with FACADEBOT_TIME_SCALE=X",
     )
     dev.add_argument("--can-channel", help="the udp_multicast group of the CAN bus")
     dev.add_argument(
@@ -151,6 +160,7 @@ def _register_devices(sub: Any) -> None:
 def _devices(args: argparse.Namespace) -> int:
     import json
 
+    from facadebot import timebase
     from facadebot.config import SimConfig, load_config, validate_config
     from facadebot.sim.devices import Simulator, run_until_signalled
     from facadebot.sim.manifest import probe_commands, write_atomic
@@ -167,6 +177,7 @@ def _devices(args: argparse.Namespace) -> int:
             ("scenario", args.scenario),
             ("can_channel", args.can_channel),
             ("can_port", args.can_port),
+            ("realtime_factor", args.speed),
         )
         if v is not None
     }
@@ -215,6 +226,13 @@ def _devices(args: argparse.Namespace) -> int:
         )
         for name, command in probes:
             print(f"  {name:<7} {command}")
+        clock = timebase.process()
+        if not clock.real:
+            env = " ".join(f"{k}={v}" for k, v in clock.environ().items())
+            print(
+                f"simulated time at {clock.scale:g}× real time: run the daemon on the same "
+                f"clock:\n  {env} facadebot onboard --config {out / 'robot.toml'}"
+            )
         print("Ctrl-C (or SIGTERM) stops the simulator.", flush=True)
 
     summary = run_until_signalled(simulator, ready)
@@ -239,10 +257,16 @@ def _register_mission(sub: Any) -> None:
         "complete and every wall is mosaicked (acting on the scenario's harness events: the\n"
         "worker killed, the link down); stop them all; score the run against the truth and\n"
         "write OUT/mission.json, OUT/track.csv and OUT/report.html (open it in a browser).\n"
-        "Every process's log is in OUT/logs. Runs in real time.",
+        "Every process's log is in OUT/logs.\n\n"
+        "--speed X (or [sim] realtime_factor) runs simulated time X times faster than real time:\n"
+        "the simulator and the daemon are started on the same scaled clock (FACADEBOT_TIME_SCALE),\n"
+        "so the daemon's periods and timeouts all shrink together; what the machine cannot keep\n"
+        "up with is counted in mission.json's clock (the factor achieved, physics steps dropped,\n"
+        "camera frames skipped, each process's share of a core). --timeout is simulated seconds.",
         epilog="examples:\n  facadebot sim mission -o out/mission\n"
         "  facadebot sim mission --config config/sim.toml --scenario person -o out/mission\n"
         "  facadebot sim mission map.osm --target 29716669 -o out/draper --timeout 1200\n"
+        "  facadebot sim mission -o out/fast --speed 2\n"
         "  facadebot sim mission -o out/m --gcs udpout:127.0.0.1:14550   # then: mavproxy.py "
         "--master=udpin:127.0.0.1:14550",
     )
@@ -265,7 +289,13 @@ def _register_mission(sub: Any) -> None:
         "--timeout",
         type=float,
         default=900.0,
-        help="give up when the scan is not complete after this many seconds",
+        help="give up when the scan is not complete after this many (simulated) seconds",
+    )
+    m.add_argument(
+        "--speed",
+        type=float,
+        metavar="X",
+        help="simulated seconds per real second (default: [sim] realtime_factor, 1)",
     )
     m.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     m.add_argument("--json", action="store_true", help="print mission.json's summary as JSON")
@@ -292,6 +322,7 @@ def _mission(args: argparse.Namespace) -> int:
         seed=args.seed,
         gcs=args.gcs,
         timeout_s=args.timeout,
+        speed=args.speed,
     )
 
     def progress(line: str) -> None:
@@ -302,7 +333,7 @@ def _mission(args: argparse.Namespace) -> int:
     progress(f"{run.outcome}; scoring against the truth")
     report = score(run)
     if args.json:
-        keys = ("outcome", "captures", "coverage", "walls", "path", "timings_s")
+        keys = ("outcome", "captures", "coverage", "walls", "path", "timings_s", "clock")
         print(json.dumps({k: report[k] for k in keys}, indent=1))
     else:
         cap, cov = report["captures"], report["coverage"]
@@ -312,6 +343,13 @@ def _mission(args: argparse.Namespace) -> int:
             f"driven {report['path']['driven_m']:.0f} m; wrote {out}/report.html, "
             "mission.json, track.csv"
         )
+        clock = report["clock"]
+        if clock["realtime_factor"] != 1.0 or clock["steps_dropped"]:
+            print(
+                f"  clock: {clock['realtime_factor']:g}× asked, "
+                f"{clock['realtime_factor_achieved']}× achieved; {clock['steps_dropped']} physics "
+                f"steps dropped, {clock['frames_skipped']} camera frames skipped"
+            )
         for w in report["walls"]:
             if w["psnr_db"] is not None:
                 print(

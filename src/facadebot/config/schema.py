@@ -610,9 +610,11 @@ class SimSection(Section):
     """A name of ``facadebot.sim.scenarios.SCENARIOS``: occluders and scheduled faults."""
     dt_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.02
     """The vehicle model's step."""
-    realtime_factor: Annotated[float, Field(gt=0.0)] = 1.0
-    """Simulated seconds per real second; only 1.0 is implemented (devices run on the
-    monotonic clock, as the daemon's drivers do)."""
+    realtime_factor: Annotated[float, Field(gt=0.0, le=100.0)] = 1.0
+    """Simulated seconds per real second. ``facadebot sim mission`` (``--speed`` overrides it)
+    starts the simulator and the onboard daemon with ``FACADEBOT_TIME_SCALE`` at this value,
+    so both run on one scaled clock (``facadebot.timebase``); ``facadebot sim devices`` run
+    alone refuses a value its own ``FACADEBOT_TIME_SCALE`` does not match."""
     truth_rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0
     """Lines per second of ``truth.jsonl`` (events are written when they happen)."""
     # world and renderer

@@ -1,6 +1,10 @@
 """The simulator process: the truck in its world, behind the devices the daemon's drivers open.
 
-:class:`Simulator` runs, in one asyncio TaskGroup on the monotonic clock (real time):
+:class:`Simulator` runs, in one asyncio TaskGroup on the process's clock
+(:mod:`facadebot.timebase`: real time, or ``[sim] realtime_factor`` simulated seconds per real
+second on a :class:`~facadebot.timebase.ScaledEventLoop`, the daemon's clock at the same scale;
+what falls behind is counted, never raced: physics steps skipped after a stall, camera frames
+whose period passed while the last one was rendering):
 
 - the **vehicle** (:mod:`.vehicle`) stepped every ``[sim] dt_s`` from the outputs of the mock
   DroneCAN ESC and servo nodes (:class:`facadebot.drivers.mock.dronecan_nodes.MockNode`, each
@@ -46,6 +50,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from facadebot import timebase
 from facadebot.camera_geometry import Intrinsics, camera_pose
 from facadebot.config import SimConfig
 from facadebot.drivers.can_bus import open_can_bus
@@ -148,7 +153,8 @@ class Simulator:
     world_file: Path
     pan_counts_per_deg: float = 14.4
     tilt_counts_per_deg: float = 14.4
-    utc: Callable[[], float] = time.time
+    utc: Callable[[], float] = timebase.utc
+    """UTC of simulated time (the GPS's epochs: ``utc()`` at the start plus simulated time)."""
     frame_sink: Any = None
     """Something with ``push_jpeg(bytes)`` and ``url`` (default: an MJPEG server, started
     and stopped by :meth:`run`)."""
@@ -160,9 +166,15 @@ class Simulator:
 
     def __post_init__(self) -> None:
         sim, veh = self.config.sim, self.config.vehicle
-        if sim.realtime_factor != 1.0:
+        clock = timebase.process()
+        if not math.isclose(sim.realtime_factor, clock.scale, rel_tol=1e-9):
+            # The daemon must run on the same clock: a scale is the environment's, for every
+            # process of the simulation, not a setting this process could take on alone.
             raise InputError(
-                f"sim.realtime_factor: only 1.0 (real time) is implemented (got {sim.realtime_factor:g})"
+                f"sim.realtime_factor = {sim.realtime_factor:g} needs this process's clock at "
+                f"that scale, and it is {clock.scale:g}: run with {timebase.ENV_SCALE}="
+                f"{sim.realtime_factor:g} (and the onboard daemon the same), or use "
+                "facadebot sim mission, which does so for every process it starts"
             )
         world = self.scene.world
         self.vehicle = Vehicle(
@@ -207,6 +219,9 @@ class Simulator:
         self.pending: list[ScenarioEvent] = list(self.scenario.events)
         self.t_s = 0.0
         self._loop_t0 = 0.0
+        self._wall_t0: float | None = None
+        self._wall_s = 0.0
+        """Real seconds from the clock's start to the end of the run (or now)."""
         self._utc0 = self.utc()
         self._truth_file: Any = None
         self._control: ControlServer | None = None
@@ -236,7 +251,7 @@ class Simulator:
         mag = zoom_magnification(zoom, self.config.sim.zoom_max_x, self.config.sim.zoom_tele_counts)
         return {
             "t_s": round(self.t_s, 4),
-            "mono_ns": time.monotonic_ns(),
+            "mono_ns": timebase.monotonic_ns(),
             "utc_s": round(self._utc0 + self.t_s, 3),
             "x_m": round(st.x_m, 4),
             "y_m": round(st.y_m, 4),
@@ -263,7 +278,7 @@ class Simulator:
         event = {
             "type": "event",
             "t_s": round(self.t_s, 4),
-            "mono_ns": time.monotonic_ns(),
+            "mono_ns": timebase.monotonic_ns(),
             "event": kind,
             **fields,
         }
@@ -515,9 +530,13 @@ class Simulator:
     async def run(self, ready: Callable[[dict[str, Any]], None] | None = None) -> None:
         """Start every device, write ``devices.json`` and ``robot.toml``, call ``ready`` with
         the manifest, and run until cancelled; everything is closed on the way out."""
-        async with contextlib.AsyncExitStack() as stack:
-            stack.enter_context(lock_folder(self.out))
-            await self._run(stack, ready)
+        try:
+            async with contextlib.AsyncExitStack() as stack:
+                stack.enter_context(lock_folder(self.out))
+                await self._run(stack, ready)
+        finally:
+            if self._wall_t0 is not None:
+                self._wall_s = time.monotonic() - self._wall_t0
 
     async def _run(
         self, stack: contextlib.AsyncExitStack, ready: Callable[[dict[str, Any]], None] | None
@@ -528,6 +547,7 @@ class Simulator:
         # DSDL: ~0.5 s): in a thread and before the clock starts, not inside a device's loop.
         await asyncio.to_thread(_preload)
         self._loop_t0 = loop.time()
+        self._wall_t0 = time.monotonic()  # real time, for the factor achieved
         self._utc0 = self.utc()
         self.gps_dev = PtyDevice(self.out / "gps")
         stack.callback(self.gps_dev.close)
@@ -612,9 +632,17 @@ class Simulator:
         )
 
     def summary(self) -> dict[str, Any]:
-        """What the run did (printed at the end)."""
+        """What the run did (printed at the end). ``realtime_factor_achieved``: simulated
+        seconds the physics stepped (not those skipped after a stall) per real second."""
+        wall_s = self._wall_s
+        if not wall_s and self._wall_t0 is not None:  # still running
+            wall_s = time.monotonic() - self._wall_t0
+        stepped_s = self.steps * self.config.sim.dt_s
         return {
             "t_s": round(self.t_s, 3),
+            "wall_s": round(wall_s, 3),
+            "realtime_factor": self.config.sim.realtime_factor,
+            "realtime_factor_achieved": round(stepped_s / wall_s, 4) if wall_s > 0 else None,
             "steps": self.steps,
             "steps_dropped": self.steps_dropped,
             "frames": self.frames.rendered,
@@ -648,5 +676,5 @@ def run_until_signalled(
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
 
-    asyncio.run(main())
+    timebase.run(main())  # on the process's clock: a ScaledEventLoop unless at real time
     return sim.summary()

@@ -8,6 +8,7 @@ and stops it with SIGINT, returning the run's summary (the last stdout line).
 from __future__ import annotations
 
 import json
+import os
 import select
 import signal
 import subprocess
@@ -58,10 +59,17 @@ class SimProcess:
         return summary
 
 
-def launch(out: Path, *args: str, timeout_s: float = 60.0, log: Path | None = None) -> SimProcess:
+def launch(
+    out: Path,
+    *args: str,
+    timeout_s: float = 60.0,
+    log: Path | None = None,
+    env: dict[str, str] | None = None,
+) -> SimProcess:
     """Start ``facadebot sim devices -o OUT --json ARGS…`` and return once it is ready (its
-    first stdout line); a process that exits or stays silent for ``timeout_s`` raises. With
-    ``log``, its stderr goes to that file (a long run must not fill an unread pipe)."""
+    first stdout line); a process that exits or stays silent for ``timeout_s`` (real seconds)
+    raises. With ``log``, its stderr goes to that file (a long run must not fill an unread
+    pipe); ``env`` is added to this process's environment (the clock: ``Timebase.environ``)."""
     stderr: Any = subprocess.PIPE
     if log is not None:
         log.parent.mkdir(parents=True, exist_ok=True)
@@ -71,6 +79,7 @@ def launch(out: Path, *args: str, timeout_s: float = 60.0, log: Path | None = No
         stdout=subprocess.PIPE,
         stderr=stderr,
         text=True,
+        env=None if env is None else {**os.environ, **env},
     )
     if log is not None:
         stderr.close()

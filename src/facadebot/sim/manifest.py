@@ -38,6 +38,7 @@ from typing import Any
 
 import tomli_w
 
+from facadebot import timebase
 from facadebot.config import RobotConfig, SimConfig, validate_config
 from facadebot.world import World
 
@@ -109,6 +110,8 @@ def manifest(
         "control": {"socket": str(out / "control.sock")},
         "truth": str(out / "truth.jsonl"),
         "robot_config": str(out / "robot.toml"),
+        # The clock the daemon must run on (its environment: timebase.Timebase.environ).
+        "time": timebase.process().environ(),
     }
 
 

@@ -21,8 +21,19 @@ daemon, each its own process, run until the scan is complete and every wall is m
    scored (:mod:`.report`): ``mission.json``, ``track.csv``, ``report.html``.
 
 Every process's log is kept in ``OUT/logs``. Ctrl-C stops the processes and scores what
-there is. Simulated time is real time (see the README: the drivers' timeouts run on the
-machine's monotonic clock).
+there is.
+
+Time: ``[sim] realtime_factor`` (or ``--speed``, :attr:`MissionOptions.speed`) simulated
+seconds per real second. The simulator and the daemon are started with the same
+:mod:`facadebot.timebase` (``FACADEBOT_TIME_SCALE`` and one ``FACADEBOT_TIME_EPOCH_NS``, so that
+their monotonic timestamps compare); the router and the worker are not: the router only relays
+(its lease is a link's, in real time) and the worker's work — storing, mosaicking — is
+computation that takes what it takes, with no period or timeout tied to the truck's. The
+harness's own scan timeout and its scheduled events (a link down for 30 s) are in simulated
+time; the spool drain and the mosaics (the worker's) are waited for in real time, and so are
+process starts and stops. ``mission.json``'s ``clock`` says the factor asked, the factor
+achieved (simulated seconds the simulator stepped per real second), the steps it dropped and
+the frames it skipped, and each process's share of a core during the scan.
 """
 
 from __future__ import annotations
@@ -42,7 +53,8 @@ from typing import Any
 
 import tomli_w
 
-from facadebot.config import load_config
+from facadebot import timebase
+from facadebot.config import SimConfig, load_config
 from facadebot.config.schema import RobotConfig
 from facadebot.errors import GiveUpError, InputError
 
@@ -71,6 +83,8 @@ class Child:
     name: str
     args: list[str]
     log: Path
+    env: dict[str, str] = field(default_factory=dict)
+    """Added to the harness's environment (the clock, for the daemon)."""
     proc: subprocess.Popen[bytes] | None = None
     starts: int = 0
 
@@ -81,7 +95,7 @@ class Child:
                 [sys.executable, "-m", "facadebot.cli", *self.args],
                 stdout=out,
                 stderr=out,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                env={**os.environ, "PYTHONUNBUFFERED": "1", **self.env},
             )
         self.starts += 1
         log.info("started %s (pid %d)", self.name, self.proc.pid)
@@ -123,7 +137,11 @@ class MissionOptions:
     gcs: str | None = None
     """A ground-station URL for the daemon's link (e.g. udpout:127.0.0.1:14550)."""
     timeout_s: float = 900.0
+    """The scan's, in simulated seconds."""
     mosaic_timeout_s: float = 600.0
+    """The spool drain's and the mosaics', each in real seconds (the worker's time)."""
+    speed: float | None = None
+    """Simulated seconds per real second (default: the sim config's ``realtime_factor``)."""
 
 
 @dataclass
@@ -138,9 +156,19 @@ class MissionRun:
     harness_events: list[dict[str, Any]] = field(default_factory=list)
     outcome: str = "running"
     """complete, timeout, interrupted, or the failure."""
+    realtime_factor: float = 1.0
+    clock: timebase.Timebase = field(default_factory=timebase.Timebase)
+    """The simulator's and the daemon's clock; the harness's scan timeout and events too."""
     t_start_s: float = 0.0
+    """On :attr:`clock`."""
+    t_start_wall_s: float = 0.0
     t_complete_s: float | None = None
+    """Simulated seconds from the start to the scan's completion."""
+    t_complete_wall_s: float | None = None
     t_mosaics_s: float | None = None
+    """Real seconds from the start until every mosaic was done."""
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    """CPU seconds (user + system) each process used from its start to the scan's end."""
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     restarts: dict[str, int] = field(default_factory=dict)
 
@@ -152,12 +180,35 @@ def sim_arguments(o: MissionOptions) -> list[str]:
         ("--config", o.sim_config),
         ("--scenario", o.scenario),
         ("--seed", o.seed),
+        ("--speed", o.speed),
     ):
         if value is not None:
             args += [flag, str(value)]
     if o.start is not None:
         args.append(f"--start={o.start}")
     return args
+
+
+def realtime_factor(o: MissionOptions) -> float:
+    """``--speed``, else the sim config's ``[sim] realtime_factor`` (1 without a config)."""
+    if o.speed is not None:
+        if not (0.0 < o.speed <= timebase.MAX_SCALE):
+            raise InputError(f"--speed must be in (0, {timebase.MAX_SCALE:g}] (got {o.speed:g})")
+        return o.speed
+    if o.sim_config is None:
+        return SimConfig().sim.realtime_factor
+    config = load_config(o.sim_config, "sim")
+    assert isinstance(config, SimConfig)
+    return config.sim.realtime_factor
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of a running process (``/proc/PID/stat``), None if gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def robot_config_for(sim_robot: Path, router: str, gcs: str | None, out: Path) -> Path:
@@ -237,12 +288,19 @@ def run_mission(
     out = options.out
     logs = out / "logs"
     run = MissionRun(options)
-    run.t_start_s = time.monotonic()
+    run.realtime_factor = realtime_factor(options)
+    run.clock = clock = timebase.Timebase(run.realtime_factor, time.monotonic_ns())
+    run.t_start_s, run.t_start_wall_s = clock.monotonic(), time.monotonic()
     sim: SimProcess | None = None
     children: list[Child] = []
     try:
-        progress("starting the simulator")
-        sim = launch(out / "sim", *sim_arguments(options), log=logs / "sim.log")
+        progress(
+            "starting the simulator"
+            + ("" if clock.real else f" (simulated time at {clock.scale:g}× real time)")
+        )
+        sim = launch(
+            out / "sim", *sim_arguments(options), log=logs / "sim.log", env=clock.environ()
+        )
         run.devices = sim.devices
         router_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
         router = Child("router", ["zenoh-router", "--listen", router_ep], logs / "router.log")
@@ -262,12 +320,17 @@ def run_mission(
             "onboard",
             ["--log-json", "-v", "onboard", "--config", str(run.robot_config)],
             logs / "onboard.log",
+            env=clock.environ(),
         )
         children = [router, worker, daemon]
         for child in children:
             child.start()
         progress("router, worker and daemon started; the truck is on its way")
         _follow(run, sim, router, worker, daemon, progress)
+        for child in (*children, sim):
+            used = None if child.proc is None else cpu_seconds(child.proc.pid)
+            if used is not None:
+                run.cpu_s["sim" if child is sim else child.name] = round(used, 1)
         if run.outcome == "complete":
             _await_spool_drained(run, robot, progress)
             # The truck's part is done: stop it and its devices, so that the mosaics have
@@ -306,9 +369,10 @@ def _follow(
     tail = TruthTail(Path(run.devices["truth"]))
     router_back_at: float | None = None
     last_state = None
-    deadline = time.monotonic() + run.options.timeout_s
+    clock = run.clock  # simulated time: the scan's timeout and the events' durations
+    deadline = clock.monotonic() + run.options.timeout_s
     while True:
-        now = time.monotonic()
+        now = clock.monotonic()
         state = mission_state(run.state_file)
         if state != last_state and state is not None:
             progress(f"mission: {state}")
@@ -316,6 +380,7 @@ def _follow(
         if state == "complete" and router_back_at is None:  # (a link still down: its end)
             run.outcome = "complete"
             run.t_complete_s = now - run.t_start_s
+            run.t_complete_wall_s = time.monotonic() - run.t_start_wall_s
             return
         if not daemon.alive:
             run.outcome = (
@@ -405,7 +470,7 @@ def _await_mosaics(run: MissionRun, progress: Callable[[str], None]) -> None:
             progress(f"mosaics: {line}")
             last = line
         if walls and all(s in ("done", "failed") for s in states.values()):
-            run.t_mosaics_s = time.monotonic() - run.t_start_s
+            run.t_mosaics_s = time.monotonic() - run.t_start_wall_s
             return
         time.sleep(STORE_POLL_S)
     run.outcome = "complete (mosaics timed out)"

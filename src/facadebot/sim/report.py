@@ -557,12 +557,37 @@ def _report(
         ],
         "timings_s": {
             "mission": None if run.t_complete_s is None else round(run.t_complete_s, 1),
+            "mission_wall": None
+            if run.t_complete_wall_s is None
+            else round(run.t_complete_wall_s, 1),
             "mosaics_done": None if run.t_mosaics_s is None else round(run.t_mosaics_s, 1),
             "simulated": round(float(truth.t_s[-1]), 1),
         },
+        "clock": clock_report(run),
         "exit_codes": run.exit_codes,
         "restarts": run.restarts,
         "simulator": run.devices.get("summary", {}),
+    }
+
+
+def clock_report(run: MissionRun) -> dict[str, Any]:
+    """The time the mission ran on: the factor asked (simulated seconds per real second), the
+    factor the simulator achieved (the seconds its physics stepped per real second, over its
+    whole run), what it dropped, and each process's share of one core during the scan."""
+    summary = run.devices.get("summary", {})
+    wall = run.t_complete_wall_s
+    return {
+        "realtime_factor": run.realtime_factor,
+        "realtime_factor_achieved": summary.get("realtime_factor_achieved"),
+        "scan_simulated_s": None if run.t_complete_s is None else round(run.t_complete_s, 1),
+        "scan_wall_s": None if wall is None else round(wall, 1),
+        "steps_dropped": summary.get("steps_dropped"),
+        "frames_rendered": summary.get("frames"),
+        "frames_skipped": summary.get("frames_skipped"),
+        "render_ms": summary.get("render_ms"),
+        "cpu_share_during_scan": {name: round(cpu / wall, 3) for name, cpu in run.cpu_s.items()}
+        if wall
+        else {},
     }
 
 
