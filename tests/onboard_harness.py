@@ -180,8 +180,9 @@ class Daemon:
             return self.proc.wait()
 
 
-def start_sim(out: Path, *args: str, bus: int = 1) -> SimProcess:
-    """The simulator on test CAN bus ``bus`` (a group and port of the test session's)."""
+def start_sim(out: Path, *args: str, bus: int = 1, env: dict[str, str] | None = None) -> SimProcess:
+    """The simulator on test CAN bus ``bus`` (a group and port of the test session's); ``env``
+    added to its environment (a clock: ``Timebase.environ()``)."""
     return launch(
         out,
         "--config",
@@ -191,6 +192,7 @@ def start_sim(out: Path, *args: str, bus: int = 1) -> SimProcess:
         "--can-port",
         str(TEST_CAN_PORTS[bus]),
         *args,
+        env=env,
     )
 
 
@@ -216,8 +218,9 @@ def start_daemon(
     *,
     notify: NotifySocket | None = None,
     watchdog_usec: int = 2_000_000,
+    extra_env: dict[str, str] | None = None,
 ) -> Daemon:
-    env = dict(os.environ)
+    env = {**os.environ, **(extra_env or {})}
     if notify is not None:
         env["NOTIFY_SOCKET"] = str(notify.path)
         env["WATCHDOG_USEC"] = str(watchdog_usec)

@@ -335,3 +335,45 @@ def test_a_ground_station_arms_starts_holds_and_drives_the_daemon_by_hand(
         gcs.close()
         tap.close()
         sim.stop()
+
+
+def test_at_twice_real_time_the_daemon_reaches_a_guard_on_the_simulators_clock(
+    tmp_path: Path,
+) -> None:
+    """``sim mission --speed 2``'s setting, by hand: the simulator and the unmodified daemon
+    on one Timebase at scale 2. The daemon drives to its first guard and captures it; its
+    captures' monotonic and UTC times are on the simulator's clock (the truth at a capture's
+    ``t_mono_ns`` has the UTC the capture records), and simulated time ran faster than the
+    wall."""
+    import json
+
+    from facadebot import timebase
+
+    clock = timebase.Timebase(2.0, time.monotonic_ns())
+    sim = start_sim(tmp_path / "sim", "--speed", "2", bus=2, env=clock.environ())
+    config = Path(sim.devices["robot_config"])
+    assert sim.devices["time"] == clock.environ()
+    wall0, sim0 = time.monotonic(), sim.state()["t_s"]
+    daemon = start_daemon(config, tmp_path / "onboard.log", extra_env=clock.environ())
+    try:
+        wait_for(lambda: daemon.logged("simulated time: 2×"), 30, "the daemon on scaled time")
+        wait_for(lambda: daemon.reached("capturing"), 90, "arrival at the first guard")
+        wait_for(lambda: daemon.logged("guard captured"), 60, "the first guard's capture")
+        wall1, sim1 = time.monotonic(), sim.state()["t_s"]
+    finally:
+        assert daemon.stop() == 0
+        summary = sim.stop()
+    # Simulated time outran the wall (2× asked; well over 1× even on a loaded machine).
+    assert (sim1 - sim0) / (wall1 - wall0) > 1.3
+    assert summary["realtime_factor"] == 2.0
+    assert summary["realtime_factor_achieved"] > 1.3
+    rows = [json.loads(line) for line in (config.parent / "truth.jsonl").read_text().splitlines()]
+    states = [r for r in rows if r["type"] == "state"]
+    mono = np.array([r["mono_ns"] for r in states], dtype=float)
+    utc = np.array([r["utc_s"] for r in states])
+    metas = spool_captures(config.parent / "spool")
+    assert metas
+    for meta in metas:
+        assert mono[0] <= meta.t_mono_ns <= mono[-1]
+        # One clock: the UTC the daemon stamped is the simulator's UTC at that moment.
+        assert abs(float(np.interp(meta.t_mono_ns, mono, utc)) - meta.t_utc_s) < 0.5

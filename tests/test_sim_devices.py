@@ -329,6 +329,8 @@ def test_bad_arguments_are_input_errors(tmp_path: Path) -> None:
         (["--scenario", "nope"], "unknown scenario 'nope'"),
         (["--start", "1,2"], "--start: expected X,Y,YAW"),
         (["--start=0,-20,0"], "inside building sample/hall-a"),
+        # The scale is the environment's, for the daemon too: not this process's alone.
+        (["--speed", "2"], "sim.realtime_factor = 2 needs this process's clock at that scale"),
     ):
         proc = subprocess.run(
             [

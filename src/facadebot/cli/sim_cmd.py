@@ -162,7 +162,7 @@ def _devices(args: argparse.Namespace) -> int:
 
     from facadebot import timebase
     from facadebot.config import SimConfig, load_config, validate_config
-    from facadebot.sim.devices import Simulator, run_until_signalled
+    from facadebot.sim.devices import Simulator, check_clock, run_until_signalled
     from facadebot.sim.manifest import probe_commands, write_atomic
     from facadebot.sim.scenarios import scenario
     from facadebot.sim.scene import SceneParams, build_scene
@@ -185,6 +185,7 @@ def _devices(args: argparse.Namespace) -> int:
         data = config.model_dump(mode="json", exclude_none=True)
         data["sim"].update(overrides)
         config = validate_config(SimConfig, data, source="command line")
+    check_clock(config.sim.realtime_factor)  # before the world is built
     try:
         chosen = scenario(config.sim.scenario)
     except InputError as err:

@@ -120,6 +120,20 @@ def lock_folder(out: Path) -> Iterator[None]:
         yield
 
 
+def check_clock(realtime_factor: float) -> None:
+    """Refuse a ``[sim] realtime_factor`` this process's clock does not run at."""
+    clock = timebase.process()
+    if not math.isclose(realtime_factor, clock.scale, rel_tol=1e-9):
+        # The daemon must run on the same clock: a scale is the environment's, for every
+        # process of the simulation, not a setting this process could take on alone.
+        raise InputError(
+            f"sim.realtime_factor = {realtime_factor:g} needs this process's clock at "
+            f"that scale, and it is {clock.scale:g}: run with {timebase.ENV_SCALE}="
+            f"{realtime_factor:g} (and the onboard daemon the same), or use "
+            "facadebot sim mission, which does so for every process it starts"
+        )
+
+
 def zoom_magnification(counts: float, max_x: float, tele_counts: int) -> float:
     """Optical magnification at a zoom position: geometric from 1× (0, wide) to ``max_x`` at
     ``tele_counts`` (as zoom lenses step), clamped to that range."""
@@ -166,16 +180,7 @@ class Simulator:
 
     def __post_init__(self) -> None:
         sim, veh = self.config.sim, self.config.vehicle
-        clock = timebase.process()
-        if not math.isclose(sim.realtime_factor, clock.scale, rel_tol=1e-9):
-            # The daemon must run on the same clock: a scale is the environment's, for every
-            # process of the simulation, not a setting this process could take on alone.
-            raise InputError(
-                f"sim.realtime_factor = {sim.realtime_factor:g} needs this process's clock at "
-                f"that scale, and it is {clock.scale:g}: run with {timebase.ENV_SCALE}="
-                f"{sim.realtime_factor:g} (and the onboard daemon the same), or use "
-                "facadebot sim mission, which does so for every process it starts"
-            )
+        check_clock(sim.realtime_factor)
         world = self.scene.world
         self.vehicle = Vehicle(
             VehicleParams(
