@@ -167,6 +167,8 @@ class MissionRun:
     t_complete_wall_s: float | None = None
     t_mosaics_s: float | None = None
     """Real seconds from the start until every mosaic was done."""
+    t_scan_end_wall_s: float | None = None
+    """Real seconds from the start to the scan's end: complete, timed out or failed."""
     cpu_s: dict[str, float] = field(default_factory=dict)
     """CPU seconds (user + system) each process used from its start to the scan's end."""
     exit_codes: dict[str, int | None] = field(default_factory=dict)
@@ -327,6 +329,7 @@ def run_mission(
             child.start()
         progress("router, worker and daemon started; the truck is on its way")
         _follow(run, sim, router, worker, daemon, progress)
+        run.t_scan_end_wall_s = time.monotonic() - run.t_start_wall_s
         for child in (*children, sim):
             used = None if child.proc is None else cpu_seconds(child.proc.pid)
             if used is not None:

@@ -576,6 +576,7 @@ def clock_report(run: MissionRun) -> dict[str, Any]:
     whole run), what it dropped, and each process's share of one core during the scan."""
     summary = run.devices.get("summary", {})
     wall = run.t_complete_wall_s
+    scan_wall = run.t_scan_end_wall_s  # complete, timed out or failed
     return {
         "realtime_factor": run.realtime_factor,
         "realtime_factor_achieved": summary.get("realtime_factor_achieved"),
@@ -585,8 +586,10 @@ def clock_report(run: MissionRun) -> dict[str, Any]:
         "frames_rendered": summary.get("frames"),
         "frames_skipped": summary.get("frames_skipped"),
         "render_ms": summary.get("render_ms"),
-        "cpu_share_during_scan": {name: round(cpu / wall, 3) for name, cpu in run.cpu_s.items()}
-        if wall
+        "cpu_share_during_scan": {
+            name: round(cpu / scan_wall, 3) for name, cpu in run.cpu_s.items()
+        }
+        if scan_wall
         else {},
     }
 
