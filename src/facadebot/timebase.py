@@ -214,7 +214,7 @@ class ScaledEventLoop(asyncio.SelectorEventLoop):
         super().__init__(selector=_ScaledSelector(selectors.DefaultSelector(), timebase.scale))
         self._timebase = timebase
         # Callbacks due within the clock's resolution run now; in simulated units.
-        self._clock_resolution *= timebase.scale
+        self._clock_resolution *= timebase.scale  # type: ignore[attr-defined]
 
     def time(self) -> float:
         return self._timebase.monotonic()

@@ -330,10 +330,11 @@ def run_mission(
         progress("router, worker and daemon started; the truck is on its way")
         _follow(run, sim, router, worker, daemon, progress)
         run.t_scan_end_wall_s = time.monotonic() - run.t_start_wall_s
-        for child in (*children, sim):
-            used = None if child.proc is None else cpu_seconds(child.proc.pid)
+        procs: dict[str, Any] = {c.name: c.proc for c in children} | {"sim": sim.proc}
+        for name, proc in procs.items():
+            used = None if proc is None else cpu_seconds(proc.pid)
             if used is not None:
-                run.cpu_s["sim" if child is sim else child.name] = round(used, 1)
+                run.cpu_s[name] = round(used, 1)
         if run.outcome == "complete":
             _await_spool_drained(run, robot, progress)
             # The truck's part is done: stop it and its devices, so that the mosaics have
