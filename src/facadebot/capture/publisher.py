@@ -31,13 +31,13 @@ import contextlib
 import json
 import logging
 import threading
-import time
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import zenoh
 
+from facadebot import timebase
 from facadebot.config.schema import CaptureSection
 
 from .handoff import Handoff
@@ -102,7 +102,7 @@ class Publisher:
         config: CaptureSection,
         *,
         key_prefix: str,
-        clock: Callable[[], int] = time.monotonic_ns,
+        clock: Callable[[], int] = timebase.monotonic_ns,
     ) -> None:
         if spool.robot_id != config.robot_id:
             raise ValueError(
