@@ -596,3 +596,15 @@ def test_sd_notify_reaches_a_test_owned_socket(tmp_path: Path) -> None:
         is None
     )
     assert json.dumps(notify.sent)
+
+
+def test_on_a_clear_straight_the_truck_reaches_its_cruise_speed() -> None:
+    """The corner rule slows the truck only where it shortens the look-ahead: an early version
+    capped every speed at lookahead_min / lookahead_time (1.33 m/s), and the demo's scan took
+    half as long again."""
+    vehicle = VehicleSection(max_speed_mps=4.0, cruise_speed_mps=3.0)
+    far = shapely.box(0.0, 50.0, 10.0, 60.0)  # a building, well clear of the path
+    nav = Navigator(vehicle, NavigationSection(), far, 1.0)
+    nav.set_path(np.array([[0.0, 0.0], [60.0, 0.0]]), 0.0)
+    cmd = nav.step(10.0, 0.0, 0.0, 1.5, 5.0)
+    assert cmd.target_speed_mps == pytest.approx(3.0)

@@ -197,8 +197,8 @@ class Navigator:
         if self._stuck(remaining, t_s):
             return NavCommand(0.0, 0.0, NavStatus.STUCK, 0.0, remaining, cross)
 
-        lookahead = max(self.nav.lookahead_min_m, abs(speed_mps) * self.nav.lookahead_time_s)
-        lookahead = self._clear_lookahead(p, lookahead)
+        wanted = max(self.nav.lookahead_min_m, abs(speed_mps) * self.nav.lookahead_time_s)
+        lookahead = self._clear_lookahead(p, wanted)
         target = self._point_at(self._progress_s + lookahead) if remaining > lookahead else goal
         d = target - p
         alpha = math.atan2(d[1], d[0]) - yaw_rad
@@ -214,8 +214,8 @@ class Navigator:
             v = min(v, math.sqrt(self.nav.lateral_accel_mps2 / abs(curvature)))
         if abs(alpha) > math.pi / 2:  # the path is behind: turn round slowly
             v = min(v, 0.5 * self.vehicle.cruise_speed_mps)
-        if self.nav.lookahead_time_s > 0:  # a shortened look-ahead slows the truck with it
-            v = min(v, lookahead / self.nav.lookahead_time_s)
+        if lookahead < wanted and self.nav.lookahead_time_s > 0:
+            v = min(v, lookahead / self.nav.lookahead_time_s)  # shortened: slower with it
         v = max(v, self.nav.min_speed_mps)
         throttle = v / self.vehicle.max_speed_mps + self.nav.speed_gain * (v - speed_mps)
         throttle = float(np.clip(throttle, 0.0, 1.0))
