@@ -154,7 +154,8 @@ def test_sigterm_stops_every_process_of_the_mission_and_still_writes_the_report(
 ) -> None:
     """A service manager's stop, ``kill``, or SIGINT ignored in a background job: before,
     SIGTERM ended the harness at once and left the simulator, the worker and the daemon
-    running without it. Now it is Ctrl-C: every child stopped, the run scored."""
+    running without it. Now it is Ctrl-C: every child stopped, the run scored — also when a
+    second signal follows (make interrupted sends its own: the demo's children were left)."""
     import os
     import signal
     import time
@@ -181,6 +182,7 @@ def test_sigterm_stops_every_process_of_the_mission_and_still_writes_the_report(
     assert any("on its way" in line for line in seen), "".join(seen)
     pids = [json.loads((out / "sim" / "devices.json").read_text())["pid"]]
     harness.send_signal(signal.SIGTERM)
+    harness.send_signal(signal.SIGINT)  # a second one (make passes its own on): still clean
     _, err = harness.communicate(timeout=120)
     assert harness.returncode == 1, "".join(seen) + err  # not complete: 1, scored
     assert "interrupted; scoring against the truth" in err

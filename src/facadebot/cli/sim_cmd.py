@@ -366,14 +366,20 @@ def run_mission_until_stopped(options: Any, progress: Callable[[str], None]) -> 
     """``run_mission`` with SIGTERM taken as Ctrl-C: a service manager's stop (or ``kill``, or
     a background job, where SIGINT is ignored) stops the children and scores the run too —
     before, SIGTERM ended the harness at once and left the simulator, the worker and the
-    daemon running on their own."""
+    daemon running on their own. Later signals are ignored while it stops them (``make``
+    interrupted sends one of its own)."""
     from facadebot.sim.mission import run_mission
 
     def interrupt(_signum: int, _frame: object) -> None:
+        # Once: a second signal (make passes its own on, a second Ctrl-C) must not cut the
+        # stopping of the children short and leave them running.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
+    previous = signal.signal(signal.SIGTERM, interrupt), signal.signal(signal.SIGINT, interrupt)
     try:
         return run_mission(options, progress)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, previous[0])
+        signal.signal(signal.SIGINT, previous[1])
