@@ -562,6 +562,20 @@ def test_a_tall_wall_close_by_gets_rows_of_tilts_up_to_its_top_and_a_far_one_one
     )
     # 2 m off, the span is 90° wide: two pans in each of the two rows, the top one at the limit
     assert [round(math.degrees(s.tilt_rad), 1) for s in capped] == [23.4, 23.4, 40.0, 40.0]
+    # From 6 m one row sees 0.5 + 6 tan 46.8° = 6.9 m of the 15 (46 %); from 12 m 13.3 m (89 %).
+    for x_m, rows in ((0.0, [0, 1]), (-6.0, [0])):
+        seen = plan_shots(
+            guard,
+            (wall,),
+            x_m=x_m,
+            y_m=0.0,
+            mount_height_m=0.5,
+            fov_v_deg=46.8,
+            max_rows=3,
+            min_seen=0.66,
+            **kwargs,
+        )
+        assert [s.row for s in seen] == rows
 
 
 # --------------------------------------------------------------------------- state and systemd

@@ -758,6 +758,12 @@ class ScanSection(Section):
     at most this many rows; 1: one row at the guard's tilt only."""
     tilt_max_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 60.0
     """The head's highest tilt (no row is aimed above it)."""
+    tilt_rows_min_seen: Annotated[float, Field(ge=0.0, le=1.0)] = 0.66
+    """No further rows where the guard's row already sees this share of the wall's height
+    from the ground (each row costs a head move, a settle and a burst at every guard, and
+    the worker registers every frame: on the demo's Hall A, 0 — every wall topped — doubled
+    the frames and made the 72-frame wall's mosaic the mission's longest job). 0: always
+    frame the top."""
     shot_retries: Annotated[int, Field(ge=0, le=10)] = 2
     """A shot whose PTZ move or frame fails is tried this many more times, then its guard is skipped."""
 

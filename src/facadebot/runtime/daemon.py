@@ -819,6 +819,7 @@ class Onboard:
             fov_v_deg=self.cfg.camera.fov_v_deg,
             max_rows=self.cfg.scan.tilt_rows_max,
             tilt_max_deg=self.cfg.scan.tilt_max_deg,
+            min_seen=self.cfg.scan.tilt_rows_min_seen,
         )
         per_shot = self.cfg.scan.frames_per_shot
         todo = [

@@ -58,10 +58,12 @@ def plan_shots(
     fov_v_deg: float | None = None,
     max_rows: int = 1,
     tilt_max_deg: float = 90.0,
+    min_seen: float = 0.0,
 ) -> list[Shot]:
     """Every shot of every span of ``guard`` from the vehicle pose (x, y, yaw): its pans, in
     rows of tilts where the wall is taller than one row sees (``fov_v_deg``, ``max_rows``;
-    no row above ``tilt_max_deg``, the head's limit)."""
+    no row above ``tilt_max_deg``, the head's limit; none where one row sees ``min_seen`` of
+    the wall's height)."""
     centre = camera_pose(
         x_m, y_m, yaw_rad, 0.0, 0.0, mount_height_m=mount_height_m, mount_forward_m=mount_forward_m
     ).centre[:2]
@@ -86,6 +88,8 @@ def plan_shots(
             overlap,
             max_rows,
             tilt_max_deg,
+            wall.height_m,
+            min_seen,
         )
         for r, row_tilt in enumerate(rows):
             for j in range(n):
@@ -116,13 +120,24 @@ def tilt_rows(
     overlap: float,
     max_rows: int,
     tilt_max_deg: float = 90.0,
+    height_m: float | None = None,
+    min_seen: float = 0.0,
 ) -> list[float]:
     """The tilts of a span's rows: the guard's, then up by ``φ (1 − overlap)`` each until
     the top row's upper edge reaches the wall's top (``rise_m`` above the camera at
-    ``distance_m``), at most ``max_rows``, evenly spaced, none above ``tilt_max_deg``."""
+    ``distance_m``), at most ``max_rows``, evenly spaced, none above ``tilt_max_deg`` — unless
+    the guard's row already sees ``min_seen`` of the wall's ``height_m`` (every row costs a
+    head move, a settle and a burst, and each frame the worker's registration)."""
     if fov_v_deg is None or max_rows <= 1:
         return [tilt_rad]
     half = math.radians(fov_v_deg) / 2.0
+    if height_m is not None and height_m > 0 and min_seen > 0:
+        camera_m = height_m - rise_m
+        seen_m = camera_m + max(distance_m, 0.1) * math.tan(
+            min(tilt_rad + half, math.pi / 2 - 1e-3)
+        )
+        if seen_m >= min_seen * height_m:
+            return [tilt_rad]
     top_edge = math.atan2(rise_m, max(distance_m, 0.1))
     step = 2.0 * half * (1.0 - overlap)
     highest = min(top_edge - half, tilt_rad + (max_rows - 1) * step, math.radians(tilt_max_deg))
