@@ -295,7 +295,7 @@ def fence_depth(
     """How far ``p`` is inside the geofence's breach (> 0: breached, as the failsafe's
     ``geofence`` condition judges it; ≤ 0: that far clear of it)."""
     pt = Point(*np.asarray(p, dtype=float).reshape(2))
-    return max(limit_m - keep_out.distance(pt), site.distance(pt) - site_margin_m)
+    return float(max(limit_m - keep_out.distance(pt), site.distance(pt) - site_margin_m))
 
 
 def _escape_direction(
