@@ -26,7 +26,7 @@ from facadebot.runtime.navigator import (
     FenceEscape,
     Navigator,
     NavStatus,
-    fence_depth,
+    fence_breach,
     plan_path,
     room_behind,
 )
@@ -373,7 +373,10 @@ def test_a_truck_nose_in_past_the_fence_backs_straight_out_of_it() -> None:
     box = shapely.box(0.0, 0.0, 10.0, 10.0)
     truck = Vehicle(VehicleParams(max_speed_mps=4.0), VehicleState(-0.45, 5.0, 0.0), [("b", box)])
     escape = fence_escape(box)
-    assert fence_depth(box, escape.site, (-0.45, 5.0), 0.5, 5.0) == pytest.approx(0.05)
+    depth, out = fence_breach(box, escape.site, (-0.45, 5.0), 0.5, 5.0)
+    assert depth == pytest.approx(0.05)
+    assert out is not None
+    np.testing.assert_allclose(out, [-1.0, 0.0])  # away from the wall
     assert escape.begin(-0.45, 5.0, 0.0, 0.0) is None
     assert escape.reverse
     sent = escape_drive(escape, truck)

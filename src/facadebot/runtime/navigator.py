@@ -285,37 +285,29 @@ class Navigator:
         return np.asarray(self.path[k] + u * (self.path[k + 1] - self.path[k]), dtype=float)
 
 
-def fence_depth(
+def fence_breach(
     keep_out: BaseGeometry,
     site: BaseGeometry,
     p: npt.ArrayLike,
     limit_m: float,
     site_margin_m: float,
-) -> float:
+) -> tuple[float, FloatArray | None]:
     """How far ``p`` is inside the geofence's breach (> 0: breached, as the failsafe's
-    ``geofence`` condition judges it; ≤ 0: that far clear of it)."""
-    pt = Point(*np.asarray(p, dtype=float).reshape(2))
-    return float(max(limit_m - keep_out.distance(pt), site.distance(pt) - site_margin_m))
-
-
-def _escape_direction(
-    keep_out: BaseGeometry,
-    site: BaseGeometry,
-    p: FloatArray,
-    limit_m: float,
-    site_margin_m: float,
-) -> FloatArray | None:
-    """Unit vector out of the breach at ``p``: away from the nearest building, or toward the
-    site when that is the deeper breach; None where it is not defined (inside a building)."""
-    pt = Point(*p)
-    if limit_m - keep_out.distance(pt) >= site.distance(pt) - site_margin_m:
+    ``geofence`` condition judges it; ≤ 0: that far clear of it), and the unit vector out of
+    it — away from the nearest building, or toward the site where that is the deeper breach
+    (None where it is not defined: inside a building)."""
+    xy = np.asarray(p, dtype=float).reshape(2)
+    pt = Point(*xy)
+    building = limit_m - keep_out.distance(pt)
+    outside = site.distance(pt) - site_margin_m
+    if building >= outside:
         q = nearest_points(keep_out, pt)[0]
-        v = p - np.array([q.x, q.y])
+        v = xy - np.array([q.x, q.y])
     else:
         q = nearest_points(site, pt)[0]
-        v = np.array([q.x, q.y]) - p
+        v = np.array([q.x, q.y]) - xy
     n = float(np.hypot(*v))
-    return None if n < 1e-6 else v / n
+    return float(max(building, outside)), (None if n < 1e-6 else v / n)
 
 
 @dataclass
@@ -343,21 +335,21 @@ class FenceEscape:
     outcome: str = ""
     """Why the escape ended: ``out`` or the reason it gave up (empty while it runs)."""
 
-    def depth(self, p: FloatArray) -> float:
-        return fence_depth(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
+    def breach(self, p: FloatArray) -> tuple[float, FloatArray | None]:
+        return fence_breach(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
 
     def begin(self, x_m: float, y_m: float, yaw_rad: float, t_s: float) -> str | None:
         """Choose forward or reverse; returns why there is no way out (None: there is)."""
         p = np.array([x_m, y_m])
-        n = _escape_direction(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
+        depth, n = self.breach(p)
         if n is None:
             return "no way out: the pose is inside a building"
         ahead = np.array([math.cos(yaw_rad), math.sin(yaw_rad)])
         # Reverse only when the truck faces into the breach; alongside it, forward turns out.
         self.reverse = float(ahead @ n) < -0.2
         way = -ahead if self.reverse else ahead
-        self.t0_s, self.depth0_m = t_s, self.depth(p)
-        gained = [self.depth0_m - self.depth(p + way * d) for d in (0.25, 0.5)]
+        self.t0_s, self.depth0_m = t_s, depth
+        gained = [depth - self.breach(p + way * d)[0] for d in (0.25, 0.5)]
         if min(gained) <= 0.0 and abs(float(ahead @ n)) > 0.2:
             return "no way out: straight ahead and straight back both lead further in"
         return None
@@ -368,7 +360,7 @@ class FenceEscape:
         """(throttle, steering) toward the way out, or None once it is over (see
         :attr:`outcome`)."""
         p = np.array([x_m, y_m])
-        depth = self.depth(p)
+        depth, n = self.breach(p)
         if depth <= -self.margin_m:
             self.outcome = "out"
             return None
@@ -381,7 +373,6 @@ class FenceEscape:
                 f"no progress in {elapsed:.1f} s ({depth:+.2f} m, began {self.depth0_m:+.2f} m)"
             )
             return None
-        n = _escape_direction(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
         if n is None:
             self.outcome = "no way out: the pose is inside a building"
             return None

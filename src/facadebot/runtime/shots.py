@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from shapely.geometry import LineString, Point
 
 from facadebot.camera_geometry import camera_pose
 from facadebot.planning.guards import Guard
@@ -82,13 +83,13 @@ def plan_shots(
         mid = a0 + width / 2.0
         rows = tilt_rows(
             tilt,
-            _distance_to(centre, *ends),
-            wall.height_m - mount_height_m,
+            LineString(ends).distance(Point(centre)),
+            wall.height_m,
+            mount_height_m,
             fov_v_deg,
             overlap,
             max_rows,
             tilt_max_deg,
-            wall.height_m,
             min_seen,
         )
         for r, row_tilt in enumerate(rows):
@@ -115,40 +116,31 @@ def plan_shots(
 def tilt_rows(
     tilt_rad: float,
     distance_m: float,
-    rise_m: float,
+    height_m: float,
+    camera_m: float,
     fov_v_deg: float | None,
     overlap: float,
     max_rows: int,
     tilt_max_deg: float = 90.0,
-    height_m: float | None = None,
     min_seen: float = 0.0,
 ) -> list[float]:
-    """The tilts of a span's rows: the guard's, then up by ``φ (1 − overlap)`` each until
-    the top row's upper edge reaches the wall's top (``rise_m`` above the camera at
-    ``distance_m``), at most ``max_rows``, evenly spaced, none above ``tilt_max_deg`` — unless
-    the guard's row already sees ``min_seen`` of the wall's ``height_m`` (every row costs a
-    head move, a settle and a burst, and each frame the worker's registration)."""
+    """The tilts of a span's rows, seen from ``distance_m`` by a camera ``camera_m`` above
+    the ground: the guard's, then up by ``φ (1 − overlap)`` each until the top row's upper
+    edge reaches the wall's top (``height_m``), at most ``max_rows``, evenly spaced, none
+    above ``tilt_max_deg`` — unless the guard's row already sees ``min_seen`` of the wall's
+    height (every row costs a head move, a settle and a burst, and each frame the worker's
+    registration)."""
     if fov_v_deg is None or max_rows <= 1:
         return [tilt_rad]
     half = math.radians(fov_v_deg) / 2.0
-    if height_m is not None and height_m > 0 and min_seen > 0:
-        camera_m = height_m - rise_m
-        seen_m = camera_m + max(distance_m, 0.1) * math.tan(
-            min(tilt_rad + half, math.pi / 2 - 1e-3)
-        )
-        if seen_m >= min_seen * height_m:
-            return [tilt_rad]
-    top_edge = math.atan2(rise_m, max(distance_m, 0.1))
+    d = max(distance_m, 0.1)
+    seen_m = camera_m + d * math.tan(min(tilt_rad + half, math.pi / 2 - 1e-3))
+    if min_seen > 0 and seen_m >= min_seen * height_m:
+        return [tilt_rad]
+    top_edge = math.atan2(height_m - camera_m, d)
     step = 2.0 * half * (1.0 - overlap)
     highest = min(top_edge - half, tilt_rad + (max_rows - 1) * step, math.radians(tilt_max_deg))
     if highest <= tilt_rad + 1e-9:
         return [tilt_rad]
     n = 1 + math.ceil((highest - tilt_rad) / step - 1e-9)
     return [float(t) for t in np.linspace(tilt_rad, highest, n)]
-
-
-def _distance_to(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Distance from ``p`` to the segment ``a``–``b`` (the span's nearest point)."""
-    ab = b - a
-    u = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.hypot(*(a + u * ab - p)))

@@ -55,7 +55,7 @@ import tomli_w
 
 from facadebot import timebase
 from facadebot.config import SimConfig, load_config
-from facadebot.config.schema import RobotConfig
+from facadebot.config.schema import RobotConfig, SimSection
 from facadebot.errors import GiveUpError, InputError
 
 from .launch import SimProcess, launch
@@ -191,16 +191,20 @@ def sim_arguments(o: MissionOptions) -> list[str]:
     return args + can_bus_arguments(o)
 
 
+def sim_settings(o: MissionOptions) -> SimSection:
+    """The ``[sim]`` section the simulator will run with (its defaults without a config)."""
+    config = SimConfig() if o.sim_config is None else load_config(o.sim_config, "sim")
+    assert isinstance(config, SimConfig)
+    return config.sim
+
+
 def can_bus_arguments(o: MissionOptions) -> list[str]:
     """``--can-port`` of a simulated CAN bus no other simulator on this host holds: two
     missions at once must not share one (each truck would obey both daemons)."""
-    from facadebot.config import SimConfig
-
     from .devices import free_can_port
 
-    config = SimConfig() if o.sim_config is None else load_config(o.sim_config, "sim")
-    assert isinstance(config, SimConfig)
-    return ["--can-port", str(free_can_port(config.sim.can_channel, config.sim.can_port))]
+    sim = sim_settings(o)
+    return ["--can-port", str(free_can_port(sim.can_channel, sim.can_port))]
 
 
 def realtime_factor(o: MissionOptions) -> float:
@@ -209,11 +213,7 @@ def realtime_factor(o: MissionOptions) -> float:
         if not (0.0 < o.speed <= timebase.MAX_SCALE):
             raise InputError(f"--speed must be in (0, {timebase.MAX_SCALE:g}] (got {o.speed:g})")
         return o.speed
-    if o.sim_config is None:
-        return SimConfig().sim.realtime_factor
-    config = load_config(o.sim_config, "sim")
-    assert isinstance(config, SimConfig)
-    return config.sim.realtime_factor
+    return sim_settings(o).realtime_factor
 
 
 def cpu_seconds(pid: int) -> float | None:
