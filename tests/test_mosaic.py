@@ -1376,7 +1376,7 @@ def test_a_tree_still_within_each_burst_is_learnt_as_foreground_from_the_other_v
     different places, where the tree has moved with its parallax: its green is learnt as
     foreground, and the tree's core — in every frame, so not a MAD outlier — joins the target
     region by its colour (found on the simulated mission's near trees: the tree stayed)."""
-    from facadebot.mosaic.background import BINS, BackgroundModel, _bin, extend_with_appearance
+    from facadebot.mosaic.background import BackgroundModel, _bin, extend_with_appearance
     from facadebot.mosaic.canvas import canvas_for, median_mad
 
     rng = np.random.default_rng(7)
@@ -1399,7 +1399,6 @@ def test_a_tree_still_within_each_burst_is_learnt_as_foreground_from_the_other_v
     outliers = np.zeros((canvas.height, canvas.width), bool)
     outliers[5:55, 20:60] = outliers[5:55, 70:110] = True  # where the tree is in half the frames
     green = _bin(np.array([[40, 140, 40]], np.uint8))[0]
-    assert green < BINS**3
     in_order = BackgroundModel(frames, to_canvas, canvas, robust, outliers)
     placed = BackgroundModel(frames, to_canvas, canvas, robust, outliers, viewpoints=viewpoints)
     assert placed.parallax is not None

@@ -47,7 +47,6 @@ def test_simulated_time_is_the_epoch_plus_real_time_since_times_the_scale(
     fake.advance(2.0)
     assert clock.monotonic() == pytest.approx(1026.0)
     assert clock.utc() == pytest.approx(1.7e9 + 2.0 + 24.0)
-    assert clock.real_s(6.0) == pytest.approx(2.0)
 
 
 def test_at_scale_one_everything_is_the_standard_librarys(

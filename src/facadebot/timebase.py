@@ -82,10 +82,6 @@ class Timebase:
         # simulated − real monotonic = (real − epoch) × (scale − 1)
         return time.time() + (time.monotonic() - self.epoch_ns * 1e-9) * (self.scale - 1.0)
 
-    def real_s(self, simulated_s: float) -> float:
-        """Real seconds that ``simulated_s`` simulated seconds take."""
-        return simulated_s / self.scale
-
     def sleep(self, seconds: float) -> None:
         """Block the calling thread for ``seconds`` of simulated time."""
         time.sleep(max(0.0, seconds) / self.scale)
@@ -147,10 +143,6 @@ def process() -> Timebase:
             if _process is None:
                 _process = from_environ(os.environ)
     return _process
-
-
-def scale() -> float:
-    return process().scale
 
 
 def monotonic() -> float:

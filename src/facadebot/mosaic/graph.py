@@ -625,7 +625,6 @@ def jointly(
     shape = greys[used[0]].shape
     root = used[ref]
     initial = [Edge(p, backbone=True) for p in pairs]
-    keys = {e.key for e in initial}
     for t, frame in enumerate(used):
         key = (min(frame, root), max(frame, root))
         if direct[t] and t != ref:  # the direct re-fit is a pair too
@@ -634,7 +633,6 @@ def jointly(
             # leaving the two images less misaligned.
             initial = [e for e in initial if e.key != key]
             initial.append(Edge(direct_pair, backbone=True))
-            keys.add(key)
     edges = measure_graph(initial, to_ref, used, greys, priors, measure)
     if gate is not None and priors is not None:
         edges = [gated(e, greys, priors, gate, shape, refine) for e in edges]

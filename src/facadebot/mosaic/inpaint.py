@@ -34,7 +34,7 @@ patch to. Steps (1) and (2) mark their pixels ``LATTICE``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -264,13 +264,28 @@ class _Fill:
         return int(take.sum())
 
 
-def _best_exemplar(
-    st: _Fill, y0: int, y1: int, x0: int, x1: int, py: int, px: int, radius: int
-) -> tuple[int, int] | None:
-    """Centre of the best source patch for the target patch (y0:y1, x0:x1) around (py, px)."""
-    rows, cols = st.target.shape
+def _template(st: _Fill, y0: int, y1: int, x0: int, x1: int) -> tuple[FloatArray, FloatArray]:
+    """The target patch (y0:y1, x0:x1) and its mask of known pixels, per channel."""
     template = st.img[y0:y1, x0:x1]
     tmask = np.repeat(st.known[y0:y1, x0:x1, None].astype(np.float32), template.shape[2], axis=2)
+    return template, tmask
+
+
+def _best_exemplar(
+    st: _Fill,
+    y0: int,
+    y1: int,
+    x0: int,
+    x1: int,
+    py: int,
+    px: int,
+    radius: int,
+    patch: tuple[FloatArray, FloatArray],
+) -> tuple[int, int] | None:
+    """Centre of the best source patch for the target patch (y0:y1, x0:x1) around (py, px)
+    (``patch``: its :func:`_template`)."""
+    rows, cols = st.target.shape
+    template, tmask = patch
     th, tw = y1 - y0, x1 - x0
     for r in (radius, max(rows, cols)):
         wy0, wy1 = max(0, py - r - st.h), min(rows, py + r + st.h + 1)
@@ -294,16 +309,23 @@ def _best_exemplar(
 
 
 def _lattice_exemplar(
-    st: _Fill, y0: int, y1: int, x0: int, x1: int, py: int, px: int, lattice: Lattice
+    st: _Fill,
+    y0: int,
+    y1: int,
+    x0: int,
+    x1: int,
+    py: int,
+    px: int,
+    offsets: Sequence[tuple[float, float]],
+    patch: tuple[FloatArray, FloatArray],
 ) -> tuple[int, int] | None:
-    """Centre of the best source patch at one of the lattice's offsets from (py, px)
+    """Centre of the best source patch at one of the lattice's ``offsets`` from (py, px)
     (± LATTICE_JITTER_PX), or None where no offset offers one."""
     rows, cols = st.target.shape
-    template = st.img[y0:y1, x0:x1]
-    tmask = np.repeat(st.known[y0:y1, x0:x1, None].astype(np.float32), template.shape[2], axis=2)
+    template, tmask = patch
     j = LATTICE_JITTER_PX
     best, best_ssd = None, np.inf
-    for dx, dy in lattice.offsets(cols, rows):
+    for dx, dy in offsets:
         qy, qx = round(py + dy), round(px + dx)
         wy0, wx0 = qy - j - (py - y0), qx - j - (px - x0)
         wy1, wx1 = qy + j + (y1 - py), qx + j + (x1 - px)
@@ -330,6 +352,8 @@ def _run_cpt(
     lattice: Lattice | None = None,
 ) -> int:
     steps = 0
+    rows, cols = st.target.shape
+    offsets = None if lattice is None else lattice.offsets(cols, rows)
     while True:
         if max_steps is not None and steps >= max_steps:
             return steps  # the rest of the target keeps what it came with
@@ -342,10 +366,13 @@ def _run_cpt(
             return steps
         py, px = p
         y0, y1, x0, x1 = st.patch_bounds(py, px)
-        q = None if lattice is None else _lattice_exemplar(st, y0, y1, x0, x1, py, px, lattice)
+        patch = _template(st, y0, y1, x0, x1)
+        q = None
+        if offsets is not None:
+            q = _lattice_exemplar(st, y0, y1, x0, x1, py, px, offsets, patch)
         how, conf = Provenance.LATTICE, st.confidence_at(y0, y1, x0, x1) / N_FULL
         if q is None:
-            q = _best_exemplar(st, y0, y1, x0, x1, py, px, radius)
+            q = _best_exemplar(st, y0, y1, x0, x1, py, px, radius, patch)
             how, conf = Provenance.CPT, st.confidence_at(y0, y1, x0, x1)
         else:
             st.lattice_steps += 1

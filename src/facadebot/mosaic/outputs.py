@@ -23,7 +23,7 @@ from facadebot.errors import InputError
 
 from .frames import FrameSet
 from .pipeline import MosaicResult
-from .provenance import Provenance, class_counts, provenance_picture
+from .provenance import SYNTHESISED, class_counts, provenance_picture
 from .registration import prior_offset_px
 
 REBUILT_WARN = 0.05
@@ -36,7 +36,7 @@ MISALIGNED_WARN_PX = 1.0
 def mosaic_warnings(result: MosaicResult) -> list[str]:
     """What a person should look at before trusting ``mosaic.png``."""
     seen = int((result.robust.count > 0).sum())
-    rebuilt = int(np.isin(result.provenance, [Provenance.CPT, Provenance.LATTICE]).sum())
+    rebuilt = int(np.isin(result.provenance, SYNTHESISED).sum())
     out = []
     if result.inpaint.unfilled:
         out.append(

@@ -168,7 +168,6 @@ def build_mosaic(
         )
         log.info("lattice: %s", lattice.to_dict())
     lap("lattice")
-    noise = float(np.median(robust.mad[seen])) if seen.any() else 0.0
     filled = timeline_inpaint(
         robust.median,
         outliers,
@@ -185,7 +184,7 @@ def build_mosaic(
         max_steps=cfg.max_inpaint_steps,
         lattice=lattice,
         lattice_repeats=cfg.lattice_repeats,
-        lattice_tau=cfg.mad_noise_factor * noise,
+        lattice_tau=float(mad_limit(robust, noise_factor=cfg.mad_noise_factor, gradient_px=0.0)),
         progress=lambda d, n: report("inpainting", d, n),
     )
     lap("inpainting")

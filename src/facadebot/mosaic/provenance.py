@@ -92,6 +92,9 @@ COLOURS_BGR: dict[Provenance, tuple[int, int, int]] = {
 """``provenance.png``'s colours: invented pixels red, predicted by the lattice magenta,
 recovered green, medians grey/blue."""
 
+SYNTHESISED = (int(Provenance.CPT), int(Provenance.LATTICE))
+"""The classes of pixels no frame saw: copied from elsewhere on the wall (stage 2)."""
+
 SHOWS_MEDIAN = (
     Provenance.MEDIAN,
     Provenance.KEPT_MEDIAN,

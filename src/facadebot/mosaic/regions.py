@@ -60,14 +60,12 @@ import numpy.typing as npt
 from facadebot.errors import InputError
 
 from .inpaint import TimelinePatches
-from .provenance import Provenance
+from .provenance import SYNTHESISED, Provenance
 
 FloatArray = npt.NDArray[np.float32]
 
 DISOCCLUSION_NOISE = 3.0
 """A sample differs from the median when their summed difference exceeds this × the noise."""
-SYNTHESISED = (int(Provenance.CPT), int(Provenance.LATTICE))
-"""The classes a region is synthesised in: what no frame saw there, copied from elsewhere."""
 TILE_PX = 128
 """The evidence tests' tile side (a 200-frame timeline of one tile: about 40 MB)."""
 PATCH_PX = 5

@@ -945,8 +945,12 @@ def grid_error(
     return float(np.median(np.hypot(*(a - b)[inside].T))) if np.any(inside) else math.inf
 
 
+GRID_N = 20
+"""The prior offsets' grid: n × n points over the frame."""
+
+
 def prior_offset_px(
-    h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], n: int = 20
+    h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], n: int = GRID_N
 ) -> float:
     """How far ``h`` (a frame → the reference) places the frame from where ``predicted`` does,
     in the frame's own pixels: the median over an n × n grid of the frame of |x − P⁻¹ H x|
@@ -955,16 +959,6 @@ def prior_offset_px(
     not overlap the reference (a long wall), where the reference's perspective magnifies."""
     d = _prior_displacements(h, predicted, shape, n)
     return math.inf if d is None else float(np.median(np.hypot(*d)))
-
-
-def prior_offset_vector(
-    h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], n: int = 20
-) -> FloatArray | None:
-    """Where ``h`` places the frame against ``predicted`` as one displacement in the frame's
-    own pixels (x, y): the per-axis median over an n × n grid of P⁻¹ H x − x (the vector
-    :func:`prior_offset_px` takes the length of, point by point); None where no point maps."""
-    d = _prior_displacements(h, predicted, shape, n)
-    return None if d is None else np.asarray(np.median(d, axis=1), np.float64)
 
 
 def _prior_displacements(
@@ -1003,7 +997,7 @@ class PriorGate:
     px²): that of the displacement of the frame's points, in its own pixels, by its own
     prediction's error. A frame i registered to a frame j (the reference, or its partner in
     a pair) is compared with the priors' P_j⁻¹ P_i by the offset d = median(P⁻¹ H x − x)
-    over the frame (:func:`prior_offset_vector`) and the two frames' covariances summed in
+    over the frame (:func:`_prior_displacements`) and the two frames' covariances summed in
     frame i's pixels, C = C_i + J C_j Jᵀ (J the Jacobian of frame j → frame i at frame i's
     centre: to first order, P⁻¹ H x = x − δ_i + J δ_j) — it passes when dᵀ C⁻¹ d ≤
     :attr:`chi2` (the bound at the configured confidence, 2 degrees of freedom). Frames'
@@ -1020,8 +1014,9 @@ class PriorGate:
         self, i: int, j: int, predicted: FloatArray, shape: tuple[int, ...]
     ) -> FloatArray | None:
         """C of the offset of frame i against frame j (``predicted``: i → j), or None."""
-        if self.cov_px2 is None or self.cov_px2[i] is None or self.cov_px2[j] is None:
+        if not self._has_cov(i, j):
             return None
+        assert self.cov_px2 is not None
         rows, cols = shape[:2]
         centre = np.array([(cols - 1) / 2.0, (rows - 1) / 2.0])
         there = predicted @ np.array([centre[0], centre[1], 1.0])
@@ -1030,26 +1025,28 @@ class PriorGate:
         ci, cj = np.asarray(self.cov_px2[i], float), np.asarray(self.cov_px2[j], float)
         return np.asarray(ci + jac @ cj @ jac.T, np.float64)
 
-    def applies(self, i: int, j: int) -> bool:
-        """Whether frames i and j are gated at all."""
-        has_cov = self.cov_px2 is not None and (
+    def _has_cov(self, i: int, j: int) -> bool:
+        return self.cov_px2 is not None and (
             self.cov_px2[i] is not None and self.cov_px2[j] is not None
         )
-        return has_cov or self.px is not None
+
+    def applies(self, i: int, j: int) -> bool:
+        """Whether frames i and j are gated at all."""
+        return self._has_cov(i, j) or self.px is not None
 
     def check(
         self, h: FloatArray, predicted: FloatArray, shape: tuple[int, ...], i: int, j: int
     ) -> tuple[bool, str]:
         """Whether ``h`` (frame i → frame j) passes against ``predicted``, and the offset as
         words (``42 px``; with covariances ``42 px, 3.8 σ``)."""
-        off = prior_offset_px(h, predicted, shape)
+        shifts = _prior_displacements(h, predicted, shape, GRID_N)
+        off = math.inf if shifts is None else float(np.median(np.hypot(*shifts)))
         cov = self.covariance(i, j, predicted, shape)
         if cov is None:
-            ok = self.px is not None and off <= self.px
-            return ok or self.px is None, f"{off:.0f} px"
-        d = prior_offset_vector(h, predicted, shape)
-        if d is None:
+            return self.px is None or off <= self.px, f"{off:.0f} px"
+        if shifts is None:
             return False, f"{off:.0f} px"
+        d = np.median(shifts, axis=1)
         m2 = float(d @ np.linalg.solve(cov, d))
         return m2 <= self.chi2, f"{off:.0f} px, {math.sqrt(m2):.1f} σ"
 
@@ -1062,7 +1059,7 @@ class PriorGate:
 
     def describe(self, i: int, j: int) -> str:
         """The gate in words, for a reason."""
-        if self.cov_px2 is not None and self.cov_px2[i] is not None and self.cov_px2[j] is not None:
+        if self._has_cov(i, j):
             return f"gate {math.sqrt(self.chi2):.2f} σ of the priors' covariance"
         return f"gate {self.px:g} px"
 

@@ -144,17 +144,13 @@ def lock_can_bus(channel: str, port: int) -> contextlib.AbstractContextManager[N
 def free_can_port(channel: str, first: int, tries: int = 64) -> int:
     """The first port from ``first`` whose simulated CAN bus no simulator on this host holds
     (the simulator takes the lock itself; a race between two launches makes the second one
-    fail with the message above, not share the bus)."""
-    import fcntl
-
+    fail with :func:`lock_can_bus`'s message, not share the bus)."""
     for port in range(first, min(first + tries, 65536)):
-        with can_bus_lock_path(channel, port).open("a+") as f:
-            try:
-                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                continue
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
-            return port
+        try:
+            with lock_can_bus(channel, port):
+                return port
+        except InputError:
+            continue
     raise InputError(f"no free simulated CAN bus on {channel} from port {first} ({tries} tried)")
 
 
@@ -263,8 +259,8 @@ class Simulator:
         self.t_s = 0.0
         self._loop_t0 = 0.0
         self._wall_t0: float | None = None
-        self._wall_s = 0.0
-        """Real seconds from the clock's start to the end of the run (or now)."""
+        self._wall_t1: float | None = None
+        """Real monotonic time the clock started and the run ended (None: not yet)."""
         self._utc0 = self.utc()
         self._truth_file: Any = None
         self._control: ControlServer | None = None
@@ -580,8 +576,7 @@ class Simulator:
                 stack.enter_context(lock_can_bus(sim.can_channel, sim.can_port))
                 await self._run(stack, ready)
         finally:
-            if self._wall_t0 is not None:
-                self._wall_s = time.monotonic() - self._wall_t0
+            self._wall_t1 = time.monotonic()
 
     async def _run(
         self, stack: contextlib.AsyncExitStack, ready: Callable[[dict[str, Any]], None] | None
@@ -679,9 +674,9 @@ class Simulator:
     def summary(self) -> dict[str, Any]:
         """What the run did (printed at the end). ``realtime_factor_achieved``: simulated
         seconds the physics stepped (not those skipped after a stall) per real second."""
-        wall_s = self._wall_s
-        if not wall_s and self._wall_t0 is not None:  # still running
-            wall_s = time.monotonic() - self._wall_t0
+        wall_s = 0.0
+        if self._wall_t0 is not None:  # up to the end of the run, or now while it runs
+            wall_s = (self._wall_t1 or time.monotonic()) - self._wall_t0
         stepped_s = self.steps * self.config.sim.dt_s
         return {
             "t_s": round(self.t_s, 3),

@@ -156,7 +156,6 @@ class MissionRun:
     harness_events: list[dict[str, Any]] = field(default_factory=list)
     outcome: str = "running"
     """complete, timeout, interrupted, or the failure."""
-    realtime_factor: float = 1.0
     clock: timebase.Timebase = field(default_factory=timebase.Timebase)
     """The simulator's and the daemon's clock; the harness's scan timeout and events too."""
     t_start_s: float = 0.0
@@ -164,7 +163,6 @@ class MissionRun:
     t_start_wall_s: float = 0.0
     t_complete_s: float | None = None
     """Simulated seconds from the start to the scan's completion."""
-    t_complete_wall_s: float | None = None
     t_mosaics_s: float | None = None
     """Real seconds from the start until every mosaic was done."""
     t_scan_end_wall_s: float | None = None
@@ -302,8 +300,7 @@ def run_mission(
     out = options.out
     logs = out / "logs"
     run = MissionRun(options)
-    run.realtime_factor = realtime_factor(options)
-    run.clock = clock = timebase.Timebase(run.realtime_factor, time.monotonic_ns())
+    run.clock = clock = timebase.Timebase(realtime_factor(options), time.monotonic_ns())
     run.t_start_s, run.t_start_wall_s = clock.monotonic(), time.monotonic()
     sim: SimProcess | None = None
     children: list[Child] = []
@@ -396,7 +393,6 @@ def _follow(
         if state == "complete" and router_back_at is None:  # (a link still down: its end)
             run.outcome = "complete"
             run.t_complete_s = now - run.t_start_s
-            run.t_complete_wall_s = time.monotonic() - run.t_start_wall_s
             return
         if not daemon.alive:
             run.outcome = (

@@ -557,9 +557,7 @@ def _report(
         ],
         "timings_s": {
             "mission": None if run.t_complete_s is None else round(run.t_complete_s, 1),
-            "mission_wall": None
-            if run.t_complete_wall_s is None
-            else round(run.t_complete_wall_s, 1),
+            "mission_wall": _rounded(complete_wall_s(run)),
             "mosaics_done": None if run.t_mosaics_s is None else round(run.t_mosaics_s, 1),
             "simulated": round(float(truth.t_s[-1]), 1),
         },
@@ -570,15 +568,24 @@ def _report(
     }
 
 
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(value, 1)
+
+
+def complete_wall_s(run: MissionRun) -> float | None:
+    """Real seconds from the start to the scan's completion (None: it did not complete)."""
+    return run.t_scan_end_wall_s if run.t_complete_s is not None else None
+
+
 def clock_report(run: MissionRun) -> dict[str, Any]:
     """The time the mission ran on: the factor asked (simulated seconds per real second), the
     factor the simulator achieved (the seconds its physics stepped per real second, over its
     whole run), what it dropped, and each process's share of one core during the scan."""
     summary = run.devices.get("summary", {})
-    wall = run.t_complete_wall_s
+    wall = complete_wall_s(run)
     scan_wall = run.t_scan_end_wall_s  # complete, timed out or failed
     return {
-        "realtime_factor": run.realtime_factor,
+        "realtime_factor": run.clock.scale,
         "realtime_factor_achieved": summary.get("realtime_factor_achieved"),
         "scan_simulated_s": None if run.t_complete_s is None else round(run.t_complete_s, 1),
         "scan_wall_s": None if wall is None else round(wall, 1),

@@ -143,7 +143,7 @@ class SimulatedDrive:
                         round(e.hdop * 100),
                         round(e.vdop * 100),
                         round(e.speed_mps * 100),
-                        round((e.course_deg or 0.0) * 100) if e.course_deg is not None else 65535,
+                        round(e.course_deg * 100) if e.course_deg is not None else 65535,
                         len(e.used),
                     ),
                 )
