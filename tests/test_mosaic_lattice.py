@@ -144,13 +144,14 @@ def test_a_hole_in_a_periodic_facade_is_rebuilt_from_its_repeats_far_better_than
 
 
 def test_repeats_are_chosen_robustly_one_broken_window_is_outvoted() -> None:
-    """Three repeats reach the hole; one of them has a different window (a blind down): the
-    per-pixel median of the agreeing repeats ignores it."""
+    """Three repeats reach the hole; the nearest one — the one a copy of the best repeat
+    alone would take — has a different window (a blind down): where the agreement around
+    the hole does not already leave it out, the per-pixel median of the three outvotes it."""
     period = 64
     wall = window_grid_facade(6, 2, period, np.random.default_rng(1), brick_tone=0.0)
     truth = wall.astype(np.float32)
     odd = truth.copy()
-    odd[10:40, 3 * period + 16 : 3 * period + 48] = (20, 200, 20)  # repeat at +1 period
+    odd[10:40, 1 * period + 16 : 1 * period + 48] = (20, 200, 20)  # the repeat at −1 period
     hole = hole_mask(wall.shape, (8, 42, 2 * period + 10, 2 * period + 54))
     source = ~hole
     lattice = Lattice(
@@ -159,7 +160,10 @@ def test_repeats_are_chosen_robustly_one_broken_window_is_outvoted() -> None:
     copy = copy_from_repeats(odd, hole, source, lattice, max_repeats=3)
     assert copy.copied[hole].all()
     assert np.abs(copy.values[hole] - truth[hole]).max() < 1.0
-    assert copy.repeats[hole].min() >= 1
+    # Never the nearest repeat alone: at least two vote everywhere (three where the odd one
+    # agrees with the wall around the hole, and then the median outvotes it).
+    assert copy.repeats[hole].min() >= 2
+    assert (copy.repeats[hole] == 3).any()
 
 
 def test_stage_two_with_the_lattice_off_is_the_papers() -> None:
