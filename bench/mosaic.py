@@ -69,6 +69,7 @@ from facadebot.mosaic.registration import (
 )
 from facadebot.sim.sequence import (
     SequenceSpec,
+    bursts,
     majority_occluded,
     render_sequence,
     window_grid_sequence,
@@ -744,6 +745,60 @@ def pipeline_time_rows(data: Path | None) -> list[list[str]]:
     ]
 
 
+def burst_rows(data: Path | None) -> list[list[str]]:
+    """Bursts of three frames (the same view, its own noise, a person a step further across)
+    registered frame by frame (``same_view_px = 0``, the baseline) and as one view per burst
+    (the shipped 0.5), the whole pipeline each time: frames kept, the joint fit's pairs, the
+    error against the truth (as the registration section) and the time."""
+    specs = [
+        (
+            "procedural, 8 views × 3 at 640×480",
+            SequenceSpec(seed=2, n_frames=8, travel_m=6.0, width=640, height=480),
+        ),
+        ("procedural, 12 views × 3 at 360×240", SequenceSpec(seed=4, n_frames=12, travel_m=8.0)),
+    ]
+    rows = []
+    for name, spec in specs:
+        frames, truth = bursts(render_sequence(spec), 3, seed=spec.seed)
+        shape = frames[0].shape
+        for still_px in (0.0, MosaicSection().same_view_px):
+            result = build_mosaic(frames, MosaicSection(same_view_px=still_px))
+            reg, t = result.registration, result.timings_s
+            base = np.linalg.inv(truth[reg.frames[reg.reference]])
+            errors = [
+                prior_offset_px(h, base @ truth[f], shape)
+                for h, f in zip(reg.to_reference, reg.frames, strict=True)
+            ]
+            rows.append(
+                [
+                    name,
+                    f"{still_px:g}" + (" (baseline)" if still_px == 0 else ""),
+                    f"{len(reg.frames)} / {len(reg.dropped)}",
+                    f"{len(reg.graph)} / {sum(e.rejected is not None for e in reg.graph)}",
+                    f"{max(errors):.2f}",
+                    f"{np.median(errors):.2f}",
+                    f"{t['registration']:.2f}",
+                    f"{t['total']:.2f}",
+                ]
+            )
+    return rows
+
+
+BURST_SECTION: tuple[str, list[str], Any] = (
+    "Bursts: every frame registered as a view of its own against one view per burst (same run)",
+    [
+        "sequence",
+        "same_view_px",
+        "frames kept / dropped",
+        "joint-fit pairs / rejected",
+        "max error px",
+        "median error px",
+        "registration s",
+        "total s",
+    ],
+    burst_rows,
+)
+
 REGISTRATION_SECTION: tuple[str, list[str], Any] = (
     "Registration against the truth: chained (joint_registration = false) and joint, same frames",
     [
@@ -885,9 +940,9 @@ QUICK_SECTIONS = [SECTIONS[2], LATTICE_SECTION, REBUILD_CHECK_SECTION]
 """``--quick``: the CMP sequences, the lattice against the paper's CPT and the rebuild check
 only (about two minutes on two cores)."""
 
-REGISTRATION_SECTIONS = [REGISTRATION_SECTION, PIPELINE_TIME_SECTION]
-"""``--registration``: chained against joint registration, and the pipeline's time with each
-(about two minutes on two cores); also run by ``make bench``."""
+REGISTRATION_SECTIONS = [REGISTRATION_SECTION, PIPELINE_TIME_SECTION, BURST_SECTION]
+"""``--registration``: chained against joint registration, the pipeline's time with each, and
+bursts as one view (about three minutes on two cores); also run by ``make bench``."""
 
 
 def main(quick: bool = False) -> None:

@@ -58,7 +58,7 @@ from facadebot.worker.prediction import (
     predicted_to_reference,
     wall_canvas,
 )
-from facadebot.worker.service import Worker
+from facadebot.worker.service import Worker, next_pass
 from facadebot.worker.store import Incoming, Store, read_walls
 
 from .stream_helpers import free_endpoint, make_meta, meta_doc, small_jpeg
@@ -216,6 +216,22 @@ def test_a_pass_waits_for_its_frames_then_is_ready_once(tmp_path: Path) -> None:
     assert wall == 2
     assert [CaptureMeta.from_json(m).seq for _, m in frames] == [0, 1, 2]
     assert folder == tmp_path / "robots" / "truck-1" / "walls" / "2" / "passes" / f"{5:020d}"
+    assert store.frame_counts([("truck-1", 5), ("truck-1", 6), ("truck-1", 99)]) == {
+        ("truck-1", 5): 3,
+        ("truck-1", 6): 0,
+        ("truck-1", 99): 0,
+    }
+
+
+def test_the_pass_with_the_most_frames_is_built_first_then_the_oldest() -> None:
+    # A scan ends with most walls complete at once: the longest mosaic starts first.
+    ready = {("truck-1", 5): 9, ("truck-1", 7): 75, ("truck-1", 6): 21, ("truck-2", 3): 21}
+    order = []
+    while ready:
+        key = next_pass(ready)
+        order.append(key)
+        del ready[key]
+    assert order == [("truck-1", 7), ("truck-2", 3), ("truck-1", 6), ("truck-1", 5)]
 
 
 def test_bad_messages_are_rejected_by_reason_and_acknowledged_as_rejected_when_they_name_a_seq(

@@ -279,6 +279,11 @@ class MosaicSection(Section):
     one pair registered a window period off no longer moves every frame after it. A frame no
     consistent pair places is placed by its prior (with ``prior_gate_px``) or dropped, with the
     reason. False: the chain alone (0.7–1.0 s faster on 17 frames of 360×240, bench/mosaic.py)."""
+    same_view_px: Annotated[float, Field(ge=0.0)] = 0.5
+    """Consecutive frames that agree within this without a warp (90 % of a grid of windows) —
+    a burst, taken standing still — are registered as one view: one of them goes through the
+    registration above, each other one is registered to it alone (KLT, no ECC). A wall of 25
+    bursts of three is then 25 views to fit jointly, not 75 frames. 0: every frame a view."""
     exposure_compensation: bool = True
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0

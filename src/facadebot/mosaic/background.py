@@ -202,6 +202,8 @@ class BackgroundModel:
         need_mb = len(self.frames) * canvas.height * canvas.width * (channels + 2) * 4 / 1024**2
         self._all: tuple[FloatArray, npt.NDArray[np.bool_], FloatArray] | None = None
         self._planes: list[_Plane | None] | None = None
+        self._plane_list: list[_Plane] = []
+        self._plane_boxes: npt.NDArray[np.int64] | None = None
         if need_mb <= budget_mb / 2:
             stack, valid = self._stack(0, canvas.height, 0, canvas.width)
             self._all = (stack, valid, self.likelihood(stack, valid))
@@ -300,15 +302,18 @@ class BackgroundModel:
     ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
         """The rectangle's timelines assembled from the frames' footprint planes."""
         assert self._planes is not None
-        hits = [
-            pl
-            for pl in self._planes
-            if pl is not None
-            and pl.y0 < y1
-            and pl.y0 + pl.valid.shape[0] > y0
-            and pl.x0 < x1
-            and pl.x0 + pl.valid.shape[1] > x0
-        ]
+        if self._plane_boxes is None:  # (y0, y1, x0, x1) of every plane, once
+            self._plane_list = [pl for pl in self._planes if pl is not None]
+            self._plane_boxes = np.array(
+                [
+                    (pl.y0, pl.y0 + pl.valid.shape[0], pl.x0, pl.x0 + pl.valid.shape[1])
+                    for pl in self._plane_list
+                ],
+                np.int64,
+            ).reshape(-1, 4)
+        b = self._plane_boxes
+        at = np.flatnonzero((b[:, 0] < y1) & (b[:, 1] > y0) & (b[:, 2] < x1) & (b[:, 3] > x0))
+        hits = [self._plane_list[i] for i in at]
         h, w = y1 - y0, x1 - x0
         stack = np.zeros((len(hits), h, w, self.channels), np.float32)
         valid = np.zeros((len(hits), h, w), bool)

@@ -48,6 +48,14 @@ def _small_stack(
     return stack, valid
 
 
+def _box(mask: npt.NDArray[np.bool_]) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1) of ``mask``'s true pixels (an empty box where there are none)."""
+    ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    if not len(ys):
+        return 0, 0, 0, 0
+    return int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
+
+
 def exposure_gains(
     frames: Sequence[npt.NDArray[Any]],
     to_canvas: Sequence[npt.NDArray[np.float64]],
@@ -63,20 +71,21 @@ def exposure_gains(
     rows: list[npt.NDArray[np.float64]] = []
     rhs: list[npt.NDArray[np.float64]] = []
     weights: list[float] = []
+    # Per frame: the samples a ratio may use (seen, neither dark nor saturated) and their box.
+    usable = valid & (stack.min(axis=-1) > DARK) & (stack.max(axis=-1) < SATURATED * 255)
+    boxes = [_box(u) for u in usable]
     for i in range(n):
         for j in range(i + 1, min(n, i + 1 + neighbours)):
-            both = valid[i] & valid[j]
-            ok = (
-                both
-                & (stack[i].min(axis=-1) > DARK)
-                & (stack[j].min(axis=-1) > DARK)
-                & (stack[i].max(axis=-1) < SATURATED * 255)
-                & (stack[j].max(axis=-1) < SATURATED * 255)
-            )
+            y0, y1 = max(boxes[i][0], boxes[j][0]), min(boxes[i][1], boxes[j][1])
+            x0, x1 = max(boxes[i][2], boxes[j][2]), min(boxes[i][3], boxes[j][3])
+            if y1 <= y0 or x1 <= x0:
+                continue
+            ok = usable[i, y0:y1, x0:x1] & usable[j, y0:y1, x0:x1]
             count = int(ok.sum())
             if count < MIN_OVERLAP_PX:
                 continue
-            ratio = np.median(stack[j][ok] / stack[i][ok], axis=0)  # g_i / g_j, per channel
+            a, b = stack[i, y0:y1, x0:x1][ok], stack[j, y0:y1, x0:x1][ok]
+            ratio = np.median(b / a, axis=0)  # g_i / g_j, per channel
             row = np.zeros(n)
             row[i], row[j] = 1.0, -1.0
             rows.append(row)

@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 
 from .registration import (
     FloatArray,
@@ -83,6 +83,12 @@ MISALIGNED_PX = 0.5
 half as much as a perfect one: on du2018's fence a pair four frames apart is 1.7 px off."""
 MAX_REFITS = 4
 """At most this many pairs are rejected by the joint fit (one per refit)."""
+EXACT_MAX_PARAMS = 800
+"""Up to this many parameters (100 frames) the joint fit takes exact trust-region steps on
+the dense Jacobian: 16–18 evaluations on the simulated mission's 26 views of a 74 m wall,
+where the sparse iterative solver (lsmr) had not converged after 200 (and stopped at a
+higher cost, frames far from the reference up to 225 px elsewhere in their flat valley);
+beyond it, lsmr with the Jacobian's column scaling."""
 
 
 @dataclass(frozen=True)
@@ -317,8 +323,18 @@ def spanning_start(edges: list[Edge], frames: Sequence[int], ref: int) -> dict[i
     return placed
 
 
-def _from_corners(params: FloatArray, src: FloatArray) -> npt.NDArray[np.float64]:
-    """(m, 3, 3) homographies taking the four ``src`` corners to ``params`` (m × 8)."""
+def _from_corners(
+    params: FloatArray, src: FloatArray
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(m, 3, 3) homographies taking the four ``src`` corners to ``params`` (m × 8), and
+    (m, 8, 8) the derivative of each one's first eight entries (row-major; the ninth is 1)
+    by its eight parameters.
+
+    With A h = p the direct linear system of the four correspondences (rows
+    [x, y, 1, 0, 0, 0, −u x, −u y] · h = u and [0, 0, 0, x, y, 1, −v x, −v y] · h = v for
+    the corner (x, y) → (u, v)), u and v appear in their two rows only: A dh = e (1 + h₆ x +
+    h₇ y) for a change of either, so ∂h/∂p = A⁻¹ diag(w) with w the corner's projective
+    denominator under H."""
     dst = params.reshape(-1, 4, 2)
     m = len(dst)
     a = np.zeros((m, 8, 8))
@@ -333,8 +349,11 @@ def _from_corners(params: FloatArray, src: FloatArray) -> npt.NDArray[np.float64
         a[:, 2 * k + 1, 6] = -v * x
         a[:, 2 * k + 1, 7] = -v * y
         rhs[:, 2 * k], rhs[:, 2 * k + 1] = u, v
-    h = np.linalg.solve(a, rhs[..., None])[..., 0]
-    return np.concatenate([h, np.ones((m, 1))], axis=1).reshape(m, 3, 3)
+    a_inv = np.linalg.inv(a)
+    h = np.einsum("mab,mb->ma", a_inv, rhs)
+    w = h[:, 6:7] * src[:, 0] + h[:, 7:8] * src[:, 1] + 1.0  # (m, 4)
+    dh = a_inv * np.repeat(w, 2, axis=1)[:, None, :]
+    return np.concatenate([h, np.ones((m, 1))], axis=1).reshape(m, 3, 3), dh
 
 
 def _sample_points(e: Edge, shape: tuple[int, ...], count: int = 12) -> FloatArray:
@@ -398,55 +417,114 @@ def _weight(e: Edge) -> float:
     return (1.0 if e.backbone else EXTRA_WEIGHT) * images
 
 
+class PairProblem:
+    """The joint fit's least-squares problem over the ``alive`` pairs: the parameters (the
+    four corners, in the reference's pixels, of every frame of ``start`` but ``root``), the
+    weighted residuals |H_j⁻¹ H_i x − H_ij x| at each pair's sample points (frame j's pixels)
+    and their Jacobian, in closed form (a finite-difference one cost 30–40 residual
+    evaluations a step: 93 s of a 21-frame wall's 124 s registration)."""
+
+    def __init__(
+        self, alive: list[Edge], start: dict[int, FloatArray], root: int, shape: tuple[int, ...]
+    ) -> None:
+        self.root = root
+        self.free = [f for f in start if f != root]
+        self.slot = {f: k for k, f in enumerate(self.free)}
+        self.src = corners_of(shape)
+        self.x0 = np.concatenate([_apply(start[f], self.src).ravel() for f in self.free])
+        pts = np.stack([_sample_points(e, shape) for e in alive])  # (E, P, 2) in frame i
+        self.targets = np.stack(
+            [_apply(e.pair.homography, p) for e, p in zip(alive, pts, strict=True)]
+        )
+        self.homog = np.concatenate([pts, np.ones((*pts.shape[:2], 1))], axis=2)
+        weight = np.array([_weight(e) * overlap_fraction(e.pair.homography, shape) for e in alive])
+        self.n_edges, self.n_pts = pts.shape[:2]
+        self.weights = np.repeat(np.maximum(weight, 1e-3), self.n_pts * 2)
+        self.ei = np.array([self.slot.get(e.pair.i, -1) for e in alive])  # −1: the reference
+        self.ej = np.array([self.slot.get(e.pair.j, -1) for e in alive])
+        self.rows_of = np.arange(self.n_edges * self.n_pts * 2).reshape(self.n_edges, -1)
+
+    def homographies(
+        self, params: FloatArray
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Every free frame's H_{t→ref}, then the reference's identity (index −1), and the
+        free frames' ∂h/∂params (:func:`_from_corners`)."""
+        hs, dh = _from_corners(params, self.src)
+        return np.concatenate([hs, np.eye(3)[None]]), dh
+
+    def _mapped(self, hs: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], ...]:
+        """Per pair frame j's inverse, and each point mapped into frame j (homogeneous)."""
+        hj_inv = np.linalg.inv(hs)[self.ej]
+        z = np.einsum("eab,epb->epa", hs[self.ei], self.homog)  # in the reference
+        return hj_inv, np.einsum("eab,epb->epa", hj_inv, z)
+
+    def residuals(self, params: FloatArray) -> FloatArray:
+        _hj_inv, y = self._mapped(self.homographies(params)[0])
+        proj = y[..., :2] / y[..., 2:3]
+        return np.asarray((proj - self.targets).ravel() * self.weights, np.float64)
+
+    def jacobian(self, params: FloatArray) -> csr_matrix:
+        """∂residuals/∂params: with y = H_j⁻¹ H_i x̃ and d proj = P dy (P = [I₂ | −proj] / y₂,
+        Q = P H_j⁻¹), ∂proj/∂H_i[a, b] = Q[:, a] x̃_b and ∂proj/∂H_j[a, b] = −Q[:, a] y_b;
+        then through ∂h/∂params of each frame."""
+        hs, dh = self.homographies(params)
+        hj_inv, y = self._mapped(hs)
+        proj = y[..., :2] / y[..., 2:3]
+        eye = np.broadcast_to(np.eye(2), (*proj.shape[:2], 2, 2))
+        p_mat = np.concatenate([eye, -proj[..., None]], axis=3) / y[..., 2:3, None]
+        q = np.einsum("epcd,eda->epca", p_mat, hj_inv)
+        lead = (self.n_edges, self.n_pts, 2, 9)
+        by_hi = np.einsum("epca,epb->epcab", q, self.homog).reshape(lead)[..., :8]
+        by_hj = -np.einsum("epca,epb->epcab", q, y).reshape(lead)[..., :8]
+        rows_w = self.weights.reshape(self.n_edges, -1)
+        data, rows, cols = [], [], []
+        for slots, by_h in ((self.ei, by_hi), (self.ej, by_hj)):
+            has = slots >= 0
+            if not has.any():
+                continue
+            block = np.einsum("epch,ehk->epck", by_h[has], dh[slots[has]])
+            block = block.reshape(int(has.sum()), -1, 8) * rows_w[has][..., None]
+            data.append(block.ravel())
+            rows.append(np.repeat(self.rows_of[has], 8, axis=1).ravel())
+            col = 8 * slots[has][:, None, None] + np.arange(8)
+            cols.append(np.repeat(col, self.n_pts * 2, axis=1).ravel())
+        shape = (len(self.weights), len(self.x0))
+        if not data:
+            return csr_matrix(shape)
+        return coo_matrix(
+            (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=shape
+        ).tocsr()
+
+
 def _fit_once(
     alive: list[Edge], start: dict[int, FloatArray], root: int, shape: tuple[int, ...]
 ) -> tuple[dict[int, FloatArray], dict[tuple[int, int], float], float, int]:
     """One robust fit of the frames in ``start`` (their first estimates) over the ``alive``
     pairs: the frames' H_{t→ref}, each pair's largest residual (px), the cost and the number
     of evaluations."""
-    free = [f for f in start if f != root]
-    slot = {f: k for k, f in enumerate(free)}
-    src = corners_of(shape)
-    x0 = np.concatenate([_apply(start[f], src).ravel() for f in free])
-    pts = np.stack([_sample_points(e, shape) for e in alive])  # (E, P, 2) in frame i
-    targets = np.stack([_apply(e.pair.homography, p) for e, p in zip(alive, pts, strict=True)])
-    homog = np.concatenate([pts, np.ones((*pts.shape[:2], 1))], axis=2)
-    weight = np.array([_weight(e) * overlap_fraction(e.pair.homography, shape) for e in alive])
-    n_pts = pts.shape[1]
-    weights = np.repeat(np.maximum(weight, 1e-3), n_pts * 2)
-    ei = np.array([slot.get(e.pair.i, -1) for e in alive])  # −1: the reference
-    ej = np.array([slot.get(e.pair.j, -1) for e in alive])
+    problem = PairProblem(alive, start, root, shape)
+    exact = len(problem.x0) <= EXACT_MAX_PARAMS  # dense trust-region steps
 
-    def all_h(params: FloatArray) -> npt.NDArray[np.float64]:
-        return np.concatenate([_from_corners(params, src), np.eye(3)[None]])
+    def dense(x: FloatArray) -> FloatArray:
+        return np.asarray(problem.jacobian(x).toarray())
 
-    def residuals(params: FloatArray) -> FloatArray:
-        hs = all_h(params)
-        m = np.linalg.inv(hs)[ej] @ hs[ei]  # (E, 3, 3): frame i → reference → frame j
-        y = np.einsum("eab,epb->epa", m, homog)
-        proj = y[..., :2] / y[..., 2:3]
-        return np.asarray((proj - targets).ravel() * weights, np.float64)
-
-    sparsity = lil_matrix((len(alive) * n_pts * 2, len(x0)), dtype=np.int8)
-    for k, (a, b) in enumerate(zip(ei, ej, strict=True)):
-        rows = slice(k * n_pts * 2, (k + 1) * n_pts * 2)
-        for s in (a, b):
-            if s >= 0:
-                sparsity[rows, 8 * s : 8 * s + 8] = 1
     fit = least_squares(
-        residuals,
-        x0,
-        jac_sparsity=sparsity,
+        problem.residuals,
+        problem.x0,
+        jac=dense if exact else problem.jacobian,
         loss="soft_l1",
         f_scale=FIT_SCALE_PX,
         method="trf",
         max_nfev=200,
+        tr_solver="exact" if exact else "lsmr",
+        x_scale=1.0 if exact else "jac",
     )
-    unweighted = residuals(fit.x) / weights
-    per_edge = np.hypot(*unweighted.reshape(len(alive), n_pts, 2).transpose(2, 0, 1))
+    unweighted = problem.residuals(fit.x) / problem.weights
+    per_edge = np.hypot(*unweighted.reshape(len(alive), problem.n_pts, 2).transpose(2, 0, 1))
     fitted = {e.key: float(w) for e, w in zip(alive, per_edge.max(axis=1), strict=True)}
-    hs = all_h(fit.x)
-    placed = {root: np.eye(3), **{f: hs[slot[f]] / hs[slot[f]][2, 2] for f in free}}
+    hs = problem.homographies(fit.x)[0]
+    slot = problem.slot
+    placed = {root: np.eye(3), **{f: hs[slot[f]] / hs[slot[f]][2, 2] for f in problem.free}}
     return placed, fitted, float(fit.cost), int(fit.nfev)
 
 

@@ -40,6 +40,7 @@ near-frontal view is close enough.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -283,19 +284,25 @@ class RepeatCopy:
 
 
 def _shifted(
-    a: npt.NDArray[np.float32], dx: float, dy: float, border: float
+    a: npt.NDArray[np.float32],
+    dx: float,
+    dy: float,
+    border: float,
+    box: tuple[int, int, int, int] | None = None,
 ) -> npt.NDArray[np.float32]:
-    """a(x + dx, y + dy) by bilinear interpolation, ``border`` outside."""
-    m = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
+    """a(x + dx, y + dy) by bilinear interpolation, ``border`` outside; over ``box`` (y0, y1,
+    x0, x1) of ``a``'s pixels only, where given."""
+    y0, y1, x0, x1 = (0, a.shape[0], 0, a.shape[1]) if box is None else box
+    m = np.array([[1.0, 0.0, dx + x0], [0.0, 1.0, dy + y0]])
     out = cv2.warpAffine(
         a,
         m,
-        (a.shape[1], a.shape[0]),
+        (x1 - x0, y1 - y0),
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=border,
     )
-    return np.asarray(out, np.float32).reshape(a.shape)
+    return np.asarray(out, np.float32).reshape((y1 - y0, x1 - x0, *a.shape[2:]))
 
 
 def _smooth(values: npt.NDArray[np.float32], sigma: float) -> npt.NDArray[np.float32]:
@@ -306,6 +313,30 @@ def _smooth(values: npt.NDArray[np.float32], sigma: float) -> npt.NDArray[np.flo
     )
     small = cv2.GaussianBlur(small, (0, 0), max(sigma / SCALE, 0.5), borderType=cv2.BORDER_REFLECT)
     return np.asarray(cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR), np.float32)
+
+
+def _target_boxes(
+    target: BoolArray, margin: int
+) -> list[tuple[tuple[int, int, int, int], BoolArray]]:
+    """The target's parts, each grown by ``margin`` px (the agreement maps' reach) and those
+    that then touch merged: per part its box (y0, y1, x0, x1; the origin on the SCALE grid,
+    as the agreement maps are computed) and its target pixels within the box. Each lattice
+    vector is then warped over the boxes, not the whole canvas: a canvas of a 74 m wall
+    has a thousand lattice vectors, and its trees and people cover a fraction of it."""
+    size = 2 * margin + 1
+    grown = cv2.dilate(target.astype(np.uint8), np.ones((size, size), np.uint8))
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    rows, cols = target.shape
+    out = []
+    for k in range(1, count):
+        x, y, w, h = (int(v) for v in stats[k, :4])
+        x0, y0 = (x // SCALE) * SCALE, (y // SCALE) * SCALE
+        x1 = min(cols, -(-(x + w) // SCALE) * SCALE)
+        y1 = min(rows, -(-(y + h) // SCALE) * SCALE)
+        inside = target[y0:y1, x0:x1] & (labels[y0:y1, x0:x1] == k)
+        if inside.any():
+            out.append(((y0, y1, x0, x1), inside))
+    return out
 
 
 def copy_from_repeats(
@@ -327,7 +358,8 @@ def copy_from_repeats(
     not have disagrees there). At each target pixel the repeats within AGREEMENT_SLACK × the
     best one's disagreement take part, the ``max_repeats`` best of them; the copy is their
     per-pixel, per-channel median (one repeat's odd blind or reflection is outvoted). A target
-    pixel with no usable repeat is not copied."""
+    pixel with no usable repeat is not copied. The maps are computed over the target's parts
+    (:func:`_target_boxes`), each with the maps' reach around it."""
     if max_repeats < 1:
         raise InputError(f"the repeats per lattice copy must be at least 1 (got {max_repeats})")
     img = np.asarray(image, np.float32)
@@ -343,37 +375,43 @@ def copy_from_repeats(
     periods = [p for p in (lattice.x.period_px, lattice.y.period_px) if p is not None]
     sigma = AGREEMENT_SIGMA_SHARE * max(periods)
     src = source.astype(np.float32)
-    ys, xs = np.nonzero(target)
-    candidates, errors = [], []
-    for dx, dy in lattice.offsets(cols, rows):
-        ok = _shifted(src, dx, dy, 0.0) >= 0.999
-        if not ok[ys, xs].any():
+    offsets = lattice.offsets(cols, rows)
+    for box, inside in _target_boxes(target, math.ceil(4 * sigma) + SCALE):
+        y0, y1, x0, x1 = box
+        ys, xs = np.nonzero(inside)
+        candidates, errors = [], []
+        for dx, dy in offsets:
+            ok = _shifted(src, dx, dy, 0.0, box) >= 0.999
+            if not ok[ys, xs].any():
+                continue
+            shifted = _shifted(img, dx, dy, 0.0, box).reshape(y1 - y0, x1 - x0, channels)
+            both = (ok & source[y0:y1, x0:x1]).astype(np.float32)
+            diff = np.abs(img[y0:y1, x0:x1] - shifted).sum(axis=2) * both
+            den = _smooth(both, sigma)
+            err = np.where(den > 1e-3, _smooth(diff, sigma) / np.maximum(den, 1e-3), np.inf)
+            err = np.where(ok, err, np.inf)
+            candidates.append(shifted[ys, xs])
+            errors.append(err[ys, xs])
+        if not candidates:
             continue
-        shifted = _shifted(img, dx, dy, 0.0).reshape(rows, cols, channels)
-        both = (ok & source).astype(np.float32)
-        diff = np.abs(img - shifted).sum(axis=2) * both
-        den = _smooth(both, sigma)
-        err = np.where(den > 1e-3, _smooth(diff, sigma) / np.maximum(den, 1e-3), np.inf)
-        err = np.where(ok, err, np.inf)
-        candidates.append(shifted[ys, xs])
-        errors.append(err[ys, xs])
-    if not candidates:
-        return RepeatCopy(values, copied, repeats, spread)
-    cand = np.stack(candidates)  # (R, n, C)
-    err = np.stack(errors)  # (R, n)
-    best = err.min(axis=0)
-    order = np.argsort(err, axis=0, kind="stable")
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.arange(len(err))[:, None].repeat(err.shape[1], 1), axis=0)
-    use = np.isfinite(err) & (err <= AGREEMENT_SLACK * best + 1e-6) & (rank < max_repeats)
-    picked = np.where(use[..., None], cand, np.nan)
-    any_used = use.any(axis=0)
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(picked[:, any_used], axis=0)
-        dev = np.nanmedian(np.abs(picked[:, any_used] - med[None]), axis=0).sum(axis=1)
-    yy, xx = ys[any_used], xs[any_used]
-    values[yy, xx] = med
-    copied[yy, xx] = True
-    repeats[yy, xx] = use[:, any_used].sum(axis=0)
-    spread[yy, xx] = dev
+        cand = np.stack(candidates)  # (R, n, C)
+        err_all = np.stack(errors)  # (R, n)
+        best = err_all.min(axis=0)
+        order = np.argsort(err_all, axis=0, kind="stable")
+        rank = np.empty_like(order)
+        ranks = np.arange(len(err_all))[:, None].repeat(err_all.shape[1], 1)
+        np.put_along_axis(rank, order, ranks, axis=0)
+        use = (
+            np.isfinite(err_all) & (err_all <= AGREEMENT_SLACK * best + 1e-6) & (rank < max_repeats)
+        )
+        picked = np.where(use[..., None], cand, np.nan)
+        any_used = use.any(axis=0)
+        with np.errstate(all="ignore"):
+            med = np.nanmedian(picked[:, any_used], axis=0)
+            dev = np.nanmedian(np.abs(picked[:, any_used] - med[None]), axis=0).sum(axis=1)
+        yy, xx = ys[any_used] + y0, xs[any_used] + x0
+        values[yy, xx] = med
+        copied[yy, xx] = True
+        repeats[yy, xx] = use[:, any_used].sum(axis=0)
+        spread[yy, xx] = dev
     return RepeatCopy(values, copied, repeats, spread)

@@ -116,6 +116,7 @@ def build_mosaic(
         prior_cov_px2=prior_covariances,
         prior_gate_confidence=cfg.prior_gate_confidence,
         joint=cfg.joint_registration,
+        same_view_px=cfg.same_view_px,
         progress=lambda d, n: report("registration", d, n),
     )
     rect = _rebased(rectification, reg, reference, priors)

@@ -153,7 +153,8 @@ class Registration:
     to_reference: list[FloatArray]
     """H_{t→ref} for every frame used."""
     pairs: list[PairResult]
-    """Consecutive used frames; their ``i`` and ``j`` are indices into the input frames."""
+    """Consecutive used frames (of views, with ``same_view_px``), then each other frame of a
+    view to its view's frame; their ``i`` and ``j`` are indices into the input frames."""
     direct: list[bool] = field(default_factory=list)
     """Per frame used: whether H_{t→ref} was re-fitted straight against the reference."""
     frames: list[int] = field(default_factory=list)
@@ -346,28 +347,43 @@ def photometric_error(a: Image, b: Image, h: FloatArray, mask: Image | None = No
 
 
 def local_misalignment(
-    a: Image, b: Image, h: FloatArray, *, patch: int = 31, min_std: float = 8.0
+    a: Image,
+    b: Image,
+    h: FloatArray | None,
+    *,
+    patch: int = 31,
+    min_std: float = 8.0,
+    quantile: float = 0.5,
 ) -> tuple[float, int]:
-    """How far ``b`` warped onto ``a`` by ``h`` still is from ``a``, measured on the images
-    themselves, not on the features that fitted ``h``: the median residual shift (px) of a grid
-    of ``patch`` × ``patch`` windows, each a translation found by iterative Lucas–Kanade (one
-    window, no pyramid beyond two levels, forward–backward checked; windows with a grey-level
-    spread below ``min_std`` are skipped), and the number of windows that counted.
-    ``(nan, 0)`` where none counts."""
+    """How far ``b`` warped onto ``a`` by ``h`` (None: not warped, the identity) still is from
+    ``a``, measured on the images themselves, not on the features that fitted ``h``: the
+    median (``quantile``) residual shift (px) of a grid of ``patch`` × ``patch`` windows, each a
+    translation found by iterative Lucas–Kanade (one window, no pyramid beyond two levels,
+    forward–backward checked; windows with a grey-level spread below ``min_std`` are
+    skipped), and the number of windows that counted. ``(nan, 0)`` where none counts."""
     ga = gray(a)
     rows, cols = ga.shape
-    warped, valid = _onto(gray(b), h, ga.shape)
+    if h is None:
+        warped, valid = gray(b), np.ones(ga.shape, bool)
+    else:
+        warped, valid = _onto(gray(b), h, ga.shape)
     half = patch // 2
-    centres = [
-        (x, y)
-        for y in range(half + 1, rows - half - 1, patch)
-        for x in range(half + 1, cols - half - 1, patch)
-        if valid[y - half - 1 : y + half + 2, x - half - 1 : x + half + 2].all()
-        and ga[y - half : y + half + 1, x - half : x + half + 1].std() >= min_std
-    ]
-    if not centres:
+    ys = np.arange(half + 1, rows - half - 1, patch)
+    xs = np.arange(half + 1, cols - half - 1, patch)
+    if not len(xs) or not len(ys):
         return math.nan, 0
-    pts = np.array(centres, np.float32).reshape(-1, 1, 2)
+    # Per window: wholly inside the warped frame (its box grown by a pixel) and textured.
+    inside = cv2.erode(valid.astype(np.uint8), np.ones((patch + 2, patch + 2), np.uint8)) > 0
+    g = ga.astype(np.float32)
+    mean = cv2.boxFilter(g, -1, (patch, patch), borderType=cv2.BORDER_REPLICATE)
+    mean_sq = cv2.boxFilter(g * g, -1, (patch, patch), borderType=cv2.BORDER_REPLICATE)
+    std = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0))
+    grid = np.ix_(ys, xs)
+    ok_at = inside[grid] & (std[grid] >= min_std)
+    cy, cx = np.nonzero(ok_at)
+    if not len(cx):
+        return math.nan, 0
+    pts = np.stack([xs[cx], ys[cy]], axis=1).astype(np.float32).reshape(-1, 1, 2)
     params: dict[str, Any] = {
         "winSize": (patch, patch),
         "maxLevel": 2,
@@ -383,7 +399,7 @@ def local_misalignment(
     )
     if not ok.any():
         return math.nan, 0
-    return float(np.median(np.hypot(*shift[ok].T))), int(ok.sum())
+    return float(np.quantile(np.hypot(*shift[ok].T), quantile)), int(ok.sum())
 
 
 def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:
@@ -455,6 +471,7 @@ def register(
     prior_cov_px2: Sequence[FloatArray | None] | None = None,
     prior_gate_confidence: float = 0.999,
     joint: bool = True,
+    same_view_px: float = 0.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
@@ -474,7 +491,13 @@ def register(
 
     ``prior_cov_px2`` (per frame, 2 × 2 px², or None) is each prior's own uncertainty: frames
     that both have one are gated by it (:class:`PriorGate`, χ² at ``prior_gate_confidence``)
-    instead of by ``prior_gate_px``."""
+    instead of by ``prior_gate_px``.
+
+    With ``same_view_px`` (step 0, :mod:`.views`) a run of frames still within that of each
+    other — a burst — is registered as one view: one of its frames takes part in the steps
+    above, each other frame is registered to that one alone."""
+    from .views import same_views, with_view_frames
+
     n = len(frames)
     if n < 2:
         raise InputError(f"registration needs at least 2 frames (got {n})")
@@ -490,7 +513,11 @@ def register(
         if priors is not None and (prior_gate_px is not None or has_cov)
         else None
     )
-    steps = [0, (n - 1) * (2 if direct_to_reference else 1)]  # done, total (an estimate)
+    views = same_views(greys, same_view_px, reference)
+    order = [v.frame for v in views]
+    if len(order) == 1:  # every frame one view: its frame is the reference
+        return with_view_frames(Registration(0, [np.eye(3)], [], [False], order), views)
+    steps = [0, (len(order) - 1) * (2 if direct_to_reference else 1)]  # done, total (estimate)
 
     def step() -> None:
         steps[0] += 1
@@ -513,7 +540,7 @@ def register(
         step()
         return replace(pair, misalignment_px=px, misalignment_patches=patches)
 
-    used, pairs, dropped = _consecutive_pairs(n, pair_of, drop_unregistrable)
+    used, pairs, dropped = _consecutive_pairs(order, pair_of, drop_unregistrable)
     if reference is not None and reference in dropped:
         raise RegistrationError(
             f"the reference frame {reference} could not be registered ({dropped[reference]})"
@@ -582,7 +609,9 @@ def register(
         placed.update(gated_placed)
         for frame in refused:
             placed.pop(frame, None)
-    return Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges, refused)
+    return with_view_frames(
+        Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges, refused), views
+    )
 
 
 def _predicted(
@@ -795,40 +824,42 @@ def _prior_pair(
 
 
 def _consecutive_pairs(
-    n: int, pair_of: Callable[[int, int], PairResult], drop_unregistrable: bool
+    order: Sequence[int], pair_of: Callable[[int, int], PairResult], drop_unregistrable: bool
 ) -> tuple[list[int], list[PairResult], dict[int, str]]:
-    """Each of the ``n`` frames registered to the last one kept: the frames kept, their pairs
-    and the frames dropped with the reason (see :func:`register`)."""
-    used, pairs, dropped = [0], [], {}
+    """Each frame of ``order`` (input indices) registered to the last one kept: the frames
+    kept, their pairs and the frames dropped with the reason (see :func:`register`)."""
+    n = len(order)
+    used, pairs, dropped = [order[0]], [], {}
     groups: list[tuple[list[int], list[PairResult], str]] = []
     k = 1
     while k < n:
+        frame = order[k]
         try:
-            pairs.append(pair_of(used[-1], k))
+            pairs.append(pair_of(used[-1], frame))
         except RegistrationError as err:
             if not drop_unregistrable:
                 raise
-            if k + 1 < n:  # is frame k the bad one? the next frame to the last good one
+            if k + 1 < n:  # is this frame the bad one? the next frame to the last good one
                 try:
-                    pairs.append(pair_of(used[-1], k + 1))
+                    pairs.append(pair_of(used[-1], order[k + 1]))
                 except RegistrationError:
                     pass
                 else:
-                    dropped[k] = str(err)
-                    used.append(k + 1)
+                    dropped[frame] = str(err)
+                    used.append(order[k + 1])
                     k += 2
                     continue
-            if len(used) == 1:  # the first frame is the bad one: start again from frame k
+            if len(used) == 1:  # the first frame is the bad one: start again from this one
                 dropped[used[0]] = str(err)
-                used = [k]
+                used = [frame]
             elif k == n - 1:  # the last frame is
-                dropped[k] = str(err)
-            else:  # the sequence breaks here: a new group of frames starts at k
-                groups.append((used, pairs, f"between frames {used[-1]} and {k}: {err}"))
-                used, pairs = [k], []
+                dropped[frame] = str(err)
+            else:  # the sequence breaks here: a new group of frames starts at this one
+                groups.append((used, pairs, f"between frames {used[-1]} and {frame}: {err}"))
+                used, pairs = [frame], []
             k += 1
             continue
-        used.append(k)
+        used.append(frame)
         k += 1
     groups.append((used, pairs, ""))
     # Several groups that do not register to each other: the largest makes the mosaic.
@@ -836,8 +867,8 @@ def _consecutive_pairs(
     for other, _pairs, _why in groups:
         if other is not used:
             breaks = "; ".join(g[2] for g in groups if g[2])
-            for frame in other:
-                dropped[frame] = f"not registered to the largest group of frames ({breaks})"
+            for f in other:
+                dropped[f] = f"not registered to the largest group of frames ({breaks})"
     if len(used) < 2:
         raise RegistrationError(
             f"fewer than 2 of the {n} frames could be registered ({'; '.join(dropped.values())})"

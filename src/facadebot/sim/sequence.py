@@ -446,6 +446,26 @@ def window_grid_sequence(
     return seq, priors
 
 
+def bursts(
+    seq: Sequence, size: int = 3, *, noise_sigma: float = 2.0, seed: int = 0
+) -> tuple[list[Image], list[FloatArray]]:
+    """Each frame of ``seq`` taken as a robot takes a shot, ``size`` times standing still: the
+    same view, its own camera noise (σ ``noise_sigma``) and a person (a dark box) a step further
+    across it in each; the frames and their true homographies to ``seq``'s reference."""
+    rng = np.random.default_rng(seed)
+    frames, to_reference = [], []
+    for view, (frame, h) in enumerate(zip(seq.frames, seq.to_reference, strict=True)):
+        rows, cols = frame.shape[:2]
+        w, top = max(4, cols // 12), rows // 2
+        for k in range(size):
+            noisy = frame.astype(np.float32) + rng.normal(0.0, noise_sigma, frame.shape)
+            x = (cols // 9) * (1 + k) + (7 * view) % max(1, cols // 3)
+            noisy[top : top + rows * 2 // 5, x : x + w] = 40.0
+            frames.append(np.clip(noisy, 0, 255).astype(np.uint8))
+            to_reference.append(h)
+    return frames, to_reference
+
+
 def _distort(img: Image, k: FloatArray, k1: float) -> Image:
     h, w = img.shape[:2]
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)

@@ -8,7 +8,9 @@
   (:meth:`Store.ingest`) and only then publishes the acknowledgements (``P/R/ack``);
 - a pass whose frames are all stored is queued for its mosaic; the mosaic task runs at most
   ``[worker] processes`` jobs at once in a process pool (forkserver: never a fork of this
-  threaded process), records each state in the store, and publishes a
+  threaded process), the queued pass with the most frames first (the longest job first: a
+  robot ends its scan with most walls complete at once, and the last mosaic is done soonest
+  when the longest starts first), records each state in the store, and publishes a
   :class:`MosaicReport` on ``P/R/mosaic/WALL``; mosaics queued or building when the worker
   stopped are resumed when it starts;
 - queryables answer ``P/R/wall/WALL/status``, ``P/R/wall/WALL/mosaic`` (mosaic.png) and
@@ -59,6 +61,12 @@ STORE_STALL_S = 120.0
 """A store batch taking longer than this is wedged (a hung disk): the watchdog stops."""
 
 
+def next_pass(ready: dict[PassKey, int]) -> PassKey:
+    """The queued pass to build next: the one with the most frames (the longest job first),
+    of those the oldest."""
+    return max(ready, key=lambda k: (ready[k], -k[1], k[0]))
+
+
 def _pool_ping() -> int:
     """A no-op job: the pool starts its process (and imports the mosaic code) before a pass."""
     return 0
@@ -82,7 +90,8 @@ class Worker:
         self.session: zenoh.Session | None = None
         self._pool: ProcessPoolExecutor | None = None
         self._pool_error: str | None = None
-        self._ready: set[PassKey] = set()
+        self._ready: dict[PassKey, int] = {}
+        """Passes queued for their mosaic, with their frame counts."""
         self._running: dict[PassKey, float] = {}
         self._busy_since: float | None = None
         self._arrived = asyncio.Event()
@@ -139,9 +148,10 @@ class Worker:
                 ("worker_status", self.keys.key("worker_status", worker=self.worker_id)),
             ):
                 declared.append(session.declare_queryable(key_expr, _hand_off_query(queries, name)))
-            for pass_key in await asyncio.to_thread(store.resumable):
+            resumed = await asyncio.to_thread(store.resumable)
+            for pass_key, frames in (await asyncio.to_thread(store.frame_counts, resumed)).items():
                 log.info("resuming the mosaic of pass %s/%d", *pass_key)
-                self._ready.add(pass_key)
+                self._ready[pass_key] = frames
             declared.append(
                 session.liveliness().declare_token(
                     self.keys.key("worker_alive", worker=self.worker_id)
@@ -232,9 +242,8 @@ class Worker:
                     sent, failed = await asyncio.to_thread(self._send_acks, result.acks)
                     self.counters["acks_sent"] += sent
                     self.counters["ack_errors"] += failed
-                for key in result.ready:
-                    self._ready.add(key)
                 if result.ready:
+                    self._ready.update(await asyncio.to_thread(store.frame_counts, result.ready))
                     self._mosaic_wake.set()
 
     def _send_acks(self, acks: dict[str, list[AckItem]]) -> tuple[int, int]:
@@ -271,8 +280,8 @@ class Worker:
             while True:
                 self._mosaic_wake.clear()
                 while self._ready and len(self._running) < self.config.worker.processes:
-                    key = min(self._ready, key=lambda k: (k[1], k[0]))
-                    self._ready.discard(key)
+                    key = next_pass(self._ready)
+                    del self._ready[key]
                     self._running[key] = time.monotonic()
                     tg.create_task(self._build(key), name=f"mosaic {key[0]}/{key[1]}")
                 await self._mosaic_wake.wait()

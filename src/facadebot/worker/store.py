@@ -426,6 +426,17 @@ class Store:
             ).fetchall()
         return [(str(r), int(s)) for r, s in rows]
 
+    def frame_counts(self, keys: Iterable[PassKey]) -> dict[PassKey, int]:
+        """How many frames each pass lists (0 for a pass not in the store)."""
+        out = {}
+        with self._lock:
+            for key in keys:
+                row = self._db.execute(
+                    "SELECT frames FROM passes WHERE robot = ? AND seq = ?", key
+                ).fetchone()
+                out[key] = 0 if row is None else len(json.loads(row[0]))
+        return out
+
     def pass_job(self, key: PassKey) -> tuple[int, list[tuple[str, str]], Path]:
         """(wall, [(frame file, metadata JSON)] in seq order, the pass's folder)."""
         with self._lock:
