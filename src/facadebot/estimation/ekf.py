@@ -175,7 +175,7 @@ def _inv2(s: FloatArray) -> FloatArray:
     """Inverse of a 2 × 2 matrix in closed form."""
     a, b, c, d = s[0, 0], s[0, 1], s[1, 0], s[1, 1]
     det = float(a * d - b * c)
-    return np.array([[d, -b], [-c, a]], dtype=float) / det
+    return np.asarray(np.array([[d, -b], [-c, a]], dtype=float) / det, dtype=float)
 
 
 def _angle_residual(a: FloatArray, b: FloatArray) -> FloatArray:

@@ -44,7 +44,7 @@ def stratified_samples(scene: Scene, spacing_m: float, rng: np.random.Generator)
             f"{scene.world.target.label}: no free candidate position within "
             f"d_max = {scene.d_max_m:g} m (spacing {spacing_m:g} m)"
         )
-    return samples
+    return np.asarray(samples, dtype=float)
 
 
 @dataclass
