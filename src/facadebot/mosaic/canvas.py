@@ -23,6 +23,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -33,6 +34,8 @@ import numpy.typing as npt
 
 from facadebot.config import MosaicSection
 from facadebot.errors import InputError
+
+from .parallel import THREADS, parallel_map
 
 FloatArray = npt.NDArray[np.float64]
 Image = npt.NDArray[Any]
@@ -183,9 +186,10 @@ class Robust:
 
 
 def tile_size(n_frames: int, channels: int, budget_mb: float, tile_px: int) -> int:
-    """The largest square tile ≤ ``tile_px`` whose stack fits a quarter of ``budget_mb``."""
+    """The largest square tile ≤ ``tile_px`` whose stack fits a quarter of ``budget_mb``
+    shared by the :data:`~.parallel.THREADS` tiles built at once."""
     per_px = n_frames * channels * 4 * 3  # stack, |x − median|, NaN-aware temporaries
-    side = int(np.sqrt(budget_mb * 1024**2 / 4 / per_px))
+    side = int(np.sqrt(budget_mb * 1024**2 / 4 / THREADS / per_px))
     return max(16, min(tile_px, side))
 
 
@@ -206,7 +210,11 @@ def median_mad(
     count = np.zeros((canvas.height, canvas.width), np.int32)
     tiles = [(x, y) for y in range(0, canvas.height, tile) for x in range(0, canvas.width, tile)]
     boxes = [footprint(frame.shape, hom) for frame, hom in zip(frames, to_canvas, strict=True)]
-    for k, (x0, y0) in enumerate(tiles):
+    done = [0]
+    lock = threading.Lock()
+
+    def one(x0y0: tuple[int, int]) -> None:  # a tile: its own part of the three maps
+        x0, y0 = x0y0
         w, h = min(tile, canvas.width - x0), min(tile, canvas.height - y0)
         inside = overlapping(boxes, x0, y0, w, h)  # only the frames that reach this tile
         stack = np.full((len(inside), h, w, channels), np.nan, np.float32)
@@ -219,17 +227,20 @@ def median_mad(
         seen = np.isfinite(stack[..., 0])
         n = seen.sum(axis=0)
         count[y0 : y0 + h, x0 : x0 + w] = n
-        if n.max() == 0:
-            continue
-        samples = np.ascontiguousarray(np.moveaxis(stack, 0, -1))  # timelines along the last axis
-        del stack
-        med = nan_median_last(samples)
-        with np.errstate(invalid="ignore"):
-            dev = nan_median_last(np.abs(samples - med[..., None]))
-        median[y0 : y0 + h, x0 : x0 + w] = np.nan_to_num(med)
-        mad[y0 : y0 + h, x0 : x0 + w] = np.nan_to_num(dev).sum(axis=2)
-        if progress is not None:
-            progress(k + 1, len(tiles))
+        if n.max() > 0:
+            samples = np.ascontiguousarray(np.moveaxis(stack, 0, -1))  # timelines last
+            del stack
+            med = nan_median_last(samples)
+            with np.errstate(invalid="ignore"):
+                dev = nan_median_last(np.abs(samples - med[..., None]))
+            median[y0 : y0 + h, x0 : x0 + w] = np.nan_to_num(med)
+            mad[y0 : y0 + h, x0 : x0 + w] = np.nan_to_num(dev).sum(axis=2)
+        with lock:
+            done[0] += 1
+            if progress is not None:
+                progress(done[0], len(tiles))
+
+    parallel_map(one, tiles)
     return Robust(median, mad, count)
 
 

@@ -42,6 +42,7 @@ import numpy.typing as npt
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix, csr_matrix
 
+from .parallel import parallel_map
 from .registration import (
     FloatArray,
     Image,
@@ -542,17 +543,20 @@ def measure_graph(
     checked against the current estimate (:func:`against_estimate`)."""
     shape = greys[frames[0]].shape
     have = {e.key for e in initial}
-    edges = list(initial)
     where = {f: t for t, f in enumerate(frames)}
-    for i, j in candidate_pairs(to_ref, frames, shape, priors, neighbours):
-        if (i, j) in have:
-            continue
+    todo = [
+        ij for ij in candidate_pairs(to_ref, frames, shape, priors, neighbours) if ij not in have
+    ]
+
+    def measured(ij: tuple[int, int]) -> Edge | None:  # side by side (parallel_map)
+        i, j = ij
         pair = measure(i, j)
-        if pair is not None:
-            estimate = np.linalg.inv(to_ref[where[j]]) @ to_ref[where[i]]
-            edges.append(Edge(against_estimate(pair, estimate / estimate[2, 2], greys)))
-            have.add((i, j))
-    return edges
+        if pair is None:
+            return None
+        estimate = np.linalg.inv(to_ref[where[j]]) @ to_ref[where[i]]
+        return Edge(against_estimate(pair, estimate / estimate[2, 2], greys))
+
+    return list(initial) + [e for e in parallel_map(measured, todo) if e is not None]
 
 
 def against_estimate(pair: PairResult, estimate: FloatArray, greys: Sequence[Image]) -> PairResult:
@@ -713,7 +717,7 @@ def jointly(
             initial.append(Edge(direct_pair, backbone=True))
     edges = measure_graph(initial, to_ref, used, greys, priors, measure)
     if gate is not None and priors is not None:
-        edges = [gated(e, greys, priors, gate, shape, refine) for e in edges]
+        edges = parallel_map(lambda e: gated(e, greys, priors, gate, shape, refine), edges)
     edges = check_loops(edges, shape)
     fit = joint_fit(edges, used, ref, shape)
     unplaced = {}

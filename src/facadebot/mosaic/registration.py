@@ -21,7 +21,8 @@ For each consecutive pair (t, t+1) we estimate H with H·x_t ≈ x_{t+1} (pixel 
    started from the feature homography, with the pixels that disagree after it (the worst
    :data:`OCCLUDER_QUANTILE`, where occluders move differently) masked out. The refined H
    is kept only where it lowers the robust photometric error (median absolute difference
-   over the unmasked overlap); both errors are reported.
+   over the unmasked overlap); both errors are reported. A pair the features already fit
+   within :data:`ECC_SKIP_PX` (step 6's check) is left as it is.
 
 The reference frame is ref = ⌈N/2⌉ (1-based, as in the paper), index ⌈N/2⌉ − 1 here; frames
 before it are chained forward (H_{t→ref} = H_{ref−1→ref} ⋯ H_{t→t+1}), frames after it
@@ -73,8 +74,10 @@ through the inverses.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -84,6 +87,8 @@ import numpy as np
 import numpy.typing as npt
 
 from facadebot.errors import InputError
+
+from .parallel import parallel_map
 
 FloatArray = npt.NDArray[np.float64]
 Image = npt.NDArray[Any]
@@ -101,6 +106,11 @@ noise scales up to its threshold — counts both planes' features as inliers and
 compromise between them, off the wall by pixels (``bench/mosaic.py`` measures the error
 against the true homographies)."""
 OCCLUDER_QUANTILE = 0.2
+ECC_SKIP_PX = 0.15
+"""A pair the features already fit this well (:func:`local_misalignment`, median px) is not
+refined by ECC: on the rendered sequences with true homographies ECC moves such a pair by
+hundredths of a pixel (every sequence of bench/mosaic.py's registration section within 0.1 px
+of its error with ECC everywhere), at 25 ms a pair at 360×240 and 0.1–0.4 s at 640×480."""
 MAX_SCALE = 6.0
 """|det| of the affine part of H outside [1/MAX_SCALE², MAX_SCALE²] is a wild scale."""
 
@@ -287,16 +297,16 @@ def klt_matches(a: Image, b: Image) -> tuple[FloatArray, FloatArray]:
     return pts.reshape(-1, 2)[ok].astype(np.float64), fwd.reshape(-1, 2)[ok].astype(np.float64)
 
 
-_SIFT: Any = None
+_SIFT = threading.local()  # one detector per thread (pairs are registered side by side)
 
 
 def sift_matches(a: Image, b: Image) -> tuple[FloatArray, FloatArray]:
     """SIFT keypoints of ``a`` and ``b`` matched with Lowe's ratio test (0.75)."""
-    global _SIFT
-    if _SIFT is None:
-        _SIFT = cv2.SIFT_create(nfeatures=0)  # type: ignore[attr-defined]
-    ka, da = _SIFT.detectAndCompute(a, None)
-    kb, db = _SIFT.detectAndCompute(b, None)
+    sift = getattr(_SIFT, "detector", None)
+    if sift is None:
+        sift = _SIFT.detector = cv2.SIFT_create(nfeatures=0)  # type: ignore[attr-defined]
+    ka, da = sift.detectAndCompute(a, None)
+    kb, db = sift.detectAndCompute(b, None)
     if da is None or db is None or len(ka) < 2 or len(kb) < 2:
         return np.zeros((0, 2)), np.zeros((0, 2))
     pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
@@ -518,27 +528,42 @@ def register(
     if len(order) == 1:  # every frame one view: its frame is the reference
         return with_view_frames(Registration(0, [np.eye(3)], [], [False], order), views)
     steps = [0, (len(order) - 1) * (2 if direct_to_reference else 1)]  # done, total (estimate)
+    lock = threading.Lock()
 
     def step() -> None:
-        steps[0] += 1
-        if progress is not None:
-            progress(min(steps[0], steps[1]), steps[1])
+        with lock:
+            steps[0] += 1
+            if progress is not None:
+                progress(min(steps[0], steps[1]), steps[1])
 
-    def pair_of(i: int, j: int) -> PairResult:
+    def attempt(ij: tuple[int, int]) -> PairResult | RegistrationError:
+        i, j = ij
         a, b = greys[i], brightness_matched(greys[j], greys[i])
         try:
             pair = match_pair(a, b, method=method, i=i, j=j)
         except RegistrationError as err:
             prior = _prior_pair(priors, i, j, a, b, joins_apart=gate is not None)
             if prior is None:
-                raise
+                return err
             log.info("frames %d and %d registered from the prior (%s)", i, j, err)
             pair = prior
-        if ecc:
-            pair = refine_ecc(pair, a, b)
         px, patches = local_misalignment(a, b, pair.homography)
+        if ecc and not px <= ECC_SKIP_PX:  # NaN: nothing measured, refine
+            pair = refine_ecc(pair, a, b)
+            px, patches = local_misalignment(a, b, pair.homography)
         step()
         return replace(pair, misalignment_px=px, misalignment_patches=patches)
+
+    # The consecutive pairs side by side; the chain takes them in order (and registers a
+    # pair past a frame it drops when it needs one).
+    consecutive = list(itertools.pairwise(order))
+    measured = dict(zip(consecutive, parallel_map(attempt, consecutive), strict=True))
+
+    def pair_of(i: int, j: int) -> PairResult:
+        got = measured.pop((i, j), None) or attempt((i, j))
+        if isinstance(got, RegistrationError):
+            raise got
+        return got
 
     used, pairs, dropped = _consecutive_pairs(order, pair_of, drop_unregistrable)
     if reference is not None and reference in dropped:
@@ -550,12 +575,16 @@ def register(
     to_ref = _chained_to_reference(pairs, ref)
     direct = [False] * len(used)
     if direct_to_reference:
-        for t in range(len(used)):
-            if t != ref:
-                better = _direct_if_better(subset[ref], subset[t], to_ref[t])
-                if better is not None:
-                    to_ref[t], direct[t] = better, True
-                step()
+        others = [t for t in range(len(used)) if t != ref]
+
+        def direct_fit(t: int) -> FloatArray | None:
+            better = _direct_if_better(subset[ref], subset[t], to_ref[t])
+            step()
+            return better
+
+        for t, better in zip(others, parallel_map(direct_fit, others), strict=True):
+            if better is not None:
+                to_ref[t], direct[t] = better, True
     placed: dict[int, str] = {}
     edges: list[Any] = []
     verified: set[int] = set()  # frames a surviving pair whose loops closed vouches for
@@ -563,11 +592,10 @@ def register(
         from .graph import jointly
 
         def measure(i: int, j: int) -> PairResult | None:
-            try:  # ECC too: without it, on the recessed bay or a far tree, the extra pairs
-                # are 1–3 px off and pull the fit (half the joint step's time)
-                return pair_of(i, j)
-            except RegistrationError:
-                return None
+            # ECC too: without it, on the recessed bay or a far tree, the extra pairs are
+            # 1–3 px off and pull the fit (half the joint step's time)
+            got = attempt((i, j))
+            return None if isinstance(got, RegistrationError) else got
 
         chained = list(to_ref)
         solved = jointly(greys, used, ref, pairs, to_ref, direct, priors, gate, measure, ecc)

@@ -56,6 +56,11 @@ def still_pair(greys: Sequence[Image], t: int, frame: int, still_px: float) -> P
     if a.shape != b.shape:
         return None
     b = brightness_matched(b, a)
+    # First the cheap test: most windows of the two frames in place (no features, no fit) —
+    # frames a camera took moving, video or metres apart, fail it in a few milliseconds.
+    px, windows = local_misalignment(a, b, None)
+    if not windows or math.isnan(px) or px > still_px:
+        return None
     try:
         pair = match_pair(a, b, method="klt", i=t, j=frame)
     except RegistrationError:
