@@ -198,3 +198,32 @@ def test_sigterm_stops_every_process_of_the_mission_and_still_writes_the_report(
             break
         assert time.monotonic() < deadline, "the simulator still runs after the harness"
         time.sleep(0.1)
+
+
+def test_the_worker_runs_nicer_than_the_truck_s_stand_ins(tmp_path: Path) -> None:
+    """On the robot the worker is another computer; here it shares the machine with the
+    simulator and the daemon, whose real time its mosaics (every core) must not take."""
+    import os
+
+    from facadebot.sim.mission import WORKER_NICE, Child
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    child = Child(
+        "router",
+        ["zenoh-router", "--listen", "tcp/127.0.0.1:0"],
+        tmp_path / "router.log",
+        nice=WORKER_NICE,
+    )
+    child.start()
+    try:
+        assert child.proc is not None
+        assert os.getpriority(os.PRIO_PROCESS, child.proc.pid) == min(19, base + WORKER_NICE)
+    finally:
+        child.stop()
+    plain = Child("router", ["zenoh-router", "--listen", "tcp/127.0.0.1:0"], tmp_path / "b.log")
+    plain.start()
+    try:
+        assert plain.proc is not None
+        assert os.getpriority(os.PRIO_PROCESS, plain.proc.pid) == base
+    finally:
+        plain.stop()

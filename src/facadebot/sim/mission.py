@@ -38,6 +38,7 @@ the frames it skipped, and each process's share of a core during the scan.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -85,6 +86,8 @@ class Child:
     log: Path
     env: dict[str, str] = field(default_factory=dict)
     """Added to the harness's environment (the clock, for the daemon)."""
+    nice: int = 0
+    """How much nicer than the harness it runs (the processes it starts inherit it)."""
     proc: subprocess.Popen[bytes] | None = None
     starts: int = 0
 
@@ -97,6 +100,10 @@ class Child:
                 stderr=out,
                 env={**os.environ, "PYTHONUNBUFFERED": "1", **self.env},
             )
+        if self.nice:  # set before it has started processes of its own (they inherit it)
+            with contextlib.suppress(OSError):
+                mine = os.getpriority(os.PRIO_PROCESS, 0)
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, min(19, mine + self.nice))
         self.starts += 1
         log.info("started %s (pid %d)", self.name, self.proc.pid)
 
@@ -241,6 +248,12 @@ def robot_config_for(sim_robot: Path, router: str, gcs: str | None, out: Path) -
     return path
 
 
+WORKER_NICE = 10
+"""The worker's niceness here: on the robot it is another computer's work; here it shares the
+machine with the simulator and the daemon, which stand in for the truck's hardware and its own
+computer and must keep real time (a mosaic's registration runs on every core)."""
+
+
 def worker_config_for(store: Path, router: str, out: Path) -> Path:
     path = out / "worker.toml"
     doc = {
@@ -320,6 +333,7 @@ def run_mission(
             "worker",
             ["worker", "--config", str(worker_config_for(run.store, router_ep, out))],
             logs / "worker.log",
+            nice=WORKER_NICE,
         )
         run.robot_config = robot_config_for(
             Path(sim.devices["robot_config"]), router_ep, options.gcs, out
