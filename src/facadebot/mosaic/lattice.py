@@ -379,7 +379,13 @@ def copy_from_repeats(
     for box, inside in _target_boxes(target, math.ceil(4 * sigma) + SCALE):
         y0, y1, x0, x1 = box
         ys, xs = np.nonzero(inside)
-        candidates, errors = [], []
+        n, every = len(ys), np.arange(len(ys))
+        # The max_repeats best-agreeing repeats so far at each target pixel, kept as the
+        # vectors go by (a later one displaces the worst kept only when it agrees better):
+        # a long wall has hundreds of vectors, and all their samples of every target pixel
+        # would not fit in memory.
+        kept_err = np.full((max_repeats, n), np.inf, np.float32)
+        kept = np.zeros((max_repeats, n, channels), np.float32)
         for dx, dy in offsets:
             ok = _shifted(src, dx, dy, 0.0, box) >= 0.999
             if not ok[ys, xs].any():
@@ -389,26 +395,20 @@ def copy_from_repeats(
             diff = np.abs(img[y0:y1, x0:x1] - shifted).sum(axis=2) * both
             den = _smooth(both, sigma)
             err = np.where(den > 1e-3, _smooth(diff, sigma) / np.maximum(den, 1e-3), np.inf)
-            err = np.where(ok, err, np.inf)
-            candidates.append(shifted[ys, xs])
-            errors.append(err[ys, xs])
-        if not candidates:
-            continue
-        cand = np.stack(candidates)  # (R, n, C)
-        err_all = np.stack(errors)  # (R, n)
-        best = err_all.min(axis=0)
-        order = np.argsort(err_all, axis=0, kind="stable")
-        rank = np.empty_like(order)
-        ranks = np.arange(len(err_all))[:, None].repeat(err_all.shape[1], 1)
-        np.put_along_axis(rank, order, ranks, axis=0)
-        use = (
-            np.isfinite(err_all) & (err_all <= AGREEMENT_SLACK * best + 1e-6) & (rank < max_repeats)
-        )
-        picked = np.where(use[..., None], cand, np.nan)
+            e = np.where(ok, err, np.inf)[ys, xs]
+            worst = np.argmax(kept_err, axis=0)
+            better = np.flatnonzero(e < kept_err[worst, every])
+            kept_err[worst[better], better] = e[better]
+            kept[worst[better], better] = shifted[ys[better], xs[better]]
+        best = kept_err.min(axis=0)
+        use = np.isfinite(kept_err) & (kept_err <= AGREEMENT_SLACK * best + 1e-6)
         any_used = use.any(axis=0)
+        if not any_used.any():
+            continue
+        picked = np.where(use[..., None], kept, np.nan)[:, any_used]
         with np.errstate(all="ignore"):
-            med = np.nanmedian(picked[:, any_used], axis=0)
-            dev = np.nanmedian(np.abs(picked[:, any_used] - med[None]), axis=0).sum(axis=1)
+            med = np.nanmedian(picked, axis=0)
+            dev = np.nanmedian(np.abs(picked - med[None]), axis=0).sum(axis=1)
         yy, xx = ys[any_used] + y0, xs[any_used] + x0
         values[yy, xx] = med
         copied[yy, xx] = True
