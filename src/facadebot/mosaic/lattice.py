@@ -376,6 +376,8 @@ def copy_from_repeats(
     sigma = AGREEMENT_SIGMA_SHARE * max(periods)
     src = source.astype(np.float32)
     offsets = lattice.offsets(cols, rows)
+    sum_channels = np.ones((1, channels), np.float32)
+    img = np.ascontiguousarray(img)
     for box, inside in _target_boxes(target, math.ceil(4 * sigma) + SCALE):
         y0, y1, x0, x1 = box
         ys, xs = np.nonzero(inside)
@@ -392,10 +394,14 @@ def copy_from_repeats(
                 continue
             shifted = _shifted(img, dx, dy, 0.0, box).reshape(y1 - y0, x1 - x0, channels)
             both = (ok & source[y0:y1, x0:x1]).astype(np.float32)
-            diff = np.abs(img[y0:y1, x0:x1] - shifted).sum(axis=2) * both
-            den = _smooth(both, sigma)
-            err = np.where(den > 1e-3, _smooth(diff, sigma) / np.maximum(den, 1e-3), np.inf)
-            e = np.where(ok, err, np.inf)[ys, xs]
+            # Σ over channels of |image − repeat| by OpenCV (NumPy's sum over a last axis of
+            # three is eight times slower), where both are source.
+            diff = cv2.transform(cv2.absdiff(img[y0:y1, x0:x1], shifted), sum_channels)
+            diff = diff.reshape(y1 - y0, x1 - x0) * both
+            den = _smooth(both, sigma)[ys, xs]
+            num = _smooth(diff, sigma)[ys, xs]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                e = np.where((den > 1e-3) & ok[ys, xs], num / np.maximum(den, 1e-3), np.inf)
             worst = np.argmax(kept_err, axis=0)
             better = np.flatnonzero(e < kept_err[worst, every])
             kept_err[worst[better], better] = e[better]
