@@ -1,4 +1,4 @@
-"""Bursts registered as one view (registration step 0, facadebot.mosaic.views)."""
+"""Bursts registered as one view (registration step 0, facadebot.mosaic.views), and the mosaic's threads."""
 
 from __future__ import annotations
 
@@ -81,3 +81,23 @@ def test_the_mosaic_of_bursts_keeps_every_frame_and_drops_the_person(burst_frame
     result = build_mosaic(frames, MosaicSection())
     assert result.registration.frames == list(range(len(frames)))
     assert result.outliers.any()  # the person, different in every frame, is an outlier
+
+
+def test_a_pool_process_takes_its_share_of_the_cores() -> None:
+    import os
+
+    import cv2
+
+    from facadebot.mosaic import parallel
+
+    before, cv_before = parallel.THREADS, cv2.getNumThreads()
+    try:
+        cores = os.cpu_count() or 1
+        assert parallel.share_cores(1) == min(4, cores)
+        assert parallel.share_cores(cores) == 1
+        assert parallel.THREADS == 1
+        assert cv2.getNumThreads() == 1  # OpenCV's own threads off: one core is all it has
+        assert parallel.parallel_map(lambda x: x * x, [1, 2, 3]) == [1, 4, 9]
+    finally:
+        parallel.THREADS = before
+        cv2.setNumThreads(cv_before)

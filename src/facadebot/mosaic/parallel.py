@@ -13,8 +13,24 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
+import cv2
+
 THREADS = max(1, min(4, os.cpu_count() or 1))
-"""How many pieces run at once: the machine's cores, at most 4."""
+"""How many pieces run at once: the machine's cores, at most 4 (:func:`share_cores`)."""
+
+
+def share_cores(processes: int) -> int:
+    """For one of ``processes`` mosaic processes on this machine (the worker's pool): its
+    share of the cores as :data:`THREADS`, and OpenCV's own threads off where that share is
+    one core — with two processes on two cores, each with two threads of ours and two of
+    OpenCV's, a 74 m wall's registration took 105 s where alone it takes 29 s. Returns the
+    threads."""
+    global THREADS
+    THREADS = max(1, min(4, (os.cpu_count() or 1) // max(1, processes)))
+    if THREADS == 1:
+        cv2.setNumThreads(1)
+    return THREADS
+
 
 _T = TypeVar("_T")
 _R = TypeVar("_R")

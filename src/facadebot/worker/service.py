@@ -47,6 +47,7 @@ from facadebot.capture.message import Ack, AckItem, MosaicReport, WallStatus, Wo
 from facadebot.capture.session import close_session, open_session
 from facadebot.config.schema import WorkerConfig
 from facadebot.errors import RetryLaterError
+from facadebot.mosaic.parallel import share_cores
 
 from .jobs import MosaicJob, build_pass_mosaic
 from .notify import Notifier
@@ -70,6 +71,11 @@ def next_pass(ready: dict[PassKey, int]) -> PassKey:
 def _pool_ping() -> int:
     """A no-op job: the pool starts its process (and imports the mosaic code) before a pass."""
     return 0
+
+
+def _pool_process(processes: int) -> None:
+    """Each pool process's start: its share of the machine's cores (the mosaic's threads)."""
+    share_cores(processes)
 
 
 class Worker:
@@ -190,7 +196,13 @@ class Worker:
     def _make_pool(self) -> ProcessPoolExecutor:
         context = multiprocessing.get_context("forkserver")
         context.set_forkserver_preload(["facadebot.worker.jobs"])
-        return ProcessPoolExecutor(max_workers=self.config.worker.processes, mp_context=context)
+        processes = self.config.worker.processes
+        return ProcessPoolExecutor(
+            max_workers=processes,
+            mp_context=context,
+            initializer=_pool_process,
+            initargs=(processes,),
+        )
 
     def _stop_pool(self) -> None:
         pool, self._pool = self._pool, None
