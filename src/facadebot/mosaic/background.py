@@ -203,7 +203,8 @@ class BackgroundModel:
         self._all: tuple[FloatArray, npt.NDArray[np.bool_], FloatArray] | None = None
         self._planes: list[_Plane | None] | None = None
         self._plane_list: list[_Plane] = []
-        self._plane_boxes: npt.NDArray[np.int64] | None = None
+        self._plane_boxes = np.zeros((0, 4), np.int64)
+        """The planes there are, and their (y0, y1, x0, x1): a patch looks its planes up."""
         if need_mb <= budget_mb / 2:
             stack, valid = self._stack(0, canvas.height, 0, canvas.width)
             self._all = (stack, valid, self.likelihood(stack, valid))
@@ -212,6 +213,14 @@ class BackgroundModel:
             areas = sum((y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in boxes)
             if areas * (4 * channels + 5) / 1024**2 <= budget_mb / 2:
                 self._planes = [self._plane(k, box) for k, box in enumerate(boxes)]
+                self._plane_list = [pl for pl in self._planes if pl is not None]
+                self._plane_boxes = np.array(
+                    [
+                        (pl.y0, pl.y0 + pl.valid.shape[0], pl.x0, pl.x0 + pl.valid.shape[1])
+                        for pl in self._plane_list
+                    ],
+                    np.int64,
+                ).reshape(-1, 4)
         # Otherwise windows of the canvas, overlapping by CACHE_OVERLAP_PX so that any patch up
         # to that size lies inside one, are built when first asked for and the last
         # CACHE_TILES of them kept: the fill front moves a few pixels at a time, so most
@@ -302,15 +311,6 @@ class BackgroundModel:
     ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
         """The rectangle's timelines assembled from the frames' footprint planes."""
         assert self._planes is not None
-        if self._plane_boxes is None:  # (y0, y1, x0, x1) of every plane, once
-            self._plane_list = [pl for pl in self._planes if pl is not None]
-            self._plane_boxes = np.array(
-                [
-                    (pl.y0, pl.y0 + pl.valid.shape[0], pl.x0, pl.x0 + pl.valid.shape[1])
-                    for pl in self._plane_list
-                ],
-                np.int64,
-            ).reshape(-1, 4)
         b = self._plane_boxes
         at = np.flatnonzero((b[:, 0] < y1) & (b[:, 1] > y0) & (b[:, 2] < x1) & (b[:, 3] > x0))
         hits = [self._plane_list[i] for i in at]

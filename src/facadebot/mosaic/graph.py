@@ -428,7 +428,6 @@ class PairProblem:
     def __init__(
         self, alive: list[Edge], start: dict[int, FloatArray], root: int, shape: tuple[int, ...]
     ) -> None:
-        self.root = root
         self.free = [f for f in start if f != root]
         self.slot = {f: k for k, f in enumerate(self.free)}
         self.src = corners_of(shape)

@@ -28,6 +28,10 @@ The reference frame is ref = ⌈N/2⌉ (1-based, as in the paper), index ⌈N/2�
 before it are chained forward (H_{t→ref} = H_{ref−1→ref} ⋯ H_{t→t+1}), frames after it
 through the inverses.
 
+0. **Bursts as one view** (``same_view_px``, :mod:`.views`): consecutive frames taken standing
+   still are one view; one of them goes through the steps here, each other one is registered
+   to it alone.
+
 5. **Direct to the reference** (where the frames overlap it): chaining accumulates each
    pair's error (a few pixels after eight pairs). With the chained H as the initial guess,
    the reference's corners are tracked straight into frame t (Lucas–Kanade from the predicted
@@ -363,11 +367,10 @@ def local_misalignment(
     *,
     patch: int = 31,
     min_std: float = 8.0,
-    quantile: float = 0.5,
 ) -> tuple[float, int]:
     """How far ``b`` warped onto ``a`` by ``h`` (None: not warped, the identity) still is from
     ``a``, measured on the images themselves, not on the features that fitted ``h``: the
-    median (``quantile``) residual shift (px) of a grid of ``patch`` × ``patch`` windows, each a
+    median residual shift (px) of a grid of ``patch`` × ``patch`` windows, each a
     translation found by iterative Lucas–Kanade (one window, no pyramid beyond two levels,
     forward–backward checked; windows with a grey-level spread below ``min_std`` are
     skipped), and the number of windows that counted. ``(nan, 0)`` where none counts."""
@@ -409,7 +412,7 @@ def local_misalignment(
     )
     if not ok.any():
         return math.nan, 0
-    return float(np.quantile(np.hypot(*shift[ok].T), quantile)), int(ok.sum())
+    return float(np.median(np.hypot(*shift[ok].T))), int(ok.sum())
 
 
 def refine_ecc(pair: PairResult, a: Image, b: Image) -> PairResult:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
+from .graph import corners_of
 from .registration import (
     FloatArray,
     Image,
@@ -75,8 +76,7 @@ def still_pair(greys: Sequence[Image], t: int, frame: int, still_px: float) -> P
 
 def corner_shift_px(h: FloatArray, shape: tuple[int, ...]) -> float:
     """How far ``h`` moves the farthest of the frame's four corners (px)."""
-    rows, cols = shape[:2]
-    corners = np.array([[0, 0], [cols - 1, 0], [cols - 1, rows - 1], [0, rows - 1]], np.float64)
+    corners = corners_of(shape)
     moved = cv2.perspectiveTransform(corners.reshape(-1, 1, 2), h).reshape(-1, 2)
     return float(np.max(np.hypot(*(moved - corners).T)))
 

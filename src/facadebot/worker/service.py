@@ -73,11 +73,6 @@ def _pool_ping() -> int:
     return 0
 
 
-def _pool_process(processes: int) -> None:
-    """Each pool process's start: its share of the machine's cores (the mosaic's threads)."""
-    share_cores(processes)
-
-
 class Worker:
     """One worker process's state and tasks (module docstring)."""
 
@@ -200,7 +195,7 @@ class Worker:
         return ProcessPoolExecutor(
             max_workers=processes,
             mp_context=context,
-            initializer=_pool_process,
+            initializer=share_cores,  # each process its share of the cores
             initargs=(processes,),
         )
 
