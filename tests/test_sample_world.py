@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from facadebot.world.buildings import World, build_world, load_world
@@ -54,3 +55,29 @@ def test_sample_sits_where_it_says(tmp_path: Path) -> None:
     lat, lon = SAMPLE_ORIGIN
     assert abs(world.frame.origin_lat_deg - lat) < 5e-4
     assert abs(world.frame.origin_lon_deg - lon) < 5e-4
+
+
+@pytest.mark.parametrize("seed", [0, 1, 7])
+def test_walls_keep_their_numbers_through_a_written_world(tmp_path: Path, seed: int) -> None:
+    """The simulator builds the campus in memory and writes it; the daemon reads the file:
+    wall N must be the same stretch of wall in both (GEOS's union had started the target's
+    ring one vertex later in the file's world, so every wall id was off by one)."""
+    from facadebot.world import facade_walls
+
+    world = campus(seed)
+    path = tmp_path / "world.geojson"
+    path.write_text(json.dumps(world.to_geojson()))
+    origin = (world.frame.origin_lat_deg, world.frame.origin_lon_deg)
+    again = load_world(path, target=world.target.ident, origin=origin)
+    before, after = facade_walls(world).walls, facade_walls(again).walls
+    assert len(before) == len(after)
+    for a, b in zip(before, after, strict=True):
+        assert a.id == b.id
+        assert np.hypot(*(a.start - b.start)) < 0.002
+        assert np.hypot(*(a.end - b.end)) < 0.002
+    # and a second round trip changes nothing either
+    path.write_text(json.dumps(again.to_geojson()))
+    third = load_world(path, target=world.target.ident, origin=origin)
+    assert [w.start.tolist() for w in facade_walls(third).walls] == [
+        w.start.tolist() for w in after
+    ]

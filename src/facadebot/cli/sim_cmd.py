@@ -197,6 +197,15 @@ def _devices(args: argparse.Namespace) -> int:
     out = output_dir(args.output).resolve()  # child processes and manifests get absolute paths
     world_file = out / "world.geojson"
     write_atomic(world_file, json.dumps(world.to_geojson()) + "\n")
+    # The daemon and the scorer read that file: the scene is built from it too, so that every
+    # wall, building and occluder of the simulation is theirs to the last bit.
+    read_back = config.world.model_copy(
+        update={
+            "origin_lat_deg": world.frame.origin_lat_deg,
+            "origin_lon_deg": world.frame.origin_lon_deg,
+        }
+    )
+    world = sim_world(world_file, read_back, world.target.ident)
     sim = config.sim
     from facadebot.world import facade_walls
 

@@ -12,7 +12,9 @@
    :class:`~facadebot.world.footprints.Issue` naming the feature;
 4. rings are oriented: exteriors counter-clockwise, holes clockwise. The building is then on
    the left of every directed edge, so each wall's outward normal (into free space) is its
-   right-hand normal ``(dy, -dx) / length``;
+   right-hand normal ``(dy, -dx) / length``. Each ring starts at its lowest vertex in (x, y)
+   order, so the walls' numbering along it is the same for a world read back from a file the
+   tools wrote;
 5. footprints that touch or share walls are merged into occluder *blocks*; every building
    keeps its own outline and identity, and the target's facade is its walls less the parts
    shared with a neighbour in its block (a wall nobody can see).
@@ -429,7 +431,7 @@ def merge_blocks(footprints: Sequence[Footprint]) -> tuple[tuple[Polygon, ...], 
     union = shapely.set_precision(
         shapely.union(union, shapely.unary_union(list(footprints))), GRID_M
     )
-    blocks = tuple(orient(p, 1.0) for p in _polygonal_parts(union))
+    blocks = tuple(_canonical(p) for p in _polygonal_parts(union))
     tree = shapely.STRtree(blocks)
     block_of = []
     for fp in footprints:
@@ -645,8 +647,24 @@ def _polygonal_parts(geom: BaseGeometry) -> list[Polygon]:
 
 
 def _as_footprint(parts: list[Polygon]) -> Footprint:
-    oriented = [orient(p, 1.0) for p in parts]
+    oriented = [_canonical(p) for p in parts]
     return oriented[0] if len(oriented) == 1 else MultiPolygon(oriented)
+
+
+def _canonical(poly: Polygon) -> Polygon:
+    """``poly`` oriented (exterior counter-clockwise, holes clockwise), each ring starting at
+    its lowest vertex in (x, y) order. GEOS's union and snapping may start a ring anywhere,
+    and the walls are numbered along the ring: without a fixed start the same footprint read
+    back from a file the tools wrote (``world export``, a simulator's world) numbered its walls
+    differently."""
+    oriented = orient(poly, 1.0)
+
+    def started(ring: Any) -> list[tuple[float, float]]:
+        xy = [(float(x), float(y)) for x, y in list(ring.coords)[:-1]]
+        first = xy.index(min(xy))
+        return xy[first:] + xy[:first]
+
+    return Polygon(started(oriented.exterior), [started(r) for r in oriented.interiors])
 
 
 def _rings(geom: Footprint) -> Iterable[Any]:
