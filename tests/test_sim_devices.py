@@ -337,6 +337,12 @@ def test_faults_on_the_control_socket_change_what_the_drivers_see(sim: Sim) -> N
         "faults",
         "collisions",
     } <= set(states[-1])
+    # one frame line per frame served: rendered before it was sent, in order
+    frames = [e for e in events if e["type"] == "frame"]
+    assert len(frames) > 20
+    assert all(f["mono_ns"] <= f["sent_ns"] for f in frames)
+    assert all(b["sent_ns"] > a["sent_ns"] for a, b in itertools.pairwise(frames))
+    assert {"x_m", "y_m", "yaw_deg", "pan_deg", "tilt_deg", "zoom", "t_s"} <= set(frames[-1])
 
 
 def test_bad_arguments_are_input_errors(tmp_path: Path) -> None:

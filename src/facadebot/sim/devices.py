@@ -22,7 +22,9 @@ whose period passed while the last one was rendering):
   (:func:`facadebot.camera_geometry.camera_pose`; zoom narrows the field of view) is rendered
   (:mod:`.render`, in a worker thread), JPEG-encoded and served as MJPEG over HTTP on 127.0.0.1
   (:class:`~facadebot.drivers.mock.mjpeg_server.MjpegServer`);
-- the **truth log** ``OUT/truth.jsonl``: a ``state`` line at ``truth_rate_hz``, and an
+- the **truth log** ``OUT/truth.jsonl``: a ``state`` line at ``truth_rate_hz``, a ``frame``
+  line for every camera frame served (:func:`frame_truth`: the pose it was rendered from, so a
+  scorer need not interpolate the 10 Hz states across the start of a head's move), and an
   ``event`` line for every collision, fault started or cleared, and harness event due;
 - the **control socket** ``OUT/control.sock`` (:mod:`.control`): faults and truth queries;
 - the scenario's scheduled events.
@@ -178,6 +180,29 @@ def zoom_magnification(counts: float, max_x: float, tele_counts: int) -> float:
 def zoomed(k: Intrinsics, magnification: float) -> Intrinsics:
     """The intrinsics at a magnification (focal lengths scaled, principal point kept)."""
     return Intrinsics(k.fx * magnification, k.fy * magnification, k.cx, k.cy, k.width, k.height)
+
+
+Snapshot = tuple[float, float, float, float, float, int, float]
+"""What a camera frame is rendered from: x, y (m), yaw (rad), pan, tilt (°), zoom, t (s)."""
+
+
+def frame_truth(snapshot: Snapshot, shot_ns: int, sent_ns: int) -> dict[str, Any]:
+    """The truth log's ``frame`` line: the pose a frame was rendered from (taken at
+    ``shot_ns``) and when it was handed to the stream (``sent_ns``; no client can have it
+    earlier)."""
+    x, y, yaw, pan, tilt, zoom, t = snapshot
+    return {
+        "type": "frame",
+        "t_s": round(t, 4),
+        "mono_ns": shot_ns,
+        "sent_ns": sent_ns,
+        "x_m": round(x, 4),
+        "y_m": round(y, 4),
+        "yaw_deg": round(math.degrees(yaw), 3),
+        "pan_deg": round(pan, 3),
+        "tilt_deg": round(tilt, 3),
+        "zoom": zoom,
+    }
 
 
 @dataclass
@@ -509,7 +534,7 @@ class Simulator:
             raise RuntimeError("JPEG encoding of a rendered frame failed")
         return bytes(jpeg.tobytes())
 
-    def _snapshot(self) -> tuple[float, float, float, float, float, int, float]:
+    def _snapshot(self) -> Snapshot:
         st = self.vehicle.state
         return (
             st.x_m,
@@ -536,10 +561,13 @@ class Simulator:
             if "camera_stop" in self.faults:
                 continue
             t0 = time.perf_counter()
-            jpeg = await asyncio.to_thread(self._frame_jpeg, *self._snapshot())
+            snapshot = self._snapshot()
+            shot_ns = timebase.monotonic_ns()
+            jpeg = await asyncio.to_thread(self._frame_jpeg, *snapshot)
             self.frames.render_s += time.perf_counter() - t0
             self.frames.rendered += 1
             self.frame_sink.push_jpeg(jpeg)
+            self._write_truth(frame_truth(snapshot, shot_ns, timebase.monotonic_ns()))
 
     async def _truth(self) -> None:
         period = 1.0 / self.config.sim.truth_rate_hz

@@ -17,7 +17,9 @@ What is measured, and how:
   (:func:`facadebot.camera_geometry.wall_to_image`) → the canvas (the mosaic's own
   ``to_canvas``) — and compared with the truth texture where the canvas saw the wall: PSNR and
   SSIM, and the same in the *majority-occluded* region (texels hidden by an occluder in more
-  of the frames that saw them than not, from the same true renders).
+  of the frames the mosaic kept that saw them than not, from the same true renders). Each
+  frame's true camera is the pose the simulator rendered it from (the truth log's ``frame``
+  lines).
 - **Path**: planned = the paths the navigator was given (the daemon's log), driven = the
   simulated odometer.
 """
@@ -61,14 +63,20 @@ RENDER_SCALE = 0.25
 OCCLUSION_GRID_M = 0.1
 """Texel size of the occlusion count (the majority-occluded region)."""
 OCCLUDERS = {"near_tree", "far_tree", "sign", "car", "person"}
+REGISTRATION_LIMIT_PX = 1.5
+"""A kept frame placed farther than this from the truth is counted as misplaced (mosaic px)."""
 
 
 # --------------------------------------------------------------------------- truth
 
 
+STATE_KEYS = ("t_s", "x_m", "y_m", "yaw_rad", "pan_rad", "tilt_rad")
+
+
 @dataclass
 class Truth:
-    """The simulator's truth log: states at ~10 Hz and events."""
+    """The simulator's truth log: states at ~10 Hz, the pose of every camera frame served
+    (``frame`` lines; none in a log from before they were written) and events."""
 
     mono_ns: npt.NDArray[np.int64]
     t_s: FloatArray
@@ -81,49 +89,72 @@ class Truth:
     lon: FloatArray
     driven_m: FloatArray
     events: list[dict[str, Any]]
+    frame_sent_ns: npt.NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64)
+    )
+    frames: dict[str, FloatArray] = field(default_factory=dict)
+    """Per served frame, :data:`STATE_KEYS`, in the order of ``frame_sent_ns``."""
 
     @classmethod
     def read(cls, path: Path) -> Truth:
         rows: list[dict[str, Any]] = []
+        frames: list[dict[str, Any]] = []
         events: list[dict[str, Any]] = []
+        by_type = {"state": rows, "frame": frames}
         for line in path.read_text().splitlines():
             try:
                 row = json.loads(line)
             except ValueError:
                 continue
-            (rows if row.get("type") == "state" else events).append(row)
+            by_type.get(row.get("type"), events).append(row)
         if not rows:
             raise ValueError(f"{path}: no truth states")
 
-        def col(key: str) -> FloatArray:
-            return np.array([r[key] for r in rows], dtype=np.float64)
+        def col(key: str, source: list[dict[str, Any]] = rows) -> FloatArray:
+            return np.array([r[key] for r in source], dtype=np.float64)
 
+        def angles(source: list[dict[str, Any]]) -> dict[str, FloatArray]:
+            return {
+                "t_s": col("t_s", source),
+                "x_m": col("x_m", source),
+                "y_m": col("y_m", source),
+                "yaw_rad": np.unwrap(np.radians(col("yaw_deg", source))),
+                "pan_rad": np.unwrap(np.radians(col("pan_deg", source))),
+                "tilt_rad": np.radians(col("tilt_deg", source)),
+            }
+
+        frames.sort(key=lambda r: r["sent_ns"])
         return cls(
             np.array([r["mono_ns"] for r in rows], dtype=np.int64),
-            col("t_s"),
-            col("x_m"),
-            col("y_m"),
-            np.unwrap(np.radians(col("yaw_deg"))),
-            np.unwrap(np.radians(col("pan_deg"))),
-            np.radians(col("tilt_deg")),
-            col("lat"),
-            col("lon"),
-            col("driven_m"),
-            events,
+            **angles(rows),
+            lat=col("lat"),
+            lon=col("lon"),
+            driven_m=col("driven_m"),
+            events=events,
+            frame_sent_ns=np.array([r["sent_ns"] for r in frames], dtype=np.int64),
+            frames=angles(frames) if frames else {},
         )
 
     def at(self, mono_ns: int) -> dict[str, float]:
         """The state at ``mono_ns`` (linear between log rows)."""
         t = float(mono_ns)
         grid = self.mono_ns.astype(float)
-        return {
-            name: float(np.interp(t, grid, getattr(self, name)))
-            for name in ("t_s", "x_m", "y_m", "yaw_rad", "pan_rad", "tilt_rad")
-        }
+        return {name: float(np.interp(t, grid, getattr(self, name))) for name in STATE_KEYS}
+
+    def frame_at(self, received_ns: int) -> dict[str, float]:
+        """The pose of the camera frame a client received at ``received_ns``: the last one
+        served before it. Where the log has no frame lines, or none before, the state at
+        ``received_ns`` — which a head starting to move within the 10 Hz states' step
+        blurs into the frame (seen: 1–2.5° of pan on the last frame of a burst)."""
+        i = int(np.searchsorted(self.frame_sent_ns, received_ns, side="right")) - 1
+        if i < 0:
+            return self.at(received_ns)
+        return {name: float(self.frames[name][i]) for name in STATE_KEYS}
 
 
 def true_camera(truth: Truth, meta: CaptureMeta) -> tuple[CameraPose, float]:
-    s = truth.at(meta.t_mono_ns)
+    """The camera that took the frame ``meta`` describes, and its simulated time."""
+    s = truth.frame_at(meta.t_mono_ns)
     pose = camera_pose(
         s["x_m"],
         s["y_m"],
@@ -198,6 +229,8 @@ class WallScore:
     majority_occluded_m2: float = 0.0
     psnr_majority_db: float | None = None
     median_psnr_majority_db: float | None = None
+    registration_px: list[float] = field(default_factory=list)
+    """Each kept frame's placement against the truth (:func:`registration_errors`)."""
     images: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -216,6 +249,15 @@ class WallScore:
             "majority_occluded_m2": round(self.majority_occluded_m2, 2),
             "psnr_majority_occluded_db": r(self.psnr_majority_db),
             "median_psnr_majority_occluded_db": r(self.median_psnr_majority_db),
+            "registration_error_px": (
+                {
+                    "median": r(float(np.median(self.registration_px))),
+                    "max": r(max(self.registration_px)),
+                    "frames_over_1_5": sum(e > REGISTRATION_LIMIT_PX for e in self.registration_px),
+                }
+                if self.registration_px
+                else None
+            ),
         }
 
 
@@ -429,11 +471,17 @@ def score_mosaic(
     region = cv2.erode(region.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     if region.sum() < 100:
         return
+    ws.registration_px = registration_errors(summary, by_file, truth, wall)
     ws.psnr_db = psnr(rect_mosaic, tex.image, region)
     ws.ssim = ssim(rect_mosaic, tex.image, region)
     ws.median_psnr_db = psnr(rect_median, tex.image, region)
     ws.median_ssim = ssim(rect_median, tex.image, region)
-    majority = majority_occluded(scene, wall, views, small, tex.image.shape[:2], tex.m_per_px)
+    # The majority is counted over the frames the mosaic kept — those its median is of: a
+    # frame it dropped (too coarse a view, unregistrable) hides nothing from either.
+    dropped = {d["file"] for d in summary["dropped_frames"]}
+    kept = {int(e["capture"]["seq"]) for e in frames_doc["frames"] if e["file"] not in dropped}
+    kept_views = [v for v in views if v.meta.seq in kept]
+    majority = majority_occluded(scene, wall, kept_views, small, tex.image.shape[:2], tex.m_per_px)
     majority &= region
     ws.majority_occluded_m2 = float(majority.sum()) * tex.m_per_px**2
     if majority.sum() >= 100:
@@ -446,6 +494,51 @@ def score_mosaic(
         "region": region,
         "majority": majority,
     }
+
+
+def registration_errors(
+    summary: dict[str, Any], by_file: dict[str, CaptureMeta], truth: Truth, wall: FacadeWall
+) -> list[float]:
+    """Each kept frame's placement error against the truth, in mosaic pixels: the largest
+    distance, over a 9 × 9 grid of the frame's points that see the wall itself (within its
+    length and height: a point on the ground or the sky constrains no registration), between
+    where the mosaic put the point and where the true cameras put it (through the wall's plane
+    into the reference frame, then the reference's own ``to_canvas``). The reference's own is
+    0 by construction: every other frame is measured relative to it."""
+
+    def wall_to_pixels(meta: CaptureMeta) -> FloatArray:
+        pose, _t = true_camera(truth, meta)
+        return wall_to_image(meta.camera.intrinsics(), pose, wall.start, wall.end)
+
+    ref = summary["reference"]
+    to_canvas = np.array(summary["frames"][ref["index"]]["to_canvas"], dtype=float)
+    wall_to_canvas = to_canvas @ wall_to_pixels(by_file[ref["file"]])
+    errors = []
+    for frame in summary["frames"]:
+        meta = by_file[frame["file"]]
+        u, v = np.meshgrid(
+            np.linspace(0, meta.camera.width - 1, 9), np.linspace(0, meta.camera.height - 1, 9)
+        )
+        pixels = np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+        on_wall = np.linalg.inv(wall_to_pixels(meta)) @ pixels  # (s, z, 1) up to scale
+        w = on_wall[2]
+        ahead = w > 1e-12  # behind the camera's horizon of the wall's plane otherwise
+        sz = on_wall[:2] / np.where(ahead, w, 1.0)
+        seen = (
+            ahead
+            & (sz[0] >= 0)
+            & (sz[0] <= wall.length_m)
+            & (sz[1] >= 0)
+            & (sz[1] <= wall.height_m)
+        )
+        if not seen.any():
+            continue
+        true_h = wall_to_canvas @ np.vstack([sz[:, seen], np.ones(int(seen.sum()))])
+        est_h = np.array(frame["to_canvas"], dtype=float) @ pixels[:, seen]
+        true_pts = true_h[:2] / true_h[2]
+        est_pts = est_h[:2] / est_h[2]
+        errors.append(float(np.linalg.norm(true_pts - est_pts, axis=0).max()))
+    return errors
 
 
 def majority_occluded(
