@@ -656,6 +656,85 @@ def test_frames_that_do_not_overlap_are_joined_by_their_priors(sequence) -> None
     np.testing.assert_allclose(joined.to_reference[1], apart, atol=1e-9)
 
 
+def two_guards_views(distance_m: float = 5.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One facade (the simulator's generator, seeded) seen by two cameras 5 m apart along it,
+    each looking at the wall 30° off its normal from 5 m away, and the true H from the first's
+    pixels to the second's (through the wall's plane)."""
+    from facadebot.camera_geometry import Intrinsics, camera_pose, wall_to_image
+    from facadebot.sim.facade_texture import facade_style, facade_texture
+
+    rng = np.random.default_rng(3)
+    m_per_px = 0.01
+    texture = facade_texture(20.0, 9.0, m_per_px, facade_style(rng), rng)
+    start, end = np.array([0.0, 6.0]), np.array([20.0, 6.0])  # the wall y = 6, seen from y < 6
+    k = Intrinsics.from_fov(60.0, 46.8, 640, 480)
+    to_wall = np.array([[m_per_px, 0, 0], [0, -m_per_px, 9.0], [0, 0, 1]])  # texture px → (s, z)
+    views, h_wall = [], []
+    for x, pan in ((7.5, np.radians(-30.0)), (12.5, np.radians(30.0))):
+        pose = camera_pose(
+            x, 6.0 - distance_m, np.pi / 2, pan, np.radians(25.0), mount_height_m=0.6
+        )
+        h = wall_to_image(k, pose, start, end)
+        h_wall.append(h)
+        views.append(cv2.warpPerspective(texture, h @ to_wall, (640, 480)))
+    true = h_wall[1] @ np.linalg.inv(h_wall[0])
+    return views[0], views[1], true / true[2, 2]
+
+
+def test_views_from_two_guards_are_matched_guided_by_their_prior() -> None:
+    """Between two guards 5 m apart, looking at the wall 60° apart, SIFT matches nothing
+    consistent and the pair fell back to the prediction (here 12 px off, as the demo's GPS
+    makes it); warped by the prediction first, the pair is matched within a pixel."""
+    from facadebot.mosaic.registration import PairResult, corner_error, guided_pair
+
+    a, b, true = two_guards_views()
+    shape = a.shape
+    with pytest.raises(RegistrationError):
+        match_pair(a, b)
+    off = np.array([[1.0, 0.0, 10.0], [0.0, 1.0, -7.0], [0.0, 0.0, 1.0]]) @ true
+    assert corner_error(off, true, shape) > 12.0
+    guided = guided_pair(PairResult(0, 1, off / off[2, 2], "prior", 0, 0, float("nan")), a, b)
+    assert guided is not None
+    assert guided.method == "sift, guided by the prior"
+    assert corner_error(guided.homography, true, shape) < 1.0
+    # through register(): the priors as frames.json gives them (to the reference, frame 0)
+    priors = [np.eye(3), np.linalg.inv(off)]
+    reg = register([a, b], reference=0, priors=priors, ecc=False)
+    assert reg.pairs[0].method == "sift, guided by the prior"
+    assert corner_error(np.linalg.inv(reg.to_reference[1]), true, shape) < 1.0
+    plain = register([a, b], reference=0, priors=priors, ecc=False, guided_matching=False)
+    assert plain.pairs[0].method == "prior"
+    assert corner_error(np.linalg.inv(plain.to_reference[1]), true, shape) > 12.0
+
+
+def overlap_error(h: np.ndarray, true: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The largest distance between ``h`` and ``true`` over 400 pixels of ``a`` that see the
+    wall and land in ``b`` (a wide-baseline H's corner error says little: its corners may
+    map far outside both images)."""
+    seen_a = gray(a) > 0
+    seen_b = cv2.warpPerspective(
+        (gray(b) > 0).astype(np.uint8), true, a.shape[1::-1], flags=cv2.WARP_INVERSE_MAP
+    )
+    ys, xs = np.nonzero(seen_a & (seen_b > 0))
+    pick = np.linspace(0, len(xs) - 1, 400).astype(int)
+    pts = np.stack([xs[pick], ys[pick]], 1).reshape(-1, 1, 2).astype(np.float64)
+    moved = cv2.perspectiveTransform(pts, h) - cv2.perspectiveTransform(pts, true)
+    return float(np.linalg.norm(moved, axis=2).max())
+
+
+def test_a_wide_baseline_sift_match_gives_way_to_the_guided_one() -> None:
+    """From 6 m the same two guards' views do match with SIFT — 5 px off over their overlap;
+    with the priors the guided match replaces it, within half a pixel."""
+    a, b, true = two_guards_views(distance_m=6.0)
+    plain = match_pair(a, b)
+    assert plain.method == "sift"
+    assert overlap_error(plain.homography, true, a, b) > 3.0
+    off = np.array([[1.0, 0.0, 10.0], [0.0, 1.0, -7.0], [0.0, 0.0, 1.0]]) @ true
+    reg = register([a, b], reference=0, priors=[np.eye(3), np.linalg.inv(off)], ecc=False)
+    assert reg.pairs[0].method == "sift, guided by the prior"
+    assert overlap_error(np.linalg.inv(reg.to_reference[1]), true, a, b) < 0.5
+
+
 def test_mad_outliers_and_majority_filter() -> None:
     mad = np.zeros((30, 30), np.float32)
     mad[5:15, 5:15] = 100.0

@@ -98,7 +98,7 @@ def test_registration_errors_measure_each_frame_against_the_true_cameras(tmp_pat
 
     ref_to_canvas = np.array([[2.0, 0.0, 100.0], [0.0, 2.0, 80.0], [0.0, 0.0, 1.0]])
     true_h = ref_to_canvas @ to_pixels(ref) @ np.linalg.inv(to_pixels(other))
-    shifted = np.array([[1.0, 0.0, 3.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ true_h
+    shifted = true_h @ np.array([[1.0, 0.0, 3.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
 
     def summary(other_to_canvas: np.ndarray) -> dict[str, Any]:
         return {

@@ -53,6 +53,7 @@ from facadebot.worker.notify import Notifier
 from facadebot.worker.prediction import (
     CANVAS_MARGIN_M,
     PAN_TILT_SIGMA_DEG,
+    UNMODELLED_POSITION_SIGMA_M,
     frame_camera,
     predicted_covariance_px2,
     predicted_to_reference,
@@ -341,6 +342,8 @@ def test_the_predictions_covariance_agrees_with_sampling_the_pose_and_the_head()
     rng = np.random.default_rng(7)
     sigma = np.zeros((5, 5))
     sigma[:3, :3] = doc["pose"]["covariance"]
+    sigma[0, 0] += UNMODELLED_POSITION_SIGMA_M**2  # the GPS's multipath the EKF leaves out
+    sigma[1, 1] += UNMODELLED_POSITION_SIGMA_M**2
     sigma[3, 3] = sigma[4, 4] = np.radians(PAN_TILT_SIGMA_DEG) ** 2
     draws = rng.multivariate_normal(np.zeros(5), sigma, 10_000)
     base = np.array([1.5, -2.0, 0.3, np.radians(35.0), np.radians(15.0)])

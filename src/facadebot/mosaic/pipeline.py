@@ -117,6 +117,7 @@ def build_mosaic(
         prior_gate_confidence=cfg.prior_gate_confidence,
         joint=cfg.joint_registration,
         same_view_px=cfg.same_view_px,
+        guided_matching=cfg.guided_matching,
         progress=lambda d, n: report("registration", d, n),
     )
     rect = _rebased(rectification, reg, reference, priors)

@@ -51,8 +51,13 @@ through the inverses.
    with the break named.
 8. **A prior where the images cannot say** (``priors``, e.g. a robot's pose prediction in
    frames.json's ``to_reference``): a pair that neither KLT nor SIFT registers — frames of a
-   wall taken from two guards far apart, a blank stretch of plaster — gets the homography
-   the priors predict between the two frames, refined by ECC and kept only when the
+   wall taken from two guards far apart, a blank stretch of plaster — is matched once more
+   with SIFT after the second frame is warped by the homography the priors predict
+   (:func:`guided_pair`: the prediction takes the perspective out, the features the
+   prediction's error; method ``sift, guided by the prior``) — as is a pair SIFT did match,
+   where the guided match aligns the images no worse (across a wide baseline SIFT's own is
+   1–6 px off, the guided one 0.1–0.5 px); where that fails too it gets
+   the homography the priors predict between the two frames, refined by ECC and kept only when the
    refinement converges and leaves the images no worse aligned than the prediction did
    (``method`` ``prior`` in the pair's record; its ``misalignment_px`` says how well).
    With ``prior_gate_px`` the priors are trusted that far: a pair the prediction says does
@@ -115,6 +120,9 @@ ECC_SKIP_PX = 0.15
 refined by ECC: on the rendered sequences with true homographies ECC moves such a pair by
 hundredths of a pixel (every sequence of bench/mosaic.py's registration section within 0.1 px
 of its error with ECC everywhere), at 25 ms a pair at 360×240 and 0.1–0.4 s at 640×480."""
+GUIDED_TIE_PX = 0.1
+"""A guided match is taken over a plain SIFT one unless the plain one leaves the images this
+much (px, :func:`local_misalignment`) better aligned."""
 MAX_SCALE = 6.0
 """|det| of the affine part of H outside [1/MAX_SCALE², MAX_SCALE²] is a wild scale."""
 
@@ -304,13 +312,16 @@ def klt_matches(a: Image, b: Image) -> tuple[FloatArray, FloatArray]:
 _SIFT = threading.local()  # one detector per thread (pairs are registered side by side)
 
 
-def sift_matches(a: Image, b: Image) -> tuple[FloatArray, FloatArray]:
-    """SIFT keypoints of ``a`` and ``b`` matched with Lowe's ratio test (0.75)."""
+def sift_matches(
+    a: Image, b: Image, mask_a: Image | None = None, mask_b: Image | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """SIFT keypoints of ``a`` and ``b`` (within the uint8 masks, where given) matched with
+    Lowe's ratio test (0.75)."""
     sift = getattr(_SIFT, "detector", None)
     if sift is None:
         sift = _SIFT.detector = cv2.SIFT_create(nfeatures=0)  # type: ignore[attr-defined]
-    ka, da = sift.detectAndCompute(a, None)
-    kb, db = sift.detectAndCompute(b, None)
+    ka, da = sift.detectAndCompute(a, mask_a)
+    kb, db = sift.detectAndCompute(b, mask_b)
     if da is None or db is None or len(ka) < 2 or len(kb) < 2:
         return np.zeros((0, 2)), np.zeros((0, 2))
     pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
@@ -485,6 +496,7 @@ def register(
     prior_gate_confidence: float = 0.999,
     joint: bool = True,
     same_view_px: float = 0.0,
+    guided_matching: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
@@ -508,7 +520,11 @@ def register(
 
     With ``same_view_px`` (step 0, :mod:`.views`) a run of frames still within that of each
     other — a burst — is registered as one view: one of its frames takes part in the steps
-    above, each other frame is registered to that one alone."""
+    above, each other frame is registered to that one alone.
+
+    With ``guided_matching`` (step 8) a pair that SIFT matched, or that the images alone do not
+    register, is matched again guided by the priors (:func:`guided_pair`); the guided match is
+    taken where it aligns the images no worse, before the priors' H itself is."""
     from .views import same_views, with_view_frames
 
     n = len(frames)
@@ -542,13 +558,20 @@ def register(
     def attempt(ij: tuple[int, int]) -> PairResult | RegistrationError:
         i, j = ij
         a, b = greys[i], brightness_matched(greys[j], greys[i])
+        pair: PairResult | None = None
+        failure: RegistrationError | None = None
         try:
             pair = match_pair(a, b, method=method, i=i, j=j)
         except RegistrationError as err:
+            failure = err
+        if guided_matching and (pair is None or pair.method == "sift"):
+            pair = _guided_if_better(pair, _prior_pair(priors, i, j, a, b), a, b)
+        if pair is None:
             prior = _prior_pair(priors, i, j, a, b, joins_apart=gate is not None)
             if prior is None:
-                return err
-            log.info("frames %d and %d registered from the prior (%s)", i, j, err)
+                assert failure is not None
+                return failure
+            log.info("frames %d and %d registered from the prior (%s)", i, j, failure)
             pair = prior
         px, patches = local_misalignment(a, b, pair.homography)
         if ecc and not px <= ECC_SKIP_PX:  # NaN: nothing measured, refine
@@ -852,6 +875,51 @@ def _prior_pair(
     if homography_problem(h, a.shape):
         return None
     return PairResult(i, j, h, "prior", 0, 0, math.nan)
+
+
+def guided_pair(prior: PairResult, a: Image, b: Image) -> PairResult | None:
+    """The pair matched again with ``b`` warped into ``a`` by the prior's H first: between two
+    guards metres apart the wall is seen at angles SIFT cannot match across (the demo's views
+    of one wall from guards 5–10 m apart: no homography, or a degenerate one), while the
+    prediction, though tens of pixels off (the pose's GPS error), takes the perspective out —
+    what is left is a small motion SIFT matches (0.2–0.9 px from the truth where the prior
+    was 7–14 px off). Repeated windows give ambiguous descriptors, which the ratio test drops;
+    the prior gate still judges the result. ``None`` where that fails too."""
+    warped, valid = _onto(b, prior.homography, a.shape)
+    # Not within 8 px of the warped frame's edge: its border is an edge a does not have.
+    inside = cv2.erode(valid.astype(np.uint8) * 255, np.ones((17, 17), np.uint8))
+    src, dst = sift_matches(a, warped, inside, inside)
+    fit = _fit(src, dst, a.shape, (a, warped))
+    if isinstance(fit, str):
+        log.debug("frames %d and %d: guided by the prior: %s", prior.i, prior.j, fit)
+        return None
+    residual_h, inliers, residual = fit
+    h = prior.homography @ residual_h
+    h = h / h[2, 2]
+    if homography_problem(h, a.shape):
+        return None
+    return PairResult(prior.i, prior.j, h, "sift, guided by the prior", len(src), inliers, residual)
+
+
+def _guided_if_better(
+    pair: PairResult | None, prior: PairResult | None, a: Image, b: Image
+) -> PairResult | None:
+    """The guided match (:func:`guided_pair`) where ``pair`` is none, or where it leaves the
+    images no more misaligned than ``pair`` does (:func:`local_misalignment`, within
+    :data:`GUIDED_TIE_PX`): SIFT across a wide baseline matches at 1–6 px (views 4–6 m apart
+    at 30–35° to the wall, against their true H), guided 0.1–0.5 px; on a repetitive facade
+    the tie goes to the match the prior supports."""
+    if prior is None:
+        return pair
+    guided = guided_pair(prior, a, b)
+    if guided is None:
+        return pair
+    if pair is not None:
+        plain_px = local_misalignment(a, b, pair.homography)[0]
+        guided_px = local_misalignment(a, b, guided.homography)[0]
+        if not guided_px <= plain_px + GUIDED_TIE_PX:  # NaN: nothing measured, keep the plain
+            return pair
+    return guided
 
 
 def _consecutive_pairs(

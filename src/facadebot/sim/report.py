@@ -64,7 +64,7 @@ OCCLUSION_GRID_M = 0.1
 """Texel size of the occlusion count (the majority-occluded region)."""
 OCCLUDERS = {"near_tree", "far_tree", "sign", "car", "person"}
 REGISTRATION_LIMIT_PX = 1.5
-"""A kept frame placed farther than this from the truth is counted as misplaced (mosaic px)."""
+"""A kept frame placed farther than this from the truth is counted as misplaced (its own px)."""
 
 
 # --------------------------------------------------------------------------- truth
@@ -499,11 +499,13 @@ def score_mosaic(
 def registration_errors(
     summary: dict[str, Any], by_file: dict[str, CaptureMeta], truth: Truth, wall: FacadeWall
 ) -> list[float]:
-    """Each kept frame's placement error against the truth, in mosaic pixels: the largest
-    distance, over a 9 × 9 grid of the frame's points that see the wall itself (within its
-    length and height: a point on the ground or the sky constrains no registration), between
-    where the mosaic put the point and where the true cameras put it (through the wall's plane
-    into the reference frame, then the reference's own ``to_canvas``). The reference's own is
+    """Each kept frame's placement error against the truth, in the frame's own pixels (as
+    bench/mosaic.py measures registration): the largest, over a 9 × 9 grid of the frame's
+    pixels that see the wall itself (within its length and height: a pixel on the ground or
+    the sky constrains no registration), of the distance between the pixel and where the
+    mosaic's H puts the canvas point the true cameras map it to (through the wall's plane
+    into the reference frame, then the reference's own ``to_canvas``) — in mosaic pixels
+    the same error is larger where the frame sees the wall obliquely. The reference's own is
     0 by construction: every other frame is measured relative to it."""
 
     def wall_to_pixels(meta: CaptureMeta) -> FloatArray:
@@ -533,11 +535,12 @@ def registration_errors(
         )
         if not seen.any():
             continue
-        true_h = wall_to_canvas @ np.vstack([sz[:, seen], np.ones(int(seen.sum()))])
-        est_h = np.array(frame["to_canvas"], dtype=float) @ pixels[:, seen]
-        true_pts = true_h[:2] / true_h[2]
-        est_pts = est_h[:2] / est_h[2]
-        errors.append(float(np.linalg.norm(true_pts - est_pts, axis=0).max()))
+        # where the truth puts each point on the canvas, taken back into the frame through the
+        # mosaic's own H: how far from its pixel the mosaic placed it, in the frame's pixels
+        on_canvas = wall_to_canvas @ np.vstack([sz[:, seen], np.ones(int(seen.sum()))])
+        back = np.linalg.inv(np.array(frame["to_canvas"], dtype=float)) @ on_canvas
+        moved = back[:2] / back[2] - pixels[:2, seen]
+        errors.append(float(np.linalg.norm(moved, axis=0).max()))
     return errors
 
 

@@ -8,8 +8,9 @@ homography from frame t's pixels to the reference frame's (:func:`plane_homograp
 prediction that ``frames.json`` gives the mosaic as ``to_reference``: the registration's
 prior, and the check :func:`facadebot.mosaic.outputs.metadata_error_px` reports against.
 With it goes the prediction's uncertainty, ``to_reference_cov_px2``
-(:func:`predicted_covariance_px2`): the pose's covariance (and the head's, assumed
-:data:`PAN_TILT_SIGMA_DEG`) carried into the frame's pixels, by which the mosaic gates the
+(:func:`predicted_covariance_px2`): the pose's covariance (with the GPS's unmodelled error,
+:data:`UNMODELLED_POSITION_SIGMA_M`, and the head's, assumed :data:`PAN_TILT_SIGMA_DEG`)
+carried into the frame's pixels, by which the mosaic gates the
 registration against the prediction.
 """
 
@@ -78,6 +79,12 @@ PAN_TILT_SIGMA_DEG = 0.2
 """σ assumed for the head's reported pan and tilt (the capture carries no covariance for
 them): VISCA reports positions in steps of about 0.075°, and backlash and the mount's play
 add about as much again. 0.2° is about 1 px at 60° over 360 px."""
+UNMODELLED_POSITION_SIGMA_M = 0.1
+"""σ per axis added to the pose's own position covariance: the EKF's covariance is what its
+measurements' noise models allow, and a GPS receiver near a wall — where every capture is
+taken — has multipath and bias those models leave out (the demo's EKF said 2–7 cm where the
+truth was 4–23 cm off, 0.38 m between two frames: its priors 14–36 px off at 3–5 σ, and the
+gate took a prior over a registration the images supported)."""
 _STEPS = (0.01, 0.01, 1e-4, 1e-4, 1e-4)
 """Central-difference steps over (x m, y m, yaw rad, pan rad, tilt rad)."""
 
@@ -85,7 +92,8 @@ _STEPS = (0.01, 0.01, 1e-4, 1e-4, 1e-4)
 def predicted_covariance_px2(meta: CaptureMeta) -> FloatArray | None:
     """The 2 × 2 covariance (px², x right, y down) of where the frame's prediction puts its
     centre, in its own pixels, from the uncertainty of its own camera: the pose's covariance
-    over (x, y, yaw) and :data:`PAN_TILT_SIGMA_DEG` on pan and tilt, carried to first order,
+    over (x, y, yaw) with :data:`UNMODELLED_POSITION_SIGMA_M` added on x and y, and
+    :data:`PAN_TILT_SIGMA_DEG` on pan and tilt, carried to first order,
     C = J Σ Jᵀ, with J the derivative of the centre's displacement H_e c − c by the five
     parameters (central differences; H_e the wall-plane homography from the frame's pixels
     seen from the perturbed camera to its pixels from the estimated one). The intrinsics and
@@ -129,6 +137,8 @@ def predicted_covariance_px2(meta: CaptureMeta) -> FloatArray | None:
         jac[:, n] = (moved[0] - moved[1]) / (2 * step)
     sigma = np.zeros((5, 5))
     sigma[:3, :3] = np.asarray(meta.pose.covariance, dtype=float)
+    sigma[0, 0] += UNMODELLED_POSITION_SIGMA_M**2
+    sigma[1, 1] += UNMODELLED_POSITION_SIGMA_M**2
     sigma[3, 3] = sigma[4, 4] = math.radians(PAN_TILT_SIGMA_DEG) ** 2
     cov = jac @ sigma @ jac.T
     cov = (cov + cov.T) / 2
