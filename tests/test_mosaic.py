@@ -735,6 +735,56 @@ def test_a_wide_baseline_sift_match_gives_way_to_the_guided_one() -> None:
     assert overlap_error(np.linalg.inv(reg.to_reference[1]), true, a, b) < 0.5
 
 
+def three_guards() -> list[np.ndarray]:
+    """The true H (a → b, b → c, c → a) between three views of the wall y = 6 m from guards
+    metres apart, looking at it 30–60° off its normal, the last one up at its top."""
+    from facadebot.camera_geometry import Intrinsics, camera_pose, wall_to_image
+
+    k = Intrinsics.from_fov(60.0, 46.8, 640, 480)
+    start, end = np.array([0.0, 6.0]), np.array([20.0, 6.0])
+    views = [(7.5, -30.0, 20.0), (12.5, 30.0, 25.0), (10.0, 0.0, 55.0)]
+    w = [
+        wall_to_image(
+            k,
+            camera_pose(x, 1.0, np.pi / 2, np.radians(p), np.radians(t), mount_height_m=0.6),
+            start,
+            end,
+        )
+        for x, p, t in views
+    ]
+    hs = [w[1] @ np.linalg.inv(w[0]), w[2] @ np.linalg.inv(w[1]), w[0] @ np.linalg.inv(w[2])]
+    return [h / h[2, 2] for h in hs]
+
+
+def fitted_pair(h: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``h`` as a pair registration measures it: fitted to 20 points of frame a that land in
+    frame b, matched with 0.5 px of noise (good where they were, extrapolated elsewhere)."""
+    pts = rng.uniform([0, 0], [639, 479], (4000, 2))
+    p = np.column_stack([pts, np.ones(len(pts))]) @ h.T
+    xy = p[:, :2] / p[:, 2:3]
+    inside = (p[:, 2] > 0) & (xy[:, 0] >= 0) & (xy[:, 0] < 640) & (xy[:, 1] >= 0)
+    inside &= xy[:, 1] < 480
+    src, dst = pts[inside][:20], xy[inside][:20] + rng.normal(0, 0.5, (20, 2))
+    f, _ = cv2.findHomography(src, dst, 0)
+    return np.asarray(f / f[2, 2])
+
+
+def test_a_loop_across_a_wide_baseline_is_measured_where_the_three_views_see_the_wall() -> None:
+    """Three pairs each measured within half a pixel where the frames see each other: at
+    frame a's corners, where the pairs are extrapolated, the loop misses by more than its
+    3 px tolerance; where all three frames see the wall it closes within a pixel."""
+    from facadebot.mosaic import graph
+
+    rng = np.random.default_rng(0)
+    h_ab, h_bc, h_ca = (fitted_pair(h, rng) for h in three_guards())
+    shape = (480, 640)
+    corners = graph.corners_of(shape)
+    at_corners = np.hypot(*(graph._apply(h_ca @ h_bc @ h_ab, corners) - corners).T).mean()
+    assert at_corners > graph.LOOP_TOL_PX
+    assert graph.loop_error_px(h_ab, h_bc, h_ca, shape) < 1.0
+    assert graph.loop_error_px(*three_guards(), shape) < 1e-6
+
+
 def test_mad_outliers_and_majority_filter() -> None:
     mad = np.zeros((30, 30), np.float32)
     mad[5:15, 5:15] = 100.0

@@ -14,7 +14,8 @@ period off matches itself on the images — move every frame after it. Here:
     prediction (and from where the two frames match best within the gate of it), and
     rejected if that does not bring it within the gate.
 11. **Loop checks**: for every triangle of pairs i → j → k → i the composed homography must
-    be the identity: the mean displacement of frame i's corners is at most
+    be the identity: the mean displacement of frame i's points that all three frames see (a
+    grid; frame i's corners where too few are) is at most
     :data:`LOOP_TOL_PX` (pairs the images could not register, joined by the priors, take no
     part). The pair with the most failed loops (more failed than passed) is
     rejected and the loops checked again, until no pair fails more loops than it passes.
@@ -198,14 +199,48 @@ def _directed(edges: dict[tuple[int, int], Edge], a: int, b: int) -> FloatArray:
     return h if (e.pair.i, e.pair.j) == (a, b) else np.asarray(np.linalg.inv(h), np.float64)
 
 
+LOOP_GRID = (9, 7)
+"""Frame a's pixels a loop is measured at (columns × rows), where all three frames see them."""
+LOOP_MIN_POINTS = 4
+
+
+def _seen_by_all(
+    h_ab: FloatArray, h_bc: FloatArray, shape: tuple[int, ...]
+) -> npt.NDArray[np.float64] | None:
+    """The points of a :data:`LOOP_GRID` of frame a that ``h_ab`` maps into frame b and
+    ``h_ab`` then ``h_bc`` into frame c, in front of both (None when fewer than
+    :data:`LOOP_MIN_POINTS`)."""
+    rows, cols = shape[:2]
+    u, v = np.meshgrid(
+        np.linspace(0, cols - 1, LOOP_GRID[0]), np.linspace(0, rows - 1, LOOP_GRID[1])
+    )
+    pts = np.column_stack([u.ravel(), v.ravel()])
+    keep = np.ones(len(pts), bool)
+    h = np.eye(3)
+    for step in (h_ab, h_bc):
+        h = step @ h
+        with np.errstate(all="ignore"):
+            p = np.column_stack([pts, np.ones(len(pts))]) @ h.T
+            xy = p[:, :2] / p[:, 2:3]
+        keep &= (p[:, 2] > 0) & np.all(np.isfinite(xy), axis=1)
+        keep &= (xy[:, 0] >= 0) & (xy[:, 0] <= cols - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= rows - 1)
+    return pts[keep] if keep.sum() >= LOOP_MIN_POINTS else None
+
+
 def loop_error_px(
     h_ab: FloatArray, h_bc: FloatArray, h_ca: FloatArray, shape: tuple[int, ...]
 ) -> float:
-    """Mean displacement of frame a's corners by the loop a → b → c → a (px)."""
-    corners = corners_of(shape)
+    """Mean displacement by the loop a → b → c → a (px) of frame a's points that all three
+    frames see (:func:`_seen_by_all`), else of frame a's corners. Between views metres apart a
+    frame's corners may see the sky or the ground beyond the wall's horizon in another frame:
+    there the pairs' H are extrapolated, and three pairs each within half a pixel of the
+    truth on the wall had loops failing by 20 px at the corners."""
+    pts = _seen_by_all(h_ab, h_bc, shape)
+    if pts is None:
+        pts = corners_of(shape)
     with np.errstate(all="ignore"):
-        moved = _apply(h_ca @ h_bc @ h_ab, corners)
-    d = np.hypot(*(moved - corners).T)
+        moved = _apply(h_ca @ h_bc @ h_ab, pts)
+    d = np.hypot(*(moved - pts).T)
     return float(d.mean()) if np.all(np.isfinite(d)) else math.inf
 
 
