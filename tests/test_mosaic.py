@@ -656,10 +656,12 @@ def test_frames_that_do_not_overlap_are_joined_by_their_priors(sequence) -> None
     np.testing.assert_allclose(joined.to_reference[1], apart, atol=1e-9)
 
 
-def two_guards_views(distance_m: float = 5.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One facade (the simulator's generator, seeded) seen by two cameras 5 m apart along it,
-    each looking at the wall 30° off its normal from 5 m away, and the true H from the first's
-    pixels to the second's (through the wall's plane)."""
+def two_guards_views(
+    distance_m: float = 5.0, apart_m: float = 5.0, tilt_deg: float = 25.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One facade (the simulator's generator, seeded) seen by two cameras ``apart_m`` apart
+    along it, each looking at the wall 30° off its normal from ``distance_m`` away, tilted
+    up, and the true H from the first's pixels to the second's (through the wall's plane)."""
     from facadebot.camera_geometry import Intrinsics, camera_pose, wall_to_image
     from facadebot.sim.facade_texture import facade_style, facade_texture
 
@@ -670,9 +672,9 @@ def two_guards_views(distance_m: float = 5.0) -> tuple[np.ndarray, np.ndarray, n
     k = Intrinsics.from_fov(60.0, 46.8, 640, 480)
     to_wall = np.array([[m_per_px, 0, 0], [0, -m_per_px, 9.0], [0, 0, 1]])  # texture px → (s, z)
     views, h_wall = [], []
-    for x, pan in ((7.5, np.radians(-30.0)), (12.5, np.radians(30.0))):
+    for x, pan in ((10.0 - apart_m / 2, np.radians(-30.0)), (10.0 + apart_m / 2, np.radians(30.0))):
         pose = camera_pose(
-            x, 6.0 - distance_m, np.pi / 2, pan, np.radians(25.0), mount_height_m=0.6
+            x, 6.0 - distance_m, np.pi / 2, pan, np.radians(tilt_deg), mount_height_m=0.6
         )
         h = wall_to_image(k, pose, start, end)
         h_wall.append(h)
@@ -720,6 +722,19 @@ def overlap_error(h: np.ndarray, true: np.ndarray, a: np.ndarray, b: np.ndarray)
     pts = np.stack([xs[pick], ys[pick]], 1).reshape(-1, 1, 2).astype(np.float64)
     moved = cv2.perspectiveTransform(pts, h) - cv2.perspectiveTransform(pts, true)
     return float(np.linalg.norm(moved, axis=2).max())
+
+
+def test_a_klt_match_misaligned_across_a_wide_baseline_gives_way_to_the_guided_one() -> None:
+    """6 m apart at 15° of tilt, KLT tracks the views into each other — 16 px off over their
+    overlap, 3.8 px of misalignment left; with the priors the guided match replaces it."""
+    a, b, true = two_guards_views(apart_m=6.0, tilt_deg=15.0)
+    plain = match_pair(a, brightness_matched(gray(b), gray(a)))
+    assert plain.method == "klt"
+    assert overlap_error(plain.homography, true, a, b) > 10.0
+    off = np.array([[1.0, 0.0, 10.0], [0.0, 1.0, -7.0], [0.0, 0.0, 1.0]]) @ true
+    reg = register([a, b], reference=0, priors=[np.eye(3), np.linalg.inv(off)], ecc=False)
+    assert reg.pairs[0].method == "sift, guided by the prior"
+    assert overlap_error(np.linalg.inv(reg.to_reference[1]), true, a, b) < 0.5
 
 
 def test_a_wide_baseline_sift_match_gives_way_to_the_guided_one() -> None:

@@ -55,8 +55,9 @@ through the inverses.
    with SIFT after the second frame is warped by the homography the priors predict
    (:func:`guided_pair`: the prediction takes the perspective out, the features the
    prediction's error; method ``sift, guided by the prior``) — as is a pair SIFT did match,
-   where the guided match aligns the images no worse (across a wide baseline SIFT's own is
-   1–6 px off, the guided one 0.1–0.5 px); where that fails too it gets
+   or KLT did with more than :data:`GUIDED_KLT_PX` of misalignment, where the guided match
+   aligns the images no worse (across a wide baseline SIFT's own is 1–6 px off, the guided
+   one 0.1–0.5 px); where that fails too it gets
    the homography the priors predict between the two frames, refined by ECC and kept only when the
    refinement converges and leaves the images no worse aligned than the prediction did
    (``method`` ``prior`` in the pair's record; its ``misalignment_px`` says how well).
@@ -120,6 +121,10 @@ ECC_SKIP_PX = 0.15
 refined by ECC: on the rendered sequences with true homographies ECC moves such a pair by
 hundredths of a pixel (every sequence of bench/mosaic.py's registration section within 0.1 px
 of its error with ECC everywhere), at 25 ms a pair at 360×240 and 0.1–0.4 s at 640×480."""
+GUIDED_KLT_PX = 0.5
+"""A KLT pair that leaves the images more misaligned than this (px, :func:`local_misalignment`)
+is matched guided by the prior too (KLT across a guard's baseline: 2 px, its loops failing;
+video-rate and burst pairs: 0.03 px)."""
 GUIDED_TIE_PX = 0.1
 """A guided match is taken over a plain SIFT one unless the plain one leaves the images this
 much (px, :func:`local_misalignment`) better aligned."""
@@ -564,7 +569,11 @@ def register(
             pair = match_pair(a, b, method=method, i=i, j=j)
         except RegistrationError as err:
             failure = err
-        if guided_matching and (pair is None or pair.method == "sift"):
+        if guided_matching and (
+            pair is None
+            or pair.method == "sift"
+            or not local_misalignment(a, b, pair.homography)[0] <= GUIDED_KLT_PX
+        ):
             pair = _guided_if_better(pair, _prior_pair(priors, i, j, a, b), a, b)
         if pair is None:
             prior = _prior_pair(priors, i, j, a, b, joins_apart=gate is not None)
