@@ -724,26 +724,24 @@ def overlap_error(h: np.ndarray, true: np.ndarray, a: np.ndarray, b: np.ndarray)
     return float(np.linalg.norm(moved, axis=2).max())
 
 
-def test_a_klt_match_misaligned_across_a_wide_baseline_gives_way_to_the_guided_one() -> None:
-    """6 m apart at 15° of tilt, KLT tracks the views into each other — 16 px off over their
-    overlap, 3.8 px of misalignment left; with the priors the guided match replaces it."""
-    a, b, true = two_guards_views(apart_m=6.0, tilt_deg=15.0)
+@pytest.mark.parametrize(
+    ("views", "method", "plain_off_px"),
+    [
+        # 6 m apart at 15° of tilt KLT tracks the views into each other, 3.8 px misaligned
+        ({"apart_m": 6.0, "tilt_deg": 15.0}, "klt", 10.0),
+        # from 6 m away the views 5 m apart match with SIFT
+        ({"distance_m": 6.0}, "sift", 3.0),
+    ],
+)
+def test_a_plain_match_across_a_wide_baseline_gives_way_to_the_guided_one(
+    views: dict[str, float], method: str, plain_off_px: float
+) -> None:
+    """A pair KLT or SIFT does register between two guards, but pixels off over its overlap
+    (16 px, 5 px): with the priors the guided match replaces it, within half a pixel."""
+    a, b, true = two_guards_views(**views)
     plain = match_pair(a, brightness_matched(gray(b), gray(a)))
-    assert plain.method == "klt"
-    assert overlap_error(plain.homography, true, a, b) > 10.0
-    off = np.array([[1.0, 0.0, 10.0], [0.0, 1.0, -7.0], [0.0, 0.0, 1.0]]) @ true
-    reg = register([a, b], reference=0, priors=[np.eye(3), np.linalg.inv(off)], ecc=False)
-    assert reg.pairs[0].method == "sift, guided by the prior"
-    assert overlap_error(np.linalg.inv(reg.to_reference[1]), true, a, b) < 0.5
-
-
-def test_a_wide_baseline_sift_match_gives_way_to_the_guided_one() -> None:
-    """From 6 m the same two guards' views do match with SIFT — 5 px off over their overlap;
-    with the priors the guided match replaces it, within half a pixel."""
-    a, b, true = two_guards_views(distance_m=6.0)
-    plain = match_pair(a, b)
-    assert plain.method == "sift"
-    assert overlap_error(plain.homography, true, a, b) > 3.0
+    assert plain.method == method
+    assert overlap_error(plain.homography, true, a, b) > plain_off_px
     off = np.array([[1.0, 0.0, 10.0], [0.0, 1.0, -7.0], [0.0, 0.0, 1.0]]) @ true
     reg = register([a, b], reference=0, priors=[np.eye(3), np.linalg.inv(off)], ecc=False)
     assert reg.pairs[0].method == "sift, guided by the prior"
