@@ -286,10 +286,12 @@ class MosaicSection(Section):
     bursts of three is then 25 views to fit jointly, not 75 frames. 0: every frame a view."""
     guided_matching: bool = True
     """A pair KLT and SIFT cannot register (views of one wall from guards metres apart, at
-    angles SIFT does not match across) is matched again with SIFT after the second frame is
-    warped by the homography the priors predict, before that prediction itself is taken: the
-    prediction takes the perspective out, the features the prediction's error (the demo's
-    priors are 7–14 px off, the guided pairs 0.2–0.9 px). Only with priors (frames.json)."""
+    angles SIFT does not match across), or that SIFT — or KLT, leaving more than 0.5 px of
+    misalignment — did, is matched again with SIFT after the second frame is warped by the
+    homography the priors predict: the prediction takes the perspective out, the features
+    the prediction's error (the demo's priors are 7–14 px off, the guided pairs 0.2–0.9 px).
+    The guided match is kept where it aligns the images no worse, before the prediction
+    itself is taken. Only with priors (frames.json's ``to_reference``)."""
     exposure_compensation: bool = True
     """One gain per frame and channel against the temporal median (auto-exposure drift)."""
     mad_noise_factor: Annotated[float, Field(gt=0.0)] = 1.0

@@ -527,7 +527,8 @@ def register(
     other — a burst — is registered as one view: one of its frames takes part in the steps
     above, each other frame is registered to that one alone.
 
-    With ``guided_matching`` (step 8) a pair that SIFT matched, or that the images alone do not
+    With ``guided_matching`` (step 8) and priors, a pair that SIFT matched, that KLT matched
+    leaving more than :data:`GUIDED_KLT_PX` of misalignment, or that the images alone do not
     register, is matched again guided by the priors (:func:`guided_pair`); the guided match is
     taken where it aligns the images no worse, before the priors' H itself is."""
     from .views import same_views, with_view_frames
@@ -569,10 +570,14 @@ def register(
             pair = match_pair(a, b, method=method, i=i, j=j)
         except RegistrationError as err:
             failure = err
-        if guided_matching and (
-            pair is None
-            or pair.method == "sift"
-            or not local_misalignment(a, b, pair.homography)[0] <= GUIDED_KLT_PX
+        if (
+            guided_matching
+            and priors is not None
+            and (
+                pair is None
+                or pair.method == "sift"
+                or not local_misalignment(a, b, pair.homography)[0] <= GUIDED_KLT_PX
+            )
         ):
             pair = _guided_if_better(pair, _prior_pair(priors, i, j, a, b), a, b)
         if pair is None:
