@@ -114,6 +114,10 @@ def assert_every_wall_mosaicked(report: dict[str, Any]) -> None:
         # texture, or the right one misplaced by a window, scores ~10 dB against the truth.
         # (Not the mosaic's PSNR: it is not yet reliably above the median's; issue 17.)
         assert wall["median_psnr_db"] > 11.0, wall
+        # one least-squares gain per channel can only bring the median closer to the truth
+        matched = wall["exposure_matched"]
+        assert matched["median_psnr_db"] >= wall["median_psnr_db"] - 0.05, wall
+        assert all(0.5 < g < 2.0 for g in matched["median_gain"]), wall
 
 
 @pytest.mark.parametrize(

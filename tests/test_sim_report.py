@@ -121,3 +121,23 @@ def test_registration_errors_measure_each_frame_against_the_true_cameras(tmp_pat
     doc = summary(true_h)
     doc["frames"].append({"file": "c.jpg", "to_canvas": np.eye(3).tolist()})
     assert len(registration_errors(doc, {**by_file, "c.jpg": away}, truth, wall)) == 2
+
+
+def test_a_mosaic_darker_than_the_truth_is_scored_again_after_one_gain_per_channel() -> None:
+    """Auto-exposure sets the wall's brightness: a mosaic that is the truth at 78 % (and a
+    little noise) scores below 20 dB absolute, above 35 dB after the gains, which say 1/0.78."""
+    from facadebot.mosaic.quality import psnr
+    from facadebot.sim.report import exposure_matched
+
+    rng = np.random.default_rng(5)
+    truth = rng.integers(40, 220, (60, 80, 3)).astype(np.uint8)
+    dark = np.clip(truth * np.array([0.78, 0.8, 0.76]) + rng.normal(0, 1.0, truth.shape), 0, 255)
+    dark = dark.astype(np.uint8)
+    mask = np.ones(truth.shape[:2], bool)
+    assert psnr(dark, truth, mask) < 20.0
+    matched, gains = exposure_matched(dark, truth, mask)
+    assert gains == pytest.approx([1 / 0.78, 1 / 0.8, 1 / 0.76], rel=0.01)
+    assert psnr(matched, truth, mask) > 35.0
+    same, unit = exposure_matched(truth, truth, mask)
+    assert unit == pytest.approx([1.0, 1.0, 1.0])
+    assert np.array_equal(same, truth)

@@ -17,9 +17,11 @@ What is measured, and how:
   (:func:`facadebot.camera_geometry.wall_to_image`) → the canvas (the mosaic's own
   ``to_canvas``) — and compared with the truth texture where the canvas saw the wall: PSNR and
   SSIM, and the same in the *majority-occluded* region (texels hidden by an occluder in more
-  of the frames the mosaic kept that saw them than not, from the same true renders). Each
-  frame's true camera is the pose the simulator rendered it from (the truth log's ``frame``
-  lines).
+  of the frames the mosaic kept that saw them than not, from the same true renders); the same
+  PSNRs again after one least-squares gain per channel (``exposure_matched``: the camera's
+  auto-exposure, not the mosaic, sets the wall's brightness); and each kept frame's
+  registration against the true cameras (``registration_error_px``). Each frame's true camera
+  is the pose the simulator rendered it from (the truth log's ``frame`` lines).
 - **Path**: planned = the paths the navigator was given (the daemon's log), driven = the
   simulated odometer.
 """
@@ -231,6 +233,8 @@ class WallScore:
     median_psnr_majority_db: float | None = None
     registration_px: list[float] = field(default_factory=list)
     """Each kept frame's placement against the truth (:func:`registration_errors`)."""
+    exposure_matched: dict[str, Any] = field(default_factory=dict)
+    """The PSNRs again after one gain per channel (:func:`exposure_matched`), and the gains."""
     images: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -257,6 +261,10 @@ class WallScore:
                 }
                 if self.registration_px
                 else None
+            ),
+            "exposure_matched": (
+                {k: (r(v) if isinstance(v, float) else v) for k, v in self.exposure_matched.items()}
+                or None
             ),
         }
 
@@ -487,6 +495,19 @@ def score_mosaic(
     if majority.sum() >= 100:
         ws.psnr_majority_db = psnr(rect_mosaic, tex.image, majority)
         ws.median_psnr_majority_db = psnr(rect_median, tex.image, majority)
+    matched_mosaic, mosaic_gain = exposure_matched(rect_mosaic, tex.image, region)
+    matched_median, median_gain = exposure_matched(rect_median, tex.image, region)
+    ws.exposure_matched = {
+        "mosaic_gain": [round(g, 4) for g in mosaic_gain],
+        "median_gain": [round(g, 4) for g in median_gain],
+        "psnr_db": psnr(matched_mosaic, tex.image, region),
+        "median_psnr_db": psnr(matched_median, tex.image, region),
+    }
+    if majority.sum() >= 100:
+        ws.exposure_matched["psnr_majority_occluded_db"] = psnr(matched_mosaic, tex.image, majority)
+        ws.exposure_matched["median_psnr_majority_occluded_db"] = psnr(
+            matched_median, tex.image, majority
+        )
     ws.images = {
         "mosaic": rect_mosaic,
         "median": rect_median,
@@ -494,6 +515,23 @@ def score_mosaic(
         "region": region,
         "majority": majority,
     }
+
+
+def exposure_matched(
+    image: npt.NDArray[np.uint8], truth: npt.NDArray[np.uint8], mask: npt.NDArray[np.bool_]
+) -> tuple[npt.NDArray[np.uint8], list[float]]:
+    """``image`` times one least-squares gain per channel against ``truth`` over ``mask``, and
+    the gains: the camera's auto-exposure, not the mosaic, sets how bright the wall comes out
+    (the demo's walls come out between 16 % brighter and 30 % darker than the truth texture)."""
+    x = image.astype(np.float64)
+    t = truth.astype(np.float64)
+    gains = []
+    for c in range(x.shape[2]):
+        xc, tc = x[..., c][mask], t[..., c][mask]
+        denom = float((xc * xc).sum())
+        gains.append(float((xc * tc).sum()) / denom if denom > 0 else 1.0)
+    out = np.clip(x * np.array(gains) + 0.5, 0, 255).astype(np.uint8)
+    return out, gains
 
 
 def registration_errors(
