@@ -570,24 +570,25 @@ def register(
             pair = match_pair(a, b, method=method, i=i, j=j)
         except RegistrationError as err:
             failure = err
-        if (
-            guided_matching
-            and priors is not None
-            and (
-                pair is None
-                or pair.method == "sift"
-                or not local_misalignment(a, b, pair.homography)[0] <= GUIDED_KLT_PX
+        measured = local_misalignment(a, b, pair.homography) if pair is not None else None
+        plain_is_enough = (
+            pair is not None
+            and measured is not None
+            and pair.method != "sift"
+            and measured[0] <= GUIDED_KLT_PX  # NaN: nothing measured, not enough
+        )
+        if guided_matching and priors is not None and not plain_is_enough:
+            pair, measured = _guided_if_better(
+                pair, measured, _prior_pair(priors, i, j, a, b), a, b
             )
-        ):
-            pair = _guided_if_better(pair, _prior_pair(priors, i, j, a, b), a, b)
         if pair is None:
             prior = _prior_pair(priors, i, j, a, b, joins_apart=gate is not None)
             if prior is None:
                 assert failure is not None
                 return failure
             log.info("frames %d and %d registered from the prior (%s)", i, j, failure)
-            pair = prior
-        px, patches = local_misalignment(a, b, pair.homography)
+            pair, measured = prior, None
+        px, patches = measured or local_misalignment(a, b, pair.homography)
         if ecc and not px <= ECC_SKIP_PX:  # NaN: nothing measured, refine
             pair = refine_ecc(pair, a, b)
             px, patches = local_misalignment(a, b, pair.homography)
@@ -916,24 +917,24 @@ def guided_pair(prior: PairResult, a: Image, b: Image) -> PairResult | None:
 
 
 def _guided_if_better(
-    pair: PairResult | None, prior: PairResult | None, a: Image, b: Image
-) -> PairResult | None:
+    pair: PairResult | None,
+    measured: tuple[float, int] | None,
+    prior: PairResult | None,
+    a: Image,
+    b: Image,
+) -> tuple[PairResult | None, tuple[float, int] | None]:
     """The guided match (:func:`guided_pair`) where ``pair`` is none, or where it leaves the
-    images no more misaligned than ``pair`` does (:func:`local_misalignment`, within
-    :data:`GUIDED_TIE_PX`): SIFT across a wide baseline matches at 1–6 px (views 4–6 m apart
-    at 30–35° to the wall, against their true H), guided 0.1–0.5 px; on a repetitive facade
-    the tie goes to the match the prior supports."""
-    if prior is None:
-        return pair
-    guided = guided_pair(prior, a, b)
+    images no more misaligned than ``pair`` does (``measured``, its :func:`local_misalignment`;
+    within :data:`GUIDED_TIE_PX`): SIFT across a wide baseline matches at 1–6 px (views 4–6 m
+    apart at 30–35° to the wall, against their true H), guided 0.1–0.5 px; on a repetitive
+    facade the tie goes to the match the prior supports. Returned with its misalignment."""
+    guided = guided_pair(prior, a, b) if prior is not None else None
     if guided is None:
-        return pair
-    if pair is not None:
-        plain_px = local_misalignment(a, b, pair.homography)[0]
-        guided_px = local_misalignment(a, b, guided.homography)[0]
-        if not guided_px <= plain_px + GUIDED_TIE_PX:  # NaN: nothing measured, keep the plain
-            return pair
-    return guided
+        return pair, measured
+    guided_measured = local_misalignment(a, b, guided.homography)
+    if measured is not None and not guided_measured[0] <= measured[0] + GUIDED_TIE_PX:
+        return pair, measured  # NaN either side: nothing to compare, keep the plain match
+    return guided, guided_measured
 
 
 def _consecutive_pairs(
