@@ -910,6 +910,29 @@ def test_exposure_gains_are_recovered_and_applied() -> None:
     assert ratio == pytest.approx(seq.frames[0].mean() / seq.frames[seq.reference].mean(), rel=0.03)
 
 
+def test_exposure_gains_ignore_an_occluder_that_covers_most_of_an_overlap() -> None:
+    """The simulated mission's 74 m wall: its reference view was mostly a near tree, and the
+    median ratio over its overlaps — tree in one frame, wall in the other — gave half the
+    wall gains of 0.39 / 0.81 / 0.25 (blue, green, red): a green mosaic. Samples whose colour
+    differs between the two frames are no exposure change and are left out."""
+    from facadebot.mosaic.exposure import exposure_gains
+
+    seq = render_sequence(SequenceSpec(seed=5, exposure_jitter=0.0, noise_sigma=0.5))
+    truth = np.linspace(0.85, 1.15, len(seq.frames))
+    frames = [
+        np.clip(f.astype(np.float32) * g, 0, 255).astype(np.uint8)
+        for f, g in zip(seq.frames, truth, strict=True)
+    ]
+    ref = seq.reference
+    cols = frames[ref].shape[1]
+    frames[ref][:, : int(0.7 * cols)] = (30, 150, 40)  # a tree across 70 % of the view
+    canvas = canvas_for(seq.to_reference, frames[0].shape)
+    to_canvas = [canvas.frame_to_canvas(h) for h in seq.to_reference]
+    gains = exposure_gains(frames, to_canvas, canvas, ref)
+    expected = truth[ref] / truth
+    np.testing.assert_allclose(gains, np.repeat(expected[:, None], 3, axis=1), rtol=0.02)
+
+
 def test_a_sequence_without_occluders_is_clean() -> None:
     seq = render_sequence(SequenceSpec(seed=2, occluders=False, n_frames=5))
     assert not any(m.any() for m in seq.occluder_masks)

@@ -7,9 +7,11 @@ and leaves seams where timeline inpainting copies a patch from a brighter frame.
 
 Each frame gets one gain per channel (as Brown & Lowe's gain compensation, in the log
 domain): for every pair of frames up to ``neighbours`` apart that overlap, the median over
-their shared canvas pixels (both brighter than :data:`DARK`) of the ratio of their samples —
-a median, so occluders (a minority of the shared pixels) do not move it — gives
-log g_i − log g_j; the gains are the weighted least-squares solution (weight √pixels), with
+their shared canvas pixels (both brighter than :data:`DARK`) of the ratio of their samples
+gives log g_i − log g_j — over the pixels where the two samples have the same colour
+(:func:`same_colour`), so that an occluder in one frame where the other sees the wall does
+not move it, however much of the overlap it covers (a near tree over most of a view gave
+the simulated mission's 74 m wall gains of 0.39 / 0.81 / 0.25 by channel: a green mosaic); the gains are the weighted least-squares solution (weight √pixels), with
 the reference frame held at gain 1. Computed on a ``scale``-reduced canvas (cheap).
 """
 
@@ -28,6 +30,10 @@ DARK = 16.0
 SATURATED = 0.98
 MAX_GAIN = 4.0
 MIN_OVERLAP_PX = 64
+COLOUR_TOL = 0.03
+"""Two samples of one pixel whose chromaticities (each channel's share of their sum) differ
+by more than this show different surfaces and give no ratio (sensor noise moves a mid-grey
+sample's by about 0.01; the demo's tree against its wall, by 0.2–0.3)."""
 
 
 def _small_stack(
@@ -54,6 +60,17 @@ def _box(mask: npt.NDArray[np.bool_]) -> tuple[int, int, int, int]:
     if not len(ys):
         return 0, 0, 0, 0
     return int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1
+
+
+def same_colour(a: npt.NDArray[np.float32], b: npt.NDArray[np.float32]) -> npt.NDArray[np.bool_]:
+    """Which of the samples ``a`` and ``b`` (n × channels) of one canvas pixel in two frames
+    show the same surface: an exposure change scales every channel alike and leaves the
+    colour (chromaticity, each channel's share of the sum) as it was; a tree in one frame
+    where the other sees the wall changes it. Those whose chromaticities differ by at most
+    :data:`COLOUR_TOL` in every channel."""
+    ca = a / np.maximum(a.sum(axis=1, keepdims=True), 1e-6)
+    cb = b / np.maximum(b.sum(axis=1, keepdims=True), 1e-6)
+    return np.asarray(np.abs(cb - ca).max(axis=1) <= COLOUR_TOL)
 
 
 def exposure_gains(
@@ -85,7 +102,11 @@ def exposure_gains(
             if count < MIN_OVERLAP_PX:
                 continue
             a, b = stack[i, y0:y1, x0:x1][ok], stack[j, y0:y1, x0:x1][ok]
-            ratio = np.median(b / a, axis=0)  # g_i / g_j, per channel
+            same = same_colour(a, b) if channels > 1 else np.ones(len(a), bool)
+            count = int(same.sum())
+            if count < MIN_OVERLAP_PX:
+                continue
+            ratio = np.median(b[same] / a[same], axis=0)  # g_i / g_j, per channel
             row = np.zeros(n)
             row[i], row[j] = 1.0, -1.0
             rows.append(row)
