@@ -639,6 +639,56 @@ def test_the_joint_fit_rejects_what_its_loops_refuse_and_leaves_out_an_unplaceab
         assert frame_error_px(solved.to_ref[t], truth[t], shape) < 0.4
 
 
+def test_the_joint_fit_says_how_well_it_places_each_frame() -> None:
+    """On known homographies: 13 frames 60 px apart along a wall, the reference at one end,
+    every pair measured with 0.3 px of noise (translation) and a little perspective noise.
+    Each frame's σ (the fit's covariance, in its own pixels) is 0 at the reference and grows
+    along the chain, and it says how far off the frames are: within 3 σ (+ 0.1 px) of the
+    truth each, and the far end named (beyond the 1.5 px warning) where it is off by more
+    than that. Three frames joined without a loop still get a σ (the floor), not 0."""
+    from facadebot.mosaic.graph import PLACEMENT_WARN_PX, jointly
+    from facadebot.mosaic.registration import PairResult
+
+    shape = (240, 360)
+    rng = np.random.default_rng(11)
+    n = 13
+    wall = [
+        np.array([[1.0, 0.0, 60.0 * t], [0.0, 1.0, 1.0 * t], [2e-6 * t, 0.0, 1.0]])
+        for t in range(n)
+    ]
+    truth = [wall[0] @ np.linalg.inv(h) for h in wall]
+    truth = [h / h[2, 2] for h in truth]
+
+    def measure(i: int, j: int) -> PairResult:
+        noise = np.array(
+            [
+                [1.0, 0.0, rng.normal(0, 0.3)],
+                [0.0, 1.0, rng.normal(0, 0.3)],
+                [rng.normal(0, 2e-6), rng.normal(0, 2e-6), 1.0],
+            ]
+        )
+        return PairResult(i, j, noise @ np.linalg.inv(truth[j]) @ truth[i], "klt", 100, 90, 0.1)
+
+    def solve(count: int) -> tuple[dict[int, float], dict[int, np.ndarray]]:
+        chain = [measure(t, t + 1) for t in range(count - 1)]
+        start = [truth[t] for t in range(count)]
+        greys = [np.zeros(shape, np.uint8)] * count
+        solved = jointly(
+            greys, list(range(count)), 0, chain, start, [False] * count, None, None, measure
+        )
+        return solved.fit.sigma_px, solved.to_ref
+
+    sigma, placed = solve(n)
+    assert sigma[0] == 0.0
+    assert sigma[n - 1] > 3 * sigma[1] > 0
+    assert sigma[n - 1] > PLACEMENT_WARN_PX
+    for t in range(1, n):
+        assert frame_error_px(placed[t], truth[t], shape) <= 3 * sigma[t] + 0.1
+    few, _placed = solve(3)
+    assert few[1] > 0
+    assert few[2] > 0
+
+
 def test_frames_that_do_not_overlap_are_joined_by_their_priors(sequence) -> None:
     """A frame its prior puts 1000 px beside the reference (another guard's view of a long
     wall; here blank, so that the images cannot register it): without a gate it cannot be

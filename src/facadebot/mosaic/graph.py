@@ -35,7 +35,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -85,6 +85,16 @@ MISALIGNED_PX = 0.5
 half as much as a perfect one: on du2018's fence a pair four frames apart is 1.7 px off."""
 MAX_REFITS = 4
 """At most this many pairs are rejected by the joint fit (one per refit)."""
+PLACEMENT_WARN_PX = 1.5
+"""A frame the joint fit places only to within this (1 σ, its own pixels) is named in a
+warning: the fit cannot say where it is any better (the issue's target for every frame)."""
+POINT_SIGMA_PX = 1.0
+"""The least a pair's H is taken to be off at its sample points (1 σ, px) for the frames' σ:
+on the simulated mission's 74 m wall the pairs the fit kept were 0.1–0.9 px off the truth in
+their overlaps and 1–5 px at the frames' far corners."""
+COVARIANCE_MAX_PARAMS = 4000
+"""Up to this many parameters (500 frames) the fit's covariance is computed (a dense
+inverse of that size, about a second); beyond it no frame gets a σ."""
 EXACT_MAX_PARAMS = 800
 """Up to this many parameters (100 frames) the joint fit takes exact trust-region steps on
 the dense Jacobian: 16–18 evaluations on the simulated mission's 26 views of a 74 m wall,
@@ -413,6 +423,9 @@ class JointFit:
     edges: list[Edge]
     cost: float
     iterations: int
+    sigma_px: dict[int, float] = field(default_factory=dict)
+    """How well the fit places each frame (input index; the reference 0): 1 σ of its
+    corners, in its own pixels, from the fit's covariance (:func:`placement_sigma_px`)."""
 
 
 def joint_fit(
@@ -424,11 +437,11 @@ def joint_fit(
         alive = [e for e in edges if e.rejected is None and e.pair.i in start and e.pair.j in start]
         if len(start) < 2 or not alive:
             return JointFit(start, edges, 0.0, 0)
-        placed, fitted, cost, nfev = _fit_once(alive, start, frames[ref], shape)
+        placed, fitted, cost, nfev, sigma = _fit_once(alive, start, frames[ref], shape)
         edges = [replace(e, fit_residual_px=fitted.get(e.key, math.nan)) for e in edges]
         worst = max(fitted, key=lambda k: fitted[k])
         if fitted[worst] <= INCONSISTENT_PX or round_ == MAX_REFITS:
-            return JointFit(placed, edges, cost, nfev)
+            return JointFit(placed, edges, cost, nfev, sigma)
         # Only the worst pair per round: the others may fit once it is gone.
         edges = [
             e
@@ -533,10 +546,10 @@ class PairProblem:
 
 def _fit_once(
     alive: list[Edge], start: dict[int, FloatArray], root: int, shape: tuple[int, ...]
-) -> tuple[dict[int, FloatArray], dict[tuple[int, int], float], float, int]:
+) -> tuple[dict[int, FloatArray], dict[tuple[int, int], float], float, int, dict[int, float]]:
     """One robust fit of the frames in ``start`` (their first estimates) over the ``alive``
-    pairs: the frames' H_{t→ref}, each pair's largest residual (px), the cost and the number
-    of evaluations."""
+    pairs: the frames' H_{t→ref}, each pair's largest residual (px), the cost, the number
+    of evaluations and each frame's σ (:func:`placement_sigma_px`)."""
     problem = PairProblem(alive, start, root, shape)
     exact = len(problem.x0) <= EXACT_MAX_PARAMS  # dense trust-region steps
 
@@ -560,7 +573,51 @@ def _fit_once(
     hs = problem.homographies(fit.x)[0]
     slot = problem.slot
     placed = {root: np.eye(3), **{f: hs[slot[f]] / hs[slot[f]][2, 2] for f in problem.free}}
-    return placed, fitted, float(fit.cost), int(fit.nfev)
+    sigma = placement_sigma_px(problem, fit.x, placed)
+    return placed, fitted, float(fit.cost), int(fit.nfev), sigma
+
+
+def placement_sigma_px(
+    problem: PairProblem, x: FloatArray, placed: dict[int, FloatArray]
+) -> dict[int, float]:
+    """1 σ of where the fit at ``x`` puts each frame, in the frame's own pixels: the largest
+    over its four corners of the covariance's major axis, the covariance s² (JᵀJ)⁻¹ of the
+    corners in the reference's pixels (J the Jacobian with the soft-L1 loss's weights at the
+    solution, s² the weighted residuals' variance) carried into the frame by H_{t→ref}⁻¹.
+    Each pair is a little uncertain and a frame far from the reference along a chain of them
+    inherits the sum: on the simulated mission's 74 m wall the frames' σ were 0.5–25 px where
+    they were 0.2–21 px off the truth. It is what the pairs' disagreement and
+    :data:`POINT_SIGMA_PX` allow, a lower bound where the pairs err alike (on two shorter
+    walls frames 3–14 px off had σ a third to a tenth of that). The reference is 0; empty
+    where the problem is too large (:data:`COVARIANCE_MAX_PARAMS`)."""
+    n = len(x)
+    if n == 0 or n > COVARIANCE_MAX_PARAMS:
+        return {}
+    r = problem.residuals(x)
+    jac = problem.jacobian(x)
+    z = (r / FIT_SCALE_PX) ** 2
+    root_w = (1.0 + z) ** -0.25  # √ρ'(z) of the soft-L1 loss
+    j = jac.toarray() * root_w[:, None]
+    rw = r * root_w
+    dof = max(len(r) - n, 1)
+    # No better than :data:`POINT_SIGMA_PX` at a pair of median weight: with few pairs and
+    # no loops the residuals are 0 whatever the pairs' errors.
+    floor = (POINT_SIGMA_PX * float(np.median(problem.weights))) ** 2
+    s2 = max(float(rw @ rw) / dof, floor)
+    cov = np.linalg.pinv(j.T @ j) * s2
+    sigma = {f: 0.0 for f in placed if f not in problem.slot}
+    for f, k in problem.slot.items():
+        h_inv = np.linalg.inv(placed[f])
+        worst = 0.0
+        for c in range(4):
+            block = cov[8 * k + 2 * c : 8 * k + 2 * c + 2, 8 * k + 2 * c : 8 * k + 2 * c + 2]
+            p = x[8 * k + 2 * c : 8 * k + 2 * c + 2]
+            y = h_inv @ np.array([p[0], p[1], 1.0])
+            u = y[:2] / y[2]
+            d = (h_inv[:2, :2] - np.outer(u, h_inv[2, :2])) / y[2]  # ∂frame px / ∂reference px
+            worst = max(worst, float(np.linalg.eigvalsh(d @ block @ d.T).max()))
+        sigma[f] = math.sqrt(max(worst, 0.0))
+    return sigma
 
 
 def measure_graph(

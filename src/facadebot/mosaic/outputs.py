@@ -22,6 +22,7 @@ from facadebot.config import MosaicSection
 from facadebot.errors import InputError
 
 from .frames import FrameSet
+from .graph import PLACEMENT_WARN_PX
 from .pipeline import MosaicResult
 from .provenance import SYNTHESISED, class_counts, provenance_picture
 from .registration import prior_offset_px
@@ -132,6 +133,10 @@ def write_outputs(
                 "metadata_error_px": e,
                 "placed_by_prior": reg.placed_by_prior.get(i),
                 "prior_refused": reg.prior_refused.get(i),
+                # 1 σ of its placement relative to the reference, its own px (joint fit)
+                "placement_sigma_px": (
+                    round(reg.placement_sigma_px[i], 3) if i in reg.placement_sigma_px else None
+                ),
                 "meta": m,
             }
             for i, n, h, d, g, e, m in zip(
@@ -194,6 +199,14 @@ def write_outputs(
         + [f"{names[i]}: {why}" for i, why in sorted(reg.placed_by_prior.items())]
         + [f"{names[i]}: {why}" for i, why in sorted(reg.prior_refused.items())]
         + [
+            f"{names[i]}: placed only to within ±{_px(px)} (1 σ of the joint fit, beyond "
+            f"{PLACEMENT_WARN_PX:g} px): a long chain of pairs joins it to the reference, each "
+            "a little uncertain — expect it that far from its true place relative to the "
+            "reference frame"
+            for i, px in sorted(reg.placement_sigma_px.items())
+            if px > PLACEMENT_WARN_PX
+        ]
+        + [
             f"pair {names[e.pair.i]} → {names[e.pair.j]} left out of the joint fit: {e.rejected}"
             for e in reg.graph
             if e.rejected is not None
@@ -227,3 +240,7 @@ def mad_scale_strip(width: int, full_scale: float) -> np.ndarray:
 def _write_image(path: str, image: np.ndarray) -> None:
     if not cv2.imwrite(path, image):
         raise InputError(f"{path}: cannot write the image")
+
+
+def _px(sigma: float) -> str:
+    return f"{sigma:.1f} px" if sigma < 1000 else "more than 1000 px (the images hardly place it)"

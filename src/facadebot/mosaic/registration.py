@@ -196,6 +196,10 @@ class Registration:
     prior_refused: dict[int, str] = field(default_factory=dict)
     """Input frames whose prior the gate found inconsistent with a registration the loop
     checks vouch for, and which kept the registration, and why."""
+    placement_sigma_px: dict[int, float] = field(default_factory=dict)
+    """With the joint fit: input frame → 1 σ of its placement relative to the reference, in
+    its own pixels (:func:`.graph.placement_sigma_px`; a frame of a view takes its view's);
+    the frames placed by their prior after the fit have none."""
 
 
 def gray(image: Image) -> Image:
@@ -629,6 +633,7 @@ def register(
     placed: dict[int, str] = {}
     edges: list[Any] = []
     verified: set[int] = set()  # frames a surviving pair whose loops closed vouches for
+    sigma: dict[int, float] = {}
     if joint and len(used) > 2:
         from .graph import jointly
 
@@ -641,6 +646,7 @@ def register(
         chained = list(to_ref)
         solved = jointly(greys, used, ref, pairs, to_ref, direct, priors, gate, measure, ecc)
         edges, unplaced = solved.edges, solved.unplaced
+        sigma = dict(solved.fit.sigma_px)
         for t, frame in enumerate(used):
             if frame in solved.to_ref:
                 to_ref[t] = solved.to_ref[frame]
@@ -678,8 +684,11 @@ def register(
         placed.update(gated_placed)
         for frame in refused:
             placed.pop(frame, None)
+        for frame in gated_placed:  # placed by a prior after the fit: its σ is not theirs
+            sigma.pop(frame, None)
     return with_view_frames(
-        Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges, refused), views
+        Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges, refused, sigma),
+        views,
     )
 
 
@@ -858,6 +867,7 @@ def keep_in_scale(
         {f: why for f, why in reg.placed_by_prior.items() if f not in dropped},
         reg.graph,
         {f: why for f, why in reg.prior_refused.items() if f not in dropped},
+        {f: px for f, px in reg.placement_sigma_px.items() if f not in dropped},
     )
 
 

@@ -118,12 +118,15 @@ def with_view_frames(reg: Registration, views: Sequence[View]) -> Registration:
     ref_frame = reg.frames[reg.reference]
     dropped = dict(reg.dropped)
     pairs = list(reg.pairs)
+    sigma = dict(reg.placement_sigma_px)
     for view in views:
         for pair in view.others:
             if view.frame in placed:
                 h = placed[view.frame][0] @ pair.homography
                 placed[pair.i] = (h / h[2, 2], False)
                 pairs.append(pair)
+                if view.frame in sigma:
+                    sigma[pair.i] = sigma[view.frame]
             elif view.frame in dropped:
                 dropped[pair.i] = f"one view with frame {view.frame}: {dropped[view.frame]}"
     if not any(view.others for view in views):
@@ -137,4 +140,5 @@ def with_view_frames(reg: Registration, views: Sequence[View]) -> Registration:
         direct=[placed[f][1] for f in frames],
         frames=frames,
         dropped=dropped,
+        placement_sigma_px=sigma,
     )
