@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import coo_matrix, csr_matrix, diags
 
 from .parallel import parallel_map
 from .registration import (
@@ -92,9 +92,9 @@ POINT_SIGMA_PX = 1.0
 """The least a pair's H is taken to be off at its sample points (1 σ, px) for the frames' σ:
 on the simulated mission's 74 m wall the pairs the fit kept were 0.1–0.9 px off the truth in
 their overlaps and 1–5 px at the frames' far corners."""
-COVARIANCE_MAX_PARAMS = 4000
-"""Up to this many parameters (500 frames) the fit's covariance is computed (a dense
-inverse of that size, about a second); beyond it no frame gets a σ."""
+COVARIANCE_MAX_PARAMS = 1600
+"""Up to this many parameters (200 frames) the fit's covariance is computed (JᵀJ dense, its
+pseudo-inverse about a second at this size); beyond it no frame gets a σ."""
 EXACT_MAX_PARAMS = 800
 """Up to this many parameters (100 frames) the joint fit takes exact trust-region steps on
 the dense Jacobian: 16–18 evaluations on the simulated mission's 26 views of a 74 m wall,
@@ -597,14 +597,14 @@ def placement_sigma_px(
     jac = problem.jacobian(x)
     z = (r / FIT_SCALE_PX) ** 2
     root_w = (1.0 + z) ** -0.25  # √ρ'(z) of the soft-L1 loss
-    j = jac.toarray() * root_w[:, None]
+    jw = diags(root_w) @ jac  # sparse: beyond EXACT_MAX_PARAMS a dense J would not fit
     rw = r * root_w
     dof = max(len(r) - n, 1)
     # No better than :data:`POINT_SIGMA_PX` at a pair of median weight: with few pairs and
     # no loops the residuals are 0 whatever the pairs' errors.
     floor = (POINT_SIGMA_PX * float(np.median(problem.weights))) ** 2
     s2 = max(float(rw @ rw) / dof, floor)
-    cov = np.linalg.pinv(j.T @ j) * s2
+    cov = np.linalg.pinv((jw.T @ jw).toarray()) * s2
     sigma = {f: 0.0 for f in placed if f not in problem.slot}
     for f, k in problem.slot.items():
         h_inv = np.linalg.inv(placed[f])
