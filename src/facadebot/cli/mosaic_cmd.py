@@ -99,6 +99,7 @@ def _mosaic(args: argparse.Namespace) -> int:
             prior_covariances=frame_set.prior_covariances(),
             rectification=frame_set.rectification,
             viewpoints=frame_set.viewpoints(),
+            geometry=frame_set.wall_geometry(),
             progress=progress,
         )
     output_dir(out, OWNED)

@@ -320,6 +320,14 @@ class MosaicSection(Section):
     overlapping frames seen from at least this far away — a burst from one place, or a pan
     about one centre, shows no parallax, so against its neighbours in order a tree in front
     of the wall looks as still as the wall. 0: neighbours in order only (a video)."""
+    parallax_occluders: bool = True
+    """Where frames.json gives the capture geometry (measured captures: the cameras, the
+    wall, the canvas on it), find what stands in front of the wall in every view by its
+    parallax between viewpoints at least ``parallax_baseline_m`` apart
+    (:mod:`facadebot.mosaic.parallax`: moving against the cameras as a thing a metre or more
+    in front does) — a tree by the facade that the median keeps, since no frame sees behind
+    it — and let stage 2 rebuild it (the rebuild check keeps it: the parallax is its
+    evidence). Without the geometry: nothing."""
     keep_background_median: bool = True
     """Stage 2 leaves the waiting pixels whose median looks like background (appearance model)
     as the median instead of rebuilding them by CPT: on real, not quite planar scenes parallax

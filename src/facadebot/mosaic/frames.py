@@ -15,6 +15,7 @@ from __future__ import annotations
 import fnmatch
 import json
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ import numpy as np
 from facadebot.errors import InputError
 
 from .canvas import Rectification
+from .parallax import WallGeometry
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
@@ -74,6 +76,36 @@ class FrameSet:
             else:
                 found.append(None)
         return found if any(v is not None for v in found) else None
+
+    def wall_geometry(self) -> WallGeometry | None:
+        """The wall (frames.json's captures' ``wall``) and each frame's camera centre (its
+        capture's pose and camera mount, where the geometry is measured), for
+        :mod:`.parallax`; None without a wall or any camera."""
+        wall = None
+        cameras: list[tuple[float, float, float] | None] = []
+        for m in self.meta:
+            cap = m.get("capture")
+            camera = None
+            if isinstance(cap, dict) and cap.get("geometry", "measured") == "measured":
+                try:
+                    pose, mount = cap["pose"], cap["camera"]
+                    x, y, yaw = float(pose["x_m"]), float(pose["y_m"]), float(pose["yaw_rad"])
+                    fwd, up = float(mount["mount_forward_m"]), float(mount["mount_height_m"])
+                    spec = cap["wall"]
+                    here = (float(spec["start_m"][0]), float(spec["start_m"][1]))
+                    there = (float(spec["end_m"][0]), float(spec["end_m"][1]))
+                    height = float(spec["height_m"])
+                except (KeyError, TypeError, ValueError, IndexError):
+                    pass
+                else:
+                    centre = (x + fwd * math.cos(yaw), y + fwd * math.sin(yaw), up)
+                    if all(map(math.isfinite, (*centre, *here, *there, height))):
+                        camera = centre
+                        wall = wall or (here, there, height)
+            cameras.append(camera)
+        if wall is None:
+            return None
+        return WallGeometry(wall[0], wall[1], wall[2], cameras)
 
     def prior_covariances(self) -> list[np.ndarray | None] | None:
         """Each frame's ``to_reference_cov_px2`` from frames.json (2 × 2 px², None where it

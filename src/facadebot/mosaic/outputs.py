@@ -175,6 +175,17 @@ def write_outputs(
             "lattice_copied_px": result.inpaint.lattice_copied,
             "lattice_cpt_steps": result.inpaint.lattice_steps,
         },
+        # [mosaic] parallax_occluders: what stands in front of the wall in every view (null:
+        # off, or no capture geometry in frames.json).
+        "in_front": None
+        if result.in_front is None
+        else {
+            "views_paired": result.in_front.frames_paired,
+            "px": result.in_front.flagged_px,
+            "m2": None
+            if result.canvas.m_per_px is None
+            else round(result.in_front.flagged_px * result.canvas.m_per_px**2, 3),
+        },
         # [mosaic] lattice: the facade's periods stage 2 used (null: off, or nothing to fill).
         "lattice": None if result.lattice is None else result.lattice.to_dict(),
         "provenance": {

@@ -34,6 +34,7 @@ from .canvas import (
 from .exposure import apply_gains, exposure_gains
 from .inpaint import InpaintResult, timeline_inpaint
 from .lattice import Lattice, detect_lattice
+from .parallax import InFront, WallGeometry, WithoutOccluded, occluded_in_every_view
 from .provenance import Provenance, confidence_map
 from .regions import RegionVerdict, keep_plausible_rebuilds
 from .registration import Registration, keep_in_scale, register
@@ -64,6 +65,9 @@ class MosaicResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     lattice: Lattice | None = None
     """The facade's lattice stage 2 used (None: ``lattice`` off, or nothing to fill)."""
+    in_front: InFront | None = None
+    """What an occluder in front of the wall hides in every view (:mod:`.parallax`; None:
+    ``parallax_occluders`` off or no capture geometry)."""
 
     @property
     def mosaic(self) -> npt.NDArray[np.uint8]:
@@ -89,6 +93,7 @@ def build_mosaic(
     prior_covariances: Sequence[npt.NDArray[Any] | None] | None = None,
     rectification: Rectification | None = None,
     viewpoints: Sequence[Sequence[float] | None] | None = None,
+    geometry: WallGeometry | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
     """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉). Frames
@@ -100,7 +105,9 @@ def build_mosaic(
     ``rectification`` (of ``reference``'s pixels onto its wall) puts the canvas on the wall:
     the mosaic is then the wall's texture at ``rectification.m_per_px``. ``viewpoints`` (per
     frame, where it was seen from in metres, or None) give the background model its parallax:
-    each frame's motion cue is taken against frames from ``parallax_baseline_m`` away."""
+    each frame's motion cue is taken against frames from ``parallax_baseline_m`` away.
+    ``geometry`` (the wall and each frame's camera, with ``rectification``) lets
+    ``parallax_occluders`` find what stands in front of the wall in every view."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
     lap = _Laps()
@@ -144,6 +151,21 @@ def build_mosaic(
     report("outliers", 0, 1)
     outliers = _outliers(robust, cfg)
     lap("outliers")
+    in_front = None
+    if cfg.parallax_occluders and geometry is not None and cfg.parallax_baseline_m > 0:
+        report("occluders in front", 0, 1)
+        in_front = occluded_in_every_view(
+            used, to_canvas, canvas, rect, geometry.subset(reg.frames), cfg.parallax_baseline_m
+        )
+        if in_front.flagged_px:
+            outliers = outliers | (in_front.mask & (robust.count > 0))
+            log.info(
+                "in front of the wall in every view: %d px (%d views paired)",
+                in_front.flagged_px,
+                in_front.frames_paired,
+            )
+        lap("in_front")
+    hidden = in_front.mask if in_front is not None and in_front.flagged_px else None
     report("background likelihood", 0, 1)
     model = BackgroundModel(
         used,
@@ -173,13 +195,14 @@ def build_mosaic(
     filled = timeline_inpaint(
         robust.median,
         outliers,
-        model,
+        model if hidden is None else WithoutOccluded(model, hidden),
         tau_back=cfg.tau_back,
         patch=cfg.patch_size_px,
         radius=cfg.search_radius_px,
         source=(robust.count > 0) & ~outliers,
         keep=(
             model.looks_like_background(robust.median, cfg.keep_background_p_app)
+            & (True if hidden is None else ~hidden)
             if cfg.keep_background_median
             else None
         ),
@@ -190,7 +213,7 @@ def build_mosaic(
         progress=lambda d, n: report("inpainting", d, n),
     )
     lap("inpainting")
-    image, how, regions = _checked_rebuilds(filled, robust, model, cfg)
+    image, how, regions = _checked_rebuilds(filled, robust, model, cfg, hidden)
     # τ of the confidence map: the noise rule's limit, whichever rule flagged the outliers.
     tau = mad_limit(robust, noise_factor=cfg.mad_noise_factor, gradient_px=cfg.mad_gradient_px)
     confidence = confidence_map(how, robust.count, robust.mad, tau, filled.confidence)
@@ -210,11 +233,16 @@ def build_mosaic(
         regions,
         timings,
         lattice,
+        in_front,
     )
 
 
 def _checked_rebuilds(
-    filled: InpaintResult, robust: Robust, model: BackgroundModel, cfg: MosaicSection
+    filled: InpaintResult,
+    robust: Robust,
+    model: BackgroundModel,
+    cfg: MosaicSection,
+    in_front: npt.NDArray[np.bool_] | None = None,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8], list[RegionVerdict]]:
     """The final image and provenance: stage 2's regions through the rebuild check
     (``rebuild_check``), what no frame saw marked ``OUTSIDE``."""
@@ -232,6 +260,7 @@ def _checked_rebuilds(
         tau_back=cfg.tau_back,
         min_evidence=cfg.rebuild_min_evidence,
         ring_px=cfg.patch_size_px // 2,
+        in_front=in_front,
     )
 
 

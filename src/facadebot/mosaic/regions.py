@@ -43,9 +43,12 @@ occluder hid it. That the repeats agree is no evidence against parallax — a re
 filled from the wall's windows would agree with the windows — so lattice agreement does not
 count towards the evidence; only the ring's disocclusions do, as for CPT.
 
-What the test does not use: the capture geometry. The parallax that frames.json's poses
-predict for a plane set back from the wall would tell a roof from a tree without looking at
-the images; it is not implemented.
+**An occluder in front of the wall in every view** (:mod:`.parallax`, with the capture
+geometry): no frame saw past it, so its ring holds few disocclusions, but its parallax between
+viewpoints — against the cameras' motion, as a thing a metre or more in front of the wall
+moves — says it is an occluder, not the wall: a synthesised region's evidence is the larger of
+its ring's and its share of such pixels. Behind the wall (a set-back roof) moves with the
+cameras and is not one of them.
 """
 
 from __future__ import annotations
@@ -86,6 +89,9 @@ class RegionVerdict:
     box: tuple[int, int, int, int]
     evidence: float
     rebuilt: bool
+    in_front: float = 0.0
+    """The share of its pixels an occluder in front of the wall hides in every view
+    (:mod:`.parallax`); for a synthesised region, its evidence when larger than the ring's."""
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -93,6 +99,7 @@ class RegionVerdict:
             "px": self.px,
             "box_yyxx": list(self.box),
             "evidence": round(self.evidence, 4),
+            "in_front": round(self.in_front, 4),
             "rebuilt": self.rebuilt,
         }
 
@@ -205,10 +212,13 @@ def keep_plausible_rebuilds(
     tau_back: float,
     min_evidence: float,
     ring_px: int,
+    in_front: npt.NDArray[np.bool_] | None = None,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8], list[RegionVerdict]]:
     """The image and provenance with every rebuilt region that fails its test (module
     docstring) returned to the median and marked ``KEPT_MEDIAN``; and one verdict per region.
-    The inputs are not modified."""
+    ``in_front``: the pixels an occluder in front of the wall hides in every view
+    (:func:`.parallax.occluded_in_every_view`) — a synthesised region's share of them is
+    evidence too. The inputs are not modified."""
     if not 0.0 <= min_evidence <= 1.0:
         raise InputError(f"the rebuild evidence threshold must be in [0, 1] (got {min_evidence})")
     if ring_px < 1:
@@ -254,6 +264,11 @@ def keep_plausible_rebuilds(
                 hits = evidence_of.corroborated(image, where, box)
             total = int(where.sum())
             evidence = float(hits.sum() / total) if total else 0.0
+            front = (
+                float(in_front[by0:by1, bx0:bx1][region].mean()) if in_front is not None else 0.0
+            )
+            if synthesised:  # no frame saw behind it: the occluder's own parallax says so
+                evidence = max(evidence, front)
             keep = evidence >= min_evidence
             if not keep:
                 view = out[by0:by1, bx0:bx1]
@@ -267,5 +282,5 @@ def keep_plausible_rebuilds(
                     if from_lattice.all()
                     else ("lattice+cpt" if from_lattice.any() else "cpt")
                 )
-            verdicts.append(RegionVerdict(name, area, (y, y + h, x, x + w), evidence, keep))
+            verdicts.append(RegionVerdict(name, area, (y, y + h, x, x + w), evidence, keep, front))
     return out, out_how, verdicts

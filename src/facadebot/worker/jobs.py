@@ -90,6 +90,7 @@ def build_pass_mosaic(job: MosaicJob) -> dict[str, Any]:
         prior_covariances=frame_set.prior_covariances(),
         rectification=frame_set.rectification,
         viewpoints=frame_set.viewpoints(),
+        geometry=frame_set.wall_geometry(),
     )
     folder = Path(job.folder)
     partial, final = folder / "mosaic.partial", folder / "mosaic"
