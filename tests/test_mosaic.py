@@ -407,13 +407,14 @@ def test_a_frame_no_consistent_pair_places_is_dropped_with_the_reason(
 
     real = graph.check_loops
 
-    def refusing_frame_5(edges, shape):  # type: ignore[no-untyped-def]
+    def refusing_frame_5(edges, shape, vouched=frozenset()):  # type: ignore[no-untyped-def]
         return real(
             [
                 replace(e, rejected="refused by the test") if 5 in (e.pair.i, e.pair.j) else e
                 for e in edges
             ],
             shape,
+            vouched,
         )
 
     monkeypatch.setattr(graph, "check_loops", refusing_frame_5)
@@ -687,6 +688,41 @@ def test_the_joint_fit_says_how_well_it_places_each_frame() -> None:
     few, _placed = solve(3)
     assert few[1] > 0
     assert few[2] > 0
+
+
+def test_a_failed_loop_rejects_its_misaligned_pair_and_the_priors_keep_the_right_one() -> None:
+    """The demo's 74 m wall: two groups of frames joined by two pairs, a guided SIFT pair 0.3
+    px misaligned (right) and a KLT pair re-fitted from the chain, 3.1 px misaligned and 5 px
+    off (wrong, with more inliers); their loop fails. The misaligned pair goes first — not the
+    one with fewer inliers — and the right one, left joining the groups alone with its only
+    loop gone, stays where the priors vouch for it (within their gate); without them it goes
+    too, as a lone pair whose loops failed and none passed (an alias would)."""
+    from facadebot.mosaic.graph import Edge, check_loops
+    from facadebot.mosaic.registration import PairResult
+
+    shape = (240, 360)
+
+    def shift(dx: float) -> np.ndarray:
+        return np.array([[1.0, 0.0, dx], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+
+    def pair(i: int, j: int, dx: float, inliers: int, mis: float) -> Edge:
+        return Edge(PairResult(i, j, shift(dx), "sift", inliers, inliers, 0.1, {}, mis))
+
+    edges = [
+        pair(0, 1, -60.0, 80, 0.2),
+        pair(1, 2, -60.0, 40, 0.3),  # right
+        pair(1, 3, -115.0, 90, 3.1),  # 5 px off
+        pair(2, 3, -60.0, 80, 0.2),
+    ]
+    vouched = frozenset({(0, 1), (1, 2), (2, 3)})
+    with_priors = {e.key: e.rejected for e in check_loops(edges, shape, vouched)}
+    assert with_priors[(1, 3)] is not None
+    assert "loop" in with_priors[(1, 3)]
+    assert with_priors[(1, 2)] is None
+    assert with_priors[(2, 3)] is None
+    without = {e.key: e.rejected for e in check_loops(edges, shape)}
+    assert without[(1, 3)] is not None
+    assert without[(1, 2)] is not None  # its only loop failed, none passed
 
 
 def test_frames_that_do_not_overlap_are_joined_by_their_priors(sequence) -> None:

@@ -254,9 +254,14 @@ def loop_error_px(
     return float(d.mean()) if np.all(np.isfinite(d)) else math.inf
 
 
-def check_loops(edges: list[Edge], shape: tuple[int, ...]) -> list[Edge]:
+def check_loops(
+    edges: list[Edge], shape: tuple[int, ...], vouched: frozenset[tuple[int, int]] = frozenset()
+) -> list[Edge]:
     """Step 11 of the module docstring: ``edges`` with their loop counts, the pairs whose
-    loops fail rejected (with the reason)."""
+    loops fail rejected (with the reason). ``vouched``: the pairs the priors put within their
+    gate — such a pair left joining its frames alone, its failed loops all through partners
+    rejected since, stays for the joint fit (no alias a window period off is within a pose
+    prior's gate)."""
     current = {e.key: e for e in edges}
     ever_failed: dict[tuple[int, int], float] = {}  # pair → the worst loop it failed
     while True:
@@ -304,16 +309,26 @@ def check_loops(edges: list[Edge], shape: tuple[int, ...]) -> list[Edge]:
             # joint fit to judge against them: a right pair beside the reference can fail
             # loops only with re-fitted pairs 1–2 px off that are rejected before it.
             for k, worst in ever_failed.items():
-                if k in alive and passed[k] == 0 and _is_bridge(k, alive):
+                if k in alive and passed[k] == 0 and k not in vouched and _is_bridge(k, alive):
                     current[k] = replace(
                         current[k],
                         rejected=f"its loops failed (up to {worst:.1f} px, tolerance "
                         f"{LOOP_TOL_PX:g} px) and none passed",
                     )
             return list(current.values())
-        # The pair with the most net failures goes first (then the one with fewer inliers):
-        # its neighbours' loops may pass once it is gone.
-        k = max(bad, key=lambda k: (failed[k] - passed[k], -current[k].pair.inliers))
+        # The pair with the most net failures goes first (then the one its images say is the
+        # more misaligned, then the one with fewer inliers): its neighbours' loops may pass
+        # once it is gone (the demo's 74 m wall: a KLT pair re-fitted from the chain, 3.1 px
+        # misaligned, and a guided SIFT pair 0.3 px off the truth, each failing their one
+        # loop; the SIFT pair went first, and its half of the wall with it).
+        k = max(
+            bad,
+            key=lambda k: (
+                failed[k] - passed[k],
+                _misaligned(current[k]),
+                -current[k].pair.inliers,
+            ),
+        )
         current[k] = replace(
             current[k],
             rejected=(
@@ -321,6 +336,12 @@ def check_loops(edges: list[Edge], shape: tuple[int, ...]) -> list[Edge]:
                 f"{worst_loop[k]:.1f} px, tolerance {LOOP_TOL_PX:g} px)"
             ),
         )
+
+
+def _misaligned(e: Edge) -> float:
+    """How misaligned pair ``e`` leaves its images (px; 0 where unmeasured, a direct re-fit)."""
+    mis = e.pair.misalignment_px
+    return 0.0 if math.isnan(mis) else float(mis)
 
 
 def _is_bridge(key: tuple[int, int], alive: dict[tuple[int, int], Edge]) -> bool:
@@ -437,10 +458,11 @@ def joint_fit(
         alive = [e for e in edges if e.rejected is None and e.pair.i in start and e.pair.j in start]
         if len(start) < 2 or not alive:
             return JointFit(start, edges, 0.0, 0)
-        placed, fitted, cost, nfev, sigma = _fit_once(alive, start, frames[ref], shape)
+        placed, fitted, cost, nfev, solution = _fit_once(alive, start, frames[ref], shape)
         edges = [replace(e, fit_residual_px=fitted.get(e.key, math.nan)) for e in edges]
         worst = max(fitted, key=lambda k: fitted[k])
         if fitted[worst] <= INCONSISTENT_PX or round_ == MAX_REFITS:
+            sigma = placement_sigma_px(*solution, placed)
             return JointFit(placed, edges, cost, nfev, sigma)
         # Only the worst pair per round: the others may fit once it is gone.
         edges = [
@@ -546,10 +568,16 @@ class PairProblem:
 
 def _fit_once(
     alive: list[Edge], start: dict[int, FloatArray], root: int, shape: tuple[int, ...]
-) -> tuple[dict[int, FloatArray], dict[tuple[int, int], float], float, int, dict[int, float]]:
+) -> tuple[
+    dict[int, FloatArray],
+    dict[tuple[int, int], float],
+    float,
+    int,
+    tuple[PairProblem, FloatArray],
+]:
     """One robust fit of the frames in ``start`` (their first estimates) over the ``alive``
     pairs: the frames' H_{t→ref}, each pair's largest residual (px), the cost, the number
-    of evaluations and each frame's σ (:func:`placement_sigma_px`)."""
+    of evaluations, and the problem with its solution (for :func:`placement_sigma_px`)."""
     problem = PairProblem(alive, start, root, shape)
     exact = len(problem.x0) <= EXACT_MAX_PARAMS  # dense trust-region steps
 
@@ -573,8 +601,7 @@ def _fit_once(
     hs = problem.homographies(fit.x)[0]
     slot = problem.slot
     placed = {root: np.eye(3), **{f: hs[slot[f]] / hs[slot[f]][2, 2] for f in problem.free}}
-    sigma = placement_sigma_px(problem, fit.x, placed)
-    return placed, fitted, float(fit.cost), int(fit.nfev), sigma
+    return placed, fitted, float(fit.cost), int(fit.nfev), (problem, fit.x)
 
 
 def placement_sigma_px(
@@ -768,6 +795,20 @@ def gated(
     )
 
 
+def _within_gate(
+    e: Edge, priors: Sequence[FloatArray | None], gate: PriorGate, shape: tuple[int, ...]
+) -> bool:
+    """Whether pair ``e`` (not joined by the priors alone) lies within the gate of what the
+    priors predict for it."""
+    pi, pj = priors[e.pair.i], priors[e.pair.j]
+    if e.pair.method == "prior" or pi is None or pj is None or not gate.applies(e.pair.i, e.pair.j):
+        return False
+    predicted = np.linalg.inv(np.asarray(pj, float)) @ np.asarray(pi, float)
+    return bool(
+        gate.check(e.pair.homography, predicted / predicted[2, 2], shape, e.pair.i, e.pair.j)[0]
+    )
+
+
 @dataclass(frozen=True)
 class Solved:
     to_ref: dict[int, FloatArray]
@@ -807,9 +848,13 @@ def jointly(
             initial = [e for e in initial if e.key != key]
             initial.append(Edge(direct_pair, backbone=True))
     edges = measure_graph(initial, to_ref, used, greys, priors, measure)
+    vouched: frozenset[tuple[int, int]] = frozenset()
     if gate is not None and priors is not None:
         edges = parallel_map(lambda e: gated(e, greys, priors, gate, shape, refine), edges)
-    edges = check_loops(edges, shape)
+        vouched = frozenset(
+            e.key for e in edges if e.rejected is None and _within_gate(e, priors, gate, shape)
+        )
+    edges = check_loops(edges, shape, vouched)
     fit = joint_fit(edges, used, ref, shape)
     unplaced = {}
     for frame in used:
