@@ -18,14 +18,15 @@ wall-rectified canvas is compared, pixel by pixel, with the flow a point
 where the flow is trustworthy (the backward flow undoes it, or it maps one view onto the
 other), shows something in front of the wall in that view. A canvas pixel of the wall where
 at least :data:`SHARE` of the frames seeing it (among those paired: a view whose flow cannot
-confirm an occluder there votes against it) show an occluder is one the timelines cannot recover: the pipeline flags it, keeps
-stage 1 from copying a sample there and lets stage 2 rebuild it, and the rebuild check
-keeps what stage 2 made there. Behind the wall (a set-back roof) moves with the cameras:
+confirm an occluder there votes against it) show an occluder is one the timelines cannot
+recover: the pipeline flags it, keeps stage 1 from copying a sample there and lets stage 2
+rebuild it, and the rebuild check keeps what stage 2 made there. Behind the wall (a set-back roof) moves with the cameras:
 not flagged; a balcony deeper than :data:`MIN_IN_FRONT_M` would be. Only the wall's own
 extent is searched (the ground in front of it is in front too). On the simulated mission's
 demo this finds the trees of walls 4 and 5 (28 and 27 m², their majority-occluded regions 31
 and 33 m²) and nothing on the walls without one; it misses wall 6's, whose views differ too
-much (40–120 px of parallax across a building's corner) for the flow.
+much (40–120 px of parallax across a building's corner) for the flow. On NE49's wall 0 it
+finds 41 m² (the majority-occluded region: 94 m²).
 
 Needs the capture geometry (frames.json with measured captures: each camera's position, the
 wall's line and height, the canvas on the wall); without it nothing is flagged.
@@ -68,13 +69,13 @@ MIN_AREA_M2 = 2.0
 """Smaller patches of such pixels are flow noise (a roof's edge: 1.3 m² on the demo's wall 7),
 not an occluder hiding the wall in every view (a tree, a parked car; a person walks on)."""
 MAX_SIDE_PX = 1024
+"""Flow is computed on the canvas scaled down to at most this on its longer side."""
 SAME_PLACE_M = 0.3
 """Frames taken within this of each other are one view."""
 PARTNERS = 3
-"""Each view is compared with at most this many views from elsewhere."""
+"""Each view is compared with at most this many views from elsewhere …"""
 MIN_SHARED = 0.05
-"""... each sharing at least this share of the wall it sees."""
-"""Flow is computed on the canvas scaled down to at most this on its longer side."""
+"""… each sharing at least this share of the wall it sees."""
 
 
 @dataclass(frozen=True)
