@@ -17,8 +17,11 @@ period off matches itself on the images — move every frame after it. Here:
     be the identity: the mean displacement of frame i's points that all three frames see (a
     grid; frame i's corners where too few are) is at most
     :data:`LOOP_TOL_PX` (pairs the images could not register, joined by the priors, take no
-    part). The pair with the most failed loops (more failed than passed) is
-    rejected and the loops checked again, until no pair fails more loops than it passes.
+    part). The pair with the most failed loops (more failed than passed; of pairs failing
+    as many, the one its images say is the more misaligned) is rejected and the loops checked
+    again, until no pair fails more loops than it passes; a pair then left alone joining its
+    frames, its loops failed and none passed, goes too — unless the priors put it within their
+    gate.
 12. **Joint fit**: every frame's H_{t→ref} (the reference fixed; each parametrised by its
     four corners in the reference's pixels) fitted to all surviving pairs at once by robust
     least squares (``scipy.optimize.least_squares``, soft-L1 loss with a scale of
@@ -27,7 +30,8 @@ period off matches itself on the images — move every frame after it. Here:
     :data:`INCONSISTENT_PX` off at any of its points is rejected and the fit run again. The
     start is the product along a spanning tree of the surviving pairs (most inliers first)
     from the reference, not the chain. A frame that no surviving pair joins to the reference
-    is dropped, with the reasons its pairs were rejected.
+    is dropped, with the reasons its pairs were rejected. Each frame placed gets its σ from
+    the fit's covariance (:func:`placement_sigma_px`).
 """
 
 from __future__ import annotations
