@@ -407,14 +407,13 @@ def test_a_frame_no_consistent_pair_places_is_dropped_with_the_reason(
 
     real = graph.check_loops
 
-    def refusing_frame_5(edges, shape, vouched=frozenset()):  # type: ignore[no-untyped-def]
+    def refusing_frame_5(edges, shape):  # type: ignore[no-untyped-def]
         return real(
             [
                 replace(e, rejected="refused by the test") if 5 in (e.pair.i, e.pair.j) else e
                 for e in edges
             ],
             shape,
-            vouched,
         )
 
     monkeypatch.setattr(graph, "check_loops", refusing_frame_5)
@@ -571,6 +570,8 @@ def test_a_registration_far_outside_a_tight_prior_is_rejected_and_inside_a_loose
     it is re-fitted from the prediction, to within 0.5 px of the truth; where the images
     cannot be re-fitted (blank frames) it is rejected, the reason in σ; with σ 8 px (a
     42 px gate) it is kept as it is."""
+    from dataclasses import replace
+
     from facadebot.mosaic.graph import Edge, gated
     from facadebot.mosaic.registration import PairResult, PriorGate, chi2_2dof
 
@@ -590,7 +591,8 @@ def test_a_registration_far_outside_a_tight_prior_is_rejected_and_inside_a_loose
     rejected = gated(edge, blank, truth, tight, shape)
     assert rejected.rejected is not None
     assert "12 px, 17.0 σ from the priors' prediction (gate 3.72 σ" in rejected.rejected
-    assert gated(edge, greys, truth, loose, shape) == edge
+    assert refitted.within_gate
+    assert gated(edge, greys, truth, loose, shape) == replace(edge, within_gate=True)
 
 
 def test_the_joint_fit_rejects_what_its_loops_refuse_and_leaves_out_an_unplaceable_frame() -> None:
@@ -697,6 +699,8 @@ def test_a_failed_loop_rejects_its_misaligned_pair_and_the_priors_keep_the_right
     one with fewer inliers — and the right one, left joining the groups alone with its only
     loop gone, stays where the priors vouch for it (within their gate); without them it goes
     too, as a lone pair whose loops failed and none passed (an alias would)."""
+    from dataclasses import replace
+
     from facadebot.mosaic.graph import Edge, check_loops
     from facadebot.mosaic.registration import PairResult
 
@@ -714,8 +718,8 @@ def test_a_failed_loop_rejects_its_misaligned_pair_and_the_priors_keep_the_right
         pair(1, 3, -115.0, 90, 3.1),  # 5 px off
         pair(2, 3, -60.0, 80, 0.2),
     ]
-    vouched = frozenset({(0, 1), (1, 2), (2, 3)})
-    with_priors = {e.key: e.rejected for e in check_loops(edges, shape, vouched)}
+    vouched = [replace(e, within_gate=e.key != (1, 3)) for e in edges]  # as gated() marks them
+    with_priors = {e.key: e.rejected for e in check_loops(vouched, shape)}
     assert with_priors[(1, 3)] is not None
     assert "loop" in with_priors[(1, 3)]
     assert with_priors[(1, 2)] is None

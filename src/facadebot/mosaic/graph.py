@@ -123,6 +123,8 @@ class Edge:
     backbone: bool = False
     """A pair of the chain: consecutive frames, or a frame re-fitted straight to the
     reference."""
+    within_gate: bool = False
+    """The priors put it within their gate (:func:`gated`): no alias a window period off."""
 
     @property
     def key(self) -> tuple[int, int]:
@@ -134,6 +136,7 @@ class Edge:
             "loops_passed": self.loops_passed,
             "loops_failed": self.loops_failed,
             "chain": self.backbone,
+            "within_gate": self.within_gate,
             "worst_loop_px": None
             if math.isnan(self.worst_loop_px)
             else round(self.worst_loop_px, 3),
@@ -258,12 +261,10 @@ def loop_error_px(
     return float(d.mean()) if np.all(np.isfinite(d)) else math.inf
 
 
-def check_loops(
-    edges: list[Edge], shape: tuple[int, ...], vouched: frozenset[tuple[int, int]] = frozenset()
-) -> list[Edge]:
+def check_loops(edges: list[Edge], shape: tuple[int, ...]) -> list[Edge]:
     """Step 11 of the module docstring: ``edges`` with their loop counts, the pairs whose
-    loops fail rejected (with the reason). ``vouched``: the pairs the priors put within their
-    gate — such a pair left joining its frames alone, its failed loops all through partners
+    loops fail rejected (with the reason). A pair the priors put within their gate
+    (``within_gate``) left joining its frames alone, its failed loops all through partners
     rejected since, stays for the joint fit (no alias a window period off is within a pose
     prior's gate)."""
     current = {e.key: e for e in edges}
@@ -313,7 +314,8 @@ def check_loops(
             # joint fit to judge against them: a right pair beside the reference can fail
             # loops only with re-fitted pairs 1–2 px off that are rejected before it.
             for k, worst in ever_failed.items():
-                if k in alive and passed[k] == 0 and k not in vouched and _is_bridge(k, alive):
+                vouched = current[k].within_gate
+                if k in alive and passed[k] == 0 and not vouched and _is_bridge(k, alive):
                     current[k] = replace(
                         current[k],
                         rejected=f"its loops failed (up to {worst:.1f} px, tolerance "
@@ -756,7 +758,7 @@ def gated(
     predicted = predicted / predicted[2, 2]
     ok, off = gate.check(e.pair.homography, predicted, shape, i, j)
     if ok:
-        return e
+        return replace(e, within_gate=True)
     a, b = greys[i], brightness_matched(greys[j], greys[i])
     # Where the images disagree with the priors, the re-fit starts from the prediction
     # moved to where frame i best matches frame j within the gate — a pose prior is 10–30
@@ -791,25 +793,15 @@ def gated(
                 ),
             )
         px, patches = local_misalignment(a, b, pair.homography)
-        return replace(e, pair=replace(pair, misalignment_px=px, misalignment_patches=patches))
+        return replace(
+            e,
+            pair=replace(pair, misalignment_px=px, misalignment_patches=patches),
+            within_gate=gate.check(pair.homography, predicted, shape, i, j)[0],  # after ECC
+        )
     return replace(
         e,
         rejected=f"registered {off} from the priors' prediction ({gate.describe(i, j)}), "
         "and not re-fitted within it",
-    )
-
-
-def _within_gate(
-    e: Edge, priors: Sequence[FloatArray | None], gate: PriorGate, shape: tuple[int, ...]
-) -> bool:
-    """Whether pair ``e`` (not joined by the priors alone) lies within the gate of what the
-    priors predict for it."""
-    pi, pj = priors[e.pair.i], priors[e.pair.j]
-    if e.pair.method == "prior" or pi is None or pj is None or not gate.applies(e.pair.i, e.pair.j):
-        return False
-    predicted = np.linalg.inv(np.asarray(pj, float)) @ np.asarray(pi, float)
-    return bool(
-        gate.check(e.pair.homography, predicted / predicted[2, 2], shape, e.pair.i, e.pair.j)[0]
     )
 
 
@@ -852,13 +844,9 @@ def jointly(
             initial = [e for e in initial if e.key != key]
             initial.append(Edge(direct_pair, backbone=True))
     edges = measure_graph(initial, to_ref, used, greys, priors, measure)
-    vouched: frozenset[tuple[int, int]] = frozenset()
     if gate is not None and priors is not None:
         edges = parallel_map(lambda e: gated(e, greys, priors, gate, shape, refine), edges)
-        vouched = frozenset(
-            e.key for e in edges if e.rejected is None and _within_gate(e, priors, gate, shape)
-        )
-    edges = check_loops(edges, shape, vouched)
+    edges = check_loops(edges, shape)
     fit = joint_fit(edges, used, ref, shape)
     unplaced = {}
     for frame in used:
