@@ -76,7 +76,7 @@ def test_an_occluder_in_front_of_the_wall_in_every_view_is_found_and_one_behind_
             b = np.roll(a, (round(dv), round(du)), axis=(0, 1))
             truth = a & b
     found = occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, baseline_m=1.0)
-    assert found.frames_paired == 2
+    assert found.views_paired == 2
     assert truth.sum() > 1000
     assert found.mask[truth].mean() > 0.8, found.mask[truth].mean()
     u, v, du, dv, _e = patches[1]
@@ -93,9 +93,7 @@ def test_without_the_geometry_nothing_is_flagged() -> None:
     assert not occluded_in_every_view(views, [np.eye(3)] * 2, canvas, None, geo, 1.0).mask.any()
     assert not occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, None, 1.0).mask.any()
     near = WallGeometry(geo.start, geo.end, geo.height_m, [geo.cameras[0], geo.cameras[0]])
-    assert (
-        occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, near, 1.0).frames_paired == 0
-    )
+    assert occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, near, 1.0).views_paired == 0
 
 
 def test_the_mosaic_rebuilds_what_stands_in_front_of_the_wall_in_every_view() -> None:

@@ -180,7 +180,7 @@ def write_outputs(
         "in_front": None
         if result.in_front is None
         else {
-            "views_paired": result.in_front.frames_paired,
+            "views_paired": result.in_front.views_paired,
             "px": result.in_front.flagged_px,
             "m2": None
             if result.canvas.m_per_px is None

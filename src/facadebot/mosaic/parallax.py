@@ -47,6 +47,7 @@ from .inpaint import TimelinePatches
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+FlowArray = npt.NDArray[np.float32]
 
 MIN_IN_FRONT_M = 1.0
 """A pixel shows an occluder where its flow is at least that of a point this far in front of
@@ -207,7 +208,8 @@ class InFront:
 
     mask: BoolArray
     """Canvas pixels of the wall an occluder in front of it hides in (nearly) every view."""
-    frames_paired: int
+    views_paired: int
+    """Views (frames taken from one place) compared with at least one from elsewhere."""
     flagged_px: int
 
 
@@ -245,56 +247,66 @@ def occluded_in_every_view(
         greys.append(np.clip(warped.reshape(h, w), 0, 255).astype(np.uint8))
         valids.append(ok.reshape(h, w) & on_wall)
     centres = [cameras[view[0]] for view in views]
-    seen = np.zeros((h, w), np.int32)
-    hidden = np.zeros((h, w), np.int32)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)  # type: ignore[attr-defined]
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    partners = _partners(centres, valids, baseline_m)  # type: ignore[arg-type]
+    judged_by = [np.zeros((h, w), bool) for _ in views]  # a view that cannot confirm an
+    shown_by = [np.zeros((h, w), bool) for _ in views]  # occluder there votes against it
+
+    def judge(k: int, s_k: int, forward: FlowArray, backward: FlowArray) -> None:
+        """View k against view s_k, with the flows k → s_k and s_k → k."""
+        here, there = centres[k], centres[s_k]
+        assert here is not None
+        assert there is not None
+        gu, gv = expected_flow(wall, here, there, uu, vv)
+        gu, gv = gu * scale, gv * scale
+        g2 = gu * gu + gv * gv
+        judged = valids[k] & valids[s_k] & (g2 >= MIN_EXPECTED_PX**2)
+        if not judged.any():
+            return
+        # The flow is taken where it explains the two views: view s_k moved back by it
+        # matches view k (a patch's mean grey difference), or the backward flow undoes it —
+        # not at occlusion edges.
+        moved = cv2.remap(
+            greys[s_k].astype(np.float32),
+            gx + forward[..., 0],
+            gy + forward[..., 1],
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=-1e4,
+        )
+        diff = cv2.boxFilter(np.abs(greys[k].astype(np.float32) - moved), -1, (PATCH_PX, PATCH_PX))
+        back = cv2.remap(
+            backward,
+            gx + forward[..., 0],
+            gy + forward[..., 1],
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=(1e3, 1e3),
+        )
+        consistent = np.hypot(*(forward + back).transpose(2, 0, 1)) <= FB_TOL_PX
+        agree = consistent | (diff <= MATCH_GREY)
+        reach = (forward[..., 0] * gu + forward[..., 1] * gv) / np.maximum(g2, 1e-9)
+        judged_by[k] |= judged
+        shown_by[k] |= judged & agree & (reach >= 1.0)
+
+    # Each pair of views once: its two flows serve both directions it is judged in.
+    pairs = sorted({(min(k, s_k), max(k, s_k)) for k, ss in enumerate(partners) for s_k in ss})
+    for a, b in pairs:
+        ab = dis.calc(greys[a], greys[b], None)
+        ba = dis.calc(greys[b], greys[a], None)
+        if b in partners[a]:
+            judge(a, b, ab, ba)
+        if a in partners[b]:
+            judge(b, a, ba, ab)
+    seen = np.zeros((h, w), np.int32)
+    hidden = np.zeros((h, w), np.int32)
     paired = 0
-    for k, others in enumerate(_partners(centres, valids, baseline_m)):  # type: ignore[arg-type]
-        judged_any = np.zeros((h, w), bool)
-        shown = np.zeros((h, w), bool)
-        for s_k in others:
-            here, there = centres[k], centres[s_k]
-            assert here is not None
-            assert there is not None
-            gu, gv = expected_flow(wall, here, there, uu, vv)
-            gu, gv = gu * scale, gv * scale
-            g2 = gu * gu + gv * gv
-            judged = valids[k] & valids[s_k] & (g2 >= MIN_EXPECTED_PX**2)
-            if not judged.any():
-                continue
-            forward = dis.calc(greys[k], greys[s_k], None)
-            # The flow is taken where it explains the two views: view s_k moved back by it
-            # matches view k (a patch's mean grey difference) — not at occlusion edges.
-            moved = cv2.remap(
-                greys[s_k].astype(np.float32),
-                gx + forward[..., 0],
-                gy + forward[..., 1],
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=-1e4,
-            )
-            diff = cv2.boxFilter(
-                np.abs(greys[k].astype(np.float32) - moved), -1, (PATCH_PX, PATCH_PX)
-            )
-            backward = dis.calc(greys[s_k], greys[k], None)
-            back = cv2.remap(
-                backward,
-                gx + forward[..., 0],
-                gy + forward[..., 1],
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=(1e3, 1e3),
-            )
-            consistent = np.hypot(*(forward + back).transpose(2, 0, 1)) <= FB_TOL_PX
-            agree = consistent | (diff <= MATCH_GREY)
-            reach = (forward[..., 0] * gu + forward[..., 1] * gv) / np.maximum(g2, 1e-9)
-            judged_any |= judged  # a view that cannot confirm an occluder votes against it
-            shown |= judged & agree & (reach >= 1.0)
-        if judged_any.any():
+    for k, view in enumerate(views):
+        if judged_by[k].any():
             paired += 1
-            seen += judged_any * len(views[k])
-            hidden += shown * len(views[k])
+            seen += judged_by[k] * len(view)
+            hidden += shown_by[k] * len(view)
     if not paired:
         return empty
     mask = (seen > 0) & (hidden >= SHARE * seen)

@@ -162,7 +162,7 @@ def build_mosaic(
             log.info(
                 "in front of the wall in every view: %d px (%d views paired)",
                 in_front.flagged_px,
-                in_front.frames_paired,
+                in_front.views_paired,
             )
         lap("in_front")
     hidden = in_front.mask if in_front is not None and in_front.flagged_px else None
