@@ -11,8 +11,9 @@ their shared canvas pixels (both brighter than :data:`DARK`) of the ratio of the
 gives log g_i − log g_j — over the pixels where the two samples have the same colour
 (:func:`same_colour`), so that an occluder in one frame where the other sees the wall does
 not move it, however much of the overlap it covers (a near tree over most of a view gave
-the simulated mission's 74 m wall gains of 0.39 / 0.81 / 0.25 by channel: a green mosaic); the gains are the weighted least-squares solution (weight √pixels), with
-the reference frame held at gain 1. Computed on a ``scale``-reduced canvas (cheap).
+the simulated mission's 74 m wall gains of 0.39 / 0.81 / 0.25 by channel: a green mosaic);
+the gains are the weighted least-squares solution (weight √pixels), with the reference
+frame held at gain 1. Computed on a ``scale``-reduced canvas (cheap).
 """
 
 from __future__ import annotations
