@@ -178,6 +178,7 @@ def test_a_publisher_killed_mid_stream_resends_its_spool_when_restarted(
     """The worker is frozen (SIGSTOP) mid-stream so that frames are in flight, unacknowledged,
     when the robot is killed; the restarted robot resends them from its spool, and the frames
     the worker had received before the freeze are acknowledged again, not stored twice."""
+    frames = 60
     endpoint = free_endpoint()
     store, spool_dir = tmp_path / "store", tmp_path / "spool"
     config = worker_toml(tmp_path / "worker.toml", store, listen=[endpoint])
@@ -192,26 +193,31 @@ def test_a_publisher_killed_mid_stream_resends_its_spool_when_restarted(
         endpoint,
     ]
     robot = subprocess.Popen(
-        [*args, "--frames", "40", "--rate", "40"], cwd=ROOT, stdout=subprocess.PIPE, text=True
+        [*args, "--frames", str(frames), "--rate", "20"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     wait_for(lambda: len(stored_seqs(store)) >= 5, 30, "5 frames stored")
     os.kill(procs[0].proc.pid, signal.SIGSTOP)
+    stored_before = set(stored_seqs(store))  # frozen: nothing else is stored or acknowledged
     printed: set[int] = set()
     assert robot.stdout is not None
-    while len(printed) < 20:  # the robot keeps capturing while nothing is acknowledged
+    while len(printed - stored_before) < 5:  # the robot captures on while nothing is acknowledged
         line = robot.stdout.readline()
         assert line, "the robot ended early"
         if line.startswith("captured"):
             printed.add(int(line.split()[1]))
     robot.kill()
-    out, _ = robot.communicate(timeout=10)
-    printed |= {int(line.split()[1]) for line in out.splitlines() if line.startswith("captured")}
+    # read the rest from the same buffered stream (communicate(timeout=) would skip its buffer)
+    printed |= {int(line.split()[1]) for line in robot.stdout if line.startswith("captured")}
+    robot.wait(timeout=10)
     os.kill(procs[0].proc.pid, signal.SIGCONT)
     with Spool(spool_dir, robot_id="truck-1", max_bytes=10**9, min_free_bytes=0) as spool:
         left = {e.seq for e in spool.pending()}
+    assert printed - stored_before <= left  # what the frozen worker never stored is still spooled
     captured = printed | left  # the spool is the truth: a frame written just before the kill counts
-    assert left
-    assert len(captured) < 40
+    assert len(captured) < frames
     resumed = subprocess.run(
         [*args, "--resume"], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
