@@ -134,6 +134,25 @@ def test_a_fault_mid_drive_holds_the_truck_and_the_mission_still_completes(
     assert any(t["to"] == "failsafe" for t in report["transitions"])
 
 
+def test_a_gps_fix_pulled_onto_a_wall_is_backed_out_of_and_the_mission_completes(
+    tmp_path: Path,
+) -> None:
+    """``gps_pull``: passing a wall, the fix jumps to 0.2 m from it; the daemon's pose follows
+    into the geofence, the failsafe stops the truck and the fence recovery backs it away (the
+    real process, the real EKF, the escape's commands over DroneCAN); the truck hits nothing
+    and the scan completes once the pull ends."""
+    code, report, output = mission(tmp_path, "gps_pull")
+    assert_complete_and_nothing_lost(code, report, output)
+    events = report["failsafe_events"]
+    assert any(e["condition"] == "geofence" and "from a building" in e["msg"] for e in events)
+    recoveries = [e["msg"] for e in events if e["condition"] == "fence_recovery"]
+    assert any(m.startswith("fence breach: backing away") for m in recoveries), events
+    assert report["simulator"]["collisions"] == 0
+    truth = (tmp_path / "mission" / "sim" / "truth.jsonl").read_text().splitlines()
+    pulls = [e for e in map(json.loads, truth) if e.get("name") == "gps_pull"]
+    assert [e["active"] for e in pulls] == [True, False]  # began passing a wall, and ended
+
+
 @pytest.mark.parametrize("scenario", ["worker_restart", "link_down"])
 def test_the_worker_killed_or_the_link_down_loses_no_capture(tmp_path: Path, scenario: str) -> None:
     code, report, output = mission(tmp_path, scenario)

@@ -133,6 +133,29 @@ def test_a_forced_dropout_reports_no_fix_while_it_lasts(tmp_path: Path) -> None:
     assert g.epoch(0.2, 1.8e9, -30.0, -30.0, 0.0, 0.0).fix
 
 
+def test_a_forced_pull_puts_the_fix_by_the_wall_and_keeps_its_length_until_cleared(
+    tmp_path: Path,
+) -> None:
+    """``gps_pull`` from 4 m south of the box (y 0…12): the fix jumps 3.8 m north, 0.2 m from
+    the wall (inside any geofence); backing off 1 m south, the fix backs off with it; past the
+    box's corner the pull points at the corner; closer to the wall than the pull is long, the
+    fix stays 0.2 m outside; cleared, the fix is the truth again."""
+    g = receiver(box_world(tmp_path), noise_m=0.0, bias_sigma_m=0.0, multipath_max_m=0.0)
+    g.forced_pull = True
+    first = g.epoch(0.0, 0.0, 10.0, -4.0, 0, 0)
+    assert (first.east_error_m, first.north_error_m) == pytest.approx((0.0, 3.8))
+    assert g.epoch(0.2, 0.0, 10.0, -5.0, 0, 0).north_error_m == pytest.approx(3.8)
+    corner = g.epoch(0.4, 0.0, -6.0, -8.0, 0, 0)  # the box's corner (0, 0) is 10 m away
+    assert (corner.east_error_m, corner.north_error_m) == pytest.approx((0.6 * 3.8, 0.8 * 3.8))
+    closer = g.epoch(0.5, 0.0, 10.0, -1.0, 0, 0)  # 1 m from the wall: the fix stays outside
+    assert closer.north_error_m == pytest.approx(0.8)
+    g.forced_pull = False
+    cleared = g.epoch(0.6, 0.0, 10.0, -4.0, 0, 0)
+    assert (cleared.east_error_m, cleared.north_error_m) == (0.0, 0.0)
+    g.forced_pull = True  # a new pull takes its length from where the antenna is then
+    assert g.epoch(0.8, 0.0, 10.0, -2.0, 0, 0).north_error_m == pytest.approx(1.8)
+
+
 def test_the_dops_of_a_known_geometry() -> None:
     # Zenith and three on the horizon 120° apart, against (GᵀG)⁻¹ written out here.
     sats = [

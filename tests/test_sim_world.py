@@ -10,10 +10,17 @@ import pytest
 import shapely
 from shapely.geometry import Point
 
+from facadebot.cli.sim_cmd import SCENARIO_NAMES
 from facadebot.errors import InputError
 from facadebot.sim.control import FAULTS
 from facadebot.sim.facade_texture import facade_style, facade_texture
-from facadebot.sim.scenarios import SCENARIOS, ScenarioEvent, place_occluders, scenario
+from facadebot.sim.scenarios import (
+    PULL_WITHIN_M,
+    SCENARIOS,
+    ScenarioEvent,
+    place_occluders,
+    scenario,
+)
 from facadebot.world import facade_walls
 
 from .sim_worlds import box_scene, campus, campus_scene
@@ -116,7 +123,12 @@ def test_the_scenario_table_has_the_mission_scenarios_and_each_event_is_a_fault_
         "link_down",
         "esc_silent",
         "clean",
+        "gps_pull",
     } <= set(SCENARIOS)
+    # the CLI's help names every scenario without importing the simulator
+    assert SCENARIO_NAMES.split(", ") == list(SCENARIOS)
+    pull = SCENARIOS["gps_pull"].events[0]
+    assert (pull.handled_by, pull.within_m) == ("sim", PULL_WITHIN_M)
     assert any(
         e.name == "gps_dropout" and e.duration_s == 20.0 for e in SCENARIOS["gps_dropout"].events
     )

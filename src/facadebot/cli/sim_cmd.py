@@ -103,7 +103,9 @@ def _sequence(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-SCENARIO_NAMES = "clean, nominal, person, gps_dropout, esc_silent, worker_restart, link_down"
+SCENARIO_NAMES = (
+    "clean, nominal, person, gps_dropout, gps_pull, esc_silent, worker_restart, link_down"
+)
 """For the help text (facadebot.sim.scenarios.SCENARIOS is the table; not imported here so
 that every other command starts without the simulator's imports)."""
 

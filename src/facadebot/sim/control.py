@@ -37,6 +37,8 @@ FAULTS: dict[str, str] = {
     "gps_silent": "the GPS sends nothing; the port stays open",
     "gps_dropout": "the GPS loses its fix: sentences go on with GGA quality 0, RMC status V "
     "and empty positions",
+    "gps_pull": "a reflection pulls the GPS fix toward the nearest building: it jumps to 0.2 m "
+    "from the wall and keeps that offset, toward the nearest wall, until cleared",
     "esc_silent": "the ESC node is dead: no NodeStatus, no esc.Status, the motor stops",
     "servo_silent": "the steering servo node is dead: no NodeStatus, the wheels centre",
     "imu_heartbeat_off": "the sensor board sends no HEARTBEAT; its other streams go on",

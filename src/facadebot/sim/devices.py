@@ -393,6 +393,8 @@ class Simulator:
                 self.ptz.framer = type(self.ptz.framer)()
         elif name == "gps_dropout":
             self.gnss.forced_dropout = on
+        elif name == "gps_pull":
+            self.gnss.forced_pull = on
         elif name == "esc_silent":
             self._esc_sender.silent = on
         elif name == "servo_silent":
@@ -404,9 +406,14 @@ class Simulator:
         # gps_silent and camera_stop are read by their tasks.
 
     def _due(self, ev: ScenarioEvent) -> bool:
+        st = self.vehicle.state
         if ev.at_s is not None:
-            return self.t_s >= ev.at_s
-        return ev.at_driven_m is not None and self.vehicle.state.driven_m >= ev.at_driven_m
+            due = self.t_s >= ev.at_s
+        else:
+            due = ev.at_driven_m is not None and st.driven_m >= ev.at_driven_m
+        if due and ev.within_m is not None:
+            return self.vehicle.clearance_m() <= ev.within_m
+        return due
 
     def _scheduled(self) -> None:
         for name, until in list(self.faults.items()):

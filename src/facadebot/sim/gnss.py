@@ -19,6 +19,13 @@ The error model, per epoch (``[sim]`` keys in brackets):
   the range; the noise grows by the same factor.
 - **Dropouts**: at random (``gps_dropout_per_min``, each ``gps_dropout_s`` long) or injected
   (the ``gps_dropout`` fault): the receiver goes on talking but reports no fix.
+- **Pull** (the ``gps_pull`` fault): a reflection off something across the street pulls the fix
+  *toward* the nearest building: it jumps by the distance that puts it :data:`PULL_TO_M` from
+  the wall it was pulled toward where the pull began, with the σ the receiver reported before
+  (it does not know: the dangerous kind). The pull keeps that length (less where the truck
+  comes closer: the fix stays outside, ``PULL_TO_M`` from the wall), pointing at whichever
+  wall is nearest, until the fault clears. What makes a geofence breach with the truck clear
+  of the wall, and one it can drive out of (backing away, the fix leaves the wall too).
 
 Speed and course over ground come from the true velocity with 5 cm/s noise; course is left
 empty below 0.2 m/s (as receivers do). :func:`nmea_epoch` writes one epoch: RMC, VTG, GGA, GSA,
@@ -47,6 +54,8 @@ ELEVATION_MASK_DEG = 5.0
 ANTENNA_HEIGHT_M = 0.3
 GEOID_SEPARATION_M = 47.0
 KNOT_MPS = 1852.0 / 3600.0
+PULL_TO_M = 0.2
+"""Where the ``gps_pull`` fault puts the fix: this far from the wall it pulls toward."""
 
 
 @dataclass(frozen=True)
@@ -142,6 +151,10 @@ class GnssReceiver:
     dropout_until_s: float = -math.inf
     forced_dropout: bool = False
     """Set by the ``gps_dropout`` fault."""
+    forced_pull: bool = False
+    """Set by the ``gps_pull`` fault."""
+    pull_m: float | None = None
+    """The ``gps_pull`` fault's length, fixed where it began; None: no pull."""
     _last_t_s: float | None = None
 
     def __post_init__(self) -> None:
@@ -181,6 +194,19 @@ class GnssReceiver:
                 out.append(sat)
         return out
 
+    def _pulled(self, here: Point) -> FloatArray:
+        """This epoch's ``gps_pull`` offset (east, north), in metres (module docstring)."""
+        if not self.forced_pull or self._blocks.is_empty:
+            self.pull_m = None
+            return np.zeros(2)
+        wall_pt = nearest_points(self._blocks, here)[0]
+        toward = np.array([wall_pt.x - here.x, wall_pt.y - here.y])
+        gap = float(np.hypot(*toward))
+        if self.pull_m is None:
+            self.pull_m = max(0.0, gap - PULL_TO_M)
+        length = min(self.pull_m, max(0.0, gap - PULL_TO_M))
+        return toward / gap * length if gap > 1e-6 else np.zeros(2)
+
     def epoch(
         self, t_s: float, utc_s: float, x: float, y: float, vx: float, vy: float
     ) -> GnssEpoch:
@@ -216,7 +242,7 @@ class GnssReceiver:
             if norm > 1e-6:
                 push = away / norm * p.multipath_max_m * near
         sigma = p.noise_m * (hdop / self.open_hdop if geometry is not None else 1.0) * (1.0 + near)
-        error = self.bias + push + self.rng.normal(0.0, sigma, 2)
+        error = self.bias + push + self._pulled(here) + self.rng.normal(0.0, sigma, 2)
         lon, lat = self.frame.to_wgs84(x + error[0], y + error[1])
         alt = p.altitude_m + float(self.rng.normal(0.0, sigma * vdop / max(hdop, 1e-3)))
         v = np.array([vx, vy]) + self.rng.normal(0.0, 0.05, 2)

@@ -8,7 +8,7 @@ a *fault* the simulator injects itself (any name of :data:`facadebot.sim.control
 *harness* action (:data:`HARNESS_EVENTS`: the mission harness kills the worker or cuts its
 link; the simulator announces it on the control socket and in the truth log when it is due).
 Events are due at a time after the start or — so that "mid-drive" means mid-drive — once the
-truck has driven a distance.
+truck has driven a distance (and, where an event says so, once it is that close to a wall).
 
 :func:`place_occluders` puts the occluders in the world from a seed: along the facade walls in
 proportion to their length, at the scenario's distances from the wall, clear of every building
@@ -53,12 +53,14 @@ class OccluderMix:
 @dataclass(frozen=True)
 class ScenarioEvent:
     """A fault or harness action, due ``at_s`` after the start or once ``at_driven_m`` were
-    driven (whichever is set), lasting ``duration_s`` (``None``: until cleared)."""
+    driven (whichever is set) — and with ``within_m`` set, not before the truck is that close
+    to a building —, lasting ``duration_s`` (``None``: until cleared)."""
 
     name: str
     at_s: float | None = None
     at_driven_m: float | None = None
     duration_s: float | None = None
+    within_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.name not in FAULTS and self.name not in HARNESS_EVENTS:
@@ -84,6 +86,9 @@ NOMINAL_MIX = OccluderMix(near_trees=1.0, far_trees=1.5, signs=0.7, cars=1.0)
 MID_DRIVE_M = 15.0
 """Where the fault scenarios strike: after this much driving the truck is on its way."""
 
+PULL_WITHIN_M = 2.5
+"""The ``gps_pull`` scenario's pull begins this close to a wall (a jump of ≤ 2.3 m)."""
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
@@ -99,6 +104,17 @@ SCENARIOS: dict[str, Scenario] = {
             "nominal; the GPS loses its fix for 20 s mid-drive (the daemon holds, then resumes)",
             NOMINAL_MIX,
             (ScenarioEvent("gps_dropout", at_driven_m=MID_DRIVE_M, duration_s=20.0),),
+        ),
+        Scenario(
+            "gps_pull",
+            "nominal; passing a wall mid-drive, a reflection pulls the GPS fix onto it for 20 s "
+            "(the daemon backs out of the geofence, then goes on)",
+            NOMINAL_MIX,
+            (
+                ScenarioEvent(
+                    "gps_pull", at_driven_m=MID_DRIVE_M, duration_s=20.0, within_m=PULL_WITHIN_M
+                ),
+            ),
         ),
         Scenario(
             "esc_silent",

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import shapely
-from shapely.geometry import Polygon
+from shapely.geometry import Point, Polygon
 
 from facadebot.errors import InputError
 
@@ -114,6 +114,14 @@ class Vehicle:
             return None
         found = self._tree.query(self.body(x, y, yaw), predicate="intersects")
         return self.obstacles[int(found[0])][0] if len(found) else None
+
+    def clearance_m(self) -> float:
+        """How far the pose (the rear axle's centre) is from the nearest building (inf: none)."""
+        if not self.obstacles:
+            return math.inf
+        here = Point(self.state.x_m, self.state.y_m)
+        nearest = self._tree.nearest(here)
+        return float(here.distance(self.obstacles[int(nearest)][1]))
 
     def step(self, dt_s: float, throttle: float, steering: float, t_s: float) -> Collision | None:
         """Advance by ``dt_s`` under the given ESC and servo outputs (see the module docstring);
