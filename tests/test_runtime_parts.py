@@ -428,6 +428,32 @@ def test_a_fence_escape_that_cannot_move_gives_up_and_one_inside_a_building_does
     )
 
 
+def test_a_fence_escape_rides_out_a_settling_pose_and_is_out_only_once_it_stays_out() -> None:
+    """After a GPS jump the pose goes 0.3 m further in for 2 s while the truck backs out (the
+    filter settling), then comes out: that is progress, measured from the deepest point; a pose that
+    pops out for 0.2 s and back is not out; one that stays clear for 0.5 s is."""
+    box = shapely.box(0.0, 0.0, 10.0, 10.0)
+    escape = fence_escape(box)
+    assert escape.begin(-0.45, 5.0, 0.0, 0.0) is None  # 0.05 m in (the limit is 0.5 m)
+    t, x = 0.0, -0.45
+    while t < 2.0:  # settling: 0.3 m further in
+        assert escape.step(x, 5.0, 0.0, t) is not None
+        t, x = t + 0.02, -0.45 + 0.3 * t / 2.0
+    while x > -0.82:  # then out at 0.3 m/s (at 3 s, 0.05 m in: no better than it began)
+        assert escape.step(x, 5.0, 0.0, t) is not None, escape.outcome
+        t, x = t + 0.02, x - 0.3 * 0.02
+    assert t > 3.5
+    assert escape.step(x, 5.0, 0.0, t) is not None  # clear, though not yet for long enough
+    assert escape.step(-0.6, 5.0, 0.0, t) is not None  # popped back in
+    for _ in range(24):  # clear again, < 0.5 s
+        t += 0.02
+        assert escape.step(-0.9, 5.0, 0.0, t) is not None
+    while escape.step(-0.9, 5.0, 0.0, t) is not None:
+        t += 0.02
+    assert escape.outcome == "out"
+    assert escape.deepest_m == pytest.approx(0.35, abs=0.01)
+
+
 # --------------------------------------------------------------------------- failsafe table
 
 

@@ -86,6 +86,9 @@ BACKUP_MIN_M = 0.2
 BACKUP_MARGIN_M = 0.3
 """Reversing keeps this much further from buildings than the geofence (the body behind the
 pose)."""
+ESCAPES_PER_FAILSAFE = 3
+"""Fence escapes one failsafe may begin: a breach again after one got out (the pose still
+settling, or a fix pulled on) is driven out of again, a few times, then held."""
 STATUS_PERIOD_S = 5.0
 
 
@@ -209,8 +212,8 @@ class Onboard:
         self._stall_lock = threading.Lock()
         self._escape: FenceEscape | None = None
         """Driving out of a geofence breach ([failsafe] fence_recovery)."""
-        self._escape_spent = False
-        """This failsafe's escape has run (or could not): the next waits for the next one."""
+        self._escapes_left = ESCAPES_PER_FAILSAFE
+        """Escapes this failsafe may still begin (none after one that could not get out)."""
         self._replan_here = False
         """The escape moved the truck off its path: re-plan from where it stands."""
         self.extra_tasks = extra_tasks or []
@@ -509,9 +512,9 @@ class Onboard:
             return False
         t = self._now_s()
         if self._escape is None:
-            if self._escape_spent or set(self.failsafe.tripped) != {"geofence"}:
+            if self._escapes_left <= 0 or set(self.failsafe.tripped) != {"geofence"}:
                 return False
-            self._escape_spent = True
+            self._escapes_left -= 1
             escape = FenceEscape(
                 self._keep_out,
                 self._site,
@@ -527,6 +530,7 @@ class Onboard:
                 log.warning(
                     "fence breach: holding (%s)", why_not, extra={"failsafe": "fence_recovery"}
                 )
+                self._escapes_left = 0
                 return False
             way = "in reverse" if escape.reverse else "forward"
             log.warning(
@@ -561,6 +565,7 @@ class Onboard:
                 log.warning(
                     "fence breach: holding (%s)", outcome, extra={"failsafe": "fence_recovery"}
                 )
+                self._escapes_left = 0
             return False
         self._command(command[0], command[1], "fence recovery")
         return True
@@ -1046,7 +1051,7 @@ class Onboard:
             return
         self._state_changed.set()
         if change.source == State.FAILSAFE:
-            self._escape_spent = False
+            self._escapes_left = ESCAPES_PER_FAILSAFE
         if not self.mission.moves:
             self.drivers.esc.neutral()
         if event in ("start", "arm") and self.home is None:

@@ -310,14 +310,23 @@ def fence_breach(
     return float(max(building, outside)), (None if n < 1e-6 else v / n)
 
 
+OUT_HOLD_S = 0.5
+"""A fence escape is out once the pose has been clear for this long."""
+PROGRESS_S, PROGRESS_M = 3.0, 0.1
+"""A fence escape that has not come this far back from its deepest point in this long stops."""
+
+
 @dataclass
 class FenceEscape:
     """Driving out of a geofence breach (``[failsafe] fence_recovery = "back_away"``): at
     ``backup_speed_mps``, in reverse when the truck faces into the breach, else forward —
     steering so that the direction of travel turns toward the way out (away
     from the nearest building, or back toward the site), until the pose is
-    ``fence_recovery_margin_m`` clear of the fence; it gives up (the caller holds) when that
-    takes longer than ``fence_recovery_time_s`` or has not gained 0.1 m in 3 s.
+    ``fence_recovery_margin_m`` clear of the fence and has stayed so for :data:`OUT_HOLD_S`
+    (a pose that settles after a GPS jump swings back and forth across the limit); it gives up
+    (the caller holds) when that takes longer than ``fence_recovery_time_s`` or has not gained
+    0.1 m in the 3 s since it was deepest in (a pose settling after a GPS jump may first go
+    further in while the truck backs out).
 
     Pure: :meth:`begin` looks at the pose, :meth:`step` returns each command."""
 
@@ -334,6 +343,11 @@ class FenceEscape:
     depth0_m: float = 0.0
     outcome: str = ""
     """Why the escape ended: ``out`` or the reason it gave up (empty while it runs)."""
+    out_since_s: float | None = None
+    """When the pose last came ``margin_m`` clear (None: it is not)."""
+    deepest_m: float = 0.0
+    deepest_t_s: float = 0.0
+    """How far in the pose has been at most, and when."""
 
     def breach(self, p: FloatArray) -> tuple[float, FloatArray | None]:
         return fence_breach(self.keep_out, self.site, p, self.limit_m, self.site_margin_m)
@@ -349,6 +363,7 @@ class FenceEscape:
         self.reverse = float(ahead @ n) < -0.2
         way = -ahead if self.reverse else ahead
         self.t0_s, self.depth0_m = t_s, depth
+        self.deepest_m, self.deepest_t_s = depth, t_s
         gained = [depth - self.breach(p + way * d)[0] for d in (0.25, 0.5)]
         if min(gained) <= 0.0 and abs(float(ahead @ n)) > 0.2:
             return "no way out: straight ahead and straight back both lead further in"
@@ -361,16 +376,24 @@ class FenceEscape:
         :attr:`outcome`)."""
         p = np.array([x_m, y_m])
         depth, n = self.breach(p)
-        if depth <= -self.margin_m:
+        if depth > -self.margin_m:
+            self.out_since_s = None
+        elif self.out_since_s is None:
+            self.out_since_s = t_s
+        if self.out_since_s is not None and t_s - self.out_since_s >= OUT_HOLD_S:
             self.outcome = "out"
             return None
         elapsed = t_s - self.t0_s
         if elapsed > self.time_s:
             self.outcome = f"not out after {self.time_s:g} s ({depth:+.2f} m)"
             return None
-        if elapsed > 3.0 and depth > self.depth0_m - 0.1:
+        if depth > self.deepest_m:
+            self.deepest_m, self.deepest_t_s = depth, t_s
+        stalled = t_s - self.deepest_t_s
+        if stalled > PROGRESS_S and depth > self.deepest_m - PROGRESS_M:
             self.outcome = (
-                f"no progress in {elapsed:.1f} s ({depth:+.2f} m, began {self.depth0_m:+.2f} m)"
+                f"no progress in {stalled:.1f} s ({depth:+.2f} m, began {self.depth0_m:+.2f} m, "
+                f"deepest {self.deepest_m:+.2f} m)"
             )
             return None
         if n is None:
