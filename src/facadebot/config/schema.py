@@ -860,8 +860,8 @@ class FailsafeSection(Section):
     fence_recovery_margin_m: Annotated[float, Field(ge=0.0, le=2.0)] = 0.3
     """How far past the fence's limit the recovery drives (so noise does not re-trip it)."""
     fence_recovery_time_s: PositiveFloat = 10.0
-    """A recovery that is not out by then (or that has not gained 0.1 m in its first 3 s)
-    stops and holds."""
+    """A recovery that is not out by then (or that has not come 0.1 m back from its deepest
+    point in 3 s) stops and holds."""
 
 
 class RuntimeSection(Section):
