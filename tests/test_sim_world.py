@@ -142,6 +142,8 @@ def test_the_scenario_table_has_the_mission_scenarios_and_each_event_is_a_fault_
         ScenarioEvent("gps_explodes", at_s=1.0)
     with pytest.raises(InputError, match="exactly one"):
         ScenarioEvent(next(iter(FAULTS)), at_s=1.0, at_driven_m=2.0)
+    with pytest.raises(InputError, match="within_m must be > 0"):
+        ScenarioEvent("gps_pull", at_s=1.0, within_m=0.0)
 
 
 def test_occluders_are_placed_by_seed_in_front_of_the_facade_and_clear_of_every_building() -> None:

@@ -68,6 +68,8 @@ class ScenarioEvent:
             raise InputError(f"unknown scenario event {self.name!r} (known: {known})")
         if (self.at_s is None) == (self.at_driven_m is None):
             raise InputError(f"event {self.name}: give exactly one of at_s and at_driven_m")
+        if self.within_m is not None and not self.within_m > 0:
+            raise InputError(f"event {self.name}: within_m must be > 0 (got {self.within_m})")
 
     @property
     def handled_by(self) -> Literal["sim", "harness"]:
