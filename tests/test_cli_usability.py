@@ -223,6 +223,41 @@ def test_rerunning_a_command_leaves_only_this_runs_files(cli, tmp_path: Path) ->
     assert len(list((seq / "masks").iterdir())) == 3
 
 
+def test_a_mission_is_not_run_over_one_still_running_in_the_same_folder(
+    cli, tmp_path: Path
+) -> None:
+    """A re-run of ``sim mission`` replaces the last mission's outputs (its sim/, store/,
+    logs/: the daemon would resume the old state) — but not while a simulator holds that
+    folder's lock: nothing is removed, and the error says who holds it."""
+    from facadebot.sim.devices import lock_folder
+
+    out = tmp_path / "mission"
+    (out / "store").mkdir(parents=True)
+    (out / "store" / "frame.jpg").write_bytes(b"x")
+    (out / "sim").mkdir()
+    with lock_folder(out / "sim"):
+        result = cli("sim", "mission", "--target", "Hall A", "-o", out)
+    assert result.code == 2
+    assert "another simulator is running there (pid " in result.err
+    assert (out / "store" / "frame.jpg").exists()
+
+
+def test_an_output_folder_s_owned_subfolders_are_replaced_and_nothing_else(
+    tmp_path: Path,
+) -> None:
+    from facadebot.cli.common import output_dir
+
+    out = tmp_path / "run"
+    (out / "store" / "deep").mkdir(parents=True)
+    (out / "store" / "deep" / "a.jpg").write_bytes(b"x")
+    (out / "logs").mkdir()
+    (out / "mine").mkdir()
+    (out / "mission.json").write_text("{}")
+    (out / "notes.txt").write_text("mine")
+    assert output_dir(out, ("mission.json",), ("store", "logs", "sim")) == out
+    assert sorted(p.name for p in out.iterdir()) == ["mine", "notes.txt"]
+
+
 def test_an_origin_far_from_the_buildings_is_warned_about(cli) -> None:
     mit = require_data("footprints", "mit_kendall_tech_square.osm")
     far = cli("world", "info", mit, "-t", "Draper Lab", "--origin", "-33.9,151.2", "--json")

@@ -96,7 +96,16 @@ def assert_complete_and_nothing_lost(code: int, report: dict[str, Any], output: 
 
 
 def test_the_nominal_mission_captures_the_facade_and_mosaics_every_wall(tmp_path: Path) -> None:
+    # Run over a folder a finished mission left: its state would have the daemon say
+    # "complete" at once, having driven nowhere (a second `make demo` did).
+    stale = tmp_path / "mission"
+    for folder in ("sim/state", "sim/spool", "store", "logs"):
+        (stale / folder).mkdir(parents=True)
+        (stale / folder / "left_by_the_last_run").write_text("x")
+    (stale / "wall_9.png").write_bytes(b"x")
     code, report, output = mission(tmp_path, "nominal")
+    assert not list(stale.rglob("left_by_the_last_run"))
+    assert not (stale / "wall_9.png").exists()
     assert_complete_and_nothing_lost(code, report, output)
     assert (tmp_path / "mission" / "report.html").stat().st_size > 10_000
     track = (tmp_path / "mission" / "track.csv").read_text().splitlines()

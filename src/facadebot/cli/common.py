@@ -7,6 +7,7 @@ import argparse
 import json
 import logging
 import re
+import shutil
 import sys
 import time
 from collections.abc import Iterable
@@ -75,11 +76,12 @@ def table(rows: list[list[str]], header: list[str], right: set[int] | None = Non
     return "\n".join([line(header), line(["-" * w for w in widths]), *map(line, rows)])
 
 
-def output_dir(path: Path, owned: Iterable[str] = ()) -> Path:
+def output_dir(path: Path, owned: Iterable[str] = (), owned_dirs: Iterable[str] = ()) -> Path:
     """Create the output folder ``path`` (and parents), and remove the files in it that the
-    command owns (``owned``: glob patterns relative to it, e.g. ``goodness_*.png``), so that a
-    re-run never leaves the last run's files beside the new ones. Anything else there is left
-    alone. A clear input error if the folder cannot be made or cleared."""
+    command owns (``owned``: glob patterns relative to it, e.g. ``goodness_*.png``) and its
+    folders (``owned_dirs``: names, removed with everything in them), so that a re-run never
+    leaves the last run's files beside the new ones. Anything else there is left alone. A
+    clear input error if the folder cannot be made or cleared."""
     if path.exists() and not path.is_dir():
         raise InputError(f"{path}: is a file; the output must be a folder")
     try:
@@ -88,6 +90,12 @@ def output_dir(path: Path, owned: Iterable[str] = ()) -> Path:
             for old in path.glob(pattern):
                 if old.is_file() or old.is_symlink():
                     old.unlink()
+        for name in owned_dirs:
+            folder = path / name
+            if folder.is_symlink() or folder.is_file():
+                folder.unlink()
+            elif folder.is_dir():
+                shutil.rmtree(folder)
     except OSError as err:
         raise InputError(f"{path}: cannot create or clear the output folder: {err}") from err
     return path

@@ -316,6 +316,19 @@ def _register_mission(sub: Any) -> None:
     m.set_defaults(run=_mission)
 
 
+MISSION_FILES = (
+    "mission.json",
+    "report.html",
+    "track.csv",
+    "map.png",
+    "wall_*.png",
+    "robot.toml",
+    "worker.toml",
+)
+MISSION_DIRS = ("sim", "store", "logs")
+"""What ``sim mission`` writes in OUT (README), removed before it runs again."""
+
+
 def _mission(args: argparse.Namespace) -> int:
     import json
     import sys
@@ -325,7 +338,15 @@ def _mission(args: argparse.Namespace) -> int:
 
     if not args.timeout > 0:
         raise InputError(f"--timeout must be positive (got {args.timeout})")
-    out = output_dir(args.output).resolve()  # child processes and manifests get absolute paths
+    # A re-run replaces the last mission in OUT: its daemon would otherwise resume that
+    # mission's state (sim/state) and end at once, "complete", having driven nowhere. Not one
+    # still running there: its simulator holds sim/sim.lock.
+    if (args.output / "sim").is_dir():
+        from facadebot.sim.devices import lock_folder
+
+        with lock_folder(args.output / "sim"):
+            pass
+    out = output_dir(args.output, MISSION_FILES, MISSION_DIRS).resolve()  # absolute for children
     options = MissionOptions(
         out,
         world=args.world,
