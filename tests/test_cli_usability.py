@@ -223,12 +223,12 @@ def test_rerunning_a_command_leaves_only_this_runs_files(cli, tmp_path: Path) ->
     assert len(list((seq / "masks").iterdir())) == 3
 
 
-def test_a_mission_is_not_run_over_one_still_running_in_the_same_folder(
+def test_a_mission_is_not_run_over_one_still_running_nor_replaced_for_a_typo(
     cli, tmp_path: Path
 ) -> None:
     """A re-run of ``sim mission`` replaces the last mission's outputs (its sim/, store/,
     logs/: the daemon would resume the old state) — but not while a simulator holds that
-    folder's lock: nothing is removed, and the error says who holds it."""
+    folder's lock (the error says who), nor on a typo in the scenario, config or world."""
     from facadebot.sim.devices import lock_folder
 
     out = tmp_path / "mission"
@@ -239,6 +239,14 @@ def test_a_mission_is_not_run_over_one_still_running_in_the_same_folder(
         result = cli("sim", "mission", "--target", "Hall A", "-o", out)
     assert result.code == 2
     assert "another simulator is running there (pid " in result.err
+    assert (out / "store" / "frame.jpg").exists()
+    for bad, message in (
+        (("--scenario", "nominl"), "unknown scenario 'nominl'"),
+        (("--config", tmp_path / "none.toml"), "none.toml"),
+        ((tmp_path / "none.geojson",), "none.geojson: no such footprint file"),
+    ):  # a typo is refused before the last mission is replaced
+        result = cli("sim", "mission", *bad, "--target", "Hall A", "-o", out)
+        assert (result.code, message in result.err) == (2, True), result.err
     assert (out / "store" / "frame.jpg").exists()
 
 

@@ -340,7 +340,18 @@ def _mission(args: argparse.Namespace) -> int:
         raise InputError(f"--timeout must be positive (got {args.timeout})")
     # A re-run replaces the last mission in OUT: its daemon would otherwise resume that
     # mission's state (sim/state) and end at once, "complete", having driven nowhere. Not one
-    # still running there: its simulator holds sim/sim.lock.
+    # still running there (its simulator holds sim/sim.lock), nor for a typo: the inputs that
+    # are cheap to check are checked first.
+    if args.world is not None and not args.world.is_file():
+        raise InputError(f"{args.world}: no such footprint file")
+    if args.config is not None:
+        from facadebot.config import load_config
+
+        load_config(args.config, "sim")
+    if args.scenario is not None:
+        from facadebot.sim.scenarios import scenario
+
+        scenario(args.scenario)
     if (args.output / "sim").is_dir():
         from facadebot.sim.devices import lock_folder
 
