@@ -87,6 +87,83 @@ def test_an_occluder_in_front_of_the_wall_in_every_view_is_found_and_one_behind_
     assert found.mask[elsewhere].mean() < 0.01
 
 
+def test_an_occluder_moving_further_than_dense_flow_follows_is_found_by_the_sweep() -> None:
+    """The same wall seen from 3 m apart: a thing 2 m in front moves 50 px between the views,
+    further than DIS follows (it finds nothing there); the plane sweep along the motion the
+    geometry allows finds most of what it hides in both views, and little else."""
+    import cv2
+
+    from facadebot.mosaic import parallax
+
+    canvas, rect, geo = _scene()
+    length = geo.end[0]
+    geo = WallGeometry(
+        geo.start,
+        geo.end,
+        geo.height_m,
+        [(length / 2 - 1.5, 8.0, 1.5), (length / 2 + 1.5, 8.0, 1.5)],
+    )
+    rng = np.random.default_rng(3)
+    wall = cv2.GaussianBlur(rng.integers(60, 200, (H, W), np.uint8), (0, 0), 1.2)
+    views = [wall.copy(), wall.copy()]
+    u, v = 300, 200
+    du, dv = _flow_at(canvas, rect, geo, u, v, 2.0)
+    assert abs(du + 50.0) < 0.5
+    thing = cv2.GaussianBlur(rng.integers(0, 255, (140, 160), np.uint8), (0, 0), 1.0)
+    for k, (su, sv) in enumerate(((0, 0), (round(du), round(dv)))):
+        views[k][v - 70 + sv : v + 70 + sv, u - 80 + su : u + 80 + su] = thing
+    a = np.zeros((H, W), bool)
+    a[v - 70 : v + 70, u - 80 : u + 80] = True
+    truth = a & np.roll(a, (round(dv), round(du)), axis=(0, 1))
+    elsewhere = ~cv2.dilate(truth.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+
+    def found(sweep_from_px: float) -> np.ndarray:
+        saved = parallax.SWEEP_FROM_PX
+        parallax.SWEEP_FROM_PX = sweep_from_px
+        try:
+            return occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, 1.0).mask
+        finally:
+            parallax.SWEEP_FROM_PX = saved
+
+    flow_only = found(float("inf"))
+    assert flow_only[truth].mean() < 0.1, flow_only[truth].mean()
+    swept = found(parallax.SWEEP_FROM_PX)
+    assert swept[truth].mean() > 0.6, swept[truth].mean()
+    assert swept[elsewhere].mean() < 0.01, swept[elsewhere].mean()
+
+
+def test_a_view_is_every_frame_taken_from_its_place_not_only_the_first() -> None:
+    """A burst that panned: the first camera's two frames each see half of the wall, and the
+    occluder stands in front of the second half. Judged by the first frame alone, that view
+    would not see the occluder's part of the wall, and nothing would be found there."""
+    import cv2
+
+    canvas, rect, geo = _scene()
+    rng = np.random.default_rng(5)
+    wall = cv2.GaussianBlur(rng.integers(60, 200, (H, W), np.uint8), (0, 0), 1.2)
+    views = [wall.copy(), wall.copy()]
+    u, v = 440, 200
+    du, dv = _flow_at(canvas, rect, geo, u, v, 2.0)
+    thing = cv2.GaussianBlur(rng.integers(0, 255, (140, 120), np.uint8), (0, 0), 1.0)
+    for k, (su, sv) in enumerate(((0, 0), (round(du), round(dv)))):
+        views[k][v - 70 + sv : v + 70 + sv, u - 60 + su : u + 60 + su] = thing
+    half = W // 2
+    left, right = views[0][:, :half].copy(), views[0][:, half:].copy()
+    shift = np.array([[1.0, 0.0, half], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    frames = [left, right, views[1]]
+    to_canvas = [np.eye(3), shift, np.eye(3)]
+    cams = [geo.cameras[0], geo.cameras[0], geo.cameras[1]]
+    geometry = WallGeometry(geo.start, geo.end, geo.height_m, cams)
+    found = occluded_in_every_view(frames, to_canvas, canvas, rect, geometry, baseline_m=1.0)
+    a = np.zeros((H, W), bool)
+    a[v - 70 : v + 70, u - 60 : u + 60] = True
+    truth = a & np.roll(a, (round(dv), round(du)), axis=(0, 1))
+    assert found.views_paired == 2
+    assert found.mask[truth].mean() > 0.8, found.mask[truth].mean()
+    elsewhere = ~cv2.dilate(truth.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+    assert found.mask[elsewhere].mean() < 0.01
+
+
 def test_without_the_geometry_nothing_is_flagged() -> None:
     canvas, rect, geo = _scene()
     views = [np.zeros((H, W, 3), np.uint8)] * 2

@@ -325,7 +325,8 @@ class MosaicSection(Section):
     wall, the canvas on it), find what stands in front of the wall in every view by its
     parallax between viewpoints at least ``parallax_baseline_m`` apart
     (:mod:`facadebot.mosaic.parallax`: moving against the cameras as a thing a metre or more
-    in front does) — a tree by the facade that the median keeps, since no frame sees behind
+    in front does, by dense flow and, between views far apart, a plane sweep) — a tree by the
+    facade that the median keeps, since no frame sees behind
     it — and let stage 2 rebuild it (the rebuild check keeps it: the parallax is its
     evidence). Without the geometry: nothing."""
     keep_background_median: bool = True

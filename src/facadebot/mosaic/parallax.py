@@ -9,24 +9,29 @@ on the wall's plane, the wall stays put between two frames taken from places met
 while whatever stands in front of it moves — against the cameras' motion, by an amount the
 capture geometry predicts for each depth.
 
-The frames are grouped into views (taken from one place: a burst); each view is paired
+The frames are grouped into views (taken from one place: a burst, panned or not — its frames
+merged on the canvas, :func:`_composite`); each view is paired
 with up to :data:`PARTNERS` views seen from at least ``baseline_m`` away that share most of
 the wall with it, and the dense optical flow (DIS) between the two views warped onto the
 wall-rectified canvas is compared, pixel by pixel, with the flow a point
 :data:`MIN_IN_FRONT_M` in front of the wall on that pixel's ray would have
 (:func:`expected_flow`): a pixel whose flow reaches at least that far in that direction,
 where the flow is trustworthy (the backward flow undoes it, or it maps one view onto the
-other), shows something in front of the wall in that view. A canvas pixel of the wall where
+other), shows something in front of the wall in that view. Where the two views are so far
+apart that such a point moves :data:`SWEEP_FROM_PX` or more, further than dense flow follows
+(50 px: DIS finds nothing), a plane sweep along the motion the geometry allows also looks
+(:func:`_swept`: the other view moved back as each plane from 1 to 6 m in front of the wall
+would move, a pixel matched by one of them and not by the wall). A canvas pixel of the wall where
 at least :data:`SHARE` of the frames seeing it (among those paired: a view whose flow cannot
 confirm an occluder there votes against it) show an occluder is one the timelines cannot
 recover: the pipeline flags it, keeps stage 1 from copying a sample there and lets stage 2
 rebuild it, and the rebuild check keeps what stage 2 made there. Behind the wall (a set-back roof) moves with the cameras:
 not flagged; a balcony deeper than :data:`MIN_IN_FRONT_M` would be. Only the wall's own
 extent is searched (the ground in front of it is in front too). On the simulated mission's
-demo this finds the trees of walls 4 and 5 (28 and 27 m², their majority-occluded regions 31
-and 33 m²) and nothing on the walls without one; it misses wall 6's, whose views differ too
-much (40–120 px of parallax across a building's corner) for the flow. On NE49's wall 0 it
-finds 41 m² (the majority-occluded region: 94 m²).
+demo this finds the trees of walls 4 and 5 (32 and 25 m², their majority-occluded regions 31
+and 32 m²) and nothing on the walls without one. Wall 6's majority-occluded region (19 m², the
+edge of a tree at the wall's end) is seen by one view only, from 18 m: no pair judges it, and
+no cue here can. On NE49's wall 0 it found 41 m² (the majority-occluded region: 94 m²).
 
 Needs the capture geometry (frames.json with measured captures: each camera's position, the
 wall's line and height, the canvas on the wall); without it nothing is flagged.
@@ -35,6 +40,7 @@ wall's line and height, the canvas on the wall); without it nothing is flagged.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -71,6 +77,24 @@ MIN_AREA_M2 = 2.0
 not an occluder hiding the wall in every view (a tree, a parked car; a person walks on)."""
 MAX_SIDE_PX = 1024
 """Flow is computed on the canvas scaled down to at most this on its longer side."""
+SWEEP_FROM_PX = 12.0
+"""Pairs whose expected flow (a point :data:`MIN_IN_FRONT_M` in front) is at least this on
+most of what they judge are also swept (:func:`_swept`): dense flow loses such motion."""
+SWEEP_RATIO = 0.5
+"""A pixel shows an occluder in the sweep where a depth in front matches it within this share
+of the wall's own mismatch (at least :data:`MATCH_GREY`) and of its patch's texture."""
+SWEEP_MAX_M = 6.0
+SWEEP_MAX_SHARE = 0.75
+"""The sweep tries depths up to :data:`SWEEP_MAX_M` in front of the wall and at most this
+share of the nearer camera's distance from it."""
+SWEEP_SCALE = 0.5
+"""The sweep runs on the flow's canvas scaled by this …"""
+SWEEP_STEP_PX = 1.0
+"""… with depths this far apart in motion (its pixels) …"""
+SWEEP_MAX_STEPS = 120
+"""… or further, for no more than this many of them …"""
+SWEEP_CANDIDATES = 2000
+"""… chosen among this many evenly spaced ones."""
 SAME_PLACE_M = 0.3
 """Frames taken within this of each other are one view."""
 PARTNERS = 3
@@ -164,6 +188,120 @@ def expected_flow(
     return pu - u, pv - v
 
 
+def _swept(
+    wall: _Frame,
+    here: FloatArray,
+    there: FloatArray,
+    scale: float,
+    grey: npt.NDArray[np.uint8],
+    other: npt.NDArray[np.uint8],
+    where: BoolArray,
+) -> BoolArray:
+    """Where view ``grey`` (camera ``here``) shows something in front of the wall, by a plane
+    sweep against view ``other`` (camera ``there``), both on the canvas scaled by ``scale``,
+    searched within ``where``: ``other`` is moved back as a plane ``e`` in front of the wall
+    would move (:func:`expected_flow`; between two planes parallel to the wall that is an
+    affine map of the canvas), for ``e`` from :data:`MIN_IN_FRONT_M` to :data:`SWEEP_MAX_M`
+    in steps of at most :data:`SWEEP_STEP_PX` of motion, and a pixel shows an occluder where
+    the wall itself (e = 0) does not match it (a patch's mean absolute grey difference, each
+    patch less its mean — an exposure step between the views does not count — of at least
+    :data:`MATCH_GREY`) and one of those depths does, within :data:`SWEEP_RATIO` of the
+    wall's mismatch and of the patch's own texture (two unrelated patches of a texture differ
+    by about as much as it varies: the best of a hundred wrong depths is no match). Dense flow
+    loses a match more than a few tens of pixels away (two views of a wall from either side
+    of a building's corner); the sweep searches only along the line the geometry allows, as
+    far as it allows."""
+    out = np.zeros(grey.shape, bool)
+    d_here = abs(float((here - wall.origin) @ wall.normal))
+    d_there = abs(float((there - wall.origin) @ wall.normal))
+    e_max = min(SWEEP_MAX_M, SWEEP_MAX_SHARE * min(d_here, d_there))
+    h, w = grey.shape
+    hs, ws = max(1, round(h * SWEEP_SCALE)), max(1, round(w * SWEEP_SCALE))
+    inside = cv2.resize(where.astype(np.uint8), (ws, hs), interpolation=cv2.INTER_NEAREST) > 0
+    rows, cols = np.nonzero(inside)
+    if e_max <= MIN_IN_FRONT_M or rows.size == 0:
+        return out
+    at = scale * ws / w  # canvas pixels → sweep pixels
+    # The corners of what is searched (sweep pixels): an affine map moves a point of that box
+    # at most as far as it moves one of them.
+    x0, x1, y0, y1 = cols.min(), cols.max() + 1.0, rows.min(), rows.max() + 1.0
+    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float64)
+
+    def moved_to(e: float, pts: FloatArray) -> FloatArray:
+        u, v = pts[:, 0] / at, pts[:, 1] / at
+        du, dv = expected_flow(wall, here, there, u, v, e)
+        return np.stack([(u + du) * at, (v + dv) * at], axis=1)
+
+    last = moved_to(MIN_IN_FRONT_M, corners)
+    span = float(np.abs(moved_to(e_max, corners) - last).max())
+    step = max(SWEEP_STEP_PX, span / SWEEP_MAX_STEPS)
+    depths = [0.0, MIN_IN_FRONT_M]
+    for e in np.linspace(MIN_IN_FRONT_M, e_max, SWEEP_CANDIDATES)[1:]:
+        now = moved_to(float(e), corners)
+        if np.abs(now - last).max() >= step:
+            depths.append(float(e))
+            last = now
+    patch = (PATCH_PX, PATCH_PX)
+
+    def sized(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+        return np.asarray(cv2.resize(image, (ws, hs), interpolation=cv2.INTER_AREA), np.float32)
+
+    this, other_f = sized(grey), sized(other)
+    base = this - cv2.boxFilter(this, -1, patch)
+    tri = corners[:3].astype(np.float32)
+    best = np.full((hs, ws), np.float32(np.inf))
+    at_wall = best
+    for e in depths:
+        affine = cv2.getAffineTransform(tri, moved_to(e, corners[:3]).astype(np.float32))
+        moved = cv2.warpAffine(
+            other_f,
+            affine,
+            (ws, hs),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
+        cost = cv2.boxFilter(np.abs(base - moved + cv2.boxFilter(moved, -1, patch)), -1, patch)
+        if e == 0.0:
+            at_wall = cost
+        else:
+            best = np.minimum(best, cost)
+    texture = cv2.boxFilter(np.abs(base), -1, patch)
+    matched = best <= SWEEP_RATIO * np.minimum(at_wall, texture)
+    shown = inside & (at_wall >= MATCH_GREY) & matched
+    out[:] = cv2.resize(shown.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    return out & where
+
+
+def _composite(
+    frames: Sequence[npt.NDArray[np.uint8]],
+    to_canvas: Sequence[FloatArray],
+    view: Sequence[int],
+    small: FloatArray,
+    w: int,
+    h: int,
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int32]]:
+    """One view's frames on the (scaled) canvas, grey: per pixel the median of the frames
+    that see it, and how many do. Frames taken from one place agree on everything they see,
+    whatever its depth (they differ only by the camera's turn: a homography for every point
+    whatever its depth), so a burst that panned over the wall is one wide view, not only its
+    first frame's part."""
+    stack = np.full((len(view), h, w), np.nan, np.float32)
+    for n, i in enumerate(view):
+        frame = frames[i]
+        grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        warped, ok = warp_into(grey, small @ to_canvas[i], 0, 0, w, h)
+        stack[n][ok.reshape(h, w)] = warped.reshape(h, w)[ok.reshape(h, w)]
+    count = np.isfinite(stack).sum(axis=0).astype(np.int32)
+    if len(view) == 1:
+        merged = np.nan_to_num(stack[0])
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # pixels no frame sees
+            merged = np.nan_to_num(np.nanmedian(stack, axis=0))
+    return np.clip(merged, 0, 255).astype(np.uint8), count
+
+
 def _views(cameras: Sequence[FloatArray | None]) -> list[list[int]]:
     """The frames grouped by where they were taken from (within :data:`SAME_PLACE_M`): a
     burst is one view, and its frames would only repeat each other's flow."""
@@ -239,13 +377,12 @@ def occluded_in_every_view(
     )
     _pts, s, z = wall.wall_points(uu, vv)
     on_wall = (s >= 0) & (s <= wall.length) & (z >= 0) & (z <= wall.height)
-    greys, valids = [], []
-    for view in views:  # each view by its first frame
-        frame, hom = frames[view[0]], to_canvas[view[0]]
-        grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-        warped, ok = warp_into(grey, small @ hom, 0, 0, w, h)
-        greys.append(np.clip(warped.reshape(h, w), 0, 255).astype(np.uint8))
-        valids.append(ok.reshape(h, w) & on_wall)
+    greys, valids, counts = [], [], []
+    for view in views:
+        grey, covered = _composite(frames, to_canvas, view, small, w, h)
+        greys.append(grey)
+        valids.append((covered > 0) & on_wall)
+        counts.append(covered)
     centres = [cameras[view[0]] for view in views]
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)  # type: ignore[attr-defined]
     gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
@@ -289,6 +426,8 @@ def occluded_in_every_view(
         reach = (forward[..., 0] * gu + forward[..., 1] * gv) / np.maximum(g2, 1e-9)
         judged_by[k] |= judged
         shown_by[k] |= judged & agree & (reach >= 1.0)
+        if float(np.median(g2[judged])) >= SWEEP_FROM_PX**2:
+            shown_by[k] |= _swept(wall, here, there, scale, greys[k], greys[s_k], judged)
 
     # Each pair of views once: its two flows serve both directions it is judged in.
     pairs = sorted({(min(k, s_k), max(k, s_k)) for k, ss in enumerate(partners) for s_k in ss})
@@ -302,11 +441,11 @@ def occluded_in_every_view(
     seen = np.zeros((h, w), np.int32)
     hidden = np.zeros((h, w), np.int32)
     paired = 0
-    for k, view in enumerate(views):
+    for k in range(len(views)):
         if judged_by[k].any():
             paired += 1
-            seen += judged_by[k] * len(view)
-            hidden += shown_by[k] * len(view)
+            seen += judged_by[k] * counts[k]
+            hidden += shown_by[k] * counts[k]
     if not paired:
         return empty
     mask = (seen > 0) & (hidden >= SHARE * seen)
