@@ -228,7 +228,8 @@ def test_a_mission_is_not_run_over_one_still_running_nor_replaced_for_a_typo(
 ) -> None:
     """A re-run of ``sim mission`` replaces the last mission's outputs (its sim/, store/,
     logs/: the daemon would resume the old state) — but not while a simulator holds that
-    folder's lock (the error says who), nor on a typo in the scenario, config or world."""
+    folder's lock (the error says who), nor on a typo in the scenario, config, world, target
+    or start."""
     from facadebot.sim.devices import lock_folder
 
     out = tmp_path / "mission"
@@ -244,10 +245,45 @@ def test_a_mission_is_not_run_over_one_still_running_nor_replaced_for_a_typo(
         (("--scenario", "nominl"), "unknown scenario 'nominl'"),
         (("--config", tmp_path / "none.toml"), "none.toml"),
         ((tmp_path / "none.geojson",), "none.geojson: no such footprint file"),
+        (("--target", "Hall Z"), "Hall Z"),
+        (("--start", "1,2"), "--start: expected X,Y,YAW"),
     ):  # a typo is refused before the last mission is replaced
-        result = cli("sim", "mission", *bad, "--target", "Hall A", "-o", out)
+        result = cli("sim", "mission", "--target", "Hall A", *bad, "-o", out)
         assert (result.code, message in result.err) == (2, True), result.err
     assert (out / "store" / "frame.jpg").exists()
+
+
+def test_sim_devices_run_again_replaces_the_daemon_s_state_and_spool_not_while_one_runs(
+    cli, tmp_path: Path
+) -> None:
+    """The daemon started on ``sim devices``' robot.toml keeps its mission in OUT/state: run
+    again into the same OUT, the simulator must not leave the finished mission there for the
+    next daemon to resume — unless a simulator still runs there (its lock)."""
+    from facadebot.sim.devices import lock_can_bus, lock_folder
+
+    from .host_traffic import TEST_CAN_GROUPS, TEST_CAN_PORTS
+
+    out = tmp_path / "sim"
+    for name in ("state/mission.json", "spool/000001.msg", "notes.txt"):
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text("{}")
+    bus = ("--can-channel", TEST_CAN_GROUPS[0], "--can-port", str(TEST_CAN_PORTS[0]))
+    with lock_folder(out):
+        result = cli("sim", "devices", *bus, "-o", out)
+    assert result.code == 2
+    assert "another simulator is running there (pid " in result.err
+    assert (out / "state" / "mission.json").exists()
+    assert (out / "spool" / "000001.msg").exists()
+    # With the bus held by another simulator this run stops before any device starts — after
+    # its output folder was prepared: the daemon's folders gone, anything else kept.
+    with lock_can_bus(TEST_CAN_GROUPS[0], TEST_CAN_PORTS[0]):
+        result = cli("sim", "devices", *bus, "-o", out)
+    assert result.code == 2, result.err  # a clear error, not a traceback
+    assert "is in use by another simulator" in result.err
+    assert "Traceback" not in result.err
+    assert not (out / "state").exists()
+    assert not (out / "spool").exists()
+    assert (out / "notes.txt").exists()
 
 
 def test_an_output_folder_s_owned_subfolders_are_replaced_and_nothing_else(

@@ -123,7 +123,9 @@ def _register_devices(sub: Any) -> None:
         "config for the onboard daemon), print how to point each probe at its device, and run\n"
         "until Ctrl-C or SIGTERM. OUT/truth.jsonl logs the truth; OUT/control.sock takes faults\n"
         'as JSON lines: {"fault": "gps_unplug"}, {"fault": "gps_dropout", "duration_s": 20},\n'
-        '{"clear": "all"}, {"state": true}, {"watch": true}.',
+        '{"clear": "all"}, {"state": true}, {"watch": true}. A re-run into the same OUT starts\n'
+        "afresh: the daemon's OUT/state and OUT/spool (robot.toml points there) are removed —\n"
+        "a daemon would resume the finished mission — unless a simulator still runs there.",
         epilog="examples:\n  facadebot sim devices -o out/sim\n"
         "  facadebot sim devices map.osm --target 29716669 --scenario person -o out/sim\n"
         "  facadebot sim devices --config config/sim.toml --start=-20,-40,90 -o out/sim --json\n"
@@ -196,7 +198,14 @@ def _devices(args: argparse.Namespace) -> int:
         where = "--scenario" if args.scenario is not None else f"{args.config}: sim.scenario"
         raise InputError(f"{where}: {err}") from err
     world = sim_world(args.world or config.world.footprints, config.world, args.target)
-    out = output_dir(args.output).resolve()  # child processes and manifests get absolute paths
+    # A re-run replaces the last run's daemon state and spool (DEVICES_DIRS): a daemon started
+    # on the new robot.toml would resume the finished mission. Not while a simulator runs here.
+    if args.output.is_dir():
+        from facadebot.sim.devices import lock_folder
+
+        with lock_folder(args.output):
+            pass
+    out = output_dir(args.output, (), DEVICES_DIRS).resolve()  # absolute for children
     world_file = out / "world.geojson"
     write_atomic(world_file, json.dumps(world.to_geojson()) + "\n")
     # The daemon and the scorer read that file: the scene is built from it too, so that every
@@ -316,6 +325,10 @@ def _register_mission(sub: Any) -> None:
     m.set_defaults(run=_mission)
 
 
+DEVICES_DIRS = ("state", "spool")
+"""The daemon's folders that ``sim devices`` puts in OUT (robot.toml points there), removed
+before it runs again."""
+
 MISSION_FILES = (
     "mission.json",
     "report.html",
@@ -341,17 +354,22 @@ def _mission(args: argparse.Namespace) -> int:
     # A re-run replaces the last mission in OUT: its daemon would otherwise resume that
     # mission's state (sim/state) and end at once, "complete", having driven nowhere. Not one
     # still running there (its simulator holds sim/sim.lock), nor for a typo: the inputs that
-    # are cheap to check are checked first.
+    # are cheap to check are checked first — the world and its target too (loaded here once
+    # more, a second or so for a city's OSM file).
+    from facadebot.config import SimConfig, load_config
+    from facadebot.sim.site import parse_start, sim_world
+
     if args.world is not None and not args.world.is_file():
         raise InputError(f"{args.world}: no such footprint file")
-    if args.config is not None:
-        from facadebot.config import load_config
-
-        load_config(args.config, "sim")
+    config = SimConfig() if args.config is None else load_config(args.config, "sim")
+    assert isinstance(config, SimConfig)
     if args.scenario is not None:
         from facadebot.sim.scenarios import scenario
 
         scenario(args.scenario)
+    if args.start is not None:
+        parse_start(args.start)
+    sim_world(args.world or config.world.footprints, config.world, args.target)
     if (args.output / "sim").is_dir():
         from facadebot.sim.devices import lock_folder
 

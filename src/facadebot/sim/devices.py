@@ -751,5 +751,10 @@ def run_until_signalled(
             for sig in (signal.SIGINT, signal.SIGTERM):
                 loop.remove_signal_handler(sig)
 
-    timebase.run(main())  # on the process's clock: a ScaledEventLoop unless at real time
+    try:
+        timebase.run(main())  # on the process's clock: a ScaledEventLoop unless at real time
+    except ExceptionGroup as group:  # the task group's: one failure is the run's own error
+        if len(group.exceptions) == 1 and isinstance(group.exceptions[0], Exception):
+            raise group.exceptions[0] from None  # (a busy CAN bus: an input error, exit 2)
+        raise
     return sim.summary()
