@@ -26,6 +26,9 @@ textures (b0006 and b0029, three seeds each: :data:`CHOSEN_ON`) than those repor
   every rendered sequence with true homographies — the procedural facade, the CMP sequences,
   window grids moving 0.9 of their period per frame — and the whole pipeline's time with each.
 
+- occluders in front of the wall in every view: dense flow alone against flow and the plane
+  sweep, on a procedural facade with the simulator's tree 2 m in front, views 1–4 m apart.
+
 - stage 2 on the facade's lattice against the paper's CPT stage (``[mosaic] lattice`` on and
   off) in the majority-occluded region of the CMP sequences, the procedural facade and a
   window grid: PSNR and SSIM, the lattice found, and a crop figure per case.
@@ -48,6 +51,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.reference
 
+from tests.parallax_scene import tree_in_front
 from tests.reference import naive_criminisi
 
 from benchutil import markdown_table
@@ -835,6 +839,59 @@ LATTICE_SECTION: tuple[str, list[str], Any] = (
     lattice_rows,
 )
 
+
+def parallax_rows(data: Path | None) -> list[list[str]]:
+    """Dense flow alone against flow and the plane sweep, on the same views, per baseline."""
+    from facadebot.mosaic import parallax
+
+    rows = []
+    for baseline in (1.0, 2.0, 3.0, 4.0):
+        views, canvas, rect, geo, both, either = tree_in_front(baseline, seed=2)
+        wall = parallax._wall_frame(geo, canvas, rect)
+        assert wall is not None
+        here, there = (np.asarray(c, float) for c in geo.cameras)
+        du, _dv = parallax.expected_flow(
+            wall, here, there, np.array([300.0]), np.array([250.0]), 2.0
+        )
+        away = ~cv2.dilate(either.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+        cells = [f"{baseline:g}", f"{abs(float(du[0])):.0f}"]
+        for sweep_from in (float("inf"), parallax.SWEEP_FROM_PX):
+            saved = parallax.SWEEP_FROM_PX
+            parallax.SWEEP_FROM_PX = sweep_from
+            try:
+                t0 = time.perf_counter()
+                found = parallax.occluded_in_every_view(
+                    views, [np.eye(3)] * 2, canvas, rect, geo, 0.5
+                )
+                took = time.perf_counter() - t0
+            finally:
+                parallax.SWEEP_FROM_PX = saved
+            cells += [
+                f"{found.mask[both].mean():.0%}",
+                f"{found.mask[away].mean():.2%}",
+                f"{took:.2f}",
+            ]
+        rows.append(cells)
+    return rows
+
+
+PARALLAX_SECTION: tuple[str, list[str], Any] = (
+    "Occluders in front of the wall in every view: dense flow (DIS) alone against flow and the "
+    "plane sweep (a procedural facade, a 3 m tree 2 m in front, two views 8 m out, 600×400 "
+    "canvas)",
+    [
+        "baseline m",
+        "the tree's motion px",
+        "flow: hidden-in-both found",
+        "flow: wall flagged",
+        "flow s",
+        "flow + sweep: found",
+        "flow + sweep: wall flagged",
+        "flow + sweep s",
+    ],
+    parallax_rows,
+)
+
 REBUILD_CHECK_SECTION: tuple[str, list[str], Any] = (
     "The rebuild check: PSNR dB against the reference with rebuild_check off and on "
     "(real sequences: frames halved, against Liu 2020's background, where the median is the bar)",
@@ -940,9 +997,15 @@ QUICK_SECTIONS = [SECTIONS[2], LATTICE_SECTION, REBUILD_CHECK_SECTION]
 """``--quick``: the CMP sequences, the lattice against the paper's CPT and the rebuild check
 only (about two minutes on two cores)."""
 
-REGISTRATION_SECTIONS = [REGISTRATION_SECTION, PIPELINE_TIME_SECTION, BURST_SECTION]
-"""``--registration``: chained against joint registration, the pipeline's time with each, and
-bursts as one view (about three minutes on two cores); also run by ``make bench``."""
+REGISTRATION_SECTIONS = [
+    REGISTRATION_SECTION,
+    PIPELINE_TIME_SECTION,
+    BURST_SECTION,
+    PARALLAX_SECTION,
+]
+"""``--registration``: chained against joint registration, the pipeline's time with each,
+bursts as one view and the occluders found in front by parallax (about three minutes on two
+cores); also run by ``make bench``."""
 
 
 def main(quick: bool = False) -> None:

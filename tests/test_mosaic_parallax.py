@@ -132,6 +132,32 @@ def test_an_occluder_moving_further_than_dense_flow_follows_is_found_by_the_swee
     assert swept[elsewhere].mean() < 0.01, swept[elsewhere].mean()
 
 
+def test_a_tree_by_the_facade_seen_from_4_m_apart_is_found_by_the_sweep_and_not_the_flow() -> None:
+    """The simulator's facade and tree (a crown of fine, low-contrast leaves: it matches only
+    within a fraction of a pixel, and its mismatch with the wall is small), 2 m in front,
+    views 8 m out and 4 m apart (67 px of motion): dense flow finds none of what it hides in
+    both views; the sweep finds most of it and flags nothing of the bare wall."""
+    import cv2
+
+    from facadebot.mosaic import parallax
+
+    from .parallax_scene import tree_in_front
+
+    views, canvas, rect, geo, both, either = tree_in_front(4.0, seed=2)
+    away = ~cv2.dilate(either.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+    saved = parallax.SWEEP_FROM_PX
+    parallax.SWEEP_FROM_PX = float("inf")
+    try:
+        flow_only = occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, 0.5).mask
+    finally:
+        parallax.SWEEP_FROM_PX = saved
+    swept = occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, 0.5).mask
+    assert both.sum() > 5000
+    assert flow_only[both].mean() < 0.1, flow_only[both].mean()
+    assert swept[both].mean() > 0.5, swept[both].mean()
+    assert swept[away].mean() < 0.002, swept[away].mean()
+
+
 def test_a_view_is_every_frame_taken_from_its_place_not_only_the_first() -> None:
     """A burst that panned: the first camera's two frames each see half of the wall, and the
     occluder stands in front of the second half. Judged by the first frame alone, that view

@@ -82,17 +82,22 @@ SWEEP_FROM_PX = 12.0
 most of what they judge are also swept (:func:`_swept`): dense flow loses such motion."""
 SWEEP_RATIO = 0.5
 """A pixel shows an occluder in the sweep where a depth in front matches it within this share
-of the wall's own mismatch (at least :data:`MATCH_GREY`) and of its patch's texture."""
+of the wall's own mismatch and of its patch's texture …"""
+SWEEP_MIN_GREY = 2.0
+"""… where the wall's mismatch is at least this (a bare, untextured wall matches anything)."""
 SWEEP_MAX_M = 6.0
 SWEEP_MAX_SHARE = 0.75
 """The sweep tries depths up to :data:`SWEEP_MAX_M` in front of the wall and at most this
 share of the nearer camera's distance from it."""
 SWEEP_SCALE = 0.5
 """The sweep runs on the flow's canvas scaled by this …"""
-SWEEP_STEP_PX = 1.0
+SWEEP_STEP_PX = 0.5
 """… with depths this far apart in motion (its pixels) …"""
-SWEEP_MAX_STEPS = 120
-"""… or further, for no more than this many of them …"""
+SWEEP_MAX_STEPS = 320
+"""… and at most this many, the nearest the wall first: what moves more than 160 px (at the
+sweep's scale) beyond a point :data:`MIN_IN_FRONT_M` in front is not searched (a tree by the
+wall moves far less; on the bench's 0.02 m/px canvas, 8 m out, views 4 m apart: up to 4.5 m
+in front) …"""
 SWEEP_CANDIDATES = 2000
 """… chosen among this many evenly spaced ones."""
 SAME_PLACE_M = 0.3
@@ -233,12 +238,12 @@ def _swept(
         return np.stack([(u + du) * at, (v + dv) * at], axis=1)
 
     last = moved_to(MIN_IN_FRONT_M, corners)
-    span = float(np.abs(moved_to(e_max, corners) - last).max())
-    step = max(SWEEP_STEP_PX, span / SWEEP_MAX_STEPS)
     depths = [0.0, MIN_IN_FRONT_M]
     for e in np.linspace(MIN_IN_FRONT_M, e_max, SWEEP_CANDIDATES)[1:]:
         now = moved_to(float(e), corners)
-        if np.abs(now - last).max() >= step:
+        if np.abs(now - last).max() >= SWEEP_STEP_PX:
+            if len(depths) > SWEEP_MAX_STEPS:
+                break
             depths.append(float(e))
             last = now
     patch = (PATCH_PX, PATCH_PX)
@@ -268,7 +273,7 @@ def _swept(
             best = np.minimum(best, cost)
     texture = cv2.boxFilter(np.abs(base), -1, patch)
     matched = best <= SWEEP_RATIO * np.minimum(at_wall, texture)
-    shown = inside & (at_wall >= MATCH_GREY) & matched
+    shown = inside & (at_wall >= SWEEP_MIN_GREY) & matched
     out[:] = cv2.resize(shown.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
     return out & where
 
