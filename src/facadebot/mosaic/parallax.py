@@ -227,53 +227,64 @@ def _swept(
     if e_max <= MIN_IN_FRONT_M or rows.size == 0:
         return out
     at = scale * ws / w  # canvas pixels → sweep pixels
-    # The corners of what is searched (sweep pixels): an affine map moves a point of that box
-    # at most as far as it moves one of them.
-    x0, x1, y0, y1 = cols.min(), cols.max() + 1.0, rows.min(), rows.max() + 1.0
-    corners = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], np.float64)
+    patch = (PATCH_PX, PATCH_PX)
+
+    def sized(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+        return np.asarray(cv2.resize(image, (ws, hs), interpolation=cv2.INTER_AREA), np.float32)
+
+    def cost(moved: npt.NDArray[np.float32], base: npt.NDArray[np.float32]) -> FloatArray:
+        return np.asarray(
+            cv2.boxFilter(np.abs(base - moved + cv2.boxFilter(moved, -1, patch)), -1, patch)
+        )
+
+    this, other_f = sized(grey), sized(other)
+    base = this - cv2.boxFilter(this, -1, patch)
+    at_wall = cost(other_f, base)
+    texture = cv2.boxFilter(np.abs(base), -1, patch)
+    # Only where the wall does not match may something stand in front: the depths are tried
+    # on that part's bounding box (with a patch's margin), its corners setting their steps.
+    asked = inside & (at_wall >= SWEEP_MIN_GREY)
+    rows, cols = np.nonzero(asked)
+    if rows.size == 0:
+        return out
+    pad = PATCH_PX
+    r0, r1 = max(0, int(rows.min()) - pad), min(hs, int(rows.max()) + pad + 1)
+    c0, c1 = max(0, int(cols.min()) - pad), min(ws, int(cols.max()) + pad + 1)
+    corners = np.array([[c0, r0], [c1, r0], [c1, r1], [c0, r1]], np.float64)
 
     def moved_to(e: float, pts: FloatArray) -> FloatArray:
         u, v = pts[:, 0] / at, pts[:, 1] / at
         du, dv = expected_flow(wall, here, there, u, v, e)
         return np.stack([(u + du) * at, (v + dv) * at], axis=1)
 
+    # An affine map moves a point of the box at most as far as it moves one of its corners.
     last = moved_to(MIN_IN_FRONT_M, corners)
-    depths = [0.0, MIN_IN_FRONT_M]
+    depths = [MIN_IN_FRONT_M]
     for e in np.linspace(MIN_IN_FRONT_M, e_max, SWEEP_CANDIDATES)[1:]:
         now = moved_to(float(e), corners)
         if np.abs(now - last).max() >= SWEEP_STEP_PX:
-            if len(depths) > SWEEP_MAX_STEPS:
+            if len(depths) >= SWEEP_MAX_STEPS:
                 break
             depths.append(float(e))
             last = now
-    patch = (PATCH_PX, PATCH_PX)
-
-    def sized(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
-        return np.asarray(cv2.resize(image, (ws, hs), interpolation=cv2.INTER_AREA), np.float32)
-
-    this, other_f = sized(grey), sized(other)
-    base = this - cv2.boxFilter(this, -1, patch)
+    crop = base[r0:r1, c0:c1]
     tri = corners[:3].astype(np.float32)
-    best = np.full((hs, ws), np.float32(np.inf))
-    at_wall = best
+    best = np.full(crop.shape, np.inf)
     for e in depths:
         affine = cv2.getAffineTransform(tri, moved_to(e, corners[:3]).astype(np.float32))
+        affine[:, 2] += affine[:, :2] @ np.array([c0, r0], np.float64)  # crop → its place
         moved = cv2.warpAffine(
             other_f,
             affine,
-            (ws, hs),
+            (c1 - c0, r1 - r0),
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=0.0,
         )
-        cost = cv2.boxFilter(np.abs(base - moved + cv2.boxFilter(moved, -1, patch)), -1, patch)
-        if e == 0.0:
-            at_wall = cost
-        else:
-            best = np.minimum(best, cost)
-    texture = cv2.boxFilter(np.abs(base), -1, patch)
-    matched = best <= SWEEP_RATIO * np.minimum(at_wall, texture)
-    shown = inside & (at_wall >= SWEEP_MIN_GREY) & matched
+        best = np.minimum(best, cost(moved, crop))
+    matched = np.zeros((hs, ws), bool)
+    matched[r0:r1, c0:c1] = best <= SWEEP_RATIO * np.minimum(at_wall, texture)[r0:r1, c0:c1]
+    shown = asked & matched
     out[:] = cv2.resize(shown.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
     return out & where
 
