@@ -28,7 +28,7 @@ recover: the pipeline flags it, keeps stage 1 from copying a sample there and le
 rebuild it, and the rebuild check keeps what stage 2 made there. Behind the wall (a set-back roof) moves with the cameras:
 not flagged; a balcony deeper than :data:`MIN_IN_FRONT_M` would be. Only the wall's own
 extent is searched (the ground in front of it is in front too). On the simulated mission's
-demo this finds the trees of walls 4 and 5 (32 and 25 m², their majority-occluded regions 31
+demo this finds the trees of walls 4 and 5 (31 and 27 m², their majority-occluded regions 31
 and 32 m²) and nothing on the walls without one. Wall 6's majority-occluded region (19 m², the
 edge of a tree at the wall's end) is seen by one view only, from 18 m: no pair judges it, and
 no cue here can. On NE49's wall 0 it found 41 m² (the majority-occluded region: 94 m²).
