@@ -856,16 +856,11 @@ def parallax_rows(data: Path | None) -> list[list[str]]:
         away = ~cv2.dilate(either.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
         cells = [f"{baseline:g}", f"{abs(float(du[0])):.0f}"]
         for sweep_from in (float("inf"), parallax.SWEEP_FROM_PX):
-            saved = parallax.SWEEP_FROM_PX
-            parallax.SWEEP_FROM_PX = sweep_from
-            try:
-                t0 = time.perf_counter()
-                found = parallax.occluded_in_every_view(
-                    views, [np.eye(3)] * 2, canvas, rect, geo, 0.5
-                )
-                took = time.perf_counter() - t0
-            finally:
-                parallax.SWEEP_FROM_PX = saved
+            t0 = time.perf_counter()
+            found = parallax.occluded_in_every_view(
+                views, [np.eye(3)] * 2, canvas, rect, geo, 0.5, sweep_from_px=sweep_from
+            )
+            took = time.perf_counter() - t0
             cells += [
                 f"{found.mask[both].mean():.0%}",
                 f"{found.mask[away].mean():.2%}",

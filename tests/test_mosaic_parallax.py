@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from facadebot.mosaic.canvas import Canvas, Rectification
@@ -93,8 +95,6 @@ def test_an_occluder_moving_further_than_dense_flow_follows_is_found_by_the_swee
     geometry allows finds most of what it hides in both views, and little else."""
     import cv2
 
-    from facadebot.mosaic import parallax
-
     canvas, rect, geo = _scene()
     length = geo.end[0]
     geo = WallGeometry(
@@ -117,17 +117,12 @@ def test_an_occluder_moving_further_than_dense_flow_follows_is_found_by_the_swee
     truth = a & np.roll(a, (round(dv), round(du)), axis=(0, 1))
     elsewhere = ~cv2.dilate(truth.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
 
-    def found(sweep_from_px: float) -> np.ndarray:
-        saved = parallax.SWEEP_FROM_PX
-        parallax.SWEEP_FROM_PX = sweep_from_px
-        try:
-            return occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, 1.0).mask
-        finally:
-            parallax.SWEEP_FROM_PX = saved
+    def found(**sweep: float) -> np.ndarray:
+        return occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, 1.0, **sweep).mask
 
-    flow_only = found(float("inf"))
+    flow_only = found(sweep_from_px=math.inf)
     assert flow_only[truth].mean() < 0.1, flow_only[truth].mean()
-    swept = found(parallax.SWEEP_FROM_PX)
+    swept = found()
     assert swept[truth].mean() > 0.6, swept[truth].mean()
     assert swept[elsewhere].mean() < 0.01, swept[elsewhere].mean()
 
@@ -139,18 +134,13 @@ def test_a_tree_by_the_facade_seen_from_4_m_apart_is_found_by_the_sweep_and_not_
     both views; the sweep finds most of it and flags nothing of the bare wall."""
     import cv2
 
-    from facadebot.mosaic import parallax
-
     from .parallax_scene import tree_in_front
 
     views, canvas, rect, geo, both, either = tree_in_front(4.0, seed=2)
     away = ~cv2.dilate(either.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
-    saved = parallax.SWEEP_FROM_PX
-    parallax.SWEEP_FROM_PX = float("inf")
-    try:
-        flow_only = occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, 0.5).mask
-    finally:
-        parallax.SWEEP_FROM_PX = saved
+    flow_only = occluded_in_every_view(
+        views, [np.eye(3)] * 2, canvas, rect, geo, 0.5, sweep_from_px=math.inf
+    ).mask
     swept = occluded_in_every_view(views, [np.eye(3)] * 2, canvas, rect, geo, 0.5).mask
     assert both.sum() > 5000
     assert flow_only[both].mean() < 0.1, flow_only[both].mean()

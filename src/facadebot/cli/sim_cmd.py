@@ -200,11 +200,7 @@ def _devices(args: argparse.Namespace) -> int:
     world = sim_world(args.world or config.world.footprints, config.world, args.target)
     # A re-run replaces the last run's daemon state and spool (DEVICES_DIRS): a daemon started
     # on the new robot.toml would resume the finished mission. Not while a simulator runs here.
-    if args.output.is_dir():
-        from facadebot.sim.devices import lock_folder
-
-        with lock_folder(args.output):
-            pass
+    _refuse_if_running(args.output)
     out = output_dir(args.output, (), DEVICES_DIRS).resolve()  # absolute for children
     world_file = out / "world.geojson"
     write_atomic(world_file, json.dumps(world.to_geojson()) + "\n")
@@ -325,6 +321,16 @@ def _register_mission(sub: Any) -> None:
     m.set_defaults(run=_mission)
 
 
+def _refuse_if_running(folder: Path) -> None:
+    """An input error (naming its pid) while a simulator holds ``folder``'s lock: what it
+    uses there must not be removed under it."""
+    if folder.is_dir():
+        from facadebot.sim.devices import lock_folder
+
+        with lock_folder(folder):
+            pass
+
+
 DEVICES_DIRS = ("state", "spool")
 """The daemon's folders that ``sim devices`` puts in OUT (robot.toml points there), removed
 before it runs again."""
@@ -370,11 +376,7 @@ def _mission(args: argparse.Namespace) -> int:
     if args.start is not None:
         parse_start(args.start)
     sim_world(args.world or config.world.footprints, config.world, args.target)
-    if (args.output / "sim").is_dir():
-        from facadebot.sim.devices import lock_folder
-
-        with lock_folder(args.output / "sim"):
-            pass
+    _refuse_if_running(args.output / "sim")
     out = output_dir(args.output, MISSION_FILES, MISSION_DIRS).resolve()  # absolute for children
     options = MissionOptions(
         out,

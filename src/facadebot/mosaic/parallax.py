@@ -210,22 +210,21 @@ def _swept(
     in steps of at most :data:`SWEEP_STEP_PX` of motion, and a pixel shows an occluder where
     the wall itself (e = 0) does not match it (a patch's mean absolute grey difference, each
     patch less its mean — an exposure step between the views does not count — of at least
-    :data:`MATCH_GREY`) and one of those depths does, within :data:`SWEEP_RATIO` of the
+    :data:`SWEEP_MIN_GREY`) and one of those depths does, within :data:`SWEEP_RATIO` of the
     wall's mismatch and of the patch's own texture (two unrelated patches of a texture differ
     by about as much as it varies: the best of a hundred wrong depths is no match). Dense flow
     loses a match more than a few tens of pixels away (two views of a wall from either side
     of a building's corner); the sweep searches only along the line the geometry allows, as
     far as it allows."""
-    out = np.zeros(grey.shape, bool)
+    nothing = np.zeros(grey.shape, bool)
     d_here = abs(float((here - wall.origin) @ wall.normal))
     d_there = abs(float((there - wall.origin) @ wall.normal))
     e_max = min(SWEEP_MAX_M, SWEEP_MAX_SHARE * min(d_here, d_there))
     h, w = grey.shape
     hs, ws = max(1, round(h * SWEEP_SCALE)), max(1, round(w * SWEEP_SCALE))
     inside = cv2.resize(where.astype(np.uint8), (ws, hs), interpolation=cv2.INTER_NEAREST) > 0
-    rows, cols = np.nonzero(inside)
-    if e_max <= MIN_IN_FRONT_M or rows.size == 0:
-        return out
+    if e_max <= MIN_IN_FRONT_M or not inside.any():
+        return nothing
     at = scale * ws / w  # canvas pixels → sweep pixels
     patch = (PATCH_PX, PATCH_PX)
 
@@ -246,7 +245,7 @@ def _swept(
     asked = inside & (at_wall >= SWEEP_MIN_GREY)
     rows, cols = np.nonzero(asked)
     if rows.size == 0:
-        return out
+        return nothing
     pad = PATCH_PX
     r0, r1 = max(0, int(rows.min()) - pad), min(hs, int(rows.max()) + pad + 1)
     c0, c1 = max(0, int(cols.min()) - pad), min(ws, int(cols.max()) + pad + 1)
@@ -285,8 +284,8 @@ def _swept(
     matched = np.zeros((hs, ws), bool)
     matched[r0:r1, c0:c1] = best <= SWEEP_RATIO * np.minimum(at_wall, texture)[r0:r1, c0:c1]
     shown = asked & matched
-    out[:] = cv2.resize(shown.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
-    return out & where
+    full = cv2.resize(shown.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+    return np.asarray(full & where)
 
 
 def _composite(
@@ -307,7 +306,8 @@ def _composite(
         frame = frames[i]
         grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         warped, ok = warp_into(grey, small @ to_canvas[i], 0, 0, w, h)
-        stack[n][ok.reshape(h, w)] = warped.reshape(h, w)[ok.reshape(h, w)]
+        seen = ok.reshape(h, w)
+        stack[n][seen] = warped.reshape(h, w)[seen]
     count = np.isfinite(stack).sum(axis=0).astype(np.int32)
     if len(view) == 1:
         merged = np.nan_to_num(stack[0])
@@ -374,9 +374,12 @@ def occluded_in_every_view(
     rect: Rectification | None,
     geometry: WallGeometry | None,
     baseline_m: float,
+    *,
+    sweep_from_px: float = SWEEP_FROM_PX,
 ) -> InFront:
     """The module docstring's mask (all False without the geometry or any pair of frames from
-    ``baseline_m`` apart)."""
+    ``baseline_m`` apart); pairs whose expected flow reaches ``sweep_from_px`` are also swept
+    (``math.inf``: dense flow alone)."""
     empty = InFront(np.zeros((canvas.height, canvas.width), bool), 0, 0)
     if rect is None or geometry is None or canvas.m_per_px is None:
         return empty
@@ -442,7 +445,7 @@ def occluded_in_every_view(
         reach = (forward[..., 0] * gu + forward[..., 1] * gv) / np.maximum(g2, 1e-9)
         judged_by[k] |= judged
         shown_by[k] |= judged & agree & (reach >= 1.0)
-        if float(np.median(g2[judged])) >= SWEEP_FROM_PX**2:
+        if float(np.median(g2[judged])) >= sweep_from_px**2:
             shown_by[k] |= _swept(wall, here, there, scale, greys[k], greys[s_k], judged)
 
     # Each pair of views once: its two flows serve both directions it is judged in.
