@@ -14,6 +14,7 @@ import queue
 import socket
 import sqlite3
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from facadebot.camera_geometry import Intrinsics, camera_pose, project
 from facadebot.capture.keys import KeySpace
 from facadebot.capture.message import (
     Ack,
+    AckItem,
     CaptureMeta,
     MosaicReport,
     PassComplete,
@@ -586,6 +588,98 @@ def test_unacknowledged_frames_are_resent_after_the_ack_timeout_and_malformed_ac
                         lambda: publisher.counters.acks_malformed == 2, "malformed acks counted"
                     )
                     assert len(spool.pending()) == 3  # an ack for another robot deletes nothing
+                    sender.cancel()
+            finally:
+                sub.undeclare()
+                token.undeclare()
+
+    asyncio.run(scenario())
+
+
+class HeldPublisher(Publisher):
+    """A publisher whose put thread, once ``hold`` is set, waits for ``release`` after putting:
+    what a slow link does to the thread while the worker's acknowledgement races it."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.hold = threading.Event()
+        self.holding = threading.Event()
+        self.release = threading.Event()
+
+    def _put_batch(self, batch: Any, capture_pub: Any, pass_pub: Any) -> Any:
+        sent = super()._put_batch(batch, capture_pub, pass_pub)
+        if self.hold.is_set():
+            self.holding.set()
+            self.release.wait(10)
+        return sent
+
+
+@pytest.mark.parametrize("held", ["first put", "resend"])
+def test_an_ack_that_arrives_while_its_put_is_still_returning_ends_the_flight(
+    tmp_path: Path, held: str
+) -> None:
+    """The worker stores and acknowledges frames before the put's thread returns: nothing may
+    stay booked in flight (a lost window slot and 'acknowledgements overdue' for good)."""
+    endpoint = free_endpoint()
+    clock = FakeClock()
+    heard: queue.Queue[bytes] = queue.Queue()
+
+    async def scenario() -> None:
+        with (
+            open_session(ZenohSection(listen=[endpoint])) as deaf,
+            robot(tmp_path, endpoint, ack_timeout_s=2.0, max_in_flight=3) as (
+                session,
+                spool,
+                cfg,
+            ),
+        ):
+            token = deaf.liveliness().declare_token(KEYS.key("worker_alive", worker="deaf"))
+            sub = deaf.declare_subscriber(
+                KEYS.key("capture"), lambda s: heard.put(s.payload.to_bytes())
+            )
+            publisher = HeldPublisher(session, spool, cfg, key_prefix=PREFIX, clock=clock)
+            try:
+                # Spooled before the publisher starts: its first put is of all three.
+                seqs = await write_frames(spool, 3, publisher)
+                if held == "first put":
+                    publisher.hold.set()
+                async with asyncio.TaskGroup() as tg:
+                    started = asyncio.Event()
+                    sender = tg.create_task(publisher.run(started))
+                    await started.wait()
+                    for _ in range(3):
+                        await asyncio.to_thread(heard.get, True, 10)
+                    if held == "resend":
+                        await until(lambda: publisher.counters.sent == 3, "the first puts booked")
+                        publisher.hold.set()
+                        clock.now += 2_100_000_000
+                        publisher.wake()
+                        for _ in range(3):
+                            await asyncio.to_thread(heard.get, True, 10)
+                    assert await asyncio.to_thread(publisher.holding.wait, 10)
+                    stored = Ack(
+                        worker_id="deaf",
+                        robot_id="truck-1",
+                        items=tuple(AckItem(seq=s, kind="capture", status="stored") for s in seqs),
+                    )
+                    deaf.put(KEYS.key("ack", robot="truck-1"), stored.to_json())
+                    await until(lambda: publisher.counters.acked == 3, "the ack applied")
+                    publisher.hold.clear()
+                    publisher.release.set()
+                    counted = "sent" if held == "first put" else "resent"
+                    await until(
+                        lambda: getattr(publisher.counters, counted) == 3, "the puts counted"
+                    )
+                    health = publisher.health()
+                    assert health.in_flight == 0
+                    clock.now += 10_000_000_000
+                    assert publisher.health().state == "ok", publisher.health().reason
+                    # The whole window is free: three more frames go at once.
+                    more = await write_frames(spool, 3, publisher)
+                    for _ in range(3):
+                        await asyncio.to_thread(heard.get, True, 10)
+                    await until(lambda: publisher.health().in_flight == 3, "3 more in flight")
+                    assert {e.seq for e in spool.pending()} == set(more)
                     sender.cancel()
             finally:
                 sub.undeclare()

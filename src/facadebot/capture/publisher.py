@@ -231,23 +231,44 @@ class Publisher:
     async def _send_loop(self, capture_pub: zenoh.Publisher, pass_pub: zenoh.Publisher) -> None:
         while True:
             self._wake.clear()
-            batch = self._select(self._clock())
+            now = self._clock()
+            batch = self._select(now)
             if batch:
-                sent = await asyncio.to_thread(self._put_batch, batch, capture_pub, pass_pub)
-                now = self._clock()
-                for entry in sent:
+                # Booked before the put: a worker may store an item and acknowledge it before
+                # the put's thread returns, and the ack must find it in flight to end it.
+                booked = {}
+                for entry in batch:
                     flight = self._in_flight.get(entry.seq)
                     if flight is None:
-                        self._in_flight[entry.seq] = _InFlight(now, now, 1)
-                        self.counters.sent += 1
-                    else:
-                        flight.sent_ns, flight.attempts = now, flight.attempts + 1
-                        self.counters.resent += 1
+                        flight = self._in_flight[entry.seq] = _InFlight(now, now, 0)
+                    booked[entry.seq] = flight
+                sent = await asyncio.to_thread(self._put_batch, batch, capture_pub, pass_pub)
+                self._book_sent(booked, {entry.seq for entry in sent})
                 if len(sent) == len(batch):
                     continue
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(self._next_due_s(self._clock())):
                     await self._wake.wait()
+
+    def _book_sent(self, booked: dict[int, _InFlight], sent: set[int]) -> None:
+        """Count what the put sent; end the booking of new items it did not send.
+
+        An item acknowledged while it was being put has left ``_in_flight`` (its booking is no
+        longer the one there): it is counted as sent, not booked again.
+        """
+        now = self._clock()
+        for seq, flight in booked.items():
+            current = self._in_flight.get(seq) is flight
+            if seq in sent:
+                if flight.attempts == 0:
+                    self.counters.sent += 1
+                else:
+                    self.counters.resent += 1
+                flight.attempts += 1
+                if current:
+                    flight.sent_ns = now
+            elif flight.attempts == 0 and current:
+                del self._in_flight[seq]  # never put: not in flight
 
     def _select(self, now: int) -> list[SpoolEntry]:
         """What to send now: new items within the window, overdue ones, in seq order."""
