@@ -550,9 +550,10 @@ def test_unacknowledged_frames_are_resent_after_the_ack_timeout_and_malformed_ac
                     await write_frames(spool, 3, publisher)
                     for _ in range(3):
                         await asyncio.to_thread(heard.get, True, 10)
-                    # The publisher books a batch in flight once its puts return: the worker
-                    # may hear the last frame before that (CI: 2 of 3 booked).
-                    await until(lambda: publisher.health().in_flight == 3, "3 frames in flight")
+                    # The publisher counts (and times) a batch once its puts' thread returns:
+                    # the worker may hear the last frame before that (CI: 2 of 3 counted).
+                    await until(lambda: publisher.counters.sent == 3, "3 frames sent")
+                    assert publisher.health().in_flight == 3
                     assert publisher.health().state == "ok"
                     assert publisher.counters.resent == 0
                     clock.now += 2_100_000_000
