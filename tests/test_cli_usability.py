@@ -253,6 +253,34 @@ def test_a_mission_is_not_run_over_one_still_running_nor_replaced_for_a_typo(
     assert (out / "store" / "frame.jpg").exists()
 
 
+def test_a_scored_mission_fails_on_its_outcome_a_lost_capture_or_too_little_coverage(
+    cli, tmp_path: Path
+) -> None:
+    """``sim mission``'s exit status 1, with the reasons: the scan not complete, a capture
+    lost, or less of the facade covered than ``--min-coverage`` (0: not checked)."""
+    from facadebot.cli.sim_cmd import DEFAULT_MIN_COVERAGE, mission_failures
+
+    def report(outcome: str = "complete", lost: int = 0, overall: float = 1.0) -> dict:
+        return {"outcome": outcome, "captures": {"lost": lost}, "coverage": {"overall": overall}}
+
+    assert mission_failures(report(), DEFAULT_MIN_COVERAGE) == []
+    assert mission_failures(report(overall=0.95), 0.95) == []
+    assert mission_failures(report(overall=0.931), 0.95) == [
+        "93.1 % of the coverable facade captured, below --min-coverage 95 %"
+    ]
+    assert mission_failures(report(overall=0.2), 0.0) == []
+    assert mission_failures(report("interrupted", lost=2, overall=0.4), 0.95) == [
+        "the mission ended 'interrupted', not 'complete'",
+        "2 capture(s) lost",
+        "40.0 % of the coverable facade captured, below --min-coverage 95 %",
+    ]
+    for bad in ("1.5", "-0.1", "nan"):
+        result = cli("sim", "mission", "--min-coverage", bad, "-o", tmp_path / "m")
+        assert result.code == 2, result.err
+        assert "--min-coverage must be a fraction in [0, 1]" in result.err
+    assert not (tmp_path / "m").exists()  # refused before anything is written
+
+
 def test_sim_devices_run_again_replaces_the_daemon_s_state_and_spool_not_while_one_runs(
     cli, tmp_path: Path
 ) -> None:

@@ -47,6 +47,10 @@ def small_site(path: Path) -> Path:
     return path
 
 
+MIN_COVERAGE = 0.9
+"""The box site's scenarios (shortened, faults thrown in) must capture this much."""
+
+
 def mission(tmp_path: Path, scenario: str, *extra: str) -> tuple[int, dict[str, Any], str]:
     site = small_site(tmp_path / "site.geojson")
     out = tmp_path / "mission"
@@ -66,6 +70,8 @@ def mission(tmp_path: Path, scenario: str, *extra: str) -> tuple[int, dict[str, 
             scenario,
             "--timeout",
             "400",
+            "--min-coverage",
+            str(MIN_COVERAGE),
             "-o",
             str(out),
             *extra,
@@ -89,7 +95,7 @@ def assert_complete_and_nothing_lost(code: int, report: dict[str, Any], output: 
     assert cap["taken"] > 0
     assert cap["lost"] == 0
     assert cap["stored"] + cap["in_spool"] == cap["taken"]
-    assert report["coverage"]["overall"] >= 0.9
+    assert report["coverage"]["overall"] >= MIN_COVERAGE  # else the exit status is 1
     mosaics = [w for w in report["walls"] if w["psnr_db"] is not None]
     assert mosaics, "no wall was mosaicked"
     assert report["path"]["driven_m"] > 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 import signal
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -281,7 +281,11 @@ def _register_mission(sub: Any) -> None:
         "the simulator and the daemon are started on the same scaled clock (FACADEBOT_TIME_SCALE),\n"
         "so the daemon's periods and timeouts all shrink together; what the machine cannot keep\n"
         "up with is counted in mission.json's clock (the factor achieved, physics steps dropped,\n"
-        "camera frames skipped, each process's share of a core). --timeout is simulated seconds.",
+        "camera frames skipped, each process's share of a core). --timeout is simulated seconds.\n\n"
+        "Exit status: 0 when the scan completed, no capture was lost and at least --min-coverage\n"
+        "of the coverable facade was captured (measured against the truth); 1 otherwise (the\n"
+        "reasons on stderr, and as `failures` with --json; the run is scored and reported\n"
+        "either way); 2 for bad input.",
         epilog="examples:\n  facadebot sim mission -o out/mission\n"
         "  facadebot sim mission --config config/sim.toml --scenario person -o out/mission\n"
         "  facadebot sim mission map.osm --target 29716669 -o out/draper --timeout 1200\n"
@@ -316,6 +320,14 @@ def _register_mission(sub: Any) -> None:
         metavar="X",
         help="simulated seconds per real second (default: [sim] realtime_factor, 1)",
     )
+    m.add_argument(
+        "--min-coverage",
+        type=float,
+        default=DEFAULT_MIN_COVERAGE,
+        metavar="FRACTION",
+        help="exit 1 when less of the coverable facade than this was captured, measured against "
+        f"the truth (default {DEFAULT_MIN_COVERAGE:g}; 0: not checked)",
+    )
     m.add_argument("-o", "--output", type=Path, required=True, help="output folder")
     m.add_argument("--json", action="store_true", help="print mission.json's summary as JSON")
     m.set_defaults(run=_mission)
@@ -346,6 +358,26 @@ MISSION_FILES = (
 )
 MISSION_DIRS = ("sim", "store", "logs")
 """What ``sim mission`` writes in OUT (README), removed before it runs again."""
+DEFAULT_MIN_COVERAGE = 0.95
+"""``sim mission --min-coverage``: the issue's target for a nominal mission."""
+
+
+def mission_failures(report: Mapping[str, Any], min_coverage: float) -> list[str]:
+    """Why a scored mission did not succeed (empty: it did) — ``sim mission`` exits 1 on any:
+    the scan not complete, a capture lost, or less of the facade covered than asked."""
+    failures = []
+    if report["outcome"] != "complete":
+        failures.append(f"the mission ended {report['outcome']!r}, not 'complete'")
+    lost = report["captures"]["lost"]
+    if lost:
+        failures.append(f"{lost} capture(s) lost")
+    covered = report["coverage"]["overall"]
+    if covered < min_coverage:
+        failures.append(
+            f"{100 * covered:.1f} % of the coverable facade captured, below --min-coverage "
+            f"{100 * min_coverage:g} %"
+        )
+    return failures
 
 
 def _mission(args: argparse.Namespace) -> int:
@@ -357,6 +389,8 @@ def _mission(args: argparse.Namespace) -> int:
 
     if not args.timeout > 0:
         raise InputError(f"--timeout must be positive (got {args.timeout})")
+    if not 0.0 <= args.min_coverage <= 1.0:
+        raise InputError(f"--min-coverage must be a fraction in [0, 1] (got {args.min_coverage})")
     # A re-run replaces the last mission in OUT: its daemon would otherwise resume that
     # mission's state (sim/state) and end at once, "complete", having driven nowhere. Not one
     # still running there (its simulator holds sim/sim.lock), nor for a typo: the inputs that
@@ -398,9 +432,10 @@ def _mission(args: argparse.Namespace) -> int:
     run = run_mission_until_stopped(options, progress)
     progress(f"{run.outcome}; scoring against the truth")
     report = score(run)
+    failures = mission_failures(report, args.min_coverage)
     if args.json:
         keys = ("outcome", "captures", "coverage", "walls", "path", "timings_s", "clock")
-        print(json.dumps({k: report[k] for k in keys}, indent=1))
+        print(json.dumps({**{k: report[k] for k in keys}, "failures": failures}, indent=1))
     else:
         cap, cov = report["captures"], report["coverage"]
         print(
@@ -422,7 +457,9 @@ def _mission(args: argparse.Namespace) -> int:
                     f"  wall {w['id']}: mosaic {w['psnr_db']:.1f} dB, median "
                     f"{w['median_psnr_db']:.1f} dB against the truth ({w['frames']} frames)"
                 )
-    return EXIT_OK if report["outcome"] == "complete" and report["captures"]["lost"] == 0 else 1
+    for failure in failures:
+        print(f"sim mission: failed: {failure}", file=sys.stderr)
+    return 1 if failures else EXIT_OK
 
 
 def run_mission_until_stopped(options: Any, progress: Callable[[str], None]) -> Any:
