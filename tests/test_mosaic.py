@@ -1589,6 +1589,23 @@ def test_nan_median_matches_numpy() -> None:
     check()
 
 
+def test_frames_placed_only_loosely_are_warned_about_once_per_view() -> None:
+    """The frames of a burst share their view's σ: one warning names them all; a frame
+    within PLACEMENT_WARN_PX is not named."""
+    from facadebot.mosaic.outputs import _placement_warnings
+
+    names = [f"f{i}.jpg" for i in range(6)]
+    sigma = {0: 23.37, 1: 23.37, 2: 23.37, 3: 0.4, 4: 2.0, 5: 6.4}
+    warnings = _placement_warnings(sigma, names)
+    assert len(warnings) == 3
+    assert warnings[0].startswith("f0.jpg, f1.jpg, f2.jpg: placed only to within ±23.4 px")
+    assert "joins them to the reference" in warnings[0]
+    assert warnings[1].startswith("f4.jpg: placed only to within ±2.0 px")
+    assert "joins it to the reference" in warnings[1]
+    assert warnings[2].startswith("f5.jpg: placed only to within ±6.4 px")
+    assert not any("f3.jpg" in w for w in warnings)
+
+
 def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> None:
     from types import SimpleNamespace
 

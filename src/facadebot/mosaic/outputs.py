@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -209,14 +210,7 @@ def write_outputs(
         ]
         + [f"{names[i]}: {why}" for i, why in sorted(reg.placed_by_prior.items())]
         + [f"{names[i]}: {why}" for i, why in sorted(reg.prior_refused.items())]
-        + [
-            f"{names[i]}: placed only to within ±{_px(px)} (1 σ of the joint fit, beyond "
-            f"{PLACEMENT_WARN_PX:g} px): a long chain of pairs joins it to the reference, each "
-            "a little uncertain — expect it that far from its true place relative to the "
-            "reference frame"
-            for i, px in sorted(reg.placement_sigma_px.items())
-            if px > PLACEMENT_WARN_PX
-        ]
+        + _placement_warnings(reg.placement_sigma_px, names)
         + [
             f"pair {names[e.pair.i]} → {names[e.pair.j]} left out of the joint fit: {e.rejected}"
             for e in reg.graph
@@ -228,6 +222,23 @@ def write_outputs(
     }
     (out / "mosaic.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _placement_warnings(sigma_px: dict[int, float], names: Sequence[str]) -> list[str]:
+    """One warning per σ beyond :data:`PLACEMENT_WARN_PX`: the frames of a burst (one view)
+    share their view's σ and are named together, not a warning each (a 74 m wall's 66
+    frames gave 60 near-identical lines)."""
+    by_sigma: dict[float, list[int]] = {}
+    for i, px in sorted(sigma_px.items()):
+        if px > PLACEMENT_WARN_PX:
+            by_sigma.setdefault(px, []).append(i)
+    return [
+        f"{', '.join(names[i] for i in frames)}: placed only to within ±{_px(px)} (1 σ of the "
+        f"joint fit, beyond {PLACEMENT_WARN_PX:g} px): a long chain of pairs joins "
+        f"{'it' if len(frames) == 1 else 'them'} to the reference, each a little uncertain — "
+        "expect that far from the true place relative to the reference frame"
+        for px, frames in sorted(by_sigma.items(), key=lambda item: min(item[1]))
+    ]
 
 
 SCALE_STRIP_PX = 28
