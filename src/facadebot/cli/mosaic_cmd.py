@@ -100,6 +100,7 @@ def _mosaic(args: argparse.Namespace) -> int:
             rectification=frame_set.rectification,
             viewpoints=frame_set.viewpoints(),
             geometry=frame_set.wall_geometry(),
+            cameras=frame_set.cameras(),
             progress=progress,
         )
     output_dir(out, OWNED)

@@ -25,6 +25,7 @@ import numpy as np
 
 from facadebot.errors import InputError
 
+from .calibrated import CameraPrior
 from .canvas import Rectification
 from .parallax import WallGeometry
 
@@ -106,6 +107,50 @@ class FrameSet:
         if wall is None:
             return None
         return WallGeometry(wall[0], wall[1], wall[2], cameras)
+
+    def cameras(self) -> list[CameraPrior | None] | None:
+        """Each frame's intrinsics and prior pose as its wall → image homography (its capture's
+        ``camera``, ``pose`` and ``ptz``, where the geometry is measured and the wall is the
+        first frame's), for the calibrated fit (:mod:`.calibrated`); None where no frame has
+        one."""
+        from facadebot.camera_geometry import Intrinsics, camera_pose, wall_to_image
+
+        out: list[CameraPrior | None] = []
+        wall = None
+        for m in self.meta:
+            cap = m.get("capture")
+            prior = None
+            if isinstance(cap, dict) and cap.get("geometry", "measured") == "measured":
+                try:
+                    pose, cam, ptz, spec = cap["pose"], cap["camera"], cap["ptz"], cap["wall"]
+                    k = Intrinsics(
+                        float(cam["fx"]),
+                        float(cam["fy"]),
+                        float(cam["cx"]),
+                        float(cam["cy"]),
+                        int(cam["width"]),
+                        int(cam["height"]),
+                    )
+                    here = (float(spec["start_m"][0]), float(spec["start_m"][1]))
+                    there = (float(spec["end_m"][0]), float(spec["end_m"][1]))
+                    seen_from = camera_pose(
+                        float(pose["x_m"]),
+                        float(pose["y_m"]),
+                        float(pose["yaw_rad"]),
+                        math.radians(float(ptz["pan_deg"])),
+                        math.radians(float(ptz["tilt_deg"])),
+                        mount_height_m=float(cam["mount_height_m"]),
+                        mount_forward_m=float(cam["mount_forward_m"]),
+                    )
+                except (KeyError, TypeError, ValueError, IndexError):
+                    pass
+                else:
+                    wall = wall or (here, there)
+                    h = wall_to_image(k, seen_from, *wall)
+                    if (here, there) == wall and np.isfinite(h).all() and abs(np.linalg.det(h)) > 0:
+                        prior = CameraPrior(k.matrix, h)
+            out.append(prior)
+        return out if any(c is not None for c in out) else None
 
     def prior_covariances(self) -> list[np.ndarray | None] | None:
         """Each frame's ``to_reference_cov_px2`` from frames.json (2 × 2 px², None where it

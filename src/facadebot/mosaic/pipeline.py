@@ -22,6 +22,7 @@ import numpy.typing as npt
 from facadebot.config import MosaicSection
 
 from .background import BackgroundModel, extend_with_appearance
+from .calibrated import CameraPrior
 from .canvas import (
     Canvas,
     Rectification,
@@ -94,6 +95,7 @@ def build_mosaic(
     rectification: Rectification | None = None,
     viewpoints: Sequence[Sequence[float] | None] | None = None,
     geometry: WallGeometry | None = None,
+    cameras: Sequence[CameraPrior | None] | None = None,
     progress: Progress | None = None,
 ) -> MosaicResult:
     """The whole pipeline; ``reference``: the 0-based reference frame (default ⌈N/2⌉). Frames
@@ -107,7 +109,9 @@ def build_mosaic(
     frame, where it was seen from in metres, or None) give the background model its parallax:
     each frame's motion cue is taken against frames from ``parallax_baseline_m`` away.
     ``geometry`` (the wall and each frame's camera, with ``rectification``) lets
-    ``parallax_occluders`` find what stands in front of the wall in every view."""
+    ``parallax_occluders`` find what stands in front of the wall in every view. ``cameras``
+    (per frame, its intrinsics and prior pose, or None) let ``calibrated_registration`` fit
+    one camera pose per frame."""
     cfg = config or MosaicSection()
     report = progress or (lambda stage, done, total: None)
     lap = _Laps()
@@ -125,6 +129,7 @@ def build_mosaic(
         joint=cfg.joint_registration,
         same_view_px=cfg.same_view_px,
         guided_matching=cfg.guided_matching,
+        cameras=cameras if cfg.calibrated_registration else None,
         progress=lambda d, n: report("registration", d, n),
     )
     rect = _rebased(rectification, reg, reference, priors)

@@ -80,6 +80,10 @@ through the inverses.
    are fitted at once over the rest (robust least squares, the reference fixed); a frame no
    consistent pair joins is placed by its prior or dropped, with the reason
    (``Registration.graph`` holds every pair with its checks).
+13. **One camera pose per frame** (``cameras``, :mod:`.calibrated`): where every frame's
+   intrinsics and prior pose are known, the joint fit's result is fitted again as camera
+   poses — the pairs then hold over the whole wall, and a pair no camera poses give is
+   rejected.
 """
 
 from __future__ import annotations
@@ -90,7 +94,7 @@ import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -99,6 +103,9 @@ import numpy.typing as npt
 from facadebot.errors import InputError
 
 from .parallel import parallel_map
+
+if TYPE_CHECKING:
+    from .calibrated import CameraPrior
 
 FloatArray = npt.NDArray[np.float64]
 Image = npt.NDArray[Any]
@@ -506,6 +513,7 @@ def register(
     joint: bool = True,
     same_view_px: float = 0.0,
     guided_matching: bool = True,
+    cameras: Sequence[CameraPrior | None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
@@ -534,7 +542,12 @@ def register(
     With ``guided_matching`` (step 8) and priors, a pair that SIFT matched, that KLT matched
     leaving more than :data:`GUIDED_KLT_PX` of misalignment, or that the images alone do not
     register, is matched again guided by the priors (:func:`guided_pair`); the guided match is
-    taken where it aligns the images no worse, before the priors' H itself is."""
+    taken where it aligns the images no worse, before the priors' H itself is.
+
+    With ``cameras`` (per frame, its intrinsics and prior pose, :class:`.calibrated.CameraPrior`;
+    step 13) and the joint fit, where every frame registered has one, the frames' H are fitted
+    as one camera pose each (:func:`.calibrated.pose_fit`) instead of eight free numbers: the
+    priors' own uncertainty weighs them there, and the prior gate does not move frames after."""
     from .views import same_views, with_view_frames
 
     n = len(frames)
@@ -651,7 +664,21 @@ def register(
             if frame in solved.to_ref:
                 to_ref[t] = solved.to_ref[frame]
                 direct[t] = frame in solved.direct
-        if gate is not None and priors is not None:
+        if cameras is not None and all(cameras[f] is not None for f in used):
+            from .calibrated import pose_fit
+
+            posed = pose_fit(edges, used, used[ref], cameras, greys[0].shape)
+            edges, sigma, unplaced = posed.edges, dict(posed.sigma_px), {}
+            for t, frame in enumerate(used):
+                to_ref[t], direct[t] = posed.to_ref[frame], False
+            for frame in sorted(posed.by_prior):
+                placed[frame] = (
+                    "no image pair the calibrated fit kept joins it to the reference: placed by "
+                    "its camera's pose prior (as far off as the prior's position is)"
+                )
+                log.warning("frame %d %s", frame, placed[frame])
+            gate = None  # the fit weighed the priors by their own uncertainty
+        elif gate is not None and priors is not None:
             moved = _moved_by_priors(used, ref, chained, to_ref, priors, gate, greys[0].shape)
             placed.update(moved)
             verified = {

@@ -91,6 +91,7 @@ def build_pass_mosaic(job: MosaicJob) -> dict[str, Any]:
         rectification=frame_set.rectification,
         viewpoints=frame_set.viewpoints(),
         geometry=frame_set.wall_geometry(),
+        cameras=frame_set.cameras(),
     )
     folder = Path(job.folder)
     partial, final = folder / "mosaic.partial", folder / "mosaic"

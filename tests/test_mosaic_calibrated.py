@@ -1,0 +1,198 @@
+"""The calibrated joint fit (registration step 13, :mod:`facadebot.mosaic.calibrated`): one
+camera pose per frame where frames.json gives the cameras — on a wall rendered from known
+cameras along it, with priors off by what a GPS and a compass are off by."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+
+from facadebot.camera_geometry import CameraPose, Intrinsics, camera_pose, wall_to_image
+from facadebot.mosaic.calibrated import CameraPrior, pose_fit
+from facadebot.mosaic.graph import Edge
+from facadebot.mosaic.registration import PairResult, register
+
+START, END = (0.0, 0.0), (40.0, 0.0)
+LENGTH_M, HEIGHT_M, M_PER_PX = 40.0, 12.0, 0.02
+K = Intrinsics.from_fov(60.0, 46.8, 320, 240)
+SHAPE = (240, 320)
+
+
+def cameras(
+    n: int = 9, *, pans_deg: tuple[float, float] = (-20.0, 20.0), step_m: float = 3.0
+) -> list[CameraPose]:
+    """A truck 7 m out from the wall's face (the wall along +x, the truck at y = −7), every
+    ``step_m``, its head turned to the wall and alternately ``pans_deg`` off square, tilted
+    up 20° — oblique views, as the robot takes them."""
+    out = []
+    for t in range(n):
+        pan = math.radians(pans_deg[t % 2])
+        out.append(
+            camera_pose(
+                8.0 + step_m * t,
+                -7.0,
+                math.pi / 2,
+                pan,
+                math.radians(20.0),
+                mount_height_m=0.5,
+            )
+        )
+    return out
+
+
+def off_by(pose: CameraPose, t: int, *, yaw_deg: float, shift_m: float) -> CameraPose:
+    """``pose`` turned ``yaw_deg`` about the vertical and moved ``shift_m`` along the wall and
+    away from it, alternately one way and the other: a compass and a GPS fix."""
+    a = math.radians(yaw_deg) * (1 if t % 2 else -1)
+    turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0, 0, 1]])
+    sign = 1.0 if t % 3 else -1.0
+    return CameraPose(
+        pose.centre + sign * shift_m * np.array([0.7, 0.7, 0.0]), pose.rotation @ turn
+    )
+
+
+def walls_of(poses: list[CameraPose]) -> list[np.ndarray]:
+    return [wall_to_image(K, p, START, END) for p in poses]
+
+
+def error_px(h: np.ndarray, wall_t: np.ndarray, wall_ref: np.ndarray) -> float:
+    """How far ``h`` (frame t → reference) puts frame t's pixels that see the wall (a 9 × 7
+    grid, those on the wall's face) from where the true cameras (wall → image ``wall_t``,
+    ``wall_ref``) do, taken back into frame t: its own pixels, the largest."""
+    u, v = np.meshgrid(np.linspace(0, SHAPE[1] - 1, 9), np.linspace(0, SHAPE[0] - 1, 7))
+    pts = np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    on = np.linalg.inv(wall_t) @ pts
+    s, z = on[:2] / on[2]
+    seen = (on[2] > 0) & (s >= 0) & (s <= LENGTH_M)  # ahead of the camera, on the face
+    seen &= (z >= 0) & (z <= HEIGHT_M)
+    assert seen.sum() >= 10
+    back = np.linalg.inv(h) @ wall_ref @ np.linalg.inv(wall_t) @ pts[:, seen]
+    return float(np.linalg.norm(back[:2] / back[2] - pts[:2, seen], axis=0).max())
+
+
+def test_a_pair_no_camera_poses_give_is_rejected_and_the_rest_placed_by_their_poses() -> None:
+    """Exact pairs between neighbours and second neighbours, one of them warped by a shear no
+    pair of camera poses gives (what features on a tree in front produce); the priors 2° and
+    0.3 m off: that pair is rejected, every frame placed within 1 px of the truth (the priors, held
+    by their σ, pull a little)."""
+    poses = cameras()
+    true = walls_of(poses)
+    priors = [
+        CameraPrior(K.matrix, w)
+        for w in walls_of([off_by(p, t, yaw_deg=2.0, shift_m=0.3) for t, p in enumerate(poses)])
+    ]
+    shear = np.array([[1.0, 0.04, -4.8], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    edges = []
+    for i in range(len(poses)):
+        for j in (i + 1, i + 2):
+            if j < len(poses):
+                h = true[j] @ np.linalg.inv(true[i])
+                if (i, j) == (2, 3):
+                    h = shear @ h
+                edges.append(Edge(PairResult(i, j, h / h[2, 2], "sift", 80, 80, 0.2)))
+    root = 4
+    fit = pose_fit(edges, list(range(len(poses))), root, priors, SHAPE)
+    rejected = [(e.pair.i, e.pair.j, e.rejected) for e in fit.edges if e.rejected]
+    assert [(i, j) for i, j, _ in rejected] == [(2, 3)], rejected
+    assert "no camera poses give it" in rejected[0][2]
+    assert fit.by_prior == set()
+    for t, h in fit.to_ref.items():
+        assert error_px(h, true[t], true[root]) < 1.0, t
+    assert set(fit.sigma_px) == set(range(len(poses)))
+    assert fit.sigma_px[root] == 0.0
+
+
+def test_a_frame_only_the_priors_join_is_placed_by_its_prior_and_named() -> None:
+    poses = cameras(5)
+    true = walls_of(poses)
+    priors = [CameraPrior(K.matrix, w) for w in true]
+    edges = [  # views alternately left and right: frames two apart overlap most
+        Edge(PairResult(i, j, true[j] @ np.linalg.inv(true[i]), "sift", 80, 80, 0.2))
+        for i, j in ((0, 1), (0, 2), (1, 3))
+    ]
+    fit = pose_fit(edges, list(range(5)), 0, priors, SHAPE)
+    assert fit.by_prior == {4}
+    assert error_px(fit.to_ref[4], true[4], true[0]) < 0.01
+
+
+def render(texture: np.ndarray, wall: np.ndarray) -> np.ndarray:
+    """The frame a camera with wall → image ``wall`` sees of the textured wall."""
+    texture_to_wall = np.array([[M_PER_PX, 0.0, 0.0], [0.0, -M_PER_PX, HEIGHT_M], [0.0, 0.0, 1.0]])
+    return cv2.warpPerspective(
+        texture,
+        wall @ texture_to_wall,
+        (SHAPE[1], SHAPE[0]),
+        flags=cv2.INTER_LINEAR,
+        borderValue=(200, 170, 120),
+    )
+
+
+def rendered_wall(
+    seed: int,
+) -> tuple[list[np.ndarray], list[np.ndarray], list[CameraPrior], list[Any]]:
+    """Nine frames of a 40 m wall of smoothed random texture (nothing repeats: no alias to
+    find) from oblique views along it, with noise; the true walls → images, the cameras'
+    priors 2° and 0.3 m off, and those priors' walls → images."""
+    rng = np.random.default_rng(seed)
+    size = (round(HEIGHT_M / M_PER_PX), round(LENGTH_M / M_PER_PX), 3)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, size).astype(np.uint8), (0, 0), 2.0)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX)
+    poses = cameras(pans_deg=(-25.0, -15.0), step_m=2.5)
+    true = walls_of(poses)
+    frames = [render(texture, w) for w in true]
+    frames = [np.clip(f + rng.normal(0, 2.0, f.shape), 0, 255).astype(np.uint8) for f in frames]
+    off = walls_of([off_by(p, t, yaw_deg=2.0, shift_m=0.3) for t, p in enumerate(poses)])
+    return frames, true, [CameraPrior(K.matrix, w) for w in off], off
+
+
+def test_frames_rendered_along_a_wall_register_within_a_pixel_as_camera_poses() -> None:
+    """Nine oblique views of a 40 m wall, priors 2° and 0.3 m off (σ 20 px of the priors'
+    homographies): with the cameras every frame is within 1 px of the truth over its view of
+    the wall, and none is placed by its prior alone."""
+    frames, true, cams, off = rendered_wall(seed=3)
+    ref = 4
+    priors = [off[ref] @ np.linalg.inv(w) for w in off]
+    covs = [np.eye(2) * 400.0] * len(frames)
+    reg = register(frames, reference=ref, priors=priors, prior_cov_px2=covs, cameras=cams)
+    assert reg.frames == list(range(len(frames)))
+    assert reg.placed_by_prior == {}
+    errors = [
+        error_px(h, true[f], true[ref]) for h, f in zip(reg.to_reference, reg.frames, strict=True)
+    ]
+    # (the same frames without the cameras, eight numbers a frame: 0.5–3.5 px, the chain's ends
+    # bent — as on the demo's walls)
+    assert max(errors) < 1.0, [round(e, 2) for e in errors]
+    assert set(reg.placement_sigma_px) == set(reg.frames)
+
+
+def test_frames_json_gives_each_frame_its_camera_where_its_capture_is_measured() -> None:
+    """FrameSet.cameras(): K and the prior wall → image of each capture (as the worker's
+    prediction has them); None for a frame of another wall, one of unknown geometry, one
+    whose capture is missing a field; None for a folder without captures."""
+    from facadebot.mosaic.frames import FrameSet
+    from facadebot.worker.prediction import frame_camera
+
+    from .stream_helpers import make_meta, meta_doc
+
+    other = meta_doc(4)
+    other["wall"]["end_m"] = [30.0, 20.0]
+    unknown = {**meta_doc(5), "geometry": "unknown"}
+    broken = meta_doc(6)
+    del broken["ptz"]
+    docs = [meta_doc(1), meta_doc(2), other, unknown, broken]
+    image = np.zeros((48, 64, 3), np.uint8)
+    frames = FrameSet([image] * 5, [f"{n}.png" for n in range(5)], [{"capture": d} for d in docs])
+    got = frames.cameras()
+    assert got is not None
+    for n in (0, 1):
+        meta = make_meta(n + 1)
+        expected = wall_to_image(meta.camera.intrinsics(), frame_camera(meta), (10, -20), (10, 20))
+        prior = got[n]
+        assert prior is not None
+        np.testing.assert_allclose(prior.wall_to_image, expected)
+        np.testing.assert_allclose(prior.k, meta.camera.intrinsics().matrix)
+    assert got[2:] == [None, None, None]
+    assert FrameSet([image], ["a.png"], [{}]).cameras() is None
