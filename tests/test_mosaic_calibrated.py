@@ -166,6 +166,26 @@ def test_frames_rendered_along_a_wall_register_within_a_pixel_as_camera_poses() 
     # bent — as on the demo's walls)
     assert max(errors) < 1.0, [round(e, 2) for e in errors]
     assert set(reg.placement_sigma_px) == set(reg.frames)
+    assert reg.calibrated.startswith("9 views fitted as camera poses"), reg.calibrated
+
+
+def test_cameras_whose_calibration_does_not_fit_the_images_are_not_used() -> None:
+    """The same frames with a focal length 30 % off in every camera: camera poses cannot
+    explain the pairs; the eight-number fit is kept, and says why."""
+    frames, _true, cams, off = rendered_wall(seed=3)
+    wrong = K.matrix @ np.diag([1.3, 1.3, 1.0])
+    bad = [CameraPrior(wrong, wrong @ np.linalg.inv(K.matrix) @ c.wall_to_image) for c in cams]
+    ref = 4
+    priors = [off[ref] @ np.linalg.inv(w) for w in off]
+    covs = [np.eye(2) * 400.0] * len(frames)
+    reg = register(frames, reference=ref, priors=priors, prior_cov_px2=covs, cameras=bad)
+    free = register(frames, reference=ref, priors=priors, prior_cov_px2=covs)
+    assert reg.calibrated.startswith("not used: the cameras' calibration does not fit"), (
+        reg.calibrated
+    )
+    assert reg.frames == free.frames
+    for a, b in zip(reg.to_reference, free.to_reference, strict=True):
+        np.testing.assert_allclose(a, b)
 
 
 def test_frames_json_gives_each_frame_its_camera_where_its_capture_is_measured() -> None:

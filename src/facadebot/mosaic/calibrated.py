@@ -87,6 +87,9 @@ class PoseFit:
     """Frames no surviving image pair joins to the reference: placed by their prior alone."""
     sigma_px: dict[int, float]
     iterations: int
+    misfit_px: float
+    """The median, over the image pairs kept, of each one's largest residual (px): how well
+    camera poses explain the images at all (0 without image pairs)."""
 
 
 def _pose_of(prior: CameraPrior) -> tuple[FloatArray, FloatArray]:
@@ -280,13 +283,14 @@ def pose_fit(
     for f in frames:
         h = ref @ np.linalg.inv(walls[problem.slot[f]])
         to_ref[f] = h / h[2, 2]
-    joined = _joined([edges[n] for n in usable if edges[n].pair.method != "prior"], root)
+    images = [edges[n] for n in usable if edges[n].pair.method != "prior"]
     return PoseFit(
         to_ref,
         edges,
-        set(frames) - joined,
+        set(frames) - _joined(images, root),
         _sigma_px(problem, fit, to_ref, root, shape),
         evaluations,
+        float(np.median([e.fit_residual_px for e in images])) if images else 0.0,
     )
 
 

@@ -160,6 +160,8 @@ def write_outputs(
                 {**e.to_dict(), "files": [names[e.pair.i], names[e.pair.j]]} for e in reg.graph
             ],
             "rejected": sum(e.rejected is not None for e in reg.graph),
+            # With the cameras (frames.json's captures): the calibrated fit, or why not.
+            "calibrated": reg.calibrated or None,
         },
         "outlier_fraction": round(result.outlier_fraction, 5),
         "mad_png": {
@@ -211,6 +213,7 @@ def write_outputs(
         + [f"{names[i]}: {why}" for i, why in sorted(reg.placed_by_prior.items())]
         + [f"{names[i]}: {why}" for i, why in sorted(reg.prior_refused.items())]
         + _placement_warnings(reg.placement_sigma_px, names)
+        + ([f"calibrated fit {reg.calibrated}"] if reg.calibrated.startswith("not used") else [])
         + [
             f"pair {names[e.pair.i]} → {names[e.pair.j]} left out of the joint fit: {e.rejected}"
             for e in reg.graph

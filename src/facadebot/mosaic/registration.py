@@ -135,6 +135,10 @@ video-rate and burst pairs: 0.03 px)."""
 GUIDED_TIE_PX = 0.1
 """A guided match is taken over a plain SIFT one unless the plain one leaves the images this
 much (px, :func:`local_misalignment`) better aligned."""
+CALIBRATION_MISFIT_PX = 1.5
+"""The calibrated fit (step 13) is used only where it leaves the image pairs within this of
+their own homographies (median over the pairs of each one's largest residual, px): on the
+demo's walls 0.2–0.6 px; a camera whose intrinsics are wrong leaves them all off alike."""
 MAX_SCALE = 6.0
 """|det| of the affine part of H outside [1/MAX_SCALE², MAX_SCALE²] is a wild scale."""
 
@@ -207,6 +211,9 @@ class Registration:
     """With the joint fit: input frame → 1 σ of its placement relative to the reference, in
     its own pixels (:func:`.graph.placement_sigma_px`; a frame of a view takes its view's);
     the frames placed by their prior after the fit have none."""
+    calibrated: str = ""
+    """With ``cameras`` (step 13): how the frames were fitted as camera poses, or why the
+    eight-number fit was kept (the calibration does not fit the images); empty without."""
 
 
 def gray(image: Image) -> Image:
@@ -644,6 +651,7 @@ def register(
             if better is not None:
                 to_ref[t], direct[t] = better, True
     placed: dict[int, str] = {}
+    calibrated = ""
     edges: list[Any] = []
     verified: set[int] = set()  # frames a surviving pair whose loops closed vouches for
     sigma: dict[int, float] = {}
@@ -668,17 +676,36 @@ def register(
             from .calibrated import pose_fit
 
             posed = pose_fit(edges, used, used[ref], cameras, greys[0].shape)
-            edges, sigma, unplaced = posed.edges, dict(posed.sigma_px), {}
-            for t, frame in enumerate(used):
-                to_ref[t], direct[t] = posed.to_ref[frame], False
-            for frame in sorted(posed.by_prior):
-                placed[frame] = (
-                    "no image pair the calibrated fit kept joins it to the reference: placed by "
-                    "its camera's pose prior (as far off as the prior's position is)"
+            if posed.misfit_px > CALIBRATION_MISFIT_PX:
+                calibrated = (
+                    f"not used: the cameras' calibration does not fit the images (it leaves the "
+                    f"pairs {posed.misfit_px:.1f} px off, median, beyond "
+                    f"{CALIBRATION_MISFIT_PX:g} px: the intrinsics or the wall wrong?); each "
+                    "frame's homography fitted free"
                 )
-                log.warning("frame %d %s", frame, placed[frame])
-            gate = None  # the fit weighed the priors by their own uncertainty
-        elif gate is not None and priors is not None:
+                log.warning("calibrated fit %s", calibrated)
+            else:
+                newly = sum(
+                    e.rejected is not None and before.rejected is None
+                    for e, before in zip(posed.edges, edges, strict=True)
+                )
+                calibrated = (
+                    f"{len(used)} views fitted as camera poses over "
+                    f"{sum(e.rejected is None for e in posed.edges)} pairs (the image pairs left "
+                    f"{posed.misfit_px:.2f} px off, median), {newly} pair(s) rejected, "
+                    f"{len(posed.by_prior)} view(s) placed by their pose prior alone"
+                )
+                edges, sigma, unplaced = posed.edges, dict(posed.sigma_px), {}
+                for t, frame in enumerate(used):
+                    to_ref[t], direct[t] = posed.to_ref[frame], False
+                for frame in sorted(posed.by_prior):
+                    placed[frame] = (
+                        "no image pair the calibrated fit kept joins it to the reference: placed "
+                        "by its camera's pose prior (as far off as the prior's position is)"
+                    )
+                    log.warning("frame %d %s", frame, placed[frame])
+                gate = None  # the fit weighed the priors by their own uncertainty
+        if gate is not None and priors is not None:
             moved = _moved_by_priors(used, ref, chained, to_ref, priors, gate, greys[0].shape)
             placed.update(moved)
             verified = {
@@ -714,7 +741,9 @@ def register(
         for frame in gated_placed:  # placed by a prior after the fit: its σ is not theirs
             sigma.pop(frame, None)
     return with_view_frames(
-        Registration(ref, to_ref, pairs, direct, used, dropped, placed, edges, refused, sigma),
+        Registration(
+            ref, to_ref, pairs, direct, used, dropped, placed, edges, refused, sigma, calibrated
+        ),
         views,
     )
 
