@@ -51,6 +51,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.reference
 
+from tests.oblique_wall import error_px, rendered_wall
 from tests.parallax_scene import tree_in_front
 from tests.reference import naive_criminisi
 
@@ -887,6 +888,53 @@ PARALLAX_SECTION: tuple[str, list[str], Any] = (
     parallax_rows,
 )
 
+
+def calibrated_rows(data: Path | None) -> list[list[str]]:
+    """The free joint fit (eight numbers a frame) against the calibrated one (a camera pose a
+    frame) on the same frames, same run: each frame's largest error against the true cameras
+    over its view of the wall, max and median over the frames, and the registration's time."""
+    rows = []
+    for seed in (1, 2, 3):
+        frames, true, cams, off = rendered_wall(seed)
+        ref = 4
+        priors = [off[ref] @ np.linalg.inv(w) for w in off]
+        covs = [np.eye(2) * 400.0] * len(frames)
+        cells = [f"seed {seed}"]
+        for cameras in (None, cams):
+            start = time.perf_counter()
+            reg = register(
+                frames, reference=ref, priors=priors, prior_cov_px2=covs, cameras=cameras
+            )
+            took = time.perf_counter() - start
+            errors = [
+                error_px(h, true[f], true[ref])
+                for h, f in zip(reg.to_reference, reg.frames, strict=True)
+            ]
+            cells += [
+                f"{max(errors):.2f} / {np.median(errors):.2f}",
+                f"{len(reg.frames)} / {len(reg.placed_by_prior)}",
+                f"{took:.2f}",
+            ]
+        rows.append(cells)
+    return rows
+
+
+CALIBRATED_SECTION: tuple[str, list[str], Any] = (
+    "The joint fit free (eight numbers a frame) against calibrated (one camera pose a frame): "
+    "nine oblique views of a 40 m wall of random texture from 7 m, 2.5 m apart, 320×240, the "
+    "priors 2° and 0.3 m off (σ 20 px), frame 4 the reference",
+    [
+        "wall",
+        "free: max / median px",
+        "free: frames / by prior",
+        "free s",
+        "calibrated: max / median px",
+        "calibrated: frames / by prior",
+        "calibrated s",
+    ],
+    calibrated_rows,
+)
+
 REBUILD_CHECK_SECTION: tuple[str, list[str], Any] = (
     "The rebuild check: PSNR dB against the reference with rebuild_check off and on "
     "(real sequences: frames halved, against Liu 2020's background, where the median is the bar)",
@@ -997,10 +1045,11 @@ REGISTRATION_SECTIONS = [
     PIPELINE_TIME_SECTION,
     BURST_SECTION,
     PARALLAX_SECTION,
+    CALIBRATED_SECTION,
 ]
 """``--registration``: chained against joint registration, the pipeline's time with each,
-bursts as one view and the occluders found in front by parallax (about three minutes on two
-cores); also run by ``make bench``."""
+bursts as one view, the occluders found in front by parallax and the calibrated fit (about
+three minutes on two cores); also run by ``make bench``."""
 
 
 def main(quick: bool = False) -> None:
