@@ -459,6 +459,23 @@ def robot(
         yield session, spool, CaptureSection(**capture_kw)
 
 
+@contextlib.contextmanager
+def deaf_worker(endpoint: str) -> Iterator[tuple[zenoh.Session, queue.Queue[bytes]]]:
+    """A session listening on ``endpoint`` that says a worker is present and hears every
+    capture put, but acknowledges nothing unless told to (``session.put`` on the ack key)."""
+    heard: queue.Queue[bytes] = queue.Queue()
+    with open_session(ZenohSection(listen=[endpoint])) as deaf:
+        token = deaf.liveliness().declare_token(KEYS.key("worker_alive", worker="deaf"))
+        sub = deaf.declare_subscriber(
+            KEYS.key("capture"), lambda s: heard.put(s.payload.to_bytes())
+        )
+        try:
+            yield deaf, heard
+        finally:
+            sub.undeclare()
+            token.undeclare()
+
+
 async def write_frames(spool: Spool, n: int, publisher: Publisher) -> list[int]:
     seqs = []
     for _ in range(n):
@@ -529,70 +546,61 @@ def test_unacknowledged_frames_are_resent_after_the_ack_timeout_and_malformed_ac
     clock passes ack_timeout_s, and its health says acknowledgements are overdue."""
     endpoint = free_endpoint()
     clock = FakeClock()
-    heard: queue.Queue[bytes] = queue.Queue()
 
     async def scenario() -> None:
         with (
-            open_session(ZenohSection(listen=[endpoint])) as deaf,
+            deaf_worker(endpoint) as (deaf, heard),
             robot(tmp_path, endpoint, ack_timeout_s=2.0) as (session, spool, cfg),
         ):
-            token = deaf.liveliness().declare_token(KEYS.key("worker_alive", worker="deaf"))
-            sub = deaf.declare_subscriber(
-                KEYS.key("capture"), lambda s: heard.put(s.payload.to_bytes())
-            )
             publisher = Publisher(session, spool, cfg, key_prefix=PREFIX, clock=clock)
-            try:
-                async with asyncio.TaskGroup() as tg:
-                    started = asyncio.Event()
-                    sender = tg.create_task(publisher.run(started))
-                    await started.wait()
-                    await until(lambda: publisher.health().workers == 1, "the token")
-                    await write_frames(spool, 3, publisher)
-                    for _ in range(3):
-                        await asyncio.to_thread(heard.get, True, 10)
-                    # The publisher counts (and times) a batch once its puts' thread returns:
-                    # the worker may hear the last frame before that (CI: 2 of 3 counted).
-                    await until(lambda: publisher.counters.sent == 3, "3 frames sent")
-                    assert publisher.health().in_flight == 3
-                    assert publisher.health().state == "ok"
-                    assert publisher.counters.resent == 0
-                    clock.now += 2_100_000_000
-                    health = publisher.health()
-                    assert health.state == "degraded"
-                    assert "3 acknowledgement(s) overdue" in health.reason
-                    publisher.wake()
-                    for _ in range(3):
-                        await asyncio.to_thread(heard.get, True, 10)
-                    await until(lambda: publisher.counters.resent >= 3, "the resends booked")
-                    assert publisher.counters.resent == 3
-                    states: queue.Queue[bytes] = queue.Queue()
-                    state_sub = deaf.declare_subscriber(
-                        KEYS.key("state", robot="truck-1"),
-                        lambda s: states.put(s.payload.to_bytes()),
-                    )
-                    got = b""
-                    for _ in range(100):  # until the subscription has propagated
-                        publisher.publish_state({"mission": "scanning", "wall": 3})
-                        with contextlib.suppress(queue.Empty):
-                            got = await asyncio.to_thread(states.get, True, 0.05)
-                            break
-                    assert json.loads(got) == {"mission": "scanning", "wall": 3}
-                    state_sub.undeclare()
-                    deaf.put(KEYS.key("ack", robot="truck-1"), b"not an ack")
-                    bogus = Ack(
-                        worker_id="w",
-                        robot_id="truck-2",
-                        items=({"seq": 0, "kind": "capture", "status": "stored"},),
-                    )  # type: ignore[arg-type]
-                    deaf.put(KEYS.key("ack", robot="truck-1"), bogus.to_json())
-                    await until(
-                        lambda: publisher.counters.acks_malformed == 2, "malformed acks counted"
-                    )
-                    assert len(spool.pending()) == 3  # an ack for another robot deletes nothing
-                    sender.cancel()
-            finally:
-                sub.undeclare()
-                token.undeclare()
+            async with asyncio.TaskGroup() as tg:
+                started = asyncio.Event()
+                sender = tg.create_task(publisher.run(started))
+                await started.wait()
+                await until(lambda: publisher.health().workers == 1, "the token")
+                await write_frames(spool, 3, publisher)
+                for _ in range(3):
+                    await asyncio.to_thread(heard.get, True, 10)
+                # The publisher counts (and times) a batch once its puts' thread returns:
+                # the worker may hear the last frame before that (CI: 2 of 3 counted).
+                await until(lambda: publisher.counters.sent == 3, "3 frames sent")
+                assert publisher.health().in_flight == 3
+                assert publisher.health().state == "ok"
+                assert publisher.counters.resent == 0
+                clock.now += 2_100_000_000
+                health = publisher.health()
+                assert health.state == "degraded"
+                assert "3 acknowledgement(s) overdue" in health.reason
+                publisher.wake()
+                for _ in range(3):
+                    await asyncio.to_thread(heard.get, True, 10)
+                await until(lambda: publisher.counters.resent >= 3, "the resends booked")
+                assert publisher.counters.resent == 3
+                states: queue.Queue[bytes] = queue.Queue()
+                state_sub = deaf.declare_subscriber(
+                    KEYS.key("state", robot="truck-1"),
+                    lambda s: states.put(s.payload.to_bytes()),
+                )
+                got = b""
+                for _ in range(100):  # until the subscription has propagated
+                    publisher.publish_state({"mission": "scanning", "wall": 3})
+                    with contextlib.suppress(queue.Empty):
+                        got = await asyncio.to_thread(states.get, True, 0.05)
+                        break
+                assert json.loads(got) == {"mission": "scanning", "wall": 3}
+                state_sub.undeclare()
+                deaf.put(KEYS.key("ack", robot="truck-1"), b"not an ack")
+                bogus = Ack(
+                    worker_id="w",
+                    robot_id="truck-2",
+                    items=({"seq": 0, "kind": "capture", "status": "stored"},),
+                )  # type: ignore[arg-type]
+                deaf.put(KEYS.key("ack", robot="truck-1"), bogus.to_json())
+                await until(
+                    lambda: publisher.counters.acks_malformed == 2, "malformed acks counted"
+                )
+                assert len(spool.pending()) == 3  # an ack for another robot deletes nothing
+                sender.cancel()
 
     asyncio.run(scenario())
 
@@ -623,68 +631,57 @@ def test_an_ack_that_arrives_while_its_put_is_still_returning_ends_the_flight(
     stay booked in flight (a lost window slot and 'acknowledgements overdue' for good)."""
     endpoint = free_endpoint()
     clock = FakeClock()
-    heard: queue.Queue[bytes] = queue.Queue()
 
     async def scenario() -> None:
         with (
-            open_session(ZenohSection(listen=[endpoint])) as deaf,
+            deaf_worker(endpoint) as (deaf, heard),
             robot(tmp_path, endpoint, ack_timeout_s=2.0, max_in_flight=3) as (
                 session,
                 spool,
                 cfg,
             ),
         ):
-            token = deaf.liveliness().declare_token(KEYS.key("worker_alive", worker="deaf"))
-            sub = deaf.declare_subscriber(
-                KEYS.key("capture"), lambda s: heard.put(s.payload.to_bytes())
-            )
             publisher = HeldPublisher(session, spool, cfg, key_prefix=PREFIX, clock=clock)
-            try:
-                # Spooled before the publisher starts: its first put is of all three.
-                seqs = await write_frames(spool, 3, publisher)
-                if held == "first put":
+            # Spooled before the publisher starts: its first put is of all three.
+            seqs = await write_frames(spool, 3, publisher)
+            if held == "first put":
+                publisher.hold.set()
+            async with asyncio.TaskGroup() as tg:
+                started = asyncio.Event()
+                sender = tg.create_task(publisher.run(started))
+                await started.wait()
+                for _ in range(3):
+                    await asyncio.to_thread(heard.get, True, 10)
+                if held == "resend":
+                    await until(lambda: publisher.counters.sent == 3, "the first puts booked")
                     publisher.hold.set()
-                async with asyncio.TaskGroup() as tg:
-                    started = asyncio.Event()
-                    sender = tg.create_task(publisher.run(started))
-                    await started.wait()
+                    clock.now += 2_100_000_000
+                    publisher.wake()
                     for _ in range(3):
                         await asyncio.to_thread(heard.get, True, 10)
-                    if held == "resend":
-                        await until(lambda: publisher.counters.sent == 3, "the first puts booked")
-                        publisher.hold.set()
-                        clock.now += 2_100_000_000
-                        publisher.wake()
-                        for _ in range(3):
-                            await asyncio.to_thread(heard.get, True, 10)
-                    assert await asyncio.to_thread(publisher.holding.wait, 10)
-                    stored = Ack(
-                        worker_id="deaf",
-                        robot_id="truck-1",
-                        items=tuple(AckItem(seq=s, kind="capture", status="stored") for s in seqs),
-                    )
-                    deaf.put(KEYS.key("ack", robot="truck-1"), stored.to_json())
-                    await until(lambda: publisher.counters.acked == 3, "the ack applied")
-                    publisher.hold.clear()
-                    publisher.release.set()
-                    counted = "sent" if held == "first put" else "resent"
-                    await until(
-                        lambda: getattr(publisher.counters, counted) == 3, "the puts counted"
-                    )
-                    health = publisher.health()
-                    assert health.in_flight == 0
-                    clock.now += 10_000_000_000
-                    assert publisher.health().state == "ok", publisher.health().reason
-                    # The whole window is free: three more frames go at once.
-                    more = await write_frames(spool, 3, publisher)
-                    for _ in range(3):
-                        await asyncio.to_thread(heard.get, True, 10)
-                    await until(lambda: publisher.health().in_flight == 3, "3 more in flight")
-                    assert {e.seq for e in spool.pending()} == set(more)
-                    sender.cancel()
-            finally:
-                sub.undeclare()
-                token.undeclare()
+                assert await asyncio.to_thread(publisher.holding.wait, 10)
+                stored = Ack(
+                    worker_id="deaf",
+                    robot_id="truck-1",
+                    items=tuple(AckItem(seq=s, kind="capture", status="stored") for s in seqs),
+                )
+                deaf.put(KEYS.key("ack", robot="truck-1"), stored.to_json())
+                await until(lambda: publisher.counters.acked == 3, "the ack applied")
+                publisher.hold.clear()
+                publisher.release.set()
+                counted = "sent" if held == "first put" else "resent"
+                await until(lambda: getattr(publisher.counters, counted) == 3, "the puts counted")
+                health = publisher.health()
+                assert health.in_flight == 0
+                clock.now += 10_000_000_000
+                assert publisher.health().state == "ok", publisher.health().reason
+                # The whole window is free: three more frames go at once.
+                more = await write_frames(spool, 3, publisher)
+                for _ in range(3):
+                    await asyncio.to_thread(heard.get, True, 10)
+                await until(lambda: publisher.health().in_flight == 3, "3 more in flight")
+                assert {e.seq for e in spool.pending()} == set(more)
+                sender.cancel()
 
     asyncio.run(scenario())
 
