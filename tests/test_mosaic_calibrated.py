@@ -127,3 +127,16 @@ def test_frames_json_gives_each_frame_its_camera_where_its_capture_is_measured()
         np.testing.assert_allclose(prior.k, meta.camera.intrinsics().matrix)
     assert got[2:] == [None, None, None]
     assert FrameSet([image], ["a.png"], [{}]).cameras() is None
+
+
+def test_what_the_calibrated_fit_did_survives_a_frame_dropped_for_its_scale() -> None:
+    """keep_in_scale rebuilt the registration field by field and lost ``calibrated``: the
+    worker's mosaic.json said nothing of a fit it had made."""
+    from facadebot.mosaic.registration import Registration, keep_in_scale
+
+    coarse = np.diag([0.1, 0.1, 1.0])  # each pixel of it covers 100 of the reference's
+    reg = Registration(0, [np.eye(3), coarse], [], [False, False], [0, 1], calibrated="fitted")
+    kept = keep_in_scale(reg, SHAPE, None)
+    assert kept.frames == [0]
+    assert "beyond ×4" in kept.dropped[1]
+    assert kept.calibrated == "fitted"

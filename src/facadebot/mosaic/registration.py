@@ -913,17 +913,16 @@ def keep_in_scale(
             dropped[reg.frames[t]] = why
     if len(keep) == len(reg.to_reference):
         return reg
-    return Registration(
-        keep.index(reg.reference),
-        [reg.to_reference[t] for t in keep],
-        reg.pairs,
-        [reg.direct[t] for t in keep],
-        [reg.frames[t] for t in keep],
-        dropped,
-        {f: why for f, why in reg.placed_by_prior.items() if f not in dropped},
-        reg.graph,
-        {f: why for f, why in reg.prior_refused.items() if f not in dropped},
-        {f: px for f, px in reg.placement_sigma_px.items() if f not in dropped},
+    return replace(
+        reg,
+        reference=keep.index(reg.reference),
+        to_reference=[reg.to_reference[t] for t in keep],
+        direct=[reg.direct[t] for t in keep],
+        frames=[reg.frames[t] for t in keep],
+        dropped=dropped,
+        placed_by_prior={f: why for f, why in reg.placed_by_prior.items() if f not in dropped},
+        prior_refused={f: why for f, why in reg.prior_refused.items() if f not in dropped},
+        placement_sigma_px={f: px for f, px in reg.placement_sigma_px.items() if f not in dropped},
     )
 
 
