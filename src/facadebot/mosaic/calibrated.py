@@ -43,7 +43,7 @@ import numpy.typing as npt
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
-from .graph import PRIOR_WEIGHT, Edge, _apply
+from .graph import PRIOR_WEIGHT, Edge, _apply, _is_bridge
 from .registration import FloatArray
 
 ANGLE_SIGMA_DEG = 3.0
@@ -58,6 +58,12 @@ INCONSISTENT_PX = 3.0
 """A pair the fit leaves farther off than this (max over its points, frame j's pixels) is
 rejected: on the demo's walls good pairs are left within 1.5 px, a pair matched on a tree in
 front of the wall 7–10 px."""
+BRIDGE_INCONSISTENT_PX = 6.0
+"""The same for a pair that alone joins its frames on the images: rejecting it leaves them to
+their pose priors, tens of px off (a GPS fix near a building), so it goes only where it is
+clearly worse than that. NE49's wall 0: a bridge left 3.3 px off (11.7 px from the truth at
+its worst point) placed three views better than their priors did (majority-occluded region
+15.9 against 10.9 dB); the demo's wall 1: one left 7–10 px off was 26 px from the truth."""
 MAX_REJECTED = 8
 """At most this many pairs are rejected (one per refit)."""
 POINT_GRID = (9, 7)
@@ -268,14 +274,27 @@ def pose_fit(
         for n, px in zip(usable, worst, strict=True):
             edges[n] = replace(edges[n], fit_residual_px=float(px))
         # The priors' pairs are as good as the priors: tens of px; they are not judged here.
-        judged = np.where(problem.weight == 1.0, worst, 0.0)
-        if not len(usable) or judged.max() <= INCONSISTENT_PX or round_ == MAX_REJECTED:
+        joining = {edges[n].key: edges[n] for n in usable if edges[n].pair.method != "prior"}
+        limit = np.array(
+            [
+                math.inf
+                if edges[n].pair.method == "prior"
+                else BRIDGE_INCONSISTENT_PX
+                if _is_bridge(edges[n].key, joining)
+                else INCONSISTENT_PX
+                for n in usable
+            ]
+        )
+        excess = worst - limit
+        if not len(usable) or excess.max() <= 0 or round_ == MAX_REJECTED:
             break
-        bad = usable.pop(int(np.argmax(judged)))
+        k = int(np.argmax(excess))
+        bad = usable.pop(k)
         edges[bad] = replace(
             edges[bad],
-            rejected=f"no camera poses give it: the calibrated fit leaves it {judged.max():.1f} px "
-            f"off (limit {INCONSISTENT_PX:g} px; features off the wall's plane, or an alias)",
+            rejected=f"no camera poses give it: the calibrated fit leaves it {worst[k]:.1f} px "
+            f"off (limit {limit[k]:g} px{' for a pair that alone joins its frames' if limit[k] == BRIDGE_INCONSISTENT_PX else ''}; "
+            "features off the wall's plane, or an alias)",
         )
     walls = problem.walls(x)
     ref = walls[problem.slot[root]]
