@@ -26,7 +26,7 @@ alone (and says so). Each frame's σ comes from the fit's covariance, sampled
 
 Measured on the demo mission's stored frames (``make demo``, Hall A), each frame's error
 against the true cameras (the largest over its pixels that see the wall), eight numbers per
-frame → a pose per frame: wall 5 max 11.1 → 3.3 px, wall 6 4.3 → 0.8 px, wall 7 61 → 3.3 px,
+frame → a pose per frame: wall 5 max 11.1 → 3.6 px, wall 6 4.3 → 0.9 px, wall 7 61 → 2.9 px,
 with the priors' yaw put 3° off on purpose (the fit re-estimates the orientation; a compass
 is good to a few degrees, the simulator's to 0.3°).
 """
