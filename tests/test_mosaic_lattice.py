@@ -186,8 +186,16 @@ def test_stage_two_with_the_lattice_off_is_the_papers() -> None:
     # The same wall without its windows' repetition: the lattice finds nothing, stage 2 is
     # the paper's to the last bit.
     flat = render_sequence(SequenceSpec(seed=4, n_frames=9), plaster(4, (480, 900)))
-    flat_on = build_mosaic(flat.frames, MosaicSection())
-    flat_off = build_mosaic(flat.frames, MosaicSection(lattice=False))
+    # Two whole runs compared to the bit: OpenCV's own worker threads (its reductions, SIFT's
+    # keypoint lists) are left out, so only the lattice setting differs (a clean-clone CI
+    # run once saw the two images differ; not reproduced in seven runs here).
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        flat_on = build_mosaic(flat.frames, MosaicSection())
+        flat_off = build_mosaic(flat.frames, MosaicSection(lattice=False))
+    finally:
+        cv2.setNumThreads(threads)
     assert flat_on.lattice is not None
     assert not flat_on.lattice.found
     assert flat_on.outliers.any()

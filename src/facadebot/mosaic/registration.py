@@ -351,7 +351,11 @@ def sift_matches(
     good = [m for m, n in (p for p in pairs if len(p) == 2) if m.distance < 0.75 * n.distance]
     src = np.array([ka[m.queryIdx].pt for m in good], dtype=np.float64).reshape(-1, 2)
     dst = np.array([kb[m.trainIdx].pt for m in good], dtype=np.float64).reshape(-1, 2)
-    return src, dst
+    # OpenCV's SIFT finds keypoints in threads and lists them in the order the threads
+    # finish; RANSAC draws from the list by position, so an order fixed by the points
+    # themselves makes the fit the same from one run to the next.
+    order = np.lexsort((dst[:, 1], dst[:, 0], src[:, 1], src[:, 0]))
+    return src[order], dst[order]
 
 
 def match_pair(a: Image, b: Image, *, method: str = "auto", i: int = 0, j: int = 1) -> PairResult:
