@@ -146,14 +146,15 @@ def _pair_points(h: FloatArray, shape: tuple[int, ...]) -> FloatArray:
 
 class _Problem:
     """The poses of ``frames`` (deltas from their priors: a rotation vector, then the centre
-    in wall coordinates) against the ``alive`` pairs and the priors."""
+    in wall coordinates) against the ``alive`` pairs, measured at their ``points``
+    (:func:`_edge_points`), and the priors."""
 
     def __init__(
         self,
         alive: list[Edge],
+        points: list[FloatArray],
         frames: Sequence[int],
         priors: Sequence[CameraPrior | None],
-        shape: tuple[int, ...],
     ) -> None:
         self.frames = list(frames)
         self.slot = {f: n for n, f in enumerate(self.frames)}
@@ -161,9 +162,7 @@ class _Problem:
         poses = [_pose_of(priors[f]) for f in self.frames]  # type: ignore[arg-type]
         self.r0 = np.stack([r for r, _c in poses])
         self.c0 = np.stack([c for _r, c in poses])
-        self.edges = alive
-        pts = [_edge_points(e, shape) for e in alive]
-        self.n_pts = np.array([len(p) for p in pts])
+        pts = points
         width = MAX_POINTS
         self.pts = np.zeros((len(alive), width, 2))
         self.mask = np.zeros((len(alive), width), bool)
@@ -208,7 +207,7 @@ class _Problem:
         return np.concatenate([weighted.ravel(), x / self.prior_scale])
 
     def sparsity(self) -> lil_matrix:
-        n_pairs = self.pair_residuals(np.zeros(6 * len(self.frames))).size
+        n_pairs = self.pts.size  # two residuals a point slot, padding included
         sparse = lil_matrix((n_pairs + 6 * len(self.frames), 6 * len(self.frames)), dtype=int)
         rows = 2 * MAX_POINTS
         for n, (i, j) in enumerate(zip(self.ei, self.ej, strict=True)):
@@ -247,18 +246,16 @@ def pose_fit(
     the reference) over ``edges`` (:mod:`.graph`'s, with their rejections)."""
     used = set(frames)
     edges = list(edges)
-    usable = [
-        n
+    points = {
+        n: _edge_points(e, shape)
         for n, e in enumerate(edges)
-        if e.rejected is None
-        and e.pair.i in used
-        and e.pair.j in used
-        and len(_edge_points(e, shape)) >= MIN_POINTS
-    ]
+        if e.rejected is None and e.pair.i in used and e.pair.j in used
+    }
+    usable = [n for n, pts in points.items() if len(pts) >= MIN_POINTS]
     x = np.zeros(6 * len(frames))
     evaluations = 0
     for round_ in range(MAX_REJECTED + 1):
-        problem = _Problem([edges[n] for n in usable], frames, priors, shape)
+        problem = _Problem([edges[n] for n in usable], [points[n] for n in usable], frames, priors)
         fit = least_squares(
             problem.residuals,
             x,
