@@ -85,17 +85,15 @@ class FrameSet:
         wall = None
         cameras: list[tuple[float, float, float] | None] = []
         for m in self.meta:
-            cap = m.get("capture")
+            cap = _measured_capture(m)
             camera = None
-            if isinstance(cap, dict) and cap.get("geometry", "measured") == "measured":
+            if cap is not None:
                 try:
                     pose, mount = cap["pose"], cap["camera"]
                     x, y, yaw = float(pose["x_m"]), float(pose["y_m"]), float(pose["yaw_rad"])
                     fwd, up = float(mount["mount_forward_m"]), float(mount["mount_height_m"])
-                    spec = cap["wall"]
-                    here = (float(spec["start_m"][0]), float(spec["start_m"][1]))
-                    there = (float(spec["end_m"][0]), float(spec["end_m"][1]))
-                    height = float(spec["height_m"])
+                    here, there = _wall_ends(cap["wall"])
+                    height = float(cap["wall"]["height_m"])
                 except (KeyError, TypeError, ValueError, IndexError):
                     pass
                 else:
@@ -118,11 +116,11 @@ class FrameSet:
         out: list[CameraPrior | None] = []
         wall = None
         for m in self.meta:
-            cap = m.get("capture")
+            cap = _measured_capture(m)
             prior = None
-            if isinstance(cap, dict) and cap.get("geometry", "measured") == "measured":
+            if cap is not None:
                 try:
-                    pose, cam, ptz, spec = cap["pose"], cap["camera"], cap["ptz"], cap["wall"]
+                    pose, cam, ptz = cap["pose"], cap["camera"], cap["ptz"]
                     k = Intrinsics(
                         float(cam["fx"]),
                         float(cam["fy"]),
@@ -131,8 +129,7 @@ class FrameSet:
                         int(cam["width"]),
                         int(cam["height"]),
                     )
-                    here = (float(spec["start_m"][0]), float(spec["start_m"][1]))
-                    there = (float(spec["end_m"][0]), float(spec["end_m"][1]))
+                    here, there = _wall_ends(cap["wall"])
                     seen_from = camera_pose(
                         float(pose["x_m"]),
                         float(pose["y_m"]),
@@ -162,6 +159,23 @@ class FrameSet:
             for m in self.meta
         ]
         return found if any(c is not None for c in found) else None
+
+
+def _measured_capture(meta: dict[str, Any]) -> dict[str, Any] | None:
+    """A frame's frames.json ``capture`` where its geometry is measured, else None."""
+    cap = meta.get("capture")
+    if isinstance(cap, dict) and cap.get("geometry", "measured") == "measured":
+        return cap
+    return None
+
+
+def _wall_ends(spec: Any) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A capture's ``wall`` line, (start, end) in metres (KeyError, TypeError, ValueError or
+    IndexError where it is not one)."""
+    return (
+        (float(spec["start_m"][0]), float(spec["start_m"][1])),
+        (float(spec["end_m"][0]), float(spec["end_m"][1])),
+    )
 
 
 def read_frames_json(path: Path) -> tuple[list[dict[str, Any]], int | None]:
