@@ -30,14 +30,20 @@ NOISE_MAD = 2.0
 
 
 def _scene(
-    past: list[float], *, kind: Provenance = Provenance.CPT, grain: float = 0.5
+    past: list[float],
+    *,
+    kind: Provenance = Provenance.CPT,
+    grain: float = 0.5,
+    occluder_p: float = 0.1,
 ) -> tuple[np.ndarray, ...]:
     """A 60 × 80 grey canvas whose median shows an occluder (200) over rows/cols 15:45, 20:60,
     rebuilt (``kind``) in its core 22:38, 28:52 with 90; the ring between core and occluder's
     edge is flagged and waiting. Frame t (one per entry of ``past``) sees the occluder
     everywhere but in the flagged ring and core, where it sees ``past[t]`` as likely
     background — or the occluder again, where ``past[t]`` is NaN. Five frames in all, the
-    others seeing the occluder; each sample with Gaussian noise of σ ``grain``."""
+    others seeing the occluder; each sample with Gaussian noise of σ ``grain``. The occluder's
+    samples are background with likelihood ``occluder_p`` (0.9: as much the wall's colour as
+    the wall, which the median then shows rightly)."""
     rng = np.random.default_rng(3)
     median = np.full((H, W, 1), 120.0, np.float32)
     median[15:45, 20:60] = 200.0
@@ -54,7 +60,7 @@ def _scene(
         frames.append(f + rng.normal(0, grain, f.shape).astype(np.float32))
     samples = np.stack(frames)
     valid = np.ones(samples.shape[:3], bool)
-    p_back = np.where(np.abs(samples[..., 0] - 200.0) < 5, 0.1, 0.9).astype(np.float32)
+    p_back = np.where(np.abs(samples[..., 0] - 200.0) < 5, occluder_p, 0.9).astype(np.float32)
     count = np.full((H, W), 5, np.int32)
     mad = np.full((H, W), NOISE_MAD, np.float32)
 
@@ -127,6 +133,111 @@ def test_a_recovered_region_needs_a_second_frame_that_saw_the_same() -> None:
     assert not verdicts[0].rebuilt
     assert np.all(out[22:38, 28:52] == 200.0)
     assert np.all(how[22:38, 28:52] == Provenance.KEPT_MEDIAN)
+
+
+class _Standpoints:
+    """``_scene``'s timelines, frame t seen from standpoint ``where[t]``: frames of one
+    standpoint (a burst) are not two witnesses (:class:`.regions.Standpoints`)."""
+
+    def __init__(self, timeline, where: list[int]) -> None:  # type: ignore[no-untyped-def]
+        self.timeline, self.where = timeline, np.asarray(where)
+
+    def __call__(self, y0: int, y1: int, x0: int, x1: int):  # type: ignore[no-untyped-def]
+        return self.timeline(y0, y1, x0, x1)
+
+    def timelines(self, y0: int, y1: int, x0: int, x1: int):  # type: ignore[no-untyped-def]
+        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        return samples, valid, p_back, np.arange(len(samples))
+
+    def apart(self, frames: np.ndarray) -> np.ndarray:
+        at = self.where[frames]
+        return np.asarray(at[:, None] != at[None, :])
+
+
+def _seen_from(scene: tuple[np.ndarray, ...], where: list[int]) -> tuple[np.ndarray, ...]:
+    return (*scene[:5], _Standpoints(scene[5], where))
+
+
+def test_one_bursts_frames_do_not_outvote_a_median_two_standpoints_hold() -> None:
+    """The simulated mission's wall 7: a sign as tan as the plaster in front of one guard's
+    burst filled the wall's windows from that burst alone, its three frames agreeing with each
+    other, where frames from two other guards had given the median the windows. Where two
+    standpoints hold the median as background, a rebuild needs two standpoints too — for a
+    recovered region and for a synthesised one alike; where none does (the occluder looks
+    like one), one standpoint's frames are enough, as they are for frames seen from nowhere
+    in particular."""
+    for kind, past, value in ((Provenance.TIMELINE, [90.0, 90.0], 90.0),
+                              (Provenance.CPT, [100.0, 100.0], 90.0)):  # fmt: skip
+        held = _scene(past, kind=kind, occluder_p=0.9)  # frames 2-4 hold the median
+        # Frames 0 and 1 from one place, against frames 2-4 from three: the median back.
+        out, how, verdicts = _check(_seen_from(held, [0, 0, 1, 2, 3]))
+        assert not verdicts[0].rebuilt, kind
+        assert verdicts[0].evidence < 0.05
+        assert np.all(out[22:38, 28:52] == 200.0)
+        assert np.all(how[22:38, 28:52] == Provenance.KEPT_MEDIAN)
+        # Frames 2-4 from one place too: no two standpoints hold the median, the rebuild kept.
+        out, how, verdicts = _check(_seen_from(held, [0, 0, 1, 1, 1]))
+        assert verdicts[0].rebuilt, kind
+        assert np.all(out[22:38, 28:52] == value)
+        # From two places: two witnesses against three, the rebuild kept.
+        out, how, verdicts = _check(_seen_from(held, [0, 1, 2, 3, 4]))
+        assert verdicts[0].rebuilt, kind
+        assert np.all(how[22:38, 28:52] == kind)
+        # The occluder unlike the wall: nothing holds the median, one standpoint suffices.
+        unlike = _scene(past, kind=kind)
+        assert _check(_seen_from(unlike, [0, 0, 1, 2, 3]))[2][0].rebuilt, kind
+        # Frames with no standpoints (a video): each its own, as before.
+        assert _check(held)[2][0].rebuilt, kind
+
+
+def test_the_background_model_names_each_samples_frame_and_its_standpoint() -> None:
+    """Whichever way the model keeps its timelines (the whole canvas, each frame's footprint,
+    windows warped on demand), a rectangle's samples come with the frame each is from; two
+    frames are apart when seen from places the parallax baseline apart, and a frame seen from
+    nowhere in particular is apart from all."""
+    from facadebot.mosaic.background import BackgroundModel
+    from facadebot.mosaic.canvas import canvas_for, median_mad
+
+    rng = np.random.default_rng(5)
+    frames = [rng.integers(0, 255, (40, 60), dtype=np.uint8) for _ in range(6)]
+    shifts = [0, 0, 0, 30, 30, 30]  # frames 3-5 see the canvas 30 px further right
+    to_ref = [np.array([[1.0, 0, dx], [0, 1, 0], [0, 0, 1]]) for dx in shifts]
+    canvas = canvas_for(to_ref, frames[0].shape)
+    to_canvas = [canvas.frame_to_canvas(h) for h in to_ref]
+    robust = median_mad(frames, to_canvas, canvas)
+    outliers = np.zeros((canvas.height, canvas.width), bool)
+    outliers[10:20, 70:80] = True
+    viewpoints = [(0.0, 0.0), (0.1, 0.0), (5.0, 0.0), (5.0, 0.2), None, (5.0, 0.0)]
+    models = [
+        BackgroundModel(
+            frames, to_canvas, canvas, robust, outliers, viewpoints=viewpoints, budget_mb=budget
+        )
+        for budget in (2048.0, 0.3, 0.01)  # 6 × 40 × 90 px timelines: 0.19 MB
+    ]
+    assert models[0]._all is not None
+    assert models[1]._all is None
+    assert models[1]._planes is not None
+    assert models[2]._all is None
+    assert models[2]._planes is None
+    for model in models:
+        *_, right = model.timelines(10, 20, 70, 80)  # only frames 3-5 reach it
+        np.testing.assert_array_equal(right, [3, 4, 5])
+        samples, valid, p_back, both = model.timelines(5, 15, 20, 40)
+        np.testing.assert_array_equal(both, [0, 1, 2, 3, 4, 5])
+        for a, b in zip(model(5, 15, 20, 40), (samples, valid, p_back), strict=True):
+            np.testing.assert_array_equal(a, b)
+    apart = models[0].apart(np.arange(6))
+    expected = np.array(
+        [[0, 0, 1, 1, 1, 1],
+         [0, 0, 1, 1, 1, 1],
+         [1, 1, 0, 0, 1, 0],
+         [1, 1, 0, 0, 1, 0],
+         [1, 1, 1, 1, 0, 1],
+         [1, 1, 0, 0, 1, 0]],
+        bool,
+    )  # fmt: skip
+    np.testing.assert_array_equal(apart, expected)
+    np.testing.assert_array_equal(models[0].apart(np.array([5, 0])), [[0, 1], [1, 0]])
 
 
 def test_the_rebuild_check_refuses_bad_input_clearly() -> None:

@@ -37,6 +37,7 @@ import numpy.typing as npt
 from .canvas import Canvas, Robust, footprint, overlapping, tile_size, warp_into
 
 FloatArray = npt.NDArray[np.float32]
+IntArray = npt.NDArray[np.int64]
 BINS = 8
 MOVING_GREY = 12.0
 SIGMA_R = 10.0
@@ -131,6 +132,29 @@ def parallax_neighbours(
 
 
 @dataclass(frozen=True, slots=True)
+class _Window:
+    """A cached canvas window's timelines, its top left at (y0, x0), and each sample's frame."""
+
+    y0: int
+    x0: int
+    stack: FloatArray
+    valid: npt.NDArray[np.bool_]
+    p: FloatArray
+    frames: IntArray
+
+
+def _seen_from(
+    viewpoints: Sequence[Sequence[float] | None] | None, n: int
+) -> npt.NDArray[np.float64]:
+    """(n, 2): each frame's viewpoint in metres (x, y), NaN where it has none."""
+    out = np.full((n, 2), np.nan)
+    for k, here in enumerate(viewpoints or ()):
+        if here is not None:
+            out[k] = np.asarray(here[:2], dtype=float)
+    return out
+
+
+@dataclass(frozen=True, slots=True)
 class _Plane:
     """One frame's samples over its canvas footprint, whose top left is (y0, x0)."""
 
@@ -167,6 +191,8 @@ class BackgroundModel:
         ]
         self.parallax: list[tuple[int, ...]] | None = None
         """Per frame, the frames its motion residual is taken against (seen from elsewhere)."""
+        self._seen_from = _seen_from(viewpoints, len(self.frames))
+        self.baseline_m = baseline_m
         if viewpoints is not None and baseline_m > 0:
             self.parallax = parallax_neighbours(viewpoints, self.boxes, baseline_m)
             if not any(self.parallax):
@@ -182,7 +208,7 @@ class BackgroundModel:
                 h, w = min(tile, canvas.height - y0), min(tile, canvas.width - x0)
                 if not outliers[y0 : y0 + h, x0 : x0 + w].any():
                     continue
-                stack, valid, r = self._window(y0, y0 + h, x0, x0 + w, parallax=True)
+                stack, valid, r, _ = self._window(y0, y0 + h, x0, x0 + w, parallax=True)
                 fg = (
                     valid
                     & (r > MOVING_GREY)
@@ -203,6 +229,7 @@ class BackgroundModel:
         self._all: tuple[FloatArray, npt.NDArray[np.bool_], FloatArray] | None = None
         self._planes: list[_Plane | None] | None = None
         self._plane_list: list[_Plane] = []
+        self._plane_frames = np.zeros(0, np.int64)
         self._plane_boxes = np.zeros((0, 4), np.int64)
         """The planes there are, and their (y0, y1, x0, x1): a patch looks its planes up."""
         if need_mb <= budget_mb / 2:
@@ -214,6 +241,9 @@ class BackgroundModel:
             if areas * (4 * channels + 5) / 1024**2 <= budget_mb / 2:
                 self._planes = [self._plane(k, box) for k, box in enumerate(boxes)]
                 self._plane_list = [pl for pl in self._planes if pl is not None]
+                self._plane_frames = np.array(
+                    [k for k, pl in enumerate(self._planes) if pl is not None], np.int64
+                )
                 self._plane_boxes = np.array(
                     [
                         (pl.y0, pl.y0 + pl.valid.shape[0], pl.x0, pl.x0 + pl.valid.shape[1])
@@ -228,9 +258,7 @@ class BackgroundModel:
         per_px_mb = len(self.frames) * (4 * channels + 5) / 1024**2
         side = int(np.sqrt(budget_mb / 2 / CACHE_TILES / per_px_mb))
         self._cache_side = max(2 * CACHE_OVERLAP_PX, min(512, side))
-        self._cache: OrderedDict[
-            tuple[int, int], tuple[FloatArray, npt.NDArray[np.bool_], FloatArray, int, int]
-        ] = OrderedDict()
+        self._cache: OrderedDict[tuple[int, int], _Window] = OrderedDict()
 
     def _stack(
         self, y0: int, y1: int, x0: int, x1: int, index: Sequence[int] | None = None
@@ -264,12 +292,13 @@ class BackgroundModel:
 
     def _window(
         self, y0: int, y1: int, x0: int, x1: int, parallax: bool = False
-    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray, IntArray]:
         """Samples, validity and motion residual of the frames that reach a canvas window,
         the residual computed with the 5 × 5 support it needs beyond the window — so that
         it is the same whatever windows (tiles, patches) the canvas is cut into. With
         ``parallax``, each frame's residual is against frames seen from elsewhere where there
-        are some (:attr:`parallax`): the cue that trains the foreground's colours."""
+        are some (:attr:`parallax`): the cue that trains the foreground's colours. Last: the
+        frame number of each sample."""
         m = 2
         rows, cols = self.canvas.height, self.canvas.width
         ya, yb, xa, xb = max(0, y0 - m), min(rows, y1 + m), max(0, x0 - m), min(cols, x1 + m)
@@ -277,7 +306,7 @@ class BackgroundModel:
         stack, valid = self._stack(ya, yb, xa, xb, inside)
         r = _residual(stack, valid, inside, self.parallax if parallax else None)
         sl = (slice(None), slice(y0 - ya, y0 - ya + (y1 - y0)), slice(x0 - xa, x0 - xa + (x1 - x0)))
-        return stack[sl], valid[sl], r[sl]
+        return stack[sl], valid[sl], r[sl], np.asarray(inside, np.int64)
 
     def _pixel_box(self, box: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
         """A frame's footprint as canvas rows and columns (y0, y1, x0, x1), a pixel beyond it
@@ -308,7 +337,7 @@ class BackgroundModel:
 
     def _from_planes(
         self, y0: int, y1: int, x0: int, x1: int
-    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray, IntArray]:
         """The rectangle's timelines assembled from the frames' footprint planes."""
         assert self._planes is not None
         b = self._plane_boxes
@@ -325,32 +354,54 @@ class BackgroundModel:
             src = (slice(ya - pl.y0, yb - pl.y0), slice(xa - pl.x0, xb - pl.x0))
             stack[dst], valid[dst], p[dst] = pl.stack[src], pl.valid[src], pl.p[src]
         keep = valid.any(axis=(1, 2))
-        return stack[keep], valid[keep], p[keep]
+        return stack[keep], valid[keep], p[keep], self._plane_frames[at][keep]
 
     def __call__(
         self, y0: int, y1: int, x0: int, x1: int
     ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
         """Timeline patches of the canvas rectangle: samples, validity, background likelihood."""
+        return self.timelines(y0, y1, x0, x1)[:3]
+
+    def timelines(
+        self, y0: int, y1: int, x0: int, x1: int
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray, IntArray]:
+        """As a call, and last the frame number of each sample (for :meth:`apart`)."""
         if self._planes is not None:
             return self._from_planes(y0, y1, x0, x1)
         if self._all is not None:
             stack_all, valid_all, p_all = self._all
             v = valid_all[:, y0:y1, x0:x1]
             keep = v.any(axis=(1, 2))
-            return stack_all[keep, y0:y1, x0:x1], v[keep], p_all[keep, y0:y1, x0:x1]
+            return (
+                stack_all[keep, y0:y1, x0:x1],
+                v[keep],
+                p_all[keep, y0:y1, x0:x1],
+                np.flatnonzero(keep),
+            )
         if y1 - y0 <= CACHE_OVERLAP_PX and x1 - x0 <= CACHE_OVERLAP_PX:
-            stack, valid, p, ty0, tx0 = self._cached(y0, x0)
-            sl = (slice(None), slice(y0 - ty0, y1 - ty0), slice(x0 - tx0, x1 - tx0))
-            v = valid[sl]
+            win = self._cached(y0, x0)
+            sl = (slice(None), slice(y0 - win.y0, y1 - win.y0), slice(x0 - win.x0, x1 - win.x0))
+            v = win.valid[sl]
             keep = v.any(axis=(1, 2))
-            return stack[sl][keep], v[keep], p[sl][keep]
-        stack, valid, r = self._window(y0, y1, x0, x1)
+            return win.stack[sl][keep], v[keep], win.p[sl][keep], win.frames[keep]
+        stack, valid, r, frames = self._window(y0, y1, x0, x1)
         keep = valid.any(axis=(1, 2))
-        return stack[keep], valid[keep], self._p_back(stack[keep], valid[keep], r[keep])
+        p = self._p_back(stack[keep], valid[keep], r[keep])
+        return stack[keep], valid[keep], p, frames[keep]
 
-    def _cached(
-        self, y0: int, x0: int
-    ) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray, int, int]:
+    def apart(self, frames: IntArray) -> npt.NDArray[np.bool_]:
+        """(len(frames), len(frames)): whether two of the frames were seen from places at least
+        the parallax baseline apart — two witnesses of what is behind an occluder, not one.
+        Frames of one standpoint (a burst; a pan about one centre) see the same occluder over
+        the same part of the wall, so their agreement there says no more than one frame's. A
+        frame without a viewpoint (a video's) is apart from every other frame."""
+        where = self._seen_from[np.asarray(frames, np.int64)]
+        d = np.hypot(*(where[:, None, :] - where[None, :, :]).transpose(2, 0, 1))
+        out = ~(d < self.baseline_m)  # NaN (no viewpoint) compares False: apart
+        np.fill_diagonal(out, False)
+        return np.asarray(out, dtype=bool)
+
+    def _cached(self, y0: int, x0: int) -> _Window:
         """The cached window holding a patch whose top left corner is (y0, x0)."""
         stride = self._cache_side - CACHE_OVERLAP_PX
         key = (y0 // stride, x0 // stride)
@@ -361,8 +412,8 @@ class BackgroundModel:
         ty0, tx0 = key[0] * stride, key[1] * stride
         ty1 = min(self.canvas.height, ty0 + self._cache_side)
         tx1 = min(self.canvas.width, tx0 + self._cache_side)
-        stack, valid, r = self._window(ty0, ty1, tx0, tx1)
-        entry = (stack, valid, self._p_back(stack, valid, r), ty0, tx0)
+        stack, valid, r, frames = self._window(ty0, ty1, tx0, tx1)
+        entry = _Window(ty0, tx0, stack, valid, self._p_back(stack, valid, r), frames)
         self._cache[key] = entry
         if len(self._cache) > CACHE_TILES:
             self._cache.popitem(last=False)

@@ -22,10 +22,26 @@ therefore tested against what the frames saw, and returned to the median (proven
   xue2015_00003's set-back roof: at most 0.30; a recessed bay 3 m behind a rendered wall:
   at most 0.38).
 - **a region stage 1 recovered** must be *seen as background by a second frame*: its
-  evidence is the share of its pixels whose recovered 5 × 5 patch at least SEEN_PAST_FRAMES
-  likely-background samples agree with (within DISOCCLUSION_NOISE × the noise) — the sample
-  it was copied from and one more. The far tree's recovered ring: 0.83–0.91; the roof
-  recovered from single raindrop-distorted frames in xue2015_00003: 0.26.
+  evidence is the share of its pixels whose recovered 5 × 5 patch two likely-background
+  samples agree with (within DISOCCLUSION_NOISE × the noise) — the sample it was copied from
+  and one more. The far tree's recovered ring: 0.83–0.91; the roof recovered from single
+  raindrop-distorted frames in xue2015_00003: 0.26.
+
+**One standpoint does not outvote two.** The frames of one burst, or of a pan about one
+centre, see an occluder over the same part of the wall and agree with each other there
+whatever they show: their agreement says no more than one frame's where other standpoints
+disagree. So where the frames say where they were seen from (a robot's captures:
+:meth:`.background.BackgroundModel.apart`, viewpoints at least the parallax baseline apart)
+and two likely-background samples from two standpoints agree with the *median* there, either
+test needs its two samples from two standpoints too. On the simulated mission's wall 7 a sign
+in front of one guard's burst, as tan as the plaster, filled 10 k px of the wall's top
+windows from that burst alone — "corroborated" by its three frames — where frames from two
+other guards had given the median the windows (refused now: exposure-matched 27.46 → 27.82
+dB, the median 27.91). Where no two standpoints hold the median (an occluder its samples
+show as unlikely background; every other view hidden), one standpoint's frames are enough: on
+wall 0 a burst is the one view that saw past the trees (majority-occluded 16.2 dB against
+the median's 11.8 — requiring two standpoints everywhere lost it all). Frames with no
+viewpoint (a video) are each their own standpoint.
 
 ``min_evidence`` (``[mosaic] rebuild_min_evidence``, 0.45) was set between those figures
 with the real sequences in view, so the real-sequence PSNR it gives is not an independent
@@ -55,6 +71,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -73,9 +90,27 @@ TILE_PX = 128
 """The evidence tests' tile side (a 200-frame timeline of one tile: about 40 MB)."""
 PATCH_PX = 5
 """Samples are compared over PATCH_PX × PATCH_PX patches (single pixels agree by chance)."""
-SEEN_PAST_FRAMES = 2
-"""A pixel is disoccluded when at least this many frames saw past the median there: one
-frame's disagreement is as often noise, a raindrop's refraction or a misregistered edge."""
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
+
+
+@runtime_checkable
+class Standpoints(Protocol):
+    """Timelines that also say which samples were seen from the same place
+    (:class:`.background.BackgroundModel`)."""
+
+    def __call__(
+        self, y0: int, y1: int, x0: int, x1: int
+    ) -> tuple[FloatArray, BoolArray, FloatArray]:
+        """A :data:`.inpaint.TimelinePatches` call."""
+
+    def timelines(
+        self, y0: int, y1: int, x0: int, x1: int
+    ) -> tuple[FloatArray, BoolArray, FloatArray, IntArray]:
+        """As a :data:`.inpaint.TimelinePatches` call, and each sample's frame number."""
+
+    def apart(self, frames: IntArray) -> BoolArray:
+        """Per pair of the frames: seen from places far enough apart to be two witnesses."""
 
 
 @dataclass(frozen=True)
@@ -118,9 +153,22 @@ class Evidence:
     a patch never sees a tile's edge): a region on a long wall seen by hundreds of frames
     never warps them all into its whole bounding box at once."""
 
-    timeline: TimelinePatches
+    timeline: TimelinePatches | Standpoints
     noise: float
     tau_back: float
+
+    def samples(
+        self, box: tuple[int, int, int, int]
+    ) -> tuple[FloatArray, BoolArray, FloatArray, BoolArray]:
+        """The timelines of ``box`` (y0, y1, x0, x1) and, per pair of samples, whether they
+        are two witnesses (seen from two standpoints; every two samples, when the timeline
+        does not say where its frames were seen from)."""
+        y0, y1, x0, x1 = box
+        if isinstance(self.timeline, Standpoints):
+            samples, valid, p_back, frames = self.timeline.timelines(y0, y1, x0, x1)
+            return samples, valid, p_back, self.timeline.apart(frames)
+        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        return samples, valid, p_back, ~np.eye(len(samples), dtype=bool)
 
     def seen_past(
         self, median: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
@@ -130,21 +178,26 @@ class Evidence:
         differ from the median's by more than DISOCCLUSION_NOISE × the noise and agree with
         each other within it: the same background behind the median's content, not a
         parallax sweep over a textured surface (whose samples differ from each other as much
-        as from their median)."""
-        return self._tiled(self._seen_past, median, where, box)
+        as from their median). Two from one standpoint do not outvote a median that two
+        standpoints hold (module docstring)."""
+        return self._tiled(lambda grown: self._seen_past(median, grown), where, box)
 
     def corroborated(
-        self, image: FloatArray, where: npt.NDArray[np.bool_], box: tuple[int, int, int, int]
+        self,
+        image: FloatArray,
+        median: FloatArray,
+        where: npt.NDArray[np.bool_],
+        box: tuple[int, int, int, int],
     ) -> npt.NDArray[np.bool_]:
-        """Inside ``box``: the pixels of ``where`` whose patch in ``image`` at least
-        SEEN_PAST_FRAMES likely-background samples agree with (within DISOCCLUSION_NOISE × the
-        noise) — for a stage-1 pixel, the sample it was copied from and at least one more."""
-        return self._tiled(self._corroborated, image, where, box)
+        """Inside ``box``: the pixels of ``where`` whose patch in ``image`` two
+        likely-background samples agree with (within DISOCCLUSION_NOISE × the noise) — for a
+        stage-1 pixel, the sample it was copied from and one more; from two standpoints where
+        two standpoints hold the median (module docstring)."""
+        return self._tiled(lambda grown: self._corroborated(image, median, grown), where, box)
 
     def _tiled(
         self,
-        test: Callable[[FloatArray, tuple[int, int, int, int]], npt.NDArray[np.bool_]],
-        image: FloatArray,
+        test: Callable[[tuple[int, int, int, int]], npt.NDArray[np.bool_]],
         where: npt.NDArray[np.bool_],
         box: tuple[int, int, int, int],
     ) -> npt.NDArray[np.bool_]:
@@ -158,18 +211,31 @@ class Evidence:
                 if not where[ty:iy1, tx:ix1].any():
                     continue
                 oy0, ox0 = max(0, ty - m), max(0, tx - m)
-                grown = (oy0, min(rows, iy1 + m), ox0, min(cols, ix1 + m))
-                hits = test(image, grown)
+                hits = test((oy0, min(rows, iy1 + m), ox0, min(cols, ix1 + m)))
                 inner = hits[ty - oy0 : iy1 - oy0, tx - ox0 : ix1 - ox0]
                 out[ty - y0 : iy1 - y0, tx - x0 : ix1 - x0] = inner & where[ty:iy1, tx:ix1]
         return out
+
+    def _witnesses(
+        self,
+        samples: FloatArray,
+        valid: npt.NDArray[np.bool_],
+        p_back: FloatArray,
+        value: FloatArray,
+    ) -> npt.NDArray[np.bool_]:
+        """(n, rows, cols): the likely-background samples whose patch agrees with ``value``'s."""
+        limit = DISOCCLUSION_NOISE * self.noise
+        value = value if value.ndim == 3 else value[..., None]
+        agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
+        return np.asarray(valid & (p_back >= self.tau_back) & agrees)
 
     def _seen_past(
         self, median: FloatArray, box: tuple[int, int, int, int]
     ) -> npt.NDArray[np.bool_]:
         y0, y1, x0, x1 = box
-        out = np.zeros((y1 - y0, x1 - x0), bool)
-        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        samples, valid, p_back, apart = self.samples(box)
+        if len(samples) == 0:
+            return np.zeros((y1 - y0, x1 - x0), bool)
         med = median[y0:y1, x0:x1]
         med = med if med.ndim == 3 else med[..., None]
         limit = DISOCCLUSION_NOISE * self.noise
@@ -177,28 +243,44 @@ class Evidence:
             valid[t] & (p_back[t] >= self.tau_back) & (_patch_difference(samples[t], med) > limit)
             for t in range(len(samples))
         ]
+        pairs = np.zeros((y1 - y0, x1 - x0), bool)  # any two frames saw past it, agreeing
+        places = np.zeros_like(pairs)  # two frames from two standpoints did
         for i in range(len(samples)):
             if not past[i].any():
                 continue
             for j in range(i + 1, len(samples)):
-                both = past[i] & past[j] & ~out
+                done = places if apart[i, j] else pairs
+                both = past[i] & past[j] & ~done
                 if both.any():
-                    out |= both & (_patch_difference(samples[i], samples[j]) <= limit)
-        return out
+                    agree = both & (_patch_difference(samples[i], samples[j]) <= limit)
+                    pairs |= agree
+                    if apart[i, j]:
+                        places |= agree
+        held = _two_standpoints(self._witnesses(samples, valid, p_back, med), apart)
+        return pairs & (places | ~held)
 
     def _corroborated(
-        self, image: FloatArray, box: tuple[int, int, int, int]
+        self, image: FloatArray, median: FloatArray, box: tuple[int, int, int, int]
     ) -> npt.NDArray[np.bool_]:
         y0, y1, x0, x1 = box
-        samples, valid, p_back = self.timeline(y0, y1, x0, x1)
+        samples, valid, p_back, apart = self.samples(box)
         if len(samples) == 0:
             return np.zeros((y1 - y0, x1 - x0), bool)
-        value = image[y0:y1, x0:x1]
-        limit = DISOCCLUSION_NOISE * self.noise
-        agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
-        return np.asarray(
-            (valid & (p_back >= self.tau_back) & agrees).sum(axis=0) >= SEEN_PAST_FRAMES
+        witness = self._witnesses(samples, valid, p_back, image[y0:y1, x0:x1])
+        held = _two_standpoints(
+            self._witnesses(samples, valid, p_back, median[y0:y1, x0:x1]), apart
         )
+        return np.asarray((witness.sum(axis=0) >= 2) & (_two_standpoints(witness, apart) | ~held))
+
+
+def _two_standpoints(witness: npt.NDArray[np.bool_], apart: BoolArray) -> npt.NDArray[np.bool_]:
+    """Per pixel: whether two of the witnesses (n, rows, cols) were seen from two standpoints
+    (``apart``, n × n)."""
+    n = len(witness)
+    flat = witness.reshape(n, -1)
+    # A witness with another apart from it: (apart @ witness)[t] counts those for t.
+    other = apart.astype(np.float32) @ flat.astype(np.float32) > 0
+    return np.asarray((flat & other).any(axis=0).reshape(witness.shape[1:]))
 
 
 def keep_plausible_rebuilds(
@@ -207,7 +289,7 @@ def keep_plausible_rebuilds(
     median: npt.NDArray[np.float32],
     count: npt.NDArray[np.int32],
     mad: npt.NDArray[np.float32],
-    timeline: TimelinePatches,
+    timeline: TimelinePatches | Standpoints,
     *,
     tau_back: float,
     min_evidence: float,
@@ -261,7 +343,7 @@ def keep_plausible_rebuilds(
                 hits = evidence_of.seen_past(median, where, box)
             else:  # recovered: did a second frame see the same background?
                 where[by0:by1, bx0:bx1] = region
-                hits = evidence_of.corroborated(image, where, box)
+                hits = evidence_of.corroborated(image, median, where, box)
             total = int(where.sum())
             evidence = float(hits.sum() / total) if total else 0.0
             front = (
