@@ -216,18 +216,10 @@ class Evidence:
                 out[ty - y0 : iy1 - y0, tx - x0 : ix1 - x0] = inner & where[ty:iy1, tx:ix1]
         return out
 
-    def _witnesses(
-        self,
-        samples: FloatArray,
-        valid: npt.NDArray[np.bool_],
-        p_back: FloatArray,
-        value: FloatArray,
-    ) -> npt.NDArray[np.bool_]:
-        """(n, rows, cols): the likely-background samples whose patch agrees with ``value``'s."""
-        limit = DISOCCLUSION_NOISE * self.noise
+    def _differences(self, samples: FloatArray, value: FloatArray) -> FloatArray:
+        """(n, rows, cols): each sample's patch difference from ``value``'s."""
         value = value if value.ndim == 3 else value[..., None]
-        agrees = np.stack([_patch_difference(sample, value) <= limit for sample in samples])
-        return np.asarray(valid & (p_back >= self.tau_back) & agrees)
+        return np.stack([_patch_difference(sample, value) for sample in samples])
 
     def _seen_past(
         self, median: FloatArray, box: tuple[int, int, int, int]
@@ -236,13 +228,10 @@ class Evidence:
         samples, valid, p_back, apart = self.samples(box)
         if len(samples) == 0:
             return np.zeros((y1 - y0, x1 - x0), bool)
-        med = median[y0:y1, x0:x1]
-        med = med if med.ndim == 3 else med[..., None]
         limit = DISOCCLUSION_NOISE * self.noise
-        past = [
-            valid[t] & (p_back[t] >= self.tau_back) & (_patch_difference(samples[t], med) > limit)
-            for t in range(len(samples))
-        ]
+        likely = valid & (p_back >= self.tau_back)
+        from_median = self._differences(samples, median[y0:y1, x0:x1])
+        past = likely & (from_median > limit)
         pairs = np.zeros((y1 - y0, x1 - x0), bool)  # any two frames saw past it, agreeing
         places = np.zeros_like(pairs)  # two frames from two standpoints did
         for i in range(len(samples)):
@@ -256,8 +245,7 @@ class Evidence:
                     pairs |= agree
                     if apart[i, j]:
                         places |= agree
-        held = _two_standpoints(self._witnesses(samples, valid, p_back, med), apart)
-        return pairs & (places | ~held)
+        return _unless_held(places, pairs, lambda: likely & (from_median <= limit), apart)
 
     def _corroborated(
         self, image: FloatArray, median: FloatArray, box: tuple[int, int, int, int]
@@ -266,11 +254,15 @@ class Evidence:
         samples, valid, p_back, apart = self.samples(box)
         if len(samples) == 0:
             return np.zeros((y1 - y0, x1 - x0), bool)
-        witness = self._witnesses(samples, valid, p_back, image[y0:y1, x0:x1])
-        held = _two_standpoints(
-            self._witnesses(samples, valid, p_back, median[y0:y1, x0:x1]), apart
+        limit = DISOCCLUSION_NOISE * self.noise
+        likely = valid & (p_back >= self.tau_back)
+        witness = likely & (self._differences(samples, image[y0:y1, x0:x1]) <= limit)
+        return _unless_held(
+            _two_standpoints(witness, apart),
+            witness.sum(axis=0) >= 2,
+            lambda: likely & (self._differences(samples, median[y0:y1, x0:x1]) <= limit),
+            apart,
         )
-        return np.asarray((witness.sum(axis=0) >= 2) & (_two_standpoints(witness, apart) | ~held))
 
 
 def _two_standpoints(witness: npt.NDArray[np.bool_], apart: BoolArray) -> npt.NDArray[np.bool_]:
@@ -281,6 +273,22 @@ def _two_standpoints(witness: npt.NDArray[np.bool_], apart: BoolArray) -> npt.ND
     # A witness with another apart from it: (apart @ witness)[t] counts those for t.
     other = apart.astype(np.float32) @ flat.astype(np.float32) > 0
     return np.asarray((flat & other).any(axis=0).reshape(witness.shape[1:]))
+
+
+def _unless_held(
+    places: npt.NDArray[np.bool_],
+    frames: npt.NDArray[np.bool_],
+    median_witnesses: Callable[[], npt.NDArray[np.bool_]],
+    apart: BoolArray,
+) -> npt.NDArray[np.bool_]:
+    """The pixels two standpoints vouch for (``places``), and those only two frames of one
+    standpoint do (``frames`` ⊇ ``places``) where no two standpoints hold the median — its
+    witnesses (n, rows, cols), asked for only where the answer decides a pixel: never for
+    frames without viewpoints, each its own standpoint."""
+    undecided = frames & ~places
+    if not undecided.any():
+        return places
+    return places | (undecided & ~_two_standpoints(median_witnesses(), apart))
 
 
 def keep_plausible_rebuilds(
