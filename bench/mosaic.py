@@ -40,6 +40,7 @@ FACADEBOT_DATA.
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import time
@@ -63,6 +64,7 @@ from facadebot.mosaic.pipeline import build_mosaic
 from facadebot.mosaic.provenance import Provenance
 from facadebot.mosaic.quality import psnr, ssim
 from facadebot.mosaic.registration import (
+    RegistrationError,
     corner_error,
     gray,
     grid_error,
@@ -698,14 +700,20 @@ def registration_rows(data: Path | None) -> list[list[str]]:
         shape = seq.frames[0].shape
         for joint in (False, True):
             start = time.perf_counter()
-            reg = register(
-                seq.frames,
-                drop_unregistrable=True,
-                priors=priors,
-                prior_gate_px=gate,
-                prior_cov_px2=covs,
-                joint=joint,
-            )
+            try:
+                reg = register(
+                    seq.frames,
+                    drop_unregistrable=True,
+                    priors=priors,
+                    prior_gate_px=gate,
+                    prior_cov_px2=covs,
+                    joint=joint,
+                )
+            except RegistrationError as err:  # the repeat check: fewer than two frames left
+                left = str(err).split(" (", 1)[0]
+                mode = "joint" if joint else "chained"
+                rows.append([name, mode, f"refused: {left}", "–", "–", "–", "–"])
+                continue
             elapsed = time.perf_counter() - start
             base = np.linalg.inv(seq.to_reference[reg.frames[reg.reference]])
             errors = [
@@ -726,6 +734,96 @@ def registration_rows(data: Path | None) -> list[list[str]]:
                 ]
             )
     return rows
+
+
+def _repeat_cases(data: Path | None) -> list[tuple[str, list[np.ndarray], list[np.ndarray] | None]]:
+    """(name, frames, true homographies to a common reference or None) of every sequence the
+    repeat check is measured on."""
+    cases: list[tuple[str, list[np.ndarray], list[np.ndarray] | None]] = []
+    seq = render_sequence(SequenceSpec(seed=1))
+    cases.append(("procedural window grid, seed 1 (17)", seq.frames, seq.to_reference))
+    for seed in range(1, 6):
+        grid, _priors = window_grid_sequence(seed)
+        cases.append(
+            (f"window grid moving 0.9 period, seed {seed} (9)", grid.frames, grid.to_reference)
+        )
+    if data is not None:
+        for name, seed in REPORTED:
+            texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
+            seq = render_sequence(SequenceSpec(seed=seed), texture)
+            cases.append((f"CMP {name}, seed {seed} (17)", seq.frames, seq.to_reference))
+        for name in ("du2018_fence_00002", "xue2015_00003", "xue2015_00002"):
+            frames = obstruction_frames(data / "images" / "obstruction_facade_seqs" / name)
+            cases.append((f"{name} ({len(frames)})", frames, None))
+    return cases
+
+
+def _max_error(reg: Any, truth: list[np.ndarray] | None, shape: tuple[int, ...]) -> str:
+    """The largest error of ``reg``'s kept frames against ``truth`` (px, as the registration
+    section measures it), or – without a truth."""
+    if truth is None:
+        return "–"
+    base = np.linalg.inv(truth[reg.frames[reg.reference]])
+    placed = zip(reg.to_reference, reg.frames, strict=True)
+    return f"{max(prior_offset_px(h, base @ truth[f], shape) for h, f in placed):.1f}"
+
+
+def repeat_rows(data: Path | None) -> list[list[str]]:
+    """The repeat check (``[mosaic] repeat_check``) on every sequence without priors: the
+    registration without it — its consecutive pairs that do not decide, and how well the
+    others agree at their best other candidate (median difference there ÷ where registered:
+    under 1, the alias agrees better), the kept frames' max error against the truth — then
+    with it (frames left out, the kept frames' max error, the check's own time)."""
+    from facadebot.mosaic.aliasing import pair_repeat, undecided_frames
+    from facadebot.mosaic.registration import brightness_matched
+
+    rows = []
+    for name, frames, truth in _repeat_cases(data):
+        shape = frames[0].shape
+        greys = [gray(f) for f in frames]
+        off = register(frames, drop_unregistrable=True, repeat_check=False)
+        reps = []
+        for a, b in itertools.pairwise(range(len(off.frames))):
+            h = np.linalg.inv(off.to_reference[b]) @ off.to_reference[a]
+            fa, fb = greys[off.frames[a]], greys[off.frames[b]]
+            reps.append(pair_repeat(brightness_matched(fa, fb), fb, h))
+        ratios = [r.ratio for r in reps if np.isfinite(r.other_grey)]
+        start = time.perf_counter()
+        undecided = undecided_frames(greys, off.frames, off.reference, off.to_reference, set())
+        took = time.perf_counter() - start
+        try:
+            on = register(frames, drop_unregistrable=True)
+            kept = f"{len(on.frames)} / {len(on.dropped)}"
+            on_error = _max_error(on, truth, shape)
+        except RegistrationError:
+            kept, on_error = f"refused ({len(undecided)} of {len(off.frames)} undecided)", "–"
+        rows.append(
+            [
+                name,
+                f"{sum(not r.decides for r in reps)} / {len(ratios)} / {len(reps)}",
+                f"{min(ratios):.2f} … {max(ratios):.2f}" if ratios else "none",
+                _max_error(off, truth, shape),
+                kept,
+                on_error,
+                f"{took:.2f}",
+            ]
+        )
+    return rows
+
+
+REPEAT_SECTION: tuple[str, list[str], Any] = (
+    "The repeat check: the images alone (no priors), without and with it",
+    [
+        "sequence (frames)",
+        "consecutive pairs: undecided / with a candidate / all",
+        "candidates' distance ÷ registered (mean |difference|, better-agreeing half)",
+        "without: max error px",
+        "with: frames kept / left out",
+        "with: max error px",
+        "check s",
+    ],
+    repeat_rows,
+)
 
 
 def pipeline_time_rows(data: Path | None) -> list[list[str]]:
@@ -1042,6 +1140,7 @@ only (about two minutes on two cores)."""
 
 REGISTRATION_SECTIONS = [
     REGISTRATION_SECTION,
+    REPEAT_SECTION,
     PIPELINE_TIME_SECTION,
     BURST_SECTION,
     PARALLAX_SECTION,

@@ -332,17 +332,27 @@ def test_a_prior_the_loops_and_images_contradict_does_not_overrule_them(sequence
 def test_a_pair_registered_one_window_period_off_is_caught_by_the_priors(sequence) -> None:
     """Frames 0–2 and 14–16 of the window-grid facade, 146 px apart: the images register
     frame 2 to frame 14 (KLT, a few inliers) one period off, so frames 14–16 land ~176 px
-    from the truth and nothing on the images says so. With the priors gated at 80 px each of
-    them is placed by its prior instead (re-fitted on the reference where it overlaps),
-    within a pixel of the truth, and named."""
+    from the truth and no loop check can say so. What the images do say: shifted against
+    each other the two match as well a period off as where they were registered, so without
+    a trusted prior frames 14–16 are left out, named (the repeat check). With the priors
+    gated at 80 px each of them is placed by its prior instead (re-fitted on the reference
+    where it overlaps), within a pixel of the truth, and named."""
     idx = [0, 1, 2, 14, 15, 16]
     frames = [sequence.frames[i] for i in idx]
     base = np.linalg.inv(sequence.to_reference[1])
     priors = [base @ sequence.to_reference[i] for i in idx]  # to frame 1, the reference
     shape = frames[0].shape
+    unchecked = register(
+        frames, reference=1, drop_unregistrable=True, priors=priors, repeat_check=False
+    )
+    assert unchecked.frames == list(range(6))
+    offsets = [prior_offset_px(unchecked.to_reference[k], priors[k], shape) for k in (3, 4, 5)]
+    assert min(offsets) > 100
     blind = register(frames, reference=1, drop_unregistrable=True, priors=priors)
-    assert blind.frames == list(range(6))
-    assert min(prior_offset_px(blind.to_reference[k], priors[k], shape) for k in (3, 4, 5)) > 100
+    assert blind.frames == [0, 1, 2]
+    assert sorted(blind.dropped) == [3, 4, 5]
+    assert "the images do not decide where it goes" in blind.dropped[3]
+    assert "no pose prior says which" in blind.dropped[3]
     gated = register(
         frames, reference=1, drop_unregistrable=True, priors=priors, prior_gate_px=80.0
     )
@@ -449,7 +459,7 @@ def test_a_window_grid_moving_near_its_period_is_placed_within_a_pixel_and_a_hal
     seq, priors = _window_grid_sequence(seed)
     shape = seq.frames[0].shape
     cfg = {"drop_unregistrable": True, "priors": priors, "prior_gate_px": 40.0}
-    blind = register(seq.frames, drop_unregistrable=True)
+    blind = register(seq.frames, drop_unregistrable=True, repeat_check=False)
     blind_errors = [
         frame_error_px(h, seq.to_reference[f], shape)
         for h, f in zip(blind.to_reference, blind.frames, strict=True)

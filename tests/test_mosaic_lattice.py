@@ -170,15 +170,15 @@ def test_stage_two_with_the_lattice_off_is_the_papers() -> None:
     """``lattice = false``: no lattice detected, no lattice pixel, nothing in mosaic.json's
     counts; and a wall that does not repeat gets exactly the paper's stage 2 with the
     lattice on (nothing found, plain CPT)."""
-    seq, _ = window_grid_sequence(2)
-    off = build_mosaic(seq.frames, MosaicSection(lattice=False))
+    seq, priors = window_grid_sequence(2)  # periodic to the pixel: placed by its priors
+    off = build_mosaic(seq.frames, MosaicSection(lattice=False), priors=priors)
     assert off.lattice is None
     assert off.inpaint.lattice_copied == 0
     assert off.inpaint.lattice_steps == 0
     assert not (off.provenance == Provenance.LATTICE).any()
     assert off.inpaint.how is not None
     assert (off.inpaint.how == Provenance.CPT).any()  # before the rebuild check
-    on = build_mosaic(seq.frames, MosaicSection())
+    on = build_mosaic(seq.frames, MosaicSection(), priors=priors)
     assert on.lattice is not None
     assert on.lattice.found
     assert on.inpaint.how is not None

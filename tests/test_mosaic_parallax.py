@@ -222,7 +222,10 @@ def test_the_mosaic_rebuilds_what_stands_in_front_of_the_wall_in_every_view() ->
     def error(image: np.ndarray) -> float:
         return float(np.abs(image[core].astype(float) - wall[core]).mean())
 
-    cfg = MosaicSection()
+    # The wall is one tile repeated to the pixel: the images alone cannot say which repeat
+    # the second view sees (the repeat check would leave it out). Checked off: what is
+    # tested here is what stands in front, not how views are placed.
+    cfg = MosaicSection(repeat_check=False)
     plain = build_mosaic(frames, cfg, reference=0, rectification=rect)
     assert plain.in_front is None
     assert np.isin(plain.provenance[core], SYNTHESISED).mean() < 0.1  # the thing, kept

@@ -279,6 +279,18 @@ class MosaicSection(Section):
     one pair registered a window period off no longer moves every frame after it. A frame no
     consistent pair places is placed by its prior (with ``prior_gate_px``) or dropped, with the
     reason. False: the chain alone (0.7–1.0 s faster on 17 frames of 360×240, bench/mosaic.py)."""
+    repeat_check: bool = True
+    """A facade of identical windows, moving near its period between frames, aliases every
+    pair alike — the loops close, the joint fit agrees, and every frame is a period further
+    off than the one before. After the fit each frame must be joined to the reference (or to
+    a frame a trusted prior places: ``prior_gate_px`` or the calibrated fit) by pairs whose
+    images decide where it goes: shifted against each other to every other place their
+    correlation peaks, they agree worse there (median difference, at the frames' size) than
+    where they were registered. A frame no such pair joins is left out with the reason
+    (``dropped_frames``); fewer than two frames left is an error asking for priors. Measured
+    (bench/mosaic.py): the window grids registered a period off agree 0.38–0.45 × as well
+    where the truth is; pairs registered right, 1.17–20 × worse at their other peaks.
+    False: the images trusted."""
     same_view_px: Annotated[float, Field(ge=0.0)] = 0.5
     """Consecutive frames that agree within this without a warp (90 % of a grid of windows) —
     a burst, taken standing still — are registered as one view: one of them goes through the

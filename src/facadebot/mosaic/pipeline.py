@@ -130,6 +130,7 @@ def build_mosaic(
         same_view_px=cfg.same_view_px,
         guided_matching=cfg.guided_matching,
         cameras=cameras if cfg.calibrated_registration else None,
+        repeat_check=cfg.repeat_check,
         progress=lambda d, n: report("registration", d, n),
     )
     rect = _rebased(rectification, reg, reference, priors)

@@ -84,6 +84,13 @@ through the inverses.
    intrinsics and prior pose are known, the joint fit's result is fitted again as camera
    poses — the pairs then hold over the whole wall, and a pair no camera poses give is
    rejected.
+14. **Decided by the images, or by a prior** (``repeat_check``, :mod:`.aliasing`): a facade of
+   identical windows moving near its period aliases every pair alike, and no loop closes any
+   worse. Each frame must be joined to the reference (or to a frame a trusted prior places)
+   by pairs whose images decide: shifted against each other to every other place their
+   correlation peaks, they agree worse there (median difference) than where registered. A
+   frame no such chain joins is left out with the reason — the images would place it as well
+   a repeat off.
 """
 
 from __future__ import annotations
@@ -525,6 +532,7 @@ def register(
     same_view_px: float = 0.0,
     guided_matching: bool = True,
     cameras: Sequence[CameraPrior | None] | None = None,
+    repeat_check: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> Registration:
     """Register consecutive frames and chain every frame to the reference (0-based input
@@ -558,7 +566,12 @@ def register(
     With ``cameras`` (per frame, its intrinsics and prior pose, :class:`.calibrated.CameraPrior`;
     step 13) and the joint fit, where every frame registered has one, the frames' H are fitted
     as one camera pose each (:func:`.calibrated.pose_fit`) instead of eight free numbers: the
-    priors' own uncertainty weighs them there, and the prior gate does not move frames after."""
+    priors' own uncertainty weighs them there, and the prior gate does not move frames after.
+
+    With ``repeat_check`` (step 14, :mod:`.aliasing`) a frame whose placement no chain of
+    pairs decides — each of them agreeing as well one facade repeat off — and that no trusted
+    prior places (the gate, or the calibrated fit) is left out with the reason; fewer than two
+    frames left, or any without ``drop_unregistrable``, is a :class:`RegistrationError`."""
     from .views import same_views, with_view_frames
 
     n = len(frames)
@@ -576,6 +589,7 @@ def register(
         if priors is not None and (prior_gate_px is not None or has_cov)
         else None
     )
+    priors_trusted = gate is not None  # the calibrated fit, below, trusts them too
     views = same_views(greys, same_view_px, reference)
     order = [v.frame for v in views]
     if len(order) == 1:  # every frame one view: its frame is the reference
@@ -700,6 +714,7 @@ def register(
                     f"{len(posed.by_prior)} view(s) placed by their pose prior alone"
                 )
                 edges, sigma, unplaced = posed.edges, dict(posed.sigma_px), {}
+                priors_trusted = True
                 for t, frame in enumerate(used):
                     to_ref[t], direct[t] = posed.to_ref[frame], False
                 for frame in sorted(posed.by_prior):
@@ -744,6 +759,32 @@ def register(
             placed.pop(frame, None)
         for frame in gated_placed:  # placed by a prior after the fit: its σ is not theirs
             sigma.pop(frame, None)
+    if repeat_check:
+        from .aliasing import undecided_frames
+
+        anchored = (
+            {f for f in used if priors[f] is not None}
+            if priors is not None and priors_trusted
+            else set()
+        )
+        undecided = undecided_frames(greys, used, ref, to_ref, anchored)
+        if undecided and (not drop_unregistrable or len(used) - len(undecided) < 2):
+            named = "; ".join(f"frame {f}: {why}" for f, why in sorted(undecided.items()))
+            raise RegistrationError(
+                f"{len(undecided)} of {len(used)} frames cannot be placed by the images alone "
+                f"({named}) — give each frame's predicted homography (frames.json's "
+                "to_reference, a robot's pose) to place them"
+            )
+        for frame, why in sorted(undecided.items()):
+            dropped[frame] = why
+            placed.pop(frame, None)
+            sigma.pop(frame, None)
+            log.warning("frame %d left out: %s", frame, why)
+        if undecided:
+            keep = [t for t, f in enumerate(used) if f not in undecided]
+            ref = keep.index(ref)
+            to_ref, direct = [to_ref[t] for t in keep], [direct[t] for t in keep]
+            used = [used[t] for t in keep]
     return with_view_frames(
         Registration(
             ref, to_ref, pairs, direct, used, dropped, placed, edges, refused, sigma, calibrated
