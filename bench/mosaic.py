@@ -816,7 +816,7 @@ REPEAT_SECTION: tuple[str, list[str], Any] = (
     [
         "sequence (frames)",
         "consecutive pairs: undecided / with a candidate / all",
-        "candidates' distance ÷ registered (mean |difference|, better-agreeing half)",
+        "candidates' distance ÷ registered (mean absolute difference, better-agreeing half)",
         "without: max error px",
         "with: frames kept / left out",
         "with: max error px",
