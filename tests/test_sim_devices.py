@@ -27,9 +27,9 @@ from facadebot.drivers.esc import EscDriver
 from facadebot.drivers.gps import GpsDriver
 from facadebot.drivers.imu import ImuDriver
 from facadebot.drivers.ptz import PtzDriver
-from facadebot.errors import GiveUpError
+from facadebot.errors import GiveUpError, InputError
 from facadebot.messages import Attitude, GpsFix
-from facadebot.sim.devices import free_can_port, lock_can_bus
+from facadebot.sim.devices import can_bus_lock_path, free_can_port, lock_can_bus
 from facadebot.sim.launch import SimProcess, launch
 from facadebot.sim.render import Renderer
 from facadebot.sim.scenarios import SCENARIOS
@@ -108,6 +108,46 @@ def test_a_second_simulator_on_the_same_can_bus_is_refused(sim: Sim, tmp_path: P
     with lock_can_bus(TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2]):
         assert free_can_port(TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2]) == TEST_CAN_PORTS[2] + 1
     assert free_can_port(TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2]) == TEST_CAN_PORTS[2]
+
+
+def test_the_can_bus_lock_is_exclusive_and_leaves_no_file_behind(tmp_path: Path) -> None:
+    """Held: the file names our pid and a second hold is refused. Released: the file is gone
+    (it lived in the shared temporary folder, one per port a mission tried). A file a crashed
+    simulator left, unlocked, is taken over. A holder that locked a file the path no longer
+    names (its previous holder removed it meanwhile) locks the path's new file instead."""
+    from facadebot.sim import devices
+
+    bus = (TEST_CAN_GROUPS[2], TEST_CAN_PORTS[2])
+    path = can_bus_lock_path(*bus)
+    path.unlink(missing_ok=True)
+    with lock_can_bus(*bus):
+        assert path.read_text().strip() == str(os.getpid())
+        busy = f"in use by another simulator.*pid {os.getpid()}"
+        with pytest.raises(InputError, match=busy), lock_can_bus(*bus):
+            pass
+    assert not path.exists()
+    path.write_text("12345\n")  # left by a simulator that died: no one holds its lock
+    with lock_can_bus(*bus):
+        assert path.read_text().strip() == str(os.getpid())
+    assert not path.exists()
+    # The race: the first file we lock is one its holder removed after we opened it.
+    stale = tmp_path / "stale.lock"
+    stale.write_text("")
+    opened: list[Path] = []
+    real_open = Path.open
+
+    def opening(self: Path, *args, **kwargs):  # type: ignore[no-untyped-def]
+        opened.append(self)
+        if self == path and len(opened) == 1:
+            return real_open(stale, *args, **kwargs)  # the path named it when we opened it
+        return real_open(self, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Path, "open", opening)
+        with devices.lock_can_bus(*bus):
+            assert opened == [path, path]  # opened again once the first file proved stale
+            assert path.read_text().strip() == str(os.getpid())
+    assert stale.read_text() == ""  # nothing written to the file that was gone
 
 
 def test_the_manifest_and_robot_config_point_at_the_running_devices(sim: Sim) -> None:

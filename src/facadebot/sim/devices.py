@@ -103,22 +103,45 @@ def _preload() -> None:
 
 
 @contextlib.contextmanager
-def _hold_lock(path: Path, busy: str) -> Iterator[None]:
+def _hold_lock(path: Path, busy: str, *, remove: bool = False) -> Iterator[None]:
     """Hold ``path`` (an exclusive advisory lock, our pid inside) for the block; a held one
-    raises :class:`InputError` with ``busy`` and the holder's pid."""
+    raises :class:`InputError` with ``busy`` and the holder's pid. With ``remove`` the file is
+    unlinked at the end, still under the lock — so one that took it meanwhile, having opened
+    the file before it went, finds the path no longer names the file it locked and opens the
+    path again."""
     import fcntl
 
-    with path.open("a+") as f:
+    while True:
+        f = path.open("a+")
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as err:
             f.seek(0)
-            raise InputError(f"{busy} (pid {f.read().strip() or '?'})") from err
+            holder = f.read().strip() or "?"
+            f.close()
+            raise InputError(f"{busy} (pid {holder})") from err
+        if _names(path, f.fileno()):
+            break
+        f.close()  # the holder before us removed it: lock the file the path names now
+    try:
         f.seek(0)
         f.truncate()
         f.write(f"{os.getpid()}\n")
         f.flush()
         yield
+    finally:
+        if remove:
+            path.unlink(missing_ok=True)
+        f.close()
+
+
+def _names(path: Path, fd: int) -> bool:
+    """Whether ``path`` still names the open file ``fd``."""
+    try:
+        here, there = os.stat(path), os.fstat(fd)
+    except FileNotFoundError:
+        return False
+    return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino)
 
 
 def lock_folder(out: Path) -> contextlib.AbstractContextManager[None]:
@@ -140,6 +163,7 @@ def lock_can_bus(channel: str, port: int) -> contextlib.AbstractContextManager[N
         can_bus_lock_path(channel, port),
         f"the simulated CAN bus {channel}:{port} is in use by another simulator on this host; "
         "give it another port (--can-port, or [sim] can_port)",
+        remove=True,  # in the shared temporary folder: not left behind, one per port tried
     )
 
 
