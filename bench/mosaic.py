@@ -827,25 +827,39 @@ REPEAT_SECTION: tuple[str, list[str], Any] = (
 
 
 def pipeline_time_rows(data: Path | None) -> list[list[str]]:
-    """The whole pipeline on 17 frames of 360×240 (the procedural facade, seed 1), chained
-    and joint registration alternated in one run, best of two each."""
-    seq = render_sequence(SequenceSpec(seed=1))
-    register(seq.frames[:3])  # imports (scipy.optimize: 0.3–0.7 s once per process) and caches
-    best: dict[bool, dict[str, float]] = {}
-    for _round in range(2):
-        for joint in (False, True):
-            result = build_mosaic(seq.frames, MosaicSection(joint_registration=joint))
-            t = result.timings_s
-            if joint not in best or t["total"] < best[joint]["total"]:
-                best[joint] = t
-    return [
-        [
-            "joint" if joint else "chained",
-            f"{best[joint]['registration']:.2f}",
-            f"{best[joint]['total']:.2f}",
+    """The whole pipeline on 17 frames of 360×240 — the procedural facade (seed 1) and, with
+    the data, the three reported CMP sequences — chained and joint registration alternated in
+    one run, best of two each."""
+    cases = [("procedural, seed 1", render_sequence(SequenceSpec(seed=1)).frames)]
+    if data is not None:
+        for name, seed in REPORTED:
+            texture = cv2.imread(str(data / "images" / "cmp_facade" / f"{name}.jpg"))
+            cases.append(
+                (
+                    f"CMP {name}, seed {seed}",
+                    render_sequence(SequenceSpec(seed=seed), texture).frames,
+                )
+            )
+    register(cases[0][1][:3])  # imports (scipy.optimize: 0.3–0.7 s once per process) and caches
+    rows = []
+    for name, frames in cases:
+        best: dict[bool, dict[str, float]] = {}
+        for _round in range(2):
+            for joint in (False, True):
+                result = build_mosaic(frames, MosaicSection(joint_registration=joint))
+                t = result.timings_s
+                if joint not in best or t["total"] < best[joint]["total"]:
+                    best[joint] = t
+        rows += [
+            [
+                name,
+                "joint" if joint else "chained",
+                f"{best[joint]['registration']:.2f}",
+                f"{best[joint]['total']:.2f}",
+            ]
+            for joint in (False, True)
         ]
-        for joint in (False, True)
-    ]
+    return rows
 
 
 def burst_rows(data: Path | None) -> list[list[str]]:
@@ -917,8 +931,8 @@ REGISTRATION_SECTION: tuple[str, list[str], Any] = (
 )
 
 PIPELINE_TIME_SECTION: tuple[str, list[str], Any] = (
-    "Whole pipeline, 17 × 360×240 frames (procedural facade, seed 1), best of two, one run",
-    ["registration", "registration s", "total s"],
+    "Whole pipeline, 17 × 360×240 frames, best of two, one run",
+    ["sequence", "registration", "registration s", "total s"],
     pipeline_time_rows,
 )
 
