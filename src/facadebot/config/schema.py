@@ -371,11 +371,13 @@ class MosaicSection(Section):
     same background. Elsewhere — parallax of a set-back roof, a pole, rain on glass — the
     median comes back (provenance ``kept_median``). False: every rebuild is kept, as in the
     paper."""
-    rebuild_min_evidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.45
+    rebuild_min_evidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.40
     """With ``rebuild_check``: the least share of a region's evidence pixels for its rebuild
     to stay (the CMP far tree: 0.51–0.83 for CPT, 0.83–0.91 for stage 1; parallax on the real
-    sequences: at most 0.30 for CPT, 0.26 for stage 1 — set between them with those
-    sequences in view)."""
+    sequences: at most 0.30 for CPT, 0.26 for stage 1, a rendered bay 3 m behind its wall at
+    most 0.38 — set between them with those sequences in view; 0.45 until a lattice region
+    over NE49's wall-3 tree, at 0.44, was refused: its majority-occluded region 14.65 dB
+    against 18.87 rebuilt, every bench row and demo wall the same at both)."""
     lattice: bool = True
     """Stage 2 uses the facade's lattice (:mod:`facadebot.mosaic.lattice`): the periods along
     and across the wall measured on the median mosaic's known pixels (masked normalised

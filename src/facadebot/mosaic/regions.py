@@ -43,7 +43,9 @@ wall 0 a burst is the one view that saw past the trees (majority-occluded 16.2 d
 the median's 11.8 — requiring two standpoints everywhere lost it all). Frames with no
 viewpoint (a video) are each their own standpoint.
 
-``min_evidence`` (``[mosaic] rebuild_min_evidence``, 0.45) was set between those figures
+``min_evidence`` (``[mosaic] rebuild_min_evidence``, 0.40; 0.45 until NE49's wall 3 — a
+lattice region over its tree at 0.44, refused, cost its majority-occluded region 4.2 dB,
+14.65 against 18.87 — with every bench row the same at both) was set between those figures
 with the real sequences in view, so the real-sequence PSNR it gives is not an independent
 test of it (unlike the outlier settings, chosen without them). Its cost: small stage-2
 regions at the edge of a real occluder whose ring happens to hold few disocclusions are
