@@ -16,11 +16,15 @@ from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
 from facadebot.mosaic.provenance import LATTICE_WEIGHT, SHOWS_MEDIAN, Provenance
 from facadebot.mosaic.registration import (
+    COARSE_KEEP_RATIO,
+    MAX_SCALE_RATIO,
+    Registration,
     RegistrationError,
     brightness_matched,
     gray,
     grid_error,
     homography_problem,
+    keep_in_scale,
     local_misalignment,
     match_pair,
     prior_offset_px,
@@ -1690,3 +1694,37 @@ def test_a_tree_still_within_each_burst_is_learnt_as_foreground_from_the_other_v
     core = (slice(10, 50), slice(62, 68))  # the tree in all six frames
     assert not outliers[core].any()
     assert extend_with_appearance(placed, robust, outliers)[core].all()
+
+
+def test_a_coarse_view_is_kept_on_the_wall_where_the_images_place_it() -> None:
+    """On a wall-rectified canvas a frame whose pixels each cover 4–8 canvas pixels (a wall seen
+    obliquely from afar: the one view from another standpoint of what a tree hides from the
+    rest) stays where the joint fit places it within 3 px; placed by its pose prior, or only to
+    ±10 px, or coarser than 8, it is left out, and the reason says which."""
+    shape = (480, 640)
+    ref = np.eye(3)
+
+    def coarse(area: float) -> np.ndarray:
+        return np.diag([np.sqrt(area), np.sqrt(area), 1.0])
+
+    frames = [ref, coarse(5.0), coarse(5.0), coarse(5.0), coarse(9.0), coarse(2.0)]
+    reg = Registration(
+        0,
+        frames,
+        [],
+        [False] * len(frames),
+        [10, 11, 12, 13, 14, 15],
+        placed_by_prior={12: "placed by its camera's pose prior"},
+        placement_sigma_px={11: 1.2, 12: 1.0, 13: 10.0, 14: 0.5, 15: 20.0},
+    )
+    assert MAX_SCALE_RATIO < 5.0 < COARSE_KEEP_RATIO < 9.0
+    kept = keep_in_scale(reg, shape, np.eye(3))
+    assert kept.frames == [10, 11, 15]  # the reference, the placed coarse one, the fine one
+    assert "by its pose prior" in kept.dropped[12]
+    assert "only to ±10 px" in kept.dropped[13]
+    assert "covers 9 canvas pixels" in kept.dropped[14]
+    assert "placed" not in kept.dropped[14]
+    assert 12 not in kept.placed_by_prior
+    assert set(kept.placement_sigma_px) == {11, 15}
+    # Unrectified (the reference's perspective), the limit is the reference's scale, both ways.
+    assert keep_in_scale(reg, shape, None).frames == [10, 15]

@@ -916,6 +916,15 @@ MAX_SCALE_RATIO = 4.0
 area in the reference's pixels is left out: a wall seen at a grazing angle, or from much
 nearer or farther, would stretch the canvas without adding detail the reference's view can
 hold."""
+COARSE_KEEP_RATIO = 8.0
+"""On a wall-rectified canvas, a frame coarser than :data:`MAX_SCALE_RATIO` but not than this
+is kept where the images place it (:data:`COARSE_KEEP_SIGMA_PX`): it blurs what finer frames
+see too, but it may be the one view from another standpoint of what an occluder hides from
+the rest — the background model's parallax and the median's second witness."""
+COARSE_KEEP_SIGMA_PX = 3.0
+"""1 σ of a coarse frame's placement (the joint fit's, in its own pixels) within which it is
+kept; one placed by its pose prior, or further off, is left out: as far off as the GPS, a
+coarse view misleads the parallax and the median rather than adds to them."""
 
 
 def local_scale(h: FloatArray, shape: tuple[int, ...]) -> float:
@@ -935,7 +944,9 @@ def keep_in_scale(
     """``reg`` less the frames whose scale in the reference is beyond :data:`MAX_SCALE_RATIO`
     (dropped with the reason); the reference itself always stays. With ``rectify`` (the
     reference's pixels → a wall-rectified canvas) only the frames far coarser than the
-    canvas are dropped: a finer one is sampled down onto it."""
+    canvas are dropped: a finer one is sampled down onto it, and one up to
+    :data:`COARSE_KEEP_RATIO` is kept where the joint fit places it within
+    :data:`COARSE_KEEP_SIGMA_PX`."""
     keep, dropped = [], dict(reg.dropped)
     for t, h in enumerate(reg.to_reference):
         if rectify is None:
@@ -947,11 +958,26 @@ def keep_in_scale(
             )
         else:  # on the wall, a finer frame is only sampled down; a much coarser one blurs
             s = local_scale(rectify @ h, shape)
-            ok = s <= MAX_SCALE_RATIO
+            frame = reg.frames[t]
+            sigma = reg.placement_sigma_px.get(frame, math.inf)
+            placed = frame not in reg.placed_by_prior and sigma <= COARSE_KEEP_SIGMA_PX
+            ok = s <= MAX_SCALE_RATIO or (s <= COARSE_KEEP_RATIO and placed)
             why = (
                 f"one of its pixels covers {s:.2g} canvas pixels (beyond {MAX_SCALE_RATIO:g}): "
                 "too coarse a view of the wall for the canvas's scale"
             )
+            if s <= COARSE_KEEP_RATIO:
+                how = (
+                    "by its pose prior"
+                    if frame in reg.placed_by_prior
+                    else f"only to ±{sigma:.2g} px"
+                    if math.isfinite(sigma)
+                    else "without the joint fit's uncertainty"
+                )
+                why += (
+                    f", and placed {how} (a view that coarse is kept where the images place it "
+                    f"within ±{COARSE_KEEP_SIGMA_PX:g} px)"
+                )
         if t == reg.reference or ok:
             keep.append(t)
         else:
