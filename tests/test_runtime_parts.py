@@ -4,6 +4,7 @@ failsafe table, shots, the state store and sd_notify."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import math
 import socket
@@ -31,7 +32,7 @@ from facadebot.runtime.navigator import (
     room_behind,
 )
 from facadebot.runtime.sd_notify import SdNotify
-from facadebot.runtime.shots import plan_shots
+from facadebot.runtime.shots import plan_shots, widen_at_joints
 from facadebot.runtime.state_store import StateStore
 from facadebot.runtime.supervisor import CriticalTaskError, Restart, Supervisor, TaskSpec
 from facadebot.runtime.topics import Topics
@@ -551,6 +552,56 @@ def test_a_wide_span_gets_overlapping_shots_that_cover_it_and_a_narrow_one_one()
     (one,) = [s for s in shots if s.span_index == 1]
     assert math.degrees(one.pan_rad) == pytest.approx(-30.0, abs=1e-9)  # straight east, yaw 30°
     assert one.tilt_rad == pytest.approx(math.radians(15.0))
+
+
+def test_spans_that_just_touch_are_widened_to_share_the_joint_overlap_and_no_more() -> None:
+    """GOODNESSGREEDY's spans tile a wall: on the demo's 74 m wall neighbouring guards shared
+    0–1.1 m, a tree stood on a joint, and the images left half the wall unjoined. Widened,
+    each side of a joint moves by half the shortfall (the two computed apart, as each guard is
+    captured), so the two share exactly ``joint_overlap_m``; the wall's ends, an end with no
+    span beyond it, a span inside another and a joint that already overlaps enough stay."""
+    wall = FacadeWall(
+        0, np.array([10.0, -20.0]), np.array([10.0, 20.0]), np.array([1.0, 0.0]), 15.0
+    )
+    other = FacadeWall(
+        1, np.array([-10.0, 20.0]), np.array([-10.0, -20.0]), np.array([-1.0, 0.0]), 15.0
+    )
+
+    def guard(x: float, *spans: tuple[int, float, float]) -> Guard:
+        return Guard(
+            x,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+            0.5,
+            23.4,
+            tuple(Span(w, a, b, 0.0, 90.0, 60.0, 0.8) for w, a, b in spans),
+        )
+
+    a = guard(0.0, (0, 0.0, 12.0), (1, 0.0, 40.0))
+    b = guard(1.0, (0, 12.0, 20.0))  # touches a: shares nothing
+    c = guard(2.0, (0, 19.0, 30.0))  # shares 1 m with b
+    d = guard(3.0, (0, 32.0, 40.0))  # a 2 m gap to c, then the wall's end
+    e = guard(4.0, (0, 22.0, 24.0))  # inside c
+    tour = [a, b, c, d, e]
+    walls = (wall, other)
+
+    def widened(g: Guard) -> list[tuple[float, float]]:
+        out = widen_at_joints(g, [o for o in tour if o is not g], walls, 1.5)
+        return [(s.s0_m, s.s1_m) for s in out.spans]
+
+    assert widened(a) == [(0.0, 12.75), (0.0, 40.0)]  # the wall's start stays; wall 1 alone
+    assert widened(b) == [(11.25, 20.25)]
+    assert widened(c) == [(18.75, 31.75)]  # 1 m shared: 0.25 m each; the gap: 3.5 m → 1.75
+    assert widened(d) == [(30.25, 40.0)]  # the wall's end stays
+    assert widened(e) == [(22.0, 24.0)]
+    # Each joint now shares exactly 1.5 m.
+    spans = [widened(g)[0] for g in (a, b, c, d)]
+    assert [round(p[1] - q[0], 9) for p, q in itertools.pairwise(spans)] == [1.5] * 3
+    # Enough overlap already, or 0: the guard itself.
+    assert widen_at_joints(c, [b], walls, 1.0).spans == c.spans
+    assert widen_at_joints(c, tour, walls, 0.0) is c
 
 
 def test_a_tall_wall_close_by_gets_rows_of_tilts_up_to_its_top_and_a_far_one_one_row() -> None:

@@ -808,6 +808,13 @@ class ScanSection(Section):
     frame the top."""
     shot_retries: Annotated[int, Field(ge=0, le=10)] = 2
     """A shot whose PTZ move or frame fails is tried this many more times, then its guard is skipped."""
+    joint_overlap_m: Annotated[float, Field(ge=0.0, le=20.0)] = 1.5
+    """Where a guard's span meets another guard's on the same wall with less wall than this in
+    common, both are widened by half the shortfall, so that the two guards' frames share at
+    least this much — what the worker's registration needs to join them, and more than a tree
+    at the joint hides (GOODNESSGREEDY's spans tile a wall and often just touch). It costs a
+    shot per row where a widened span no longer fits the shots it had (on the demo's Hall A,
+    about a quarter more frames). 0: the spans as planned."""
 
 
 class NavigationSection(Section):

@@ -921,10 +921,12 @@ COARSE_KEEP_RATIO = 8.0
 is kept where the images place it (:data:`COARSE_KEEP_SIGMA_PX`): it blurs what finer frames
 see too, but it may be the one view from another standpoint of what an occluder hides from
 the rest — the background model's parallax and the median's second witness."""
-COARSE_KEEP_SIGMA_PX = 3.0
+COARSE_KEEP_SIGMA_PX = 5.0
 """1 σ of a coarse frame's placement (the joint fit's, in its own pixels) within which it is
 kept; one placed by its pose prior, or further off, is left out: as far off as the GPS, a
-coarse view misleads the parallax and the median rather than adds to them."""
+coarse view misleads the parallax and the median rather than adds to them. (On the demo's
+Hall A, coarse views a chain of image pairs placed came out at ±2.1–3.6 px, those the pose
+priors placed at ±14–28 px.)"""
 
 
 def local_scale(h: FloatArray, shape: tuple[int, ...]) -> float:

@@ -68,7 +68,7 @@ from .mission import Change, MissionState, State
 from .navigator import FenceEscape, Navigator, NavStatus, plan_path, room_behind
 from .scan import ScanSource, build_source, scene_fingerprint, walls_complete
 from .sd_notify import SdNotify
-from .shots import plan_shots
+from .shots import plan_shots, widen_at_joints
 from .state_store import StateStore
 from .supervisor import Restart, Supervisor, TaskSpec
 from .topics import Topics
@@ -811,7 +811,7 @@ class Onboard:
             self.fire("skip", "no guard or no pose at capture")
             return
         shots = plan_shots(
-            cur.guard,
+            self._capture_guard(cur.guard),
             self.walls,
             x_m=pose.x_m,
             y_m=pose.y_m,
@@ -880,6 +880,17 @@ class Onboard:
                 self._skip_guard(f"shot failed {cur.failures} times: {err}")
             return
         cur.failures = 0
+
+    def _capture_guard(self, guard: Guard) -> Guard:
+        """``guard`` with its spans as captured: widened where they meet another guard's with
+        less than ``[scan] joint_overlap_m`` in common (a tour's every other guard; the online
+        planner's, those before it)."""
+        margin = self.cfg.scan.joint_overlap_m
+        if margin <= 0:
+            return guard
+        pool: list[Guard] = getattr(self.source, "tour", None) or self.source_guards()
+        others = [g for g in pool if g.xy.tolist() != guard.xy.tolist()]
+        return widen_at_joints(guard, others, self.walls, margin)
 
     def source_guards(self) -> list[Guard]:
         guards: list[Guard] = getattr(self.source, "guards", [])
@@ -963,7 +974,7 @@ class Onboard:
         """Frames of ``cur`` written to the spool after the last one the state recorded (the
         daemon was killed between the two writes) count as taken."""
         index = len(self.source_guards())
-        spans = {(s.s0_m, s.s1_m): k for k, s in enumerate(cur.guard.spans)}
+        spans = {(s.s0_m, s.s1_m): k for k, s in enumerate(self._capture_guard(cur.guard).spans)}
         for meta in self.sink.captures_after(cur.last_seq):
             k = spans.get(meta.span_m)
             if meta.guard_id != index or k is None:

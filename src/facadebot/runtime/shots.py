@@ -15,7 +15,8 @@ clamped to the limit and says so (the frame then shows part of the span).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
 
 import numpy as np
 from shapely.geometry import LineString, Point
@@ -111,6 +112,50 @@ def plan_shots(
                     )
                 )
     return shots
+
+
+def widen_at_joints(
+    guard: Guard, others: Iterable[Guard], walls: tuple[FacadeWall, ...], overlap_m: float
+) -> Guard:
+    """``guard`` with its spans widened where they meet another guard's span on the same wall
+    with less than ``overlap_m`` of wall in common (``[scan] joint_overlap_m``).
+
+    At each end of a span, the wall it shares with the other spans that reach beyond that
+    end is measured (one that also reaches past the span's other end shares all of it);
+    where the most any shares is less than ``overlap_m`` (or they leave a gap), the end
+    moves out by half the shortfall — the neighbour, computing the same from its side, moves
+    its own end by the other half, so that the two share exactly ``overlap_m``. Ends at the
+    wall's ends and ends with no span beyond them stay; widening stops at the wall's ends.
+    Pure: the daemon derives it again from the same guards after a restart (the frames'
+    ``span_m``).
+    """
+    if overlap_m <= 0:
+        return guard
+    by_id = {w.id: w for w in walls}
+    pool = list(others)
+    spans = []
+    for span in guard.spans:
+        length = by_id[span.wall_id].length_m
+        same = [o for g in pool for o in g.spans if o.wall_id == span.wall_id]
+        s0, s1 = span.s0_m, span.s1_m
+        below = [
+            math.inf if o.s1_m >= span.s1_m else o.s1_m - span.s0_m
+            for o in same
+            if o.s0_m < span.s0_m
+        ]
+        if below and max(below) < overlap_m:
+            s0 = max(0.0, span.s0_m - (overlap_m - max(below)) / 2.0)
+        above = [
+            math.inf if o.s0_m <= span.s0_m else span.s1_m - o.s0_m
+            for o in same
+            if o.s1_m > span.s1_m
+        ]
+        if above and max(above) < overlap_m:
+            s1 = min(length, span.s1_m + (overlap_m - max(above)) / 2.0)
+        spans.append(
+            span if (s0, s1) == (span.s0_m, span.s1_m) else replace(span, s0_m=s0, s1_m=s1)
+        )
+    return replace(guard, spans=tuple(spans))
 
 
 def tilt_rows(
