@@ -814,7 +814,7 @@ class ScanSection(Section):
     least this much — what the worker's registration needs to join them, and more than a tree
     at the joint hides (GOODNESSGREEDY's spans tile a wall and often just touch). It costs a
     shot per row where a widened span no longer fits the shots it had (on the demo's Hall A,
-    about a quarter more frames). 0: the spans as planned."""
+    about a sixth more frames: 210 and 213 against 180). 0: the spans as planned."""
 
 
 class NavigationSection(Section):
