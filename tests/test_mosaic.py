@@ -1696,6 +1696,60 @@ def test_a_tree_still_within_each_burst_is_learnt_as_foreground_from_the_other_v
     assert extend_with_appearance(placed, robust, outliers)[core].all()
 
 
+def test_a_crown_seen_past_from_one_standpoint_joins_the_target_though_larger_than_its_ring() -> (
+    None
+):
+    """Two standpoints see a tree over the same stretch of wall (each a different part of it:
+    it is green all over), a third sees the wall there: the median shows the tree, its MAD is
+    low, and the outliers touching it are a thin band — far smaller than the crown, so by size
+    alone it could be a roof. The third standpoint's frames saw past it (two likely-background
+    samples agreeing with each other, not with the median): it joins the target region. A
+    green roof every frame sees, touched by a speck, is seen past nowhere and stays (NE49's
+    wall 1 on the simulated mission: 8.43 → 13.84 dB in its majority-occluded region)."""
+    from facadebot.mosaic.background import BackgroundModel, _bin, extend_with_appearance
+    from facadebot.mosaic.canvas import canvas_for, median_mad
+    from facadebot.mosaic.regions import Evidence, noise_level
+
+    rng = np.random.default_rng(11)
+    h, w = 60, 2400  # a long wall: the tree's green is a small share of what the median shows
+    wall = np.empty((h, w, 3), np.uint8)
+    wall[:] = (60, 120, 170)  # brown plaster (BGR)
+    wall[:, ::12] = (40, 40, 40)  # joints
+    wall[20:40, 700:780] = (40, 140, 40)  # a green roof, seen the same from everywhere
+    frames, viewpoints = [], []
+    for place, (x0, x1) in enumerate([(300, 420), (330, 450), (420, 540)]):
+        for _ in range(3):  # a burst of three from each standpoint
+            f = wall.copy()
+            f[5:55, x0:x1] = (40, 140, 40)
+            frames.append(np.clip(f + rng.normal(0, 2, f.shape), 0, 255).astype(np.uint8))
+            viewpoints.append((6.0 * place, 0.0))
+    eye = [np.eye(3) for _ in frames]
+    canvas = canvas_for(eye, frames[0].shape)
+    to_canvas = [canvas.frame_to_canvas(x) for x in eye]
+    robust = median_mad(frames, to_canvas, canvas)
+    outliers = np.zeros((canvas.height, canvas.width), bool)
+    outliers[5:55, 300:330] = True  # the tree's edge one standpoint alone shows: 1500 px
+    outliers[19, 740] = True  # a speck touching the roof
+    model = BackgroundModel(frames, to_canvas, canvas, robust, outliers, viewpoints=viewpoints)
+    assert model.p_app[_bin(np.array([[40, 140, 40]], np.uint8))[0]] < 0.25
+    crown = (slice(8, 52), slice(335, 415))  # two standpoints show the tree, one the wall
+    roof = (slice(22, 38), slice(705, 775))
+    assert not outliers[crown].any()
+    by_size = extend_with_appearance(model, robust, outliers)
+    assert not by_size[crown].any()  # 4500 px against the 1500 it touches
+    evidence = Evidence(model, noise_level(robust), 0.5)
+
+    def seen_past(where: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+        return evidence.seen_past(robust.median, where, box)
+
+    grown = extend_with_appearance(model, robust, outliers, seen_past=seen_past)
+    assert grown[crown].all()
+    assert not grown[roof].any()
+    assert not extend_with_appearance(
+        model, robust, outliers, seen_past=seen_past, min_seen_past=1.01
+    )[crown].any()
+
+
 def test_a_coarse_view_is_kept_on_the_wall_where_the_images_place_it() -> None:
     """On a wall-rectified canvas a frame whose pixels each cover 4–8 canvas pixels (a wall seen
     obliquely from afar: the one view from another standpoint of what a tree hides from the

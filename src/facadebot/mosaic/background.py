@@ -26,7 +26,7 @@ carries it there.
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +47,14 @@ CACHE_OVERLAP_PX = 32
 FOREGROUND_P = 0.25
 """A colour with p_app below this is foreground enough to join the target region
 (:func:`extend_with_appearance`): three times likelier foreground than background."""
+SEEN_PAST_SHARE = 0.25
+"""A foreground-looking region larger than the outliers it touches still joins the target
+region where two frames saw past the median over at least this share of it
+(:func:`extend_with_appearance`'s ``seen_past``)."""
+
+SeenPast = Callable[[npt.NDArray[np.bool_], tuple[int, int, int, int]], npt.NDArray[np.bool_]]
+"""``(where, (y0, y1, x0, x1)) → hits``: the pixels of ``where`` inside the box at which two
+frames saw past the median (:meth:`.regions.Evidence.seen_past`), the box's size."""
 
 
 def _bin(colors: npt.NDArray[Any]) -> npt.NDArray[np.int64]:
@@ -426,6 +434,9 @@ def extend_with_appearance(
     outliers: npt.NDArray[np.bool_],
     p_min: float = FOREGROUND_P,
     max_ratio: float = 1.0,
+    *,
+    seen_past: SeenPast | None = None,
+    min_seen_past: float = SEEN_PAST_SHARE,
 ) -> npt.NDArray[np.bool_]:
     """MAD outliers plus the median pixels that look like foreground and touch them.
 
@@ -435,6 +446,16 @@ def extend_with_appearance(
     the target region — when they are at most ``max_ratio`` times the size of the MAD-outlier
     regions they touch (a crown inside its ring of outliers), not a whole bright roof that a
     few raindrops happen to touch.
+
+    With ``seen_past`` (the frames' word on what lies behind the median), a larger region
+    joins too where two frames saw past its median over at least ``min_seen_past`` of it: a
+    crown that one standpoint sees behind while two others each see a part of the tree over
+    it (no ring of outliers inside: the tree's samples agree with each other as the crown's
+    green does) is an occluder; a roof that every frame sees is the scene, and nothing is seen
+    past it. On NE49's wall 1 (the simulated mission on a real building) a tree 3.6 m from
+    the wall, seen from 2 m behind it by two guards and past it by a third, is such a crown:
+    24.6 k px, 1.65 × the outliers it touches, seen past over 0.34 of it; the sky's strips
+    and roof edges that touch outliers there are seen past over none.
     """
     seen = robust.count > 0
     p_med = model.p_app[_bin(robust.median)]
@@ -454,4 +475,27 @@ def extend_with_appearance(
         touched[fg_id] += out_area[out_id]
     accept = (touched > 0) & (fg_area <= max_ratio * touched)
     accept[0] = False
+    if seen_past is not None:
+        _accept_seen_past(accept, touched, fg_area, fg_labels, seen_past, min_seen_past)
     return np.asarray(outliers | accept[fg_labels], dtype=bool)
+
+
+def _accept_seen_past(
+    accept: npt.NDArray[np.bool_],
+    touched: npt.NDArray[np.int64],
+    area: npt.NDArray[np.int64],
+    labels: npt.NDArray[np.int32],
+    seen_past: SeenPast,
+    share: float,
+) -> None:
+    """Accept (in place) each region touching outliers but refused for its size where the
+    frames saw past it over at least ``share`` of it (:func:`extend_with_appearance`): one
+    test over all of them (it is per pixel; tiles without one are skipped)."""
+    asked = (touched > 0) & ~accept
+    asked[0] = False
+    if not asked.any():
+        return
+    where = asked[labels]
+    hits = seen_past(where, (0, labels.shape[0], 0, labels.shape[1]))
+    past = np.bincount(labels[hits & where].ravel(), minlength=len(accept))
+    accept |= asked & (past >= share * area)

@@ -37,7 +37,7 @@ from .inpaint import InpaintResult, timeline_inpaint
 from .lattice import Lattice, detect_lattice
 from .parallax import InFront, WallGeometry, WithoutOccluded, occluded_in_every_view
 from .provenance import Provenance, confidence_map
-from .regions import RegionVerdict, keep_plausible_rebuilds
+from .regions import Evidence, RegionVerdict, keep_plausible_rebuilds, noise_level
 from .registration import Registration, keep_in_scale, register
 
 log = logging.getLogger(__name__)
@@ -185,7 +185,13 @@ def build_mosaic(
         baseline_m=cfg.parallax_baseline_m,
     )
     if cfg.appearance_extend:
-        outliers = extend_with_appearance(model, robust, outliers)
+        evidence = Evidence(model, noise_level(robust), cfg.tau_back)
+        outliers = extend_with_appearance(
+            model,
+            robust,
+            outliers,
+            seen_past=lambda where, box: evidence.seen_past(robust.median, where, box),
+        )
     lap("background_likelihood")
     seen = robust.count > 0
     lattice = None

@@ -81,6 +81,7 @@ import numpy.typing as npt
 
 from facadebot.errors import InputError
 
+from .canvas import Robust
 from .inpaint import TimelinePatches
 from .provenance import SYNTHESISED, Provenance
 
@@ -293,6 +294,16 @@ def _unless_held(
     return places | (undecided & ~_two_standpoints(median_witnesses(), apart))
 
 
+def noise_level(robust: Robust) -> float:
+    """The sequence's noise level :class:`Evidence` measures against: the median summed MAD
+    over the seen canvas (grey levels)."""
+    return _noise(robust.mad, robust.count > 0)
+
+
+def _noise(mad: npt.NDArray[np.float32], seen: npt.NDArray[np.bool_]) -> float:
+    return float(np.median(mad[seen])) if seen.any() else 0.0
+
+
 def keep_plausible_rebuilds(
     image: npt.NDArray[np.float32],
     how: npt.NDArray[np.uint8],
@@ -322,7 +333,7 @@ def keep_plausible_rebuilds(
         )
     out, out_how = image.copy(), how.copy()
     seen = count > 0
-    evidence_of = Evidence(timeline, float(np.median(mad[seen])) if seen.any() else 0.0, tau_back)
+    evidence_of = Evidence(timeline, _noise(mad, seen), tau_back)
     flagged = seen & (how != Provenance.MEDIAN)  # the outliers, whatever became of them
     rows, cols = how.shape
     kernel = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
