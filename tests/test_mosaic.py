@@ -11,7 +11,14 @@ import pytest
 
 from facadebot.config import MosaicSection
 from facadebot.errors import InputError
-from facadebot.mosaic.canvas import Robust, canvas_for, majority_filter, median_mad, outlier_mask
+from facadebot.mosaic.canvas import (
+    Canvas,
+    Robust,
+    canvas_for,
+    majority_filter,
+    median_mad,
+    outlier_mask,
+)
 from facadebot.mosaic.inpaint import cpt_inpaint, timeline_inpaint
 from facadebot.mosaic.pipeline import build_mosaic
 from facadebot.mosaic.provenance import LATTICE_WEIGHT, SHOWS_MEDIAN, Provenance
@@ -1655,6 +1662,25 @@ def test_a_large_stage_two_rebuild_and_a_misaligned_pair_are_warned_about() -> N
     assert warning.startswith("250 px kept the median: stage 2 reached its budget")
 
 
+def _tree_in_bursts(
+    wall: np.ndarray, spans: list[tuple[int, int]], rng: np.random.Generator
+) -> tuple[list[np.ndarray], list[tuple[float, float]], Canvas, list[np.ndarray], Robust]:
+    """A burst of three frames of ``wall`` from each of several places 6 m apart, a green
+    tree over columns ``spans[k]`` from place k (rows 5–55); registered to the identity: the
+    frames, their viewpoints, the canvas, each frame's canvas map and the timelines."""
+    frames, viewpoints = [], []
+    for place, (x0, x1) in enumerate(spans):
+        for _ in range(3):
+            f = wall.copy()
+            f[5:55, x0:x1] = (40, 140, 40)
+            frames.append(np.clip(f + rng.normal(0, 2, f.shape), 0, 255).astype(np.uint8))
+            viewpoints.append((6.0 * place, 0.0))
+    eye = [np.eye(3) for _ in frames]
+    canvas = canvas_for(eye, frames[0].shape)
+    to_canvas = [canvas.frame_to_canvas(x) for x in eye]
+    return frames, viewpoints, canvas, to_canvas, median_mad(frames, to_canvas, canvas)
+
+
 def test_a_tree_still_within_each_burst_is_learnt_as_foreground_from_the_other_viewpoint() -> None:
     """A robot captures bursts from one place: within a burst a tree in front of the wall
     does not move, and against its neighbours in order it looks as still as the wall. Told
@@ -1663,25 +1689,16 @@ def test_a_tree_still_within_each_burst_is_learnt_as_foreground_from_the_other_v
     foreground, and the tree's core — in every frame, so not a MAD outlier — joins the target
     region by its colour (found on the simulated mission's near trees: the tree stayed)."""
     from facadebot.mosaic.background import BackgroundModel, _bin, extend_with_appearance
-    from facadebot.mosaic.canvas import canvas_for, median_mad
 
     rng = np.random.default_rng(7)
     h, w = 60, 240  # the wall much larger than the tree, as a facade is
     wall = np.empty((h, w, 3), np.uint8)
     wall[:] = (60, 120, 170)  # brown plaster (BGR)
     wall[:, ::12] = (40, 40, 40)  # joints
-    frames, viewpoints = [], []
-    for place, (x0, x1) in enumerate([(20, 70), (60, 110)]):  # the tree, seen from two places
-        for _ in range(3):  # a burst of three
-            f = wall.copy()
-            f[5:55, x0:x1] = (40, 140, 40)
-            f = np.clip(f + rng.normal(0, 2, f.shape), 0, 255).astype(np.uint8)
-            frames.append(f)
-            viewpoints.append((6.0 * place, 0.0))
-    eye = [np.eye(3) for _ in frames]
-    canvas = canvas_for(eye, frames[0].shape)
-    to_canvas = [canvas.frame_to_canvas(x) for x in eye]
-    robust = median_mad(frames, to_canvas, canvas)
+    # The tree, seen from two places.
+    frames, viewpoints, canvas, to_canvas, robust = _tree_in_bursts(
+        wall, [(20, 70), (60, 110)], rng
+    )
     outliers = np.zeros((canvas.height, canvas.width), bool)
     outliers[5:55, 20:60] = outliers[5:55, 70:110] = True  # where the tree is in half the frames
     green = _bin(np.array([[40, 140, 40]], np.uint8))[0]
@@ -1707,7 +1724,6 @@ def test_a_crown_seen_past_from_one_standpoint_joins_the_target_though_larger_th
     green roof every frame sees, touched by a speck, is seen past nowhere and stays (NE49's
     wall 1 on the simulated mission: 8.43 → 13.84 dB in its majority-occluded region)."""
     from facadebot.mosaic.background import BackgroundModel, _bin, extend_with_appearance
-    from facadebot.mosaic.canvas import canvas_for, median_mad
     from facadebot.mosaic.regions import Evidence, noise_level
 
     rng = np.random.default_rng(11)
@@ -1716,17 +1732,9 @@ def test_a_crown_seen_past_from_one_standpoint_joins_the_target_though_larger_th
     wall[:] = (60, 120, 170)  # brown plaster (BGR)
     wall[:, ::12] = (40, 40, 40)  # joints
     wall[20:40, 700:780] = (40, 140, 40)  # a green roof, seen the same from everywhere
-    frames, viewpoints = [], []
-    for place, (x0, x1) in enumerate([(300, 420), (330, 450), (420, 540)]):
-        for _ in range(3):  # a burst of three from each standpoint
-            f = wall.copy()
-            f[5:55, x0:x1] = (40, 140, 40)
-            frames.append(np.clip(f + rng.normal(0, 2, f.shape), 0, 255).astype(np.uint8))
-            viewpoints.append((6.0 * place, 0.0))
-    eye = [np.eye(3) for _ in frames]
-    canvas = canvas_for(eye, frames[0].shape)
-    to_canvas = [canvas.frame_to_canvas(x) for x in eye]
-    robust = median_mad(frames, to_canvas, canvas)
+    frames, viewpoints, canvas, to_canvas, robust = _tree_in_bursts(
+        wall, [(300, 420), (330, 450), (420, 540)], rng
+    )
     outliers = np.zeros((canvas.height, canvas.width), bool)
     outliers[5:55, 300:330] = True  # the tree's edge one standpoint alone shows: 1500 px
     outliers[19, 740] = True  # a speck touching the roof
