@@ -416,14 +416,19 @@ def test_two_sharded_workers_and_two_robots_meet_through_a_router(
         )
         procs.append(Process(["worker", "--config", str(config)], tmp_path, f"worker{index}"))
     frames = plain_frames(tmp_path / "frames", 4)
-    robots = [
-        replay(frames, router_ep, "--wall", str(wall), "--robot", robot, "--timeout", "30")
-        for robot in ("truck-1", "truck-2")
-        for wall in (2, 3)
-    ]
-    for robot in robots:
-        out, _ = robot.communicate(timeout=60)
-        assert robot.returncode == 0, out
+    # The two robots at once, each robot's walls in turn: a robot is one spool, whose sequence
+    # numbers are unique to it. Two replays as one robot at once are two fresh spools each
+    # starting at the Unix time in ms — within a few ms of each other their numbers coincide,
+    # and the other wall's worker's acknowledgement of a frame ends this one's wait for it
+    # (seen once in CI: 3 of truck-1's 4 wall-3 frames stored, the replay satisfied).
+    for wall in (2, 3):
+        robots = [
+            replay(frames, router_ep, "--wall", str(wall), "--robot", robot, "--timeout", "30")
+            for robot in ("truck-1", "truck-2")
+        ]
+        for robot in robots:
+            out, _ = robot.communicate(timeout=60)
+            assert robot.returncode == 0, out
     # Wall 2 (even) is shard 0's, wall 3 shard 1's: each stored by exactly one worker.
     walls = [{(w.robot_id, w.wall_id): w.frames for w in read_walls(store)} for store in stores]
     assert walls[0] == {("truck-1", 2): 4, ("truck-2", 2): 4}

@@ -46,7 +46,9 @@ def register(commands: Any) -> None:
         "captures of wall ID, publish them exactly as the robot does, end the wall's pass, and wait "
         "until a worker has acknowledged every frame and the pass. Exit 0 then; exit 1 with the "
         "count of unacknowledged items after --timeout (they stay in the spool; rerun with the same "
-        "--spool to resend them).",
+        "--spool to resend them). One replay at a time per robot id, as a robot has one spool: two "
+        "at once with fresh spools may number their captures alike (a new spool starts at the Unix "
+        "time in ms), and one's acknowledgements would then end the other's wait.",
         epilog="examples:\n"
         "  facadebot sim sequence -o out/seq && facadebot worker --store out/store --listen tcp/127.0.0.1:7447 &\n"
         "  facadebot capture replay out/seq/frames --wall 3 --connect tcp/127.0.0.1:7447\n"
