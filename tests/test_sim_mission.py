@@ -7,6 +7,7 @@ asserting its outcome from ``mission.json``.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -118,6 +119,24 @@ def test_the_nominal_mission_captures_the_facade_and_mosaics_every_wall(tmp_path
     assert track[0] == "t_s,x_m,y_m,lat,lon"
     assert len(track) > 100
     assert_every_wall_mosaicked(report)
+    assert_passes_complete_longest_first(tmp_path / "mission" / "logs" / "onboard.log")
+
+
+def assert_passes_complete_longest_first(log: Path) -> None:
+    """The passes one planning step completes go out the longest first (the worker starts
+    the first it hears of): in the daemon's log, each run of pass events has its frame counts
+    in non-increasing order."""
+    runs: list[list[int]] = [[]]
+    for line in log.read_text().splitlines():
+        msg = json.loads(line).get("msg", "") if line.startswith("{") else ""
+        found = re.match(r"spool: pass over wall \d+ complete with (\d+) frames", msg)
+        if found:
+            runs[-1].append(int(found.group(1)))
+        elif not msg.startswith("wall ") and runs[-1]:  # "wall W: pass complete" follows each
+            runs.append([])
+    assert sum(map(len, runs)) >= 4, runs  # the box's four walls
+    for run in runs:
+        assert run == sorted(run, reverse=True), runs
 
 
 def assert_every_wall_mosaicked(report: dict[str, Any]) -> None:

@@ -388,6 +388,12 @@ class Spool:
                 self._stale_ledgers.add(meta.wall.id)
         return entry
 
+    def pass_frames(self, wall_id: int) -> int:
+        """How many frames the pass over ``wall_id`` holds so far (written since its
+        previous pass)."""
+        with self._lock:
+            return len(self._ledgers.get(wall_id, []))
+
     def mark_pass_complete(self, wall_id: int, *, t_utc_s: float | None = None) -> SpoolEntry:
         """Spool the event "the pass over ``wall_id`` is complete", listing the frames
         written for the wall since its previous pass (possibly none: the worker then

@@ -777,11 +777,16 @@ class Onboard:
             if self.mission.state != State.PLANNING:
                 return
             if guard is None:
-                for wall in sorted(self.walls_captured - self.passes_sent):
-                    await self._pass_complete(wall)
+                await self._complete_passes(self.walls_captured - self.passes_sent)
                 self.fire("done", f"coverage {100 * self.source.coverage.fraction:.1f} %")
                 self._save()
                 return
+            # Here, not when the last guard was captured: next_guard has just dropped the
+            # guards no longer worth a visit, and the passes a scan's end completes go out
+            # together, the longest first.
+            await self._complete_passes(
+                walls_complete(self.scene, self.source.coverage, self.source) & self.walls_captured
+            )
             self.current = CurrentGuard(guard)
             log.info(
                 "next guard (%.1f, %.1f) m, gain %.2f, %d spans",
@@ -842,13 +847,8 @@ class Onboard:
                 100 * self.source.coverage.fraction,
             )
             self.current = None
-            complete = (
-                walls_complete(self.scene, self.source.coverage, self.source) & self.walls_captured
-            )
             self._save()
-            for wall_id in sorted(complete - self.passes_sent):
-                await self._pass_complete(wall_id)
-            self.fire("captured", f"{len(shots)} shots")
+            self.fire("captured", f"{len(shots)} shots")  # planning marks the passes complete
             return
         shot = todo[0]
         key = (shot.span_index, shot.shot)
@@ -895,6 +895,15 @@ class Onboard:
     def source_guards(self) -> list[Guard]:
         guards: list[Guard] = getattr(self.source, "guards", [])
         return guards
+
+    async def _complete_passes(self, walls: set[int]) -> None:
+        """Mark the passes over ``walls`` complete (those not yet sent), the longest first: a
+        scan ends with several walls complete at once, the worker starts the first it hears
+        of, and its last mosaic is done soonest when the longest job starts first."""
+        for wall_id in sorted(
+            walls - self.passes_sent, key=lambda w: (-self.sink.pass_frames(w), w)
+        ):
+            await self._pass_complete(wall_id)
 
     async def _pass_complete(self, wall_id: int) -> None:
         await asyncio.to_thread(self.sink.mark_pass_complete, wall_id)

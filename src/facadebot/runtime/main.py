@@ -44,6 +44,9 @@ class SpoolSink:
         self.spool.write(image, meta)
         self.publisher.wake()
 
+    def pass_frames(self, wall_id: int) -> int:
+        return self.spool.pass_frames(wall_id)
+
     def mark_pass_complete(self, wall_id: int) -> None:
         self.spool.mark_pass_complete(wall_id)
         self.publisher.wake()
