@@ -27,7 +27,7 @@ test: $(STAMP)
 # and its mosaic.
 demo: $(STAMP)
 	@mkdir -p $(DEMO)
-	$(BIN)/facadebot sim mission --config config/sim.toml -o $(DEMO)/mission
+	$(BIN)/facadebot sim mission --config config/sim.toml --speed 1.5 -o $(DEMO)/mission
 	$(BIN)/facadebot world sample -o $(DEMO)/sample_world.geojson
 	$(BIN)/facadebot world info $(DEMO)/sample_world.geojson --target "Hall A" | tee $(DEMO)/world_info.txt
 	$(BIN)/facadebot world info $(DEMO)/sample_world.geojson --target "Hall A" --json > $(DEMO)/world_info.json
