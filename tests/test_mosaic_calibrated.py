@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from facadebot.camera_geometry import wall_to_image
+from facadebot.camera_geometry import CameraPose, wall_to_image
 from facadebot.mosaic.calibrated import CameraPrior, pose_fit
 from facadebot.mosaic.graph import Edge
 from facadebot.mosaic.registration import PairResult, register
@@ -57,6 +57,49 @@ def test_a_frame_only_the_priors_join_is_placed_by_its_prior_and_named() -> None
     fit = pose_fit(edges, list(range(5)), 0, priors, SHAPE)
     assert fit.by_prior == {4}
     assert error_px(fit.to_ref[4], true[4], true[0]) < 0.01
+
+
+def test_the_priors_pairs_do_not_pull_frames_the_images_join() -> None:
+    """Two guards' four views each, exact pairs within each guard and one across the joint;
+    the second guard's priors 0.3 m along the wall off (a GPS bias: alike for every frame of
+    a guard), and the eight pairs the priors joined across the joint, as registration adds
+    them where the images found no match. The images join every frame, so those pairs are
+    left out: each frame within 1 px of the truth (with them the second guard followed the
+    priors, 4–11 px off). With the image pair across rejected, they join the guards again."""
+    poses = cameras(8)
+    true = walls_of(poses)
+    off = walls_of(
+        [
+            CameraPose(p.centre + np.array([0.0 if t < 4 else 0.3, 0.0, 0.0]), p.rotation)
+            for t, p in enumerate(poses)
+        ]
+    )
+    priors = [CameraPrior(K.matrix, w) for w in off]
+
+    def pair(
+        i: int, j: int, walls: list[np.ndarray], method: str, rejected: str | None = None
+    ) -> Edge:
+        h = walls[j] @ np.linalg.inv(walls[i])
+        return Edge(PairResult(i, j, h / h[2, 2], method, 80, 80, 0.2), rejected=rejected)
+
+    within = [pair(i, j, true, "sift") for i in range(8) for j in (i + 1, i + 2) if j < 8]
+    within = [e for e in within if (e.pair.i < 4) == (e.pair.j < 4)]
+    across = [(0, 4), (1, 4), (3, 4), (2, 5), (3, 5), (3, 6), (1, 5), (2, 6)]
+    by_priors = [pair(i, j, off, "prior") for i, j in across]
+    fit = pose_fit(
+        [*within, pair(2, 4, true, "sift"), *by_priors], list(range(8)), 0, priors, SHAPE
+    )
+    assert fit.left_out == len(across)
+    assert not any(e.rejected for e in fit.edges)
+    errors = [error_px(fit.to_ref[t], true[t], true[0]) for t in range(8)]
+    assert max(errors) < 1.0, [round(e, 2) for e in errors]
+
+    gone = pair(2, 4, true, "sift", rejected="the joint fit leaves it 9 px off")
+    apart = pose_fit([*within, gone, *by_priors], list(range(8)), 0, priors, SHAPE)
+    assert apart.left_out == 0
+    assert apart.by_prior == {4, 5, 6, 7}  # no image pair joins them: placed by the priors
+    second = [error_px(apart.to_ref[t], true[t], true[0]) for t in range(4, 8)]
+    assert min(second) > 10.0, [round(e, 2) for e in second]  # as far off as their priors
 
 
 def test_frames_rendered_along_a_wall_register_within_a_pixel_as_camera_poses() -> None:

@@ -14,7 +14,8 @@ homography no pair of poses gives — features on a tree in front of the wall, a
 found: it is left this far off where every other pair fits within a pixel.
 
 :func:`pose_fit` fits every frame's pose to the surviving pairs by robust least squares (a
-pair the priors joined weighs :data:`.graph.PRIOR_WEIGHT` and is not judged) — the residual of
+pair the priors joined weighs :data:`.graph.PRIOR_WEIGHT` and is not judged; it is left out
+where the image pairs join its two frames, :func:`_not_redundant`) — the residual of
 pair i → j at a grid of frame i's points that land in frame j is |W_j W_i⁻¹ x − H_ij x| in
 frame j's pixels — with each pose
 held to its prior by :data:`ANGLE_SIGMA_DEG` and :data:`POSITION_SIGMA_M` (the prior sets the
@@ -96,6 +97,9 @@ class PoseFit:
     misfit_px: float
     """The median, over the image pairs kept, of each one's largest residual (px): how well
     camera poses explain the images at all (0 without image pairs)."""
+    left_out: int = 0
+    """Pairs the priors joined between frames the image pairs join, not fitted
+    (:func:`_not_redundant`)."""
 
 
 def _pose_of(prior: CameraPrior) -> tuple[FloatArray, FloatArray]:
@@ -251,10 +255,11 @@ def pose_fit(
         for n, e in enumerate(edges)
         if e.rejected is None and e.pair.i in used and e.pair.j in used
     }
-    usable = [n for n, pts in points.items() if len(pts) >= MIN_POINTS]
+    measured = [n for n, pts in points.items() if len(pts) >= MIN_POINTS]
     x = np.zeros(6 * len(frames))
     evaluations = 0
     for round_ in range(MAX_REJECTED + 1):
+        usable = _not_redundant(edges, measured)
         problem = _Problem([edges[n] for n in usable], [points[n] for n in usable], frames, priors)
         fit = least_squares(
             problem.residuals,
@@ -286,7 +291,7 @@ def pose_fit(
         if not len(usable) or excess.max() <= 0 or round_ == MAX_REJECTED:
             break
         k = int(np.argmax(excess))
-        bad = usable.pop(k)
+        bad = usable[k]
         edges[bad] = replace(
             edges[bad],
             rejected=f"no camera poses give it: the calibrated fit leaves it {worst[k]:.1f} px "
@@ -307,7 +312,38 @@ def pose_fit(
         _sigma_px(problem, fit, to_ref, root, shape),
         evaluations,
         float(np.median([e.fit_residual_px for e in images])) if images else 0.0,
+        len(measured) - len(usable) - sum(edges[n].rejected is not None for n in measured),
     )
+
+
+def _not_redundant(edges: list[Edge], measured: list[int]) -> list[int]:
+    """The pairs of ``measured`` the fit uses: those not rejected, less each pair the priors
+    joined (method ``prior``) between two frames the image pairs among them already join,
+    directly or through others. Each frame's own pose prior holds it already, and such a pair
+    is as far off as the priors' relative error (12–17 px between guards on the demo's 74 m
+    wall), which shared GPS errors make alike for every frame of a guard: eight of them
+    between two guards pulled the one image pair across the joint 10–15 px off, and every
+    frame beyond it (the 74 m wall 9 px off the true cameras, median, where without them
+    2.9). Where an image pair across is rejected its frames come apart and the priors' pairs
+    between them count again."""
+    images = [
+        edges[n] for n in measured if edges[n].rejected is None and edges[n].pair.method != "prior"
+    ]
+    group: dict[int, int] = {}
+    for e in images:
+        if e.pair.i not in group:
+            for f in _joined(images, e.pair.i):
+                group[f] = e.pair.i
+    return [
+        n
+        for n in measured
+        if edges[n].rejected is None
+        and (
+            edges[n].pair.method != "prior"
+            or edges[n].pair.i not in group
+            or group[edges[n].pair.i] != group.get(edges[n].pair.j)
+        )
+    ]
 
 
 def _inner_points(shape: tuple[int, ...]) -> FloatArray:

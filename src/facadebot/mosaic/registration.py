@@ -709,9 +709,11 @@ def register(
                 )
                 calibrated = (
                     f"{len(used)} views fitted as camera poses over "
-                    f"{sum(e.rejected is None for e in posed.edges)} pairs (the image pairs left "
-                    f"{posed.misfit_px:.2f} px off, median), {newly} pair(s) rejected, "
-                    f"{len(posed.by_prior)} view(s) placed by their pose prior alone"
+                    f"{sum(e.rejected is None for e in posed.edges) - posed.left_out} pairs (the "
+                    f"image pairs left {posed.misfit_px:.2f} px off, median), {newly} pair(s) "
+                    f"rejected, {len(posed.by_prior)} view(s) placed by their pose prior alone, "
+                    f"{posed.left_out} pair(s) the priors joined left out (the images join "
+                    "their frames)"
                 )
                 edges, sigma, unplaced = posed.edges, dict(posed.sigma_px), {}
                 priors_trusted = True
